@@ -1,0 +1,128 @@
+"""Configuration files: TOML, validated on load, unknown keys rejected.
+
+Every error names the file, the line and the key, and lists what is valid, so a typo never
+silently falls back to a default and nothing starts on a half-read config.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is invalid; the message says where and how to fix it."""
+
+
+def find_line(path: Path, dotted_key: str) -> int | None:
+    """Best-effort line number of `dotted_key` (e.g. 'gains.position.a0') in a TOML file."""
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        return None
+    *tables, leaf = dotted_key.split(".")
+    want_table = ".".join(tables)
+    current = ""
+    key_re = re.compile(r"^\s*([A-Za-z0-9_\-\"']+)\s*=")
+    header_re = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?")
+    fallback = None
+    for n, line in enumerate(lines, 1):
+        h = header_re.match(line)
+        if h:
+            current = h.group(1).strip()
+            if current == dotted_key:
+                return n
+            continue
+        k = key_re.match(line)
+        if k and k.group(1).strip("\"'") == leaf:
+            if current == want_table:
+                return n
+            if fallback is None and (current.endswith(want_table) or not want_table):
+                fallback = n
+    return fallback
+
+
+def where(path: Path | str | None, dotted_key: str) -> str:
+    if path is None:
+        return f"key '{dotted_key}'"
+    line = find_line(Path(path), dotted_key)
+    at = f"{path}:{line}" if line else f"{path}"
+    return f"{at}: key '{dotted_key}'"
+
+
+def suggest(name: str, valid) -> str:
+    valid = sorted(valid)
+    close = difflib.get_close_matches(name, valid, n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    return f"{hint}; valid: {', '.join(valid)}"
+
+
+def load_toml(path: Path | str) -> dict:
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
+def build_dataclass(cls, table: dict, path: Path | str | None, prefix: str, *,
+                    base: Any = None):
+    """Construct frozen dataclass `cls` from a TOML table, rejecting unknown keys and values
+    of the wrong type. Missing keys take `base`'s values (or the class defaults)."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where(path, prefix)} must be a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in table.items():
+        dotted = f"{prefix}.{key}" if prefix else key
+        if key not in fields:
+            raise ConfigError(f"{where(path, dotted)}: unknown key{suggest(key, fields)}")
+        current = getattr(base, key) if base is not None else fields[key].default
+        kwargs[key] = _coerce(value, current, path, dotted)
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)
+        return cls(**kwargs)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{where(path, prefix)}: {e}") from None
+
+
+def _coerce(value, current, path, dotted):
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where(path, dotted)}: expected true or false, got {value!r}")
+        return value
+    if isinstance(current, float) or (isinstance(current, int) and isinstance(value, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where(path, dotted)}: expected a number, got {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where(path, dotted)}: must be finite, got {value!r}")
+        return value
+    if isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where(path, dotted)}: expected an integer, got {value!r}")
+        return value
+    if isinstance(current, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where(path, dotted)}: expected a string, got {value!r}")
+        return value
+    if isinstance(current, tuple):
+        if not isinstance(value, list) or len(value) != len(current):
+            raise ConfigError(f"{where(path, dotted)}: expected a list of {len(current)} numbers, got {value!r}")
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"{where(path, dotted)}: expected finite numbers, got {value!r}")
+            out.append(float(v))
+        return tuple(out)
+    return value

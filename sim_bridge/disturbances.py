@@ -1,0 +1,146 @@
+"""Disturbance models d(t) = (dx, dy, dz [m/s^2], dphi, dtheta, dpsi [rad/s^2]).
+
+Each model is a callable of time, deterministic (the random one is seeded), so a scenario
+replays exactly. Built from a TOML table by `from_config`.
+"""
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+AXES = ("x", "y", "z", "phi", "theta", "psi")
+ZERO6 = (0.0,) * 6
+
+
+class NoDisturbance:
+    def __call__(self, t: float):
+        return ZERO6
+
+
+@dataclass(frozen=True)
+class Constant:
+    value: tuple
+
+    def __call__(self, t: float):
+        return self.value
+
+
+@dataclass(frozen=True)
+class SineSum:
+    """Per axis: offset + sum of amp * sin(omega t + phase)."""
+
+    offset: tuple
+    terms: tuple  # per axis: tuple of (amp, omega_rad_s, phase_rad)
+
+    def __call__(self, t: float):
+        out = []
+        for off, terms in zip(self.offset, self.terms):
+            v = off
+            for amp, w, ph in terms:
+                v += amp * math.sin(w * t + ph)
+            out.append(v)
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class StepGust:
+    """value between t_start and t_end (a rectangular gust), zero elsewhere."""
+
+    value: tuple
+    t_start_s: float
+    t_end_s: float = math.inf
+
+    def __call__(self, t: float):
+        return self.value if self.t_start_s <= t < self.t_end_s else ZERO6
+
+
+class BandLimitedRandom:
+    """Seeded band-limited noise: a sum of n sines with random phases, frequencies spread
+    uniformly up to the bandwidth, scaled so each axis has the requested RMS."""
+
+    def __init__(self, rms: tuple, bandwidth_hz: float, seed: int, n_terms: int = 24):
+        if bandwidth_hz <= 0.0:
+            raise ValueError("band-limited disturbance needs bandwidth_hz > 0")
+        rng = random.Random(seed)
+        self.rms = tuple(rms)
+        amp_scale = math.sqrt(2.0 / n_terms)
+        self._terms = tuple(
+            tuple((amp_scale * r, 2.0 * math.pi * bandwidth_hz * rng.random(),
+                   2.0 * math.pi * rng.random()) for _ in range(n_terms))
+            for r in self.rms)
+
+    def __call__(self, t: float):
+        return tuple(sum(a * math.sin(w * t + ph) for a, w, ph in terms) for terms in self._terms)
+
+
+class Sum:
+    def __init__(self, parts):
+        self.parts = tuple(parts)
+
+    def __call__(self, t: float):
+        acc = [0.0] * 6
+        for part in self.parts:
+            for i, v in enumerate(part(t)):
+                acc[i] += v
+        return tuple(acc)
+
+
+KINDS = ("none", "constant", "sines", "step_gust", "random")
+
+
+def _vec6(table: dict, key: str, where: str) -> tuple:
+    v = table.get(key, {})
+    if isinstance(v, dict):
+        unknown = set(v) - set(AXES)
+        if unknown:
+            raise ValueError(f"{where}: unknown axis {sorted(unknown)} in {key!r}; valid axes: {', '.join(AXES)}")
+        return tuple(float(v.get(a, 0.0)) for a in AXES)
+    if isinstance(v, (list, tuple)) and len(v) == 6:
+        return tuple(float(x) for x in v)
+    raise ValueError(f"{where}: {key!r} must be a table of axes ({', '.join(AXES)}) or a list of 6 numbers")
+
+
+def from_config(table: dict | None, where: str = "disturbance"):
+    """Build a model from a TOML table: {kind = ..., ...}; a list of tables is summed."""
+    if table is None:
+        return NoDisturbance()
+    if isinstance(table, list):
+        return Sum(from_config(t, f"{where}[{i}]") for i, t in enumerate(table))
+    kind = table.get("kind", "none")
+    allowed = {"none": {"kind"},
+               "constant": {"kind", "value"},
+               "sines": {"kind", "offset", "terms"},
+               "step_gust": {"kind", "value", "t_start_s", "t_end_s"},
+               "random": {"kind", "rms", "bandwidth_hz", "seed"}}
+    if kind not in allowed:
+        raise ValueError(f"{where}: unknown disturbance kind {kind!r}; valid kinds: {', '.join(KINDS)}")
+    unknown = set(table) - allowed[kind]
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for kind {kind!r}; valid: {sorted(allowed[kind])}")
+    if kind == "none":
+        return NoDisturbance()
+    if kind == "constant":
+        return Constant(_vec6(table, "value", where))
+    if kind == "step_gust":
+        return StepGust(_vec6(table, "value", where), float(table.get("t_start_s", 0.0)),
+                        float(table.get("t_end_s", math.inf)))
+    if kind == "random":
+        return BandLimitedRandom(_vec6(table, "rms", where), float(table.get("bandwidth_hz", 1.0)),
+                                 int(table.get("seed", 0)))
+    terms_t = table.get("terms", {})
+    unknown = set(terms_t) - set(AXES)
+    if unknown:
+        raise ValueError(f"{where}: unknown axis {sorted(unknown)} in 'terms'; valid axes: {', '.join(AXES)}")
+    terms = []
+    for a in AXES:
+        lst = terms_t.get(a, [])
+        axis_terms = []
+        for term in lst:
+            if not (isinstance(term, (list, tuple)) and len(term) in (2, 3)):
+                raise ValueError(f"{where}: terms.{a} entries must be [amp, omega_rad_s] or [amp, omega_rad_s, phase_rad]")
+            amp, w = float(term[0]), float(term[1])
+            ph = float(term[2]) if len(term) == 3 else 0.0
+            axis_terms.append((amp, w, ph))
+        terms.append(tuple(axis_terms))
+    return SineSum(_vec6(table, "offset", where), tuple(terms))

@@ -1,0 +1,62 @@
+"""The paper's quadrotor model (eqs. 3-8, with SPEC.md's departures 1-4) as pure functions.
+
+State x (12, NWU world, ZYX Euler):
+    (x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot)
+Applied input u: (u1 thrust [N], u2, u3, u4 moments [N m], omega_r [rad/s]) as the rotors
+really give them (see mixer.py). Disturbance d: (dx, dy, dz [m/s^2], dphi, dtheta, dpsi
+[rad/s^2]).
+
+Plain floats and math: a 12-state step in numpy is ~20x slower (PERF_NOTES.md).
+"""
+from __future__ import annotations
+
+from math import cos, sin
+
+from .params import VehicleParams
+
+ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+STATE_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
+                "phi_dot", "theta_dot", "psi_dot")
+
+
+def derivative(t: float, x, u, p: VehicleParams, d=ZERO6) -> tuple:
+    """x_dot = f(t, x, u, p, d); t is unused (time-varying inputs come in through u and d)."""
+    _, _, _, vx, vy, vz, phi, th, psi, dphi, dth, dpsi = x
+    u1, u2, u3, u4, wr = u
+    m = p.mass_kg
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(th), sin(th)
+    cp, sp = cos(psi), sin(psi)
+    a = u1 / m
+    ax = a * (cp * st * cf + sp * sf) - p.kfx_n_s_m / m * vx + d[0]
+    ay = a * (sp * st * cf - cp * sf) - p.kfy_n_s_m / m * vy + d[1]
+    az = a * (ct * cf) - p.g_m_s2 - p.kfz_n_s_m / m * vz + d[2]
+    ix, iy, iz, jr = p.ixx_kg_m2, p.iyy_kg_m2, p.izz_kg_m2, p.jr_kg_m2
+    if p.angular_drag == "abs":
+        wf, wt, wp = dphi * abs(dphi), dth * abs(dth), dpsi * abs(dpsi)
+    else:  # the print's k q_dot^2, kept for reproduction
+        wf, wt, wp = dphi * dphi, dth * dth, dpsi * dpsi
+    aphi = ((iy - iz) * dth * dpsi - jr * dth * wr - p.kax_nm_s2 * wf + u2) / ix + d[3]
+    ath = ((iz - ix) * dphi * dpsi + jr * dphi * wr - p.kay_nm_s2 * wt + u3) / iy + d[4]
+    apsi = ((ix - iy) * dphi * dth - p.kaz_nm_s2 * wp + u4) / iz + d[5]
+    return (vx, vy, vz, ax, ay, az, dphi, dth, dpsi, aphi, ath, apsi)
+
+
+def rk4_step(t: float, x, u, p: VehicleParams, h: float, disturbance=None) -> tuple:
+    """One classical RK4 step with u held over the step; disturbance(t) -> d or None."""
+    f = derivative
+    if disturbance is None:
+        d0 = d1 = d2 = ZERO6
+    else:
+        d0, d1, d2 = disturbance(t), disturbance(t + 0.5 * h), disturbance(t + h)
+    k1 = f(t, x, u, p, d0)
+    hh = 0.5 * h
+    x2 = tuple(xi + hh * ki for xi, ki in zip(x, k1))
+    k2 = f(t + hh, x2, u, p, d1)
+    x3 = tuple(xi + hh * ki for xi, ki in zip(x, k2))
+    k3 = f(t + hh, x3, u, p, d1)
+    x4 = tuple(xi + h * ki for xi, ki in zip(x, k3))
+    k4 = f(t + h, x4, u, p, d2)
+    h6 = h / 6.0
+    return tuple(xi + h6 * (a + 2.0 * b + 2.0 * c + e)
+                 for xi, a, b, c, e in zip(x, k1, k2, k3, k4))
