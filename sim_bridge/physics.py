@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .dynamics import rk4_step
+from .dynamics import make_rk4
 from .mixer import mix
 from .params import VehicleParams
 
@@ -29,6 +29,8 @@ class Physics:
         if not (0.0 < dt_s <= 0.05):
             raise ValueError(f"physics step dt_s must be in (0, 0.05] s, not {dt_s!r}")
         self.p = params
+        self._rk4 = make_rk4(params)
+        self._cos_flip = math.cos(params.flip_tilt_rad)
         self.disturbance = disturbance
         self.dt_s = dt_s
         self.t_s = t0_s
@@ -63,13 +65,13 @@ class Physics:
             self.x = (x[0], x[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[8], 0.0, 0.0, 0.0)
             self.t_s += self.dt_s
             return
-        x = rk4_step(self.t_s, self.x, u, p, self.dt_s, self.disturbance)
+        x = self._rk4(self.t_s, self.x, u, self.dt_s, self.disturbance)
         self.t_s += self.dt_s
-        if not all(math.isfinite(v) for v in x):
+        if not math.isfinite(sum(x)):  # NaN and inf both propagate through the sum
             self.crash = Crash(self.t_s, "state became non-finite")
             return
-        tilt = tilt_rad(x[6], x[7])
         if x[2] <= 0.0:
+            tilt = tilt_rad(x[6], x[7])
             if not self.landed:
                 if -x[5] > p.crash_speed_m_s:
                     self.crash = Crash(self.t_s, f"touchdown at {-x[5]:.2f} m/s (limit {p.crash_speed_m_s:.2f} m/s)")
@@ -81,7 +83,8 @@ class Physics:
                 x = (x[0], x[1], 0.0) + (0.0,) * 3 + x[6:9] + (0.0,) * 3
         else:
             self.landed = False
-            if tilt > p.flip_tilt_rad:
+            if math.cos(x[6]) * math.cos(x[7]) < self._cos_flip:
+                tilt = tilt_rad(x[6], x[7])
                 self.crash = Crash(self.t_s, f"flipped: tilt {math.degrees(tilt):.0f} deg in flight")
         self.x = x
 

@@ -1,0 +1,55 @@
+"""`quadlink` command line: a thin dispatcher. Each subcommand lives in quadlink/cmd_<name>.py
+with `add_parser(subparsers)` that sets `func(args) -> exit status`."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+os.environ.setdefault("MAVLINK20", "1")  # before any pymavlink import: signing needs MAVLink 2
+
+SUBCOMMANDS = ("demo", "simulate", "compare", "sim", "fly", "plot", "relay", "bench")
+
+EXIT_OK = 0
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    p = argparse.ArgumentParser(
+        prog="quadlink",
+        description="Fly the paper's nonlinear quadrotor controllers offline, against the "
+                    "bundled MAVLink vehicle, PX4, or ArduPilot.")
+    p.add_argument("--version", action="version", version=f"quadlink {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            mod = importlib.import_module(f"quadlink.cmd_{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"quadlink.cmd_{name}":
+                continue
+            raise
+        mod.add_parser(sub)
+    return p
+
+
+def main(argv=None) -> int:
+    from .config import ConfigError
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as e:
+        print(f"quadlink {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"quadlink {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

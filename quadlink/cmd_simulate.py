@@ -1,0 +1,74 @@
+"""`quadlink simulate`: one controller, one scenario, offline (no network)."""
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+from .gains import SWITCHES
+
+
+def add_parser(sub):
+    p = sub.add_parser("simulate", help="fly one controller on one scenario offline",
+                       description="Fly one controller through one scenario of configs/scenarios "
+                                   "with the paper's model, no network.")
+    p.add_argument("--controller", default="absmc-ext", help="bsc, absmc, absmc-ext or pid (default absmc-ext)")
+    p.add_argument("--scenario", default="nominal", help="a name in configs/scenarios or a .toml path (default nominal)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds (default: the scenario's)")
+    p.add_argument("--switch", choices=SWITCHES, default=None, help="sliding-mode switch function (absmc, absmc-ext)")
+    p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="write the figures (FILE.png is the 3-D path; the others beside it)")
+    p.add_argument("--log", default=None, metavar="FILE.csv", help="write the time series as CSV")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from .scenarios import load_scenario
+    from .simulate import LOG_FIELDS, simulate
+    from .report import table
+    scn = load_scenario(args.scenario)
+    if args.duration is not None and not (args.duration > 0):
+        from .config import ConfigError
+        raise ConfigError(f"--duration must be a positive number of seconds, not {args.duration}")
+    quiet = args.json
+
+    def progress(t):
+        if not quiet and sys.stderr.isatty():
+            print(f"\r  simulating {args.controller} on {scn.name}: t = {t:5.1f} s", end="", file=sys.stderr)
+
+    res = simulate(args.controller, scn, duration_s=args.duration, switch=args.switch,
+                   gains_path=args.gains, progress=progress)
+    if not quiet and sys.stderr.isatty():
+        print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
+    if args.log:
+        write_csv(res.log, args.log, LOG_FIELDS)
+    if args.plot:
+        from .plots import figure_set, plot_path
+        out = Path(args.plot)
+        plot_path({args.controller: res.log}, out, scn.name)
+        figure_set({args.controller: res.log}, out.parent / (out.stem + "_figures"), title=scn.name,
+                   targets=res.metrics["true_drag_over_inertia"])
+    if args.json:
+        print(json.dumps(res.metrics))
+    else:
+        print(table([res.metrics]))
+        if res.metrics.get("crash"):
+            print(f"crash: {res.metrics['crash']}")
+        if args.plot:
+            print(f"figures: {args.plot} and {Path(args.plot).parent / (Path(args.plot).stem + '_figures')}/")
+        if args.log:
+            print(f"log: {args.log}")
+    return 0
+
+
+def write_csv(log: dict, path, fields) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = [log[f] for f in fields]
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        for i in range(len(cols[0])):
+            w.writerow([f"{c[i]:.9g}" for c in cols])

@@ -1,0 +1,44 @@
+"""Controller construction from configs/controllers.toml: the one place the companion and the
+offline simulation get a configured controller from."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import controllers
+from controllers.params import ModelParams
+
+from .config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+
+GAINS_FILE = CONFIG_DIR / "controllers.toml"
+SWITCHES = ("tanh", "sign")
+
+
+def controller_names() -> tuple[str, ...]:
+    return tuple(controllers.REGISTRY)
+
+
+def load_gains(name: str, path: Path | str | None = None, *, switch: str | None = None):
+    if name not in controllers.REGISTRY:
+        raise ConfigError(f"unknown controller {name!r}{suggest(name, controllers.REGISTRY)}")
+    path = Path(path) if path else GAINS_FILE
+    data = load_toml(path)
+    for k in data:
+        if k not in controllers.REGISTRY:
+            raise ConfigError(f"{where(path, k)}: unknown controller table{suggest(k, controllers.REGISTRY)}")
+    _, gains_cls = controllers.REGISTRY[name]
+    gains = build_dataclass(gains_cls, data.get(name, {}), path, name)
+    if switch is not None:
+        if switch not in SWITCHES:
+            raise ConfigError(f"unknown switch {switch!r}; valid: {', '.join(SWITCHES)}")
+        if not any(f.name == "switch" for f in dataclasses.fields(gains_cls)):
+            raise ConfigError(f"controller {name!r} has no sliding-mode switch; --switch applies to absmc and absmc-ext")
+        gains = dataclasses.replace(gains, switch=switch)
+    return gains
+
+
+def build_controller(name: str, model: ModelParams, *, switch: str | None = None,
+                     path: Path | str | None = None):
+    cls, _ = controllers.REGISTRY.get(name, (None, None))
+    gains = load_gains(name, path, switch=switch)
+    return cls(model, gains)

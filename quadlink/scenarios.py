@@ -1,0 +1,110 @@
+"""Named scenarios (configs/scenarios/*.toml), fixed so results compare across versions.
+
+A scenario fixes the reference, the true vehicle (what the controllers are *not* told), the
+disturbance, measurement noise and the control timing. Controllers are always told the
+vehicle of configs/vehicle.toml.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from controllers.params import ModelParams
+from sim_bridge import disturbances
+from sim_bridge.noise import NoiseSpec
+from sim_bridge.params import VehicleParams
+
+from .config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+from .trajectories import make_trajectory
+
+SCENARIO_DIR = CONFIG_DIR / "scenarios"
+VEHICLE_FILE = CONFIG_DIR / "vehicle.toml"
+
+
+@dataclass(frozen=True)
+class Timing:
+    duration_s: float = 30.0
+    steady_from_s: float = 10.0
+    control_rate_hz: float = 1000.0
+    control_delay_s: float = 0.0
+    physics_rate_hz: float = 1000.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    timing: Timing
+    trajectory: object
+    true_vehicle: VehicleParams
+    model: ModelParams  # what controllers are told
+    disturbance_table: object
+    noise: NoiseSpec
+    path: Path | None = None
+
+    def disturbance(self):
+        return disturbances.from_config(self.disturbance_table, f"{self.path}: [disturbance]")
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_vehicle(path: Path | str | None = None) -> VehicleParams:
+    path = Path(path) if path else VEHICLE_FILE
+    data = load_toml(path)
+    unknown = set(data) - {"vehicle"}
+    if unknown:
+        k = sorted(unknown)[0]
+        raise ConfigError(f"{where(path, k)}: unknown table{suggest(k, ['vehicle'])}")
+    return build_dataclass(VehicleParams, data.get("vehicle", {}), path, "vehicle")
+
+
+def model_from_vehicle(v: VehicleParams) -> ModelParams:
+    """The controllers' belief: the same physical numbers as the nominal vehicle."""
+    names = {f.name for f in dataclasses.fields(ModelParams)}
+    return ModelParams(**{k: getattr(v, k) for k in names if hasattr(v, k)})
+
+
+TOP_KEYS = {"scenario", "trajectory", "true_vehicle", "disturbance", "noise", "timing"}
+SCENARIO_KEYS = {"name", "description"}
+
+
+def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = None) -> Scenario:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        path = p
+    else:
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            raise ConfigError(f"unknown scenario {str(name_or_path)!r}{suggest(str(name_or_path), scenario_names())}")
+    data = load_toml(path)
+    for k in data:
+        if k not in TOP_KEYS:
+            raise ConfigError(f"{where(path, k)}: unknown table{suggest(k, TOP_KEYS)}")
+    meta = data.get("scenario", {})
+    for k in meta:
+        if k not in SCENARIO_KEYS:
+            raise ConfigError(f"{where(path, 'scenario.' + k)}: unknown key{suggest(k, SCENARIO_KEYS)}")
+    nominal = load_vehicle(vehicle_path)
+    timing = build_dataclass(Timing, data.get("timing", {}), path, "timing")
+    if not (0 < timing.steady_from_s < timing.duration_s):
+        raise ConfigError(f"{where(path, 'timing.steady_from_s')}: must lie inside (0, duration_s)")
+    if not (1.0 <= timing.control_rate_hz <= timing.physics_rate_hz):
+        raise ConfigError(f"{where(path, 'timing.control_rate_hz')}: must be in [1, physics_rate_hz]")
+    if timing.control_delay_s < 0:
+        raise ConfigError(f"{where(path, 'timing.control_delay_s')}: must be >= 0")
+    truth = build_dataclass(VehicleParams, data.get("true_vehicle", {}), path, "true_vehicle",
+                            base=nominal)
+    traj = make_trajectory(data.get("trajectory", {"kind": "helix"}), path)
+    noise = build_dataclass(NoiseSpec, data.get("noise", {}), path, "noise")
+    dist_table = data.get("disturbance")
+    try:
+        disturbances.from_config(dist_table, f"{path}: [disturbance]")
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return Scenario(name=meta.get("name", path.stem), description=meta.get("description", ""),
+                    timing=timing, trajectory=traj, true_vehicle=truth,
+                    model=model_from_vehicle(nominal), disturbance_table=dist_table,
+                    noise=noise, path=path)

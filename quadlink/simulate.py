@@ -1,0 +1,116 @@
+"""Offline closed loop: a controller flies the paper's model with no network at all.
+
+The controller runs at the scenario's control rate on (optionally delayed and noisy)
+measurements; the physics (sim_bridge.physics, RK4 at 1 kHz, ground contact) holds each command
+until the next tick, exactly as the MAVLink vehicle does.
+"""
+from __future__ import annotations
+
+import collections
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.types import NonFiniteInput, State
+from sim_bridge.noise import MeasurementNoise
+from sim_bridge.physics import Physics
+
+from .gains import build_controller
+from .metrics import compute_metrics
+from .scenarios import Scenario
+
+LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
+              "phi_dot", "theta_dot", "psi_dot",
+              "x_ref", "y_ref", "z_ref", "yaw_ref", "err_m",
+              "thrust_n", "mx_nm", "my_nm", "mz_nm",
+              "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
+              "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
+              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
+NAN6 = (math.nan,) * 6
+
+
+@dataclass
+class SimResult:
+    metrics: dict
+    log: dict  # LOG_FIELDS -> numpy array
+
+    def to_json(self) -> dict:
+        return self.metrics
+
+
+def true_drag_targets(scn: Scenario) -> dict:
+    v = scn.true_vehicle
+    return {"position": [v.kfx_n_s_m / v.mass_kg, v.kfy_n_s_m / v.mass_kg, v.kfz_n_s_m / v.mass_kg],
+            "attitude": [v.kax_nm_s2 / v.ixx_kg_m2, v.kay_nm_s2 / v.iyy_kg_m2, v.kaz_nm_s2 / v.izz_kg_m2]}
+
+
+def state_from_tuple(x) -> State:
+    return State((x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8]), (x[9], x[10], x[11]))
+
+
+def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = None,
+             switch: str | None = None, gains_path=None, progress=None, controller=None) -> SimResult:
+    """Run one flight. `progress(t_s)` is called about once per simulated second."""
+    tm = scn.timing
+    duration = tm.duration_s if duration_s is None else float(duration_s)
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be a positive number of seconds, not {duration_s!r}")
+    ctrl = controller or build_controller(controller_name, scn.model, switch=switch, path=gains_path)
+    wall0 = time.perf_counter()
+    dt_phys = 1.0 / tm.physics_rate_hz
+    every = max(1, round(tm.physics_rate_hz / tm.control_rate_hz))
+    dt_ctrl = every * dt_phys
+    delay_steps = round(tm.control_delay_s / dt_phys)
+    phys = Physics(scn.true_vehicle, scn.disturbance(), dt_phys)
+    noise = MeasurementNoise(scn.noise)
+    past = collections.deque(maxlen=delay_steps + 1)
+    traj = scn.trajectory
+    n_steps = round(duration / dt_phys)
+    rows = []
+    cmd = None
+    next_progress = 1.0
+    for k in range(n_steps):
+        past.append(phys.x)
+        if k % every == 0:
+            t = phys.t_s
+            meas = noise.apply(past[0])
+            ref = traj.sample(t)
+            try:
+                cmd = ctrl.update(state_from_tuple(meas), ref, dt_ctrl)
+            except NonFiniteInput:
+                break
+            m = cmd.moment_b_nm
+            phys.set_command(cmd.thrust_n, m[0], m[1], m[2])
+            x = phys.x
+            rp = ref.pos_w_m
+            err = math.sqrt((x[0] - rp[0]) ** 2 + (x[1] - rp[1]) ** 2 + (x[2] - rp[2]) ** 2)
+            d = cmd.diag
+            rows.append((t, *x, *rp, ref.yaw_rad, err, cmd.thrust_n, *m,
+                         *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
+                         *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0))
+            if progress is not None and t >= next_progress:
+                progress(t)
+                next_progress += 1.0
+        phys.step()
+        if phys.crash is not None:
+            break
+    arr = np.array(rows, dtype=float).reshape(-1, len(LOG_FIELDS))
+    log = {name: arr[:, i] for i, name in enumerate(LOG_FIELDS)}
+    met = compute_metrics(log["t"], log["err_m"], arr[:, 19:22], log["thrust_n"],
+                          steady_from_s=tm.steady_from_s, crashed=phys.crash is not None)
+    d = cmd.diag if cmd is not None else None
+    metrics = {
+        "controller": controller_name,
+        "scenario": scn.name,
+        "switch": getattr(getattr(ctrl, "gains", None), "switch", None),
+        "duration_s": float(log["t"][-1] + dt_ctrl) if len(rows) else 0.0,
+        **met,
+        "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
+                      "rho": list(d.rho) if d and d.rho else None},
+        "true_drag_over_inertia": true_drag_targets(scn),
+        "crash": phys.crash.reason if phys.crash else None,
+        "wall_s": time.perf_counter() - wall0,
+    }
+    return SimResult(metrics, log)
