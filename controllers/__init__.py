@@ -1,0 +1,36 @@
+"""The paper's control laws and a PX4-style baseline, behind one interface.
+
+    REGISTRY[name] = (ControllerClass, GainsClass)
+    make_controller(name, model, gains=None)
+
+Every controller: `__init__(model: ModelParams, gains)`, `update(state, reference, dt) ->
+Command`, `reset()`, `status` (a frozen ControllerStatus). Gains defaults equal
+configs/controllers.toml (a test checks it).
+"""
+from __future__ import annotations
+
+from .absmc import ABSMC, ABSMCExt, AbsmcExtGains, AbsmcGains
+from .bsc import BSC, BscGains
+from .params import ModelParams
+from .pid import PID, PidGains
+
+REGISTRY = {
+    "bsc": (BSC, BscGains),
+    "absmc": (ABSMC, AbsmcGains),
+    "absmc-ext": (ABSMCExt, AbsmcExtGains),
+    "pid": (PID, PidGains),
+}
+NAMES = tuple(REGISTRY)
+
+
+def make_controller(name: str, model: ModelParams, gains=None):
+    """A controller by registry name, with `gains` or its defaults."""
+    try:
+        cls, gains_cls = REGISTRY[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown controller {name!r}; valid names: {', '.join(NAMES)}") from None
+    return cls(model, gains_cls() if gains is None else gains)
+
+
+__all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
+           "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "PID", "PidGains"]

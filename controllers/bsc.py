@@ -1,0 +1,139 @@
+"""Backstepping controller (BSC): the paper's Lemma 1 applied per axis, eqs. 19 and 23, with
+SPEC.md departure 5 (eq. 19's form of the law, exact cancellation of the model's drift).
+
+Per axis, with e = q - q_d (yaw error wrapped to [-pi, pi)):
+
+    nu = -e - a0 e_dot + q_dd_d - a1 (e_dot + a0 e)            Lemma 1, eq. 12 / 19
+    position  v_i = nu_i + (kf_i / m) q_dot_i                    eq. 19
+    attitude  u_j = I_j (nu_j - f_j)                             eq. 23, departure 5
+
+so each error obeys e'' + (a0 + a1) e' + (1 + a0 a1) e = 0 (eq. 16: V2' = -a0 x1^2 -
+a1 (x2 + a0 x1)^2). f_j is the model's known drift: gyroscopic coupling, rotor gyroscopic term
+with omega_r estimated from the previous command, and angular drag ka_j q_dot|q_dot| / I_j
+(departure 2). Thrust and desired roll/pitch come from eqs. 10 and 20 (`common`), the desired
+roll/pitch derivatives from the command filter. The rate setpoint is the backstepping virtual
+rate eta_dot_d - a0 e mapped to FLU body rates through W(eta).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import cos, isfinite, sin
+
+from .common import DIAG_OK, DIAG_SAT, ControllerBase, clamp_dt, thrust_and_angles, wrap_pi
+from .params import ModelParams
+from .types import Command, Reference, State
+
+
+def _positive3(name: str, v) -> None:
+    if len(v) != 3 or not all(isinstance(x, (int, float)) and x > 0.0 and isfinite(x) for x in v):
+        raise ValueError(f"{name} must be three positive finite numbers, not {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class BscGains:
+    """Lemma 1 gains per axis, (x, y, z) for position and (phi, theta, psi) for attitude.
+    Units: with the paper's unit coefficient on e, a0 and a1 are rates [1/s]."""
+
+    a0_pos_1_s: tuple = (1.2, 1.2, 1.2)
+    a1_pos_1_s: tuple = (4.0, 4.0, 4.0)
+    a0_att_1_s: tuple = (18.0, 18.0, 6.0)
+    a1_att_1_s: tuple = (18.0, 18.0, 6.0)
+    filter_wn_rad_s: float = 60.0
+
+    def __post_init__(self):
+        for n in ("a0_pos_1_s", "a1_pos_1_s", "a0_att_1_s", "a1_att_1_s"):
+            _positive3(n, getattr(self, n))
+        if not (self.filter_wn_rad_s > 0.0 and isfinite(self.filter_wn_rad_s)):
+            raise ValueError(f"filter_wn_rad_s must be > 0, not {self.filter_wn_rad_s!r}")
+
+
+class BSC(ControllerBase):
+    """Backstepping controller (Lemma 1; eqs. 10, 19, 20, 23). No internal estimates."""
+
+    name = "bsc"
+
+    def __init__(self, model: ModelParams, gains: BscGains | None = None):
+        gains = BscGains() if gains is None else gains
+        if not isinstance(gains, BscGains):
+            raise TypeError(f"BSC needs BscGains, not {type(gains).__name__}")
+        super().__init__(model, gains)
+        self.set_gains(gains)
+
+    def set_gains(self, gains: BscGains) -> None:
+        """Swap gains (PX4 style setter). The filter frequency is fixed at construction."""
+        self.gains = gains
+        self._a0p, self._a1p = gains.a0_pos_1_s, gains.a1_pos_1_s
+        self._a0a, self._a1a = gains.a0_att_1_s, gains.a1_att_1_s
+
+    def update(self, state: State, reference: Reference, dt: float) -> Command:
+        """One control step: state and reference at this instant, dt [s] since the last."""
+        x, y, z = state.pos_w_m
+        vx, vy, vz = state.vel_w_m_s
+        phi, th, psi = state.euler_rad
+        dphi, dth, dpsi = state.euler_rate_rad_s
+        xd, yd, zd = reference.pos_w_m
+        vxd, vyd, vzd = reference.vel_w_m_s
+        axd, ayd, azd = reference.acc_w_m_s2
+        psid = reference.yaw_rad
+        dpsid = reference.yaw_rate_rad_s
+        ddpsid = reference.yaw_acc_rad_s2
+        if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
+                        + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
+            return self._hold(state, reference)
+        dt = clamp_dt(dt)
+
+        # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
+        a0x, a0y, a0z = self._a0p
+        a1x, a1y, a1z = self._a1p
+        kfx, kfy, kfz = self._kfm
+        e, de = x - xd, vx - vxd
+        v1 = -e - a0x * de + axd - a1x * (de + a0x * e) + kfx * vx
+        e, de = y - yd, vy - vyd
+        v2 = -e - a0y * de + ayd - a1y * (de + a0y * e) + kfy * vy
+        e, de = z - zd, vz - vzd
+        v3 = -e - a0z * de + azd - a1z * (de + a0z * e) + kfz * vz
+        u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, self._m, self._g,
+                                                 self._thrust_max, self._tan_tilt)
+        phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
+
+        # attitude layer, eq. 23 with departure 5: u = I (nu - f)
+        a0f, a0t, a0s = self._a0a
+        a1f, a1t, a1s = self._a1a
+        kax, kay, kaz = self._kai
+        wr = self._wr
+        ef, def_ = phi - phid, dphi - dphid
+        et, det = th - thd, dth - dthd
+        es, des = wrap_pi(psi - psid), dpsi - dpsid
+        nuf = -ef - a0f * def_ + ddphid - a1f * (def_ + a0f * ef)
+        nut = -et - a0t * det + ddthd - a1t * (det + a0t * et)
+        nus = -es - a0s * des + ddpsid - a1s * (des + a0s * es)
+        ff = self._cg1 * dth * dpsi - self._jr1 * dth * wr - kax * dphi * abs(dphi)
+        ft = self._cg2 * dphi * dpsi + self._jr2 * dphi * wr - kay * dth * abs(dth)
+        fs = self._cg3 * dphi * dth - kaz * dpsi * abs(dpsi)
+        u2 = self._ix * (nuf - ff)
+        u3 = self._iy * (nut - ft)
+        u4 = self._iz * (nus - fs)
+
+        # rate setpoint: the virtual rate eta_dot_d - a0 e, through W(eta)
+        rf = dphid - a0f * ef
+        rt = dthd - a0t * et
+        rs = dpsid - a0s * es
+        sf, cf = sin(phi), cos(phi)
+        st, ct = sin(th), cos(th)
+        p = rf - st * rs
+        q = cf * rt + sf * ct * rs
+        r = -sf * rt + cf * ct * rs
+
+        if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
+            self._filter.undo()  # finite but absurd inputs overflowed: change nothing
+            return self._hold(state, reference, "command")
+        wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
+        sat = sat or rotor_sat
+        cmd = Command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
+        self._wr = wr_next
+        self._last = cmd
+        self._sat = sat
+        self._held = False
+        self._dt = dt
+        self._updates += 1
+        return cmd

@@ -1,0 +1,382 @@
+"""Pieces every control law shares: dt clamping, the position layer (paper eqs. 10 and 20),
+the command filter that gives the attitude layer its desired-angle derivatives, the switch
+function, projection of adaptive estimates, the rotor-speed estimate for the gyroscopic term,
+W(eta), and the hold-last-safe-output behaviour on non-finite input (SPEC.md departure 8).
+
+Everything here is plain floats and `math`: on 3-vectors numpy costs 10-20x (PERF_NOTES.md).
+Frames as in `controllers.types`: world NWU, body FLU, ZYX Euler angles, Euler-angle rates.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from math import atan, cos, exp, isfinite, sin, sqrt, tanh
+
+from .params import ModelParams
+from .types import Command, Diagnostics, NonFiniteInput, Reference, State, Vec3, Vec6
+
+# PX4's rate-control glue clamps its loop dt to [0.125 ms, 20 ms]; so do we. A zero, negative
+# or NaN dt becomes DT_MIN_S (the filter and the estimates then barely move), a long gap is cut
+# to DT_MAX_S so one late tick cannot throw an estimate across its bounds.
+DT_MIN_S = 1.25e-4
+DT_MAX_S = 0.02
+
+# The position layer never asks for less than this fraction of g along world up (SPEC
+# departure 8, "v3 + g is kept positive"): eq. 20 divides by v3 + g.
+LIFT_MIN_FRACTION = 0.1
+
+SWITCHES = ("tanh", "sign")
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def clamp_dt(dt_s: float) -> float:
+    """dt [s] into [DT_MIN_S, DT_MAX_S]; NaN and non-positive values give DT_MIN_S."""
+    if not dt_s >= DT_MIN_S:  # also catches NaN
+        return DT_MIN_S
+    if dt_s > DT_MAX_S:
+        return DT_MAX_S
+    return dt_s
+
+
+def wrap_pi(a: float) -> float:
+    """Angle [rad] into [-pi, pi) (yaw errors)."""
+    if -_PI <= a < _PI:
+        return a
+    return (a + _PI) % _TWO_PI - _PI
+
+
+def switch(s: float, eps: float, kind: str = "tanh") -> float:
+    """The sliding-mode switch: tanh(s / eps) (the paper's Remark 4, SPEC departure 6) or the
+    printed sign(s) (eqs. 26, 28, 31, 32, 38), kept so its chattering can be shown.
+    sign(0) = 0."""
+    if kind == "tanh":
+        return tanh(s / eps)
+    if kind == "sign":
+        return 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
+    raise ValueError(f"unknown switch {kind!r}; valid: {', '.join(SWITCHES)}")
+
+
+def project(value: float, lo: float, hi: float) -> float:
+    """Projection onto [lo, hi] (SPEC departure 7). Applied after each Euler step of an
+    adaptive law, it is the discrete form of the projection operator: inside the bounds the
+    law is unchanged, at a bound the outward part of the derivative is removed."""
+    return lo if value < lo else hi if value > hi else value
+
+
+def thrust_and_angles(v1: float, v2: float, v3: float, psi_d: float, mass_kg: float,
+                      g_m_s2: float, thrust_max_n: float, tan_tilt_max: float):
+    """Paper eqs. 10 and 20 with SPEC departure 8's limits.
+
+    (v1, v2, v3) are the position layer's virtual accelerations [m/s^2] in NWU, psi_d the
+    desired yaw [rad]. Limits, in PX4's order of priority:
+      1. v3 + g >= LIFT_MIN_FRACTION * g (eq. 20 divides by it);
+      2. tilt: the horizontal part is scaled so the thrust direction is within tilt_max of up;
+      3. thrust: if m |a| > thrust_max, the vertical part is kept (up to thrust_max / m) and the
+         horizontal part shortened to what is left.
+    With v3 + g > 0 the arctangents of eq. 20 are exact inverses of eq. 9 (no quadrant issue).
+
+    Returns (u1 [N], phi_d [rad], theta_d [rad], saturated) where saturated says a limit acted.
+    """
+    sat = False
+    w = v3 + g_m_s2
+    w_min = LIFT_MIN_FRACTION * g_m_s2
+    if w < w_min:
+        w = w_min
+        sat = True
+    h2 = v1 * v1 + v2 * v2
+    h_max = w * tan_tilt_max
+    if h2 > h_max * h_max:
+        k = h_max / sqrt(h2)
+        v1 *= k
+        v2 *= k
+        h2 = h_max * h_max
+        sat = True
+    a_max = thrust_max_n / mass_kg
+    a2 = h2 + w * w
+    if a2 > a_max * a_max:
+        sat = True
+        if w >= a_max:
+            w = a_max
+            v1 = v2 = 0.0
+        else:
+            k = sqrt(a_max * a_max - w * w) / sqrt(h2)
+            v1 *= k
+            v2 *= k
+        a2 = a_max * a_max
+    cp, sp = cos(psi_d), sin(psi_d)
+    theta_d = atan((v1 * cp + v2 * sp) / w)
+    phi_d = atan(cos(theta_d) * (v1 * sp - v2 * cp) / w)
+    return mass_kg * sqrt(a2), phi_d, theta_d, sat
+
+
+class CommandFilter:
+    """Critically damped second-order filter on (phi_d, theta_d), as in command-filtered
+    backstepping: x'' = wn^2 (r - x) - 2 wn x'. It gives the attitude layer desired angles
+    with consistent first and second derivatives, which eq. 20 alone does not provide.
+
+    Discretised exactly for an input held over the step (the critically damped solution),
+    so it is stable for any dt. Its group delay for slow inputs is 2 / wn [s]; wn is a gain
+    (`filter_wn_rad_s`). The first sample initialises the filter at rest on its input.
+    """
+
+    __slots__ = ("wn", "started", "x_phi", "v_phi", "x_th", "v_th", "_dt", "_ewt", "_prev")
+
+    def __init__(self, wn_rad_s: float):
+        if not (wn_rad_s > 0.0 and isfinite(wn_rad_s)):
+            raise ValueError(f"command filter natural frequency must be > 0, not {wn_rad_s!r}")
+        self.wn = wn_rad_s
+        self._dt = -1.0
+        self._ewt = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.started = False
+        self.x_phi = self.v_phi = self.x_th = self.v_th = 0.0
+        self._prev = (False, 0.0, 0.0, 0.0, 0.0)
+
+    def update(self, phi_r: float, theta_r: float, dt_s: float):
+        """Advance by dt_s with inputs (phi_r, theta_r) [rad]. Returns
+        (phi, phi_dot, phi_ddot, theta, theta_dot, theta_ddot) [rad, rad/s, rad/s^2]."""
+        wn = self.wn
+        self._prev = (self.started, self.x_phi, self.v_phi, self.x_th, self.v_th)
+        if not self.started:
+            self.started = True
+            self.x_phi, self.v_phi, self.x_th, self.v_th = phi_r, 0.0, theta_r, 0.0
+            return phi_r, 0.0, 0.0, theta_r, 0.0, 0.0
+        if dt_s != self._dt:
+            self._dt = dt_s
+            self._ewt = exp(-wn * dt_s)
+        ewt = self._ewt
+        wdt = wn * dt_s
+        # error e = x - r: e(t) = (e0 + (v0 + wn e0) t) exp(-wn t), v(t) = (v0 - wn (v0 + wn e0) t) exp(-wn t)
+        e0 = self.x_phi - phi_r
+        b = self.v_phi + wn * e0
+        e1 = (e0 + b * dt_s) * ewt
+        v1 = (self.v_phi - wdt * b) * ewt
+        self.x_phi = x1 = phi_r + e1
+        self.v_phi = v1
+        a1 = -wn * (wn * e1 + 2.0 * v1)
+        e0 = self.x_th - theta_r
+        b = self.v_th + wn * e0
+        e2 = (e0 + b * dt_s) * ewt
+        v2 = (self.v_th - wdt * b) * ewt
+        self.x_th = x2 = theta_r + e2
+        self.v_th = v2
+        a2 = -wn * (wn * e2 + 2.0 * v2)
+        return x1, v1, a1, x2, v2, a2
+
+    def undo(self) -> None:
+        """Take back the last `update` (a controller whose output turned out non-finite
+        must leave its state as it was)."""
+        self.started, self.x_phi, self.v_phi, self.x_th, self.v_th = self._prev
+
+
+class RotorModel:
+    """Inverse mixing with the controller's model (kp, cd, arm; SPEC eqs. 3-7, departure 4),
+    used for two things: the rotor-speed sum omega_r = w1 - w2 + w3 - w4 [rad/s] that the
+    gyroscopic drift term needs (estimated from the controller's own previous command, since
+    rotor speeds are not measured), and whether a command asks a rotor for more than it has."""
+
+    __slots__ = ("inv_kp", "inv_kl", "inv_cd", "w2_max")
+
+    def __init__(self, model: ModelParams):
+        self.inv_kp = 1.0 / model.kp_n_s2
+        self.inv_kl = 1.0 / (model.kp_n_s2 * model.arm_m)
+        self.inv_cd = 1.0 / model.cd_nm_s2
+        self.w2_max = model.rotor_speed_max_rad_s ** 2
+
+    def omega_r(self, u1: float, u2: float, u3: float, u4: float):
+        """(omega_r [rad/s], rotor_saturated) for command (u1 [N], u2, u3, u4 [N m]), each
+        squared speed clipped to [0, w_max^2] as the vehicle's mixer does."""
+        a = u1 * self.inv_kp
+        b = u2 * self.inv_kl
+        c = u3 * self.inv_kl
+        d = u4 * self.inv_cd
+        s24 = 0.5 * (a + d)
+        s13 = 0.5 * (a - d)
+        top = self.w2_max
+        w1 = 0.5 * (s13 - c)
+        w2 = 0.5 * (s24 - b)
+        w3 = 0.5 * (s13 + c)
+        w4 = 0.5 * (s24 + b)
+        sat = False
+        if w1 < 0.0 or w1 > top:
+            w1 = 0.0 if w1 < 0.0 else top
+            sat = True
+        if w2 < 0.0 or w2 > top:
+            w2 = 0.0 if w2 < 0.0 else top
+            sat = True
+        if w3 < 0.0 or w3 > top:
+            w3 = 0.0 if w3 < 0.0 else top
+            sat = True
+        if w4 < 0.0 or w4 > top:
+            w4 = 0.0 if w4 < 0.0 else top
+            sat = True
+        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
+
+
+def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> Vec3:
+    """omega_B = W(eta) eta_dot, W = [[1, 0, -s_th], [0, c_phi, s_phi c_th], [0, -s_phi, c_phi c_th]]
+    (SPEC "Frames and state"). Written here because controllers never import quadlink; the
+    property tests check it against quadlink.frames."""
+    sf, cf = sin(phi), cos(phi)
+    st, ct = sin(theta), cos(theta)
+    return (dphi - st * dpsi, cf * dtheta + sf * ct * dpsi, -sf * dtheta + cf * ct * dpsi)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerStatus:
+    """A controller's internals at its last update, for logging (PX4's status records).
+    Axis order (x, y, z, phi, theta, psi); None where a controller has no such quantity."""
+
+    name: str
+    updates: int
+    dt_s: float  # the clamped dt of the last update
+    saturated: bool
+    held: bool
+    omega_r_est_rad_s: float
+    filter_euler_rad: tuple[float, float]  # filtered (phi_d, theta_d)
+    filter_rate_rad_s: tuple[float, float]
+    c1_hat: Vec6 | None = None
+    c1_hat_dot: Vec6 | None = None
+    rho: Vec6 | None = None
+    rho_dot: Vec6 | None = None
+    integrators: tuple | None = None  # PID: (vel_int x,y,z [m/s^2], rate_int p,q,r [rad/s^2])
+
+
+_STATE_FIELDS = ("pos_w_m", "vel_w_m_s", "euler_rad", "euler_rate_rad_s")
+_REF_FIELDS = ("pos_w_m", "vel_w_m_s", "acc_w_m_s2", "yaw_rad", "yaw_rate_rad_s", "yaw_acc_rad_s2")
+
+
+def nonfinite_fields(state: State, reference: Reference) -> list[str]:
+    """Names of the non-finite inputs, for the error message (slow path only)."""
+    bad = []
+    for prefix, obj, names in (("state", state, _STATE_FIELDS), ("reference", reference, _REF_FIELDS)):
+        for n in names:
+            v = getattr(obj, n)
+            vals = v if isinstance(v, tuple) else (v,)
+            if not all(isinstance(x, (int, float)) and isfinite(x) for x in vals):
+                bad.append(f"{prefix}.{n}={v!r}")
+    return bad
+
+
+DIAG_OK = Diagnostics()
+DIAG_SAT = Diagnostics(saturated=True)
+
+# Fast constructors for the frozen result records. A frozen dataclass __init__ sets each field
+# through object.__setattr__ (about 1.6 us for a Command here); writing the slots through their
+# descriptors gives the identical, still frozen, object in half the time. A test checks that
+# both ways build equal objects, so a change to types.py cannot silently break these.
+_new = object.__new__
+_CMD_SET = tuple(Command.__dict__[f.name].__set__ for f in dataclasses.fields(Command))
+_DIAG_SET = tuple(Diagnostics.__dict__[f.name].__set__ for f in dataclasses.fields(Diagnostics))
+assert len(_CMD_SET) == 5 and len(_DIAG_SET) == 5, "controllers.types changed: update common.py"
+
+
+def new_command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag,
+                _new=_new, _cls=Command, _s=_CMD_SET) -> Command:
+    """Command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag), faster."""
+    c = _new(_cls)
+    _s[0](c, thrust_n)
+    _s[1](c, moment_b_nm)
+    _s[2](c, att_d_euler_rad)
+    _s[3](c, rate_d_b_rad_s)
+    _s[4](c, diag)
+    return c
+
+
+def new_diagnostics(sliding, c1_hat, rho, saturated, held,
+                    _new=_new, _cls=Diagnostics, _s=_DIAG_SET) -> Diagnostics:
+    """Diagnostics(sliding, c1_hat, rho, saturated, held), faster."""
+    d = _new(_cls)
+    _s[0](d, sliding)
+    _s[1](d, c1_hat)
+    _s[2](d, rho)
+    _s[3](d, saturated)
+    _s[4](d, held)
+    return d
+
+
+class ControllerBase:
+    """What every controller shares: model constants, the command filter, the rotor model,
+    the last safe output and the hold/raise policy on non-finite input (SPEC departure 8).
+
+    Policy: if any used input (state, or reference position, velocity, acceleration, yaw and
+    its derivatives) is NaN or infinite, or the computed command is, the controller changes
+    none of its state and returns its last safe command with diag.held = True; if it has no
+    earlier command (first update, or after reset()) it raises controllers.types.NonFiniteInput
+    naming the offending fields. The check sums the inputs: a sum that overflows (inputs near
+    1e308) counts as non-finite too.
+    """
+
+    name = "base"
+
+    def __init__(self, model: ModelParams, gains):
+        if not isinstance(model, ModelParams):
+            raise TypeError(f"model must be a controllers.params.ModelParams, not {type(model).__name__}")
+        self.model = model
+        self.gains = gains
+        m = model
+        self._m = m.mass_kg
+        self._g = m.g_m_s2
+        self._thrust_max = m.thrust_max_n
+        self._tan_tilt = math.tan(m.tilt_max_rad)
+        self._ix, self._iy, self._iz = m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2
+        # attitude drift f_j (SPEC eq. 8 without u and d), split into its coefficients
+        self._cg1 = (m.iyy_kg_m2 - m.izz_kg_m2) / m.ixx_kg_m2
+        self._cg2 = (m.izz_kg_m2 - m.ixx_kg_m2) / m.iyy_kg_m2
+        self._cg3 = (m.ixx_kg_m2 - m.iyy_kg_m2) / m.izz_kg_m2
+        self._jr1 = m.jr_kg_m2 / m.ixx_kg_m2
+        self._jr2 = m.jr_kg_m2 / m.iyy_kg_m2
+        self._kfm = m.drag_over_mass()
+        self._kai = m.drag_over_inertia()
+        self._rotors = RotorModel(m)
+        self._filter = CommandFilter(gains.filter_wn_rad_s)
+        self._last: Command | None = None
+        self._wr = 0.0
+        self._updates = 0
+        self._dt = 0.0
+        self._held = False
+        self._sat = False
+
+    def reset(self) -> None:
+        """Back to the just-constructed state: filter at rest, estimates and integrators at
+        their initial values, no last output (so a NaN input raises again)."""
+        self._filter.reset()
+        self._last = None
+        self._wr = 0.0
+        self._updates = 0
+        self._dt = 0.0
+        self._held = False
+        self._sat = False
+        self._reset_law()
+
+    def _reset_law(self) -> None:  # estimates / integrators of the concrete law
+        pass
+
+    def _hold(self, state: State, reference: Reference, why: str = "input") -> Command:
+        last = self._last
+        if last is None:
+            bad = nonfinite_fields(state, reference)
+            detail = ", ".join(bad) if bad else "the computed command was non-finite"
+            raise NonFiniteInput(
+                f"{self.name}: non-finite {why} ({detail}) on the first update since construction "
+                f"or reset(); there is no earlier safe command to hold")
+        self._held = True
+        if not last.diag.held:
+            last = dataclasses.replace(last, diag=dataclasses.replace(last.diag, held=True))
+            self._last = last
+        return last
+
+    def _status_common(self) -> dict:
+        f = self._filter
+        return dict(name=self.name, updates=self._updates, dt_s=self._dt, saturated=self._sat,
+                    held=self._held, omega_r_est_rad_s=self._wr,
+                    filter_euler_rad=(f.x_phi, f.x_th), filter_rate_rad_s=(f.v_phi, f.v_th))
+
+    @property
+    def status(self) -> ControllerStatus:
+        return ControllerStatus(**self._status_common())

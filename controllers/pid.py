@@ -1,0 +1,214 @@
+"""A cascaded PID baseline in PX4's style (mc_pos_control PositionControl, mc_att_control
+AttitudeControl, lib/rate_control RateControl), producing the same Command as the paper's laws.
+It is not in the paper: it is the yardstick a PX4 user would compare against.
+
+    position P      v_sp = v_d + Kp_pos (p_d - p)           (horizontal norm and |v_z| limited)
+    velocity PID    a_sp = a_d + Kp_vel (v_sp - v) + int Ki_vel (v_sp - v) - Kd_vel dv/dt
+    thrust/attitude u1, phi_d, theta_d from a_sp by eqs. 10 and 20 (tilt and thrust limited),
+                    phi_d, theta_d through the command filter (its rates are the feed-forward)
+    attitude P      eta_dot_sp = eta_dot_d + Kp_att (eta_d - eta), omega_sp = W(eta) eta_dot_sp
+                    (body-rate setpoint, each axis limited to rate_max)
+    rate PID + FF   tau = I (Kp_rate (omega_sp - omega) + int Ki_rate (...) - Kd_rate domega/dt
+                    + ff_rate domega_d/dt),  omega = W(eta) eta_dot, domega_d/dt = W(eta) eta_dd_d
+
+No model knowledge beyond mass and inertia (no drag or gyroscopic compensation). Integrators
+stop while thrust, tilt or a rotor is saturated (PX4's anti-windup) and are clamped to limits.
+The measured-derivative terms use a first-order low-pass at d_lpf_hz, as PX4 filters D.
+Gains are in physical units: velocity and rate P are bandwidths [1/s], I in [1/s^2].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from math import cos, exp, isfinite, pi, sin, sqrt
+
+from .common import DIAG_OK, DIAG_SAT, ControllerBase, ControllerStatus, clamp_dt, thrust_and_angles, wrap_pi
+from .params import ModelParams
+from .types import Command, Reference, State
+
+
+def _check3(name: str, v, allow_zero: bool) -> None:
+    ok = len(v) == 3 and all(isinstance(x, (int, float)) and isfinite(x)
+                             and (x >= 0.0 if allow_zero else x > 0.0) for x in v)
+    if not ok:
+        raise ValueError(f"{name} must be three {'non-negative' if allow_zero else 'positive'} finite numbers, not {v!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class PidGains:
+    """Per-axis gains, (x, y, z) for position/velocity and (roll, pitch, yaw) for attitude
+    and body rates."""
+
+    pos_p_1_s: tuple = (1.5, 1.5, 1.5)
+    vel_p_1_s: tuple = (4.0, 4.0, 6.0)
+    vel_i_1_s2: tuple = (2.0, 2.0, 4.0)
+    vel_d: tuple = (0.0, 0.0, 0.0)
+    vel_int_max_m_s2: float = 3.0
+    vel_max_xy_m_s: float = 3.0
+    vel_max_z_m_s: float = 2.0
+    att_p_1_s: tuple = (12.0, 12.0, 5.0)
+    rate_max_rad_s: tuple = (4.0, 4.0, 2.0)
+    rate_p_1_s: tuple = (60.0, 60.0, 25.0)
+    rate_i_1_s2: tuple = (100.0, 100.0, 30.0)
+    rate_d: tuple = (0.0, 0.0, 0.0)
+    rate_ff: tuple = (1.0, 1.0, 1.0)
+    rate_int_max_rad_s2: float = 20.0
+    d_lpf_hz: float = 30.0
+    filter_wn_rad_s: float = 60.0
+
+    def __post_init__(self):
+        for n in ("pos_p_1_s", "vel_p_1_s", "att_p_1_s", "rate_p_1_s", "rate_max_rad_s"):
+            _check3(n, getattr(self, n), allow_zero=False)
+        for n in ("vel_i_1_s2", "vel_d", "rate_i_1_s2", "rate_d", "rate_ff"):
+            _check3(n, getattr(self, n), allow_zero=True)
+        for n in ("vel_int_max_m_s2", "vel_max_xy_m_s", "vel_max_z_m_s", "rate_int_max_rad_s2",
+                  "d_lpf_hz", "filter_wn_rad_s"):
+            v = getattr(self, n)
+            if not (isinstance(v, (int, float)) and v > 0.0 and isfinite(v)):
+                raise ValueError(f"{n} must be a positive finite number, not {v!r}")
+
+
+def _clip(v: float, lim: float) -> float:
+    return -lim if v < -lim else lim if v > lim else v
+
+
+class PID(ControllerBase):
+    """Cascaded P / PID / P / PID controller in PX4's structure (see module docstring)."""
+
+    name = "pid"
+
+    def __init__(self, model: ModelParams, gains: PidGains | None = None):
+        gains = PidGains() if gains is None else gains
+        if not isinstance(gains, PidGains):
+            raise TypeError(f"PID needs PidGains, not {type(gains).__name__}")
+        super().__init__(model, gains)
+        self.set_gains(gains)
+        self._reset_law()
+
+    def set_gains(self, gains: PidGains) -> None:
+        self.gains = gains
+        self._lpf_dt = -1.0
+        self._alpha = 0.0
+
+    def _reset_law(self) -> None:
+        self._vi = [0.0, 0.0, 0.0]  # velocity integrators [m/s^2]
+        self._ri = [0.0, 0.0, 0.0]  # rate integrators [rad/s^2]
+        self._prev = None  # (vx, vy, vz, p, q, r) at the last update
+        self._dv = [0.0] * 6  # low-passed (dv/dt, domega/dt)
+
+    @property
+    def status(self) -> ControllerStatus:
+        return ControllerStatus(**self._status_common(), integrators=tuple(self._vi) + tuple(self._ri))
+
+    def update(self, state: State, reference: Reference, dt: float) -> Command:
+        """One control step: state and reference at this instant, dt [s] since the last."""
+        x, y, z = state.pos_w_m
+        vx, vy, vz = state.vel_w_m_s
+        phi, th, psi = state.euler_rad
+        dphi, dth, dpsi = state.euler_rate_rad_s
+        xd, yd, zd = reference.pos_w_m
+        vxd, vyd, vzd = reference.vel_w_m_s
+        axd, ayd, azd = reference.acc_w_m_s2
+        psid = reference.yaw_rad
+        dpsid = reference.yaw_rate_rad_s
+        ddpsid = reference.yaw_acc_rad_s2
+        if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
+                        + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
+            return self._hold(state, reference)
+        dt = clamp_dt(dt)
+        g = self.gains
+
+        # measured body rates omega = W(eta) eta_dot
+        sf, cf = sin(phi), cos(phi)
+        st, ct = sin(th), cos(th)
+        wp = dphi - st * dpsi
+        wq = cf * dth + sf * ct * dpsi
+        wrr = -sf * dth + cf * ct * dpsi
+
+        # low-passed measured derivatives for the D terms
+        if dt != self._lpf_dt:
+            self._lpf_dt = dt
+            self._alpha = exp(-2.0 * pi * g.d_lpf_hz * dt)
+        prev = self._prev
+        dv = self._dv
+        if prev is None:
+            dv_new = [0.0] * 6
+        else:
+            a = self._alpha
+            b = (1.0 - a) / dt
+            cur = (vx, vy, vz, wp, wq, wrr)
+            dv_new = [a * d + b * (c - pr) for d, c, pr in zip(dv, cur, prev)]
+
+        # position P -> velocity setpoint (PX4: feed-forward plus P, then limited)
+        kpx, kpy, kpz = g.pos_p_1_s
+        vsx = vxd + kpx * (xd - x)
+        vsy = vyd + kpy * (yd - y)
+        vsz = _clip(vzd + kpz * (zd - z), g.vel_max_z_m_s)
+        h = sqrt(vsx * vsx + vsy * vsy)
+        if h > g.vel_max_xy_m_s:
+            k = g.vel_max_xy_m_s / h
+            vsx *= k
+            vsy *= k
+
+        # velocity PID with acceleration feed-forward
+        vi = self._vi
+        kvx, kvy, kvz = g.vel_p_1_s
+        kdx, kdy, kdz = g.vel_d
+        evx, evy, evz = vsx - vx, vsy - vy, vsz - vz
+        asx = axd + kvx * evx + vi[0] - kdx * dv_new[0]
+        asy = ayd + kvy * evy + vi[1] - kdy * dv_new[1]
+        asz = azd + kvz * evz + vi[2] - kdz * dv_new[2]
+        u1, phi_r, th_r, sat = thrust_and_angles(asx, asy, asz, psid, self._m, self._g,
+                                                 self._thrust_max, self._tan_tilt)
+        phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
+
+        # attitude P -> body-rate setpoint
+        kaf, kat, kas = g.att_p_1_s
+        ef = phid - phi
+        et = thd - th
+        es = wrap_pi(psid - psi)
+        rf = dphid + kaf * ef
+        rt = dthd + kat * et
+        rs = dpsid + kas * es
+        lp, lq, lr = g.rate_max_rad_s
+        p = _clip(rf - st * rs, lp)
+        q = _clip(cf * rt + sf * ct * rs, lq)
+        r = _clip(-sf * rt + cf * ct * rs, lr)
+        # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
+        fp = ddphid - st * ddpsid
+        fq = cf * ddthd + sf * ct * ddpsid
+        fr = -sf * ddthd + cf * ct * ddpsid
+
+        # rate PID + feed-forward -> moments
+        ri = self._ri
+        kp_, kq_, kr_ = g.rate_p_1_s
+        dp_, dq_, dr_ = g.rate_d
+        ffp, ffq, ffr = g.rate_ff
+        ep, eq, er = p - wp, q - wq, r - wrr
+        u2 = self._ix * (kp_ * ep + ri[0] - dp_ * dv_new[3] + ffp * fp)
+        u3 = self._iy * (kq_ * eq + ri[1] - dq_ * dv_new[4] + ffq * fq)
+        u4 = self._iz * (kr_ * er + ri[2] - dr_ * dv_new[5] + ffr * fr)
+
+        if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
+            self._filter.undo()
+            return self._hold(state, reference, "command")
+        wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
+        sat = sat or rotor_sat
+        if not sat:  # anti-windup: integrate only on commands the vehicle can follow
+            ivx, ivy, ivz = g.vel_i_1_s2
+            lim = g.vel_int_max_m_s2
+            self._vi = [_clip(vi[0] + ivx * evx * dt, lim), _clip(vi[1] + ivy * evy * dt, lim),
+                        _clip(vi[2] + ivz * evz * dt, lim)]
+            irp, irq, irr = g.rate_i_1_s2
+            lim = g.rate_int_max_rad_s2
+            self._ri = [_clip(ri[0] + irp * ep * dt, lim), _clip(ri[1] + irq * eq * dt, lim),
+                        _clip(ri[2] + irr * er * dt, lim)]
+        self._dv = dv_new
+        self._prev = (vx, vy, vz, wp, wq, wrr)
+        cmd = Command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
+        self._wr = wr_next
+        self._last = cmd
+        self._sat = sat
+        self._held = False
+        self._dt = dt
+        self._updates += 1
+        return cmd

@@ -1,0 +1,115 @@
+"""What a flight leaves behind in its log directory.
+
+- `flight.csv`: one row per control tick while the trajectory is flown. The first columns are
+  exactly quadlink.simulate.LOG_FIELDS (so `quadlink plot` and quadlink.plots draw a MAVLink
+  flight and an offline run the same way); the extra columns are what only a MAVLink flight
+  has: the setpoint as sent, the telemetry age and loop lateness, and stale/held flags.
+  Time `t` is trajectory time: 0 when offboard control began (the anchor instant).
+- `flight.tlog`: every MAVLink frame in both directions, each preceded by its arrival or
+  departure time as an 8-byte big-endian count of microseconds since the Unix epoch: the
+  format QGroundControl writes and pymavlink's `mavlogdump.py` reads.
+- `metrics.json`: the metrics object printed at the end (same keys as `quadlink simulate`).
+- `events.log`: the mission's notices, one per line, stamped with companion time.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+
+CSV_NAME = "flight.csv"
+TLOG_NAME = "flight.tlog"
+METRICS_NAME = "metrics.json"
+EVENTS_NAME = "events.log"
+
+# Matches quadlink.simulate.LOG_FIELDS (kept literal so the companion can write a log with
+# no dependency on the offline simulator; a test checks the two stay equal).
+SIM_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
+              "phi_dot", "theta_dot", "psi_dot",
+              "x_ref", "y_ref", "z_ref", "yaw_ref", "err_m",
+              "thrust_n", "mx_nm", "my_nm", "mz_nm",
+              "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
+              "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
+              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
+EXTRA_FIELDS = ("t_companion_s", "vx_ref", "vy_ref", "vz_ref",
+                "ex_m", "ey_m", "ez_m",
+                "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",
+                "sp_0", "sp_1", "sp_2", "sp_3", "sp_thrust",
+                "telemetry_age_s", "late_s", "stale", "held")
+FIELDS = SIM_FIELDS + EXTRA_FIELDS
+
+
+class TlogWriter:
+    """Raw MAVLink frames with 8-byte big-endian microsecond timestamps."""
+
+    def __init__(self, path: Path | str):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("wb", buffering=1 << 16)
+        self._pack = struct.Struct(">Q").pack
+
+    def write(self, frame: bytes, t_unix_s: float) -> None:
+        self._f.write(self._pack(int(t_unix_s * 1e6)))
+        self._f.write(frame)
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+
+class FlightCsv:
+    """Rows are buffered in memory (a 60 s flight at 500 Hz is 30 000 rows) and also written
+    through to disk, so a crash of the companion still leaves the CSV up to that point."""
+
+    def __init__(self, path: Path | str | None):
+        self.rows: list[tuple] = []
+        self._f = None
+        if path is not None:
+            p = Path(path)
+            p.parent.mkdir(parents=True, exist_ok=True)
+            self._f = p.open("w", newline="")
+            self._w = csv.writer(self._f)
+            self._w.writerow(FIELDS)
+
+    def append(self, row: tuple) -> None:
+        if len(row) != len(FIELDS):
+            raise ValueError(f"flight log row has {len(row)} values, expected {len(FIELDS)}")
+        self.rows.append(row)
+        if self._f is not None:
+            self._w.writerow([f"{v:.9g}" for v in row])
+
+    def arrays(self) -> dict:
+        arr = np.array(self.rows, dtype=float).reshape(-1, len(FIELDS))
+        return {name: arr[:, i] for i, name in enumerate(FIELDS)}
+
+    def close(self) -> None:
+        if self._f is not None and not self._f.closed:
+            self._f.close()
+
+
+def read_csv(path: Path | str) -> dict:
+    """A flight CSV (or a `quadlink simulate --log` CSV) as {column: numpy array}."""
+    path = Path(path)
+    with path.open(newline="") as f:
+        r = csv.reader(f)
+        header = next(r, None)
+        if not header:
+            raise ValueError(f"{path}: empty log")
+        rows = [[_float(v) for v in row] for row in r if row]
+    arr = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: arr[:, i] for i, name in enumerate(header)}
+
+
+def _float(v: str) -> float:
+    try:
+        return float(v)
+    except ValueError:
+        return math.nan
+
+
+def write_json(path: Path | str, obj) -> None:
+    Path(path).write_text(json.dumps(obj, indent=2) + "\n")

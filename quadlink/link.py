@@ -1,0 +1,444 @@
+"""The MAVLink connection: a thin transport, pymavlink's generated codec, and the handshake.
+
+Layers, outermost first:
+
+- `Transport`: bytes in and out of one socket or serial port (udpin, udpout, tcp, serial),
+  non-blocking, with a file descriptor so the caller can `select` on it. No MAVLink here.
+- `Link`: a transport plus a `pymavlink.dialects.v20.common.MAVLink` codec object (MAVLink 2,
+  the `common` dialect, ARCHITECTURE.md). `send(msg)` packs and writes, `receive()` drains the
+  transport and returns every decoded message, so no blocking `recv_match` ever decides which
+  messages the program sees (STYLE.md habit 3). Every frame in both directions can be recorded
+  to a `.tlog` (flightlog.TlogWriter).
+- `connect(url, ...)`: opens the transport and waits for an autopilot heartbeat, with a timeout
+  and an error that says what was (not) heard.
+
+The codec is created directly from the v20 dialect module, so the protocol version does not
+depend on the process-wide MAVLINK20 environment variable (which mavutil reads at import time).
+
+URLs (the pymavlink spellings):
+    udpin:HOST:PORT   listen (default udpin:0.0.0.0:14540, PX4 SITL's offboard API port);
+                      replies go to whoever last sent to us
+    udpout:HOST:PORT  send to HOST:PORT (we speak first: a heartbeat), listen on the reply
+    udp:HOST:PORT     same as udpin
+    tcp:HOST:PORT     TCP client
+    DEVICE[,BAUD]     serial port, e.g. /dev/ttyACM0,57600 (default 57600 baud)
+"""
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import time
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+COMPANION_SYSID = 245
+COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+DEFAULT_URL = "udpin:0.0.0.0:14540"
+
+# Heartbeats from these are not an autopilot (GCS, other companions, gimbals, ...).
+_NOT_AUTOPILOT_TYPES = {mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                        mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_TYPE_ADSB,
+                        mavlink2.MAV_TYPE_CAMERA}
+
+
+class LinkError(RuntimeError):
+    """The MAVLink connection failed; the message says what was tried and what happened."""
+
+
+class ConnectError(LinkError):
+    """No usable autopilot at the given URL (nothing listening, wrong port, no heartbeat)."""
+
+
+class BadUrl(ValueError):
+    """A connection URL that cannot be parsed (a usage error, not a link failure)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Endpoint:
+    kind: str  # "udpin" | "udpout" | "tcp" | "serial"
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 57600
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_url(url: str) -> Endpoint:
+    url = url.strip()
+    for prefix, kind in (("udpin:", "udpin"), ("udp:", "udpin"), ("udpout:", "udpout"),
+                         ("tcp:", "tcp")):
+        if url.startswith(prefix):
+            rest = url[len(prefix):]
+            host, sep, port = rest.rpartition(":")
+            if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
+                raise BadUrl(f"bad connection URL {url!r}: expected {prefix}HOST:PORT, e.g. {prefix}127.0.0.1:14540")
+            return Endpoint(kind, host, int(port))
+    if url.startswith("/dev/") or url.upper().startswith("COM"):
+        dev, sep, baud = url.partition(",")
+        if sep and not baud.isdigit():
+            raise BadUrl(f"bad serial URL {url!r}: expected DEVICE,BAUD, e.g. /dev/ttyACM0,57600")
+        return Endpoint("serial", device=dev, baud=int(baud) if sep else 57600)
+    raise BadUrl(f"bad connection URL {url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, "
+                 f"tcp:HOST:PORT or a serial DEVICE[,BAUD] (e.g. /dev/ttyACM0,57600)")
+
+
+# --------------------------------------------------------------------------- transports
+
+
+class Transport:
+    """Non-blocking bytes in, bytes out. `recv()` returns b"" when nothing is waiting."""
+
+    endpoint: Endpoint
+    refused = 0  # ICMP port-unreachable / connection-refused events seen (udpout, tcp)
+
+    def fileno(self) -> int:
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def recv(self) -> bytes:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class UdpTransport(Transport):
+    """udpin: bind and reply to the last sender. udpout: send to a fixed address; an ICMP
+    port-unreachable (nothing listening there) is counted in `refused`."""
+
+    def __init__(self, ep: Endpoint):
+        self.endpoint = ep
+        self.refused = 0
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.setblocking(False)
+        self._peer = None
+        try:
+            if ep.kind == "udpin":
+                self._sock.bind((ep.host, ep.port))
+            else:
+                self._sock.bind(("0.0.0.0", 0))
+                self._peer = (socket.gethostbyname(ep.host), ep.port)
+                self._sock.connect(self._peer)  # so ICMP errors come back to us
+        except OSError as e:
+            self._sock.close()
+            if e.errno == errno.EADDRINUSE:
+                raise ConnectError(f"cannot listen on {ep.host}:{ep.port}: the port is already in use "
+                                   f"(another quadlink, QGroundControl or MAVProxy listening?)") from None
+            raise ConnectError(f"cannot open {ep}: {e.strerror or e}") from None
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def send(self, data: bytes) -> None:
+        try:
+            if self.endpoint.kind == "udpout":
+                self._sock.send(data)
+            elif self._peer is not None:
+                self._sock.sendto(data, self._peer)
+        except ConnectionRefusedError:
+            self.refused += 1
+        except BlockingIOError:
+            pass  # kernel buffer full: a lost datagram, as on any UDP link
+
+    def recv(self) -> bytes:
+        try:
+            data, addr = self._sock.recvfrom(65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except ConnectionRefusedError:
+            self.refused += 1
+            return b""
+        if self.endpoint.kind == "udpin":
+            self._peer = addr
+        return data
+
+    @property
+    def peer(self):
+        return self._peer
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class TcpTransport(Transport):
+    def __init__(self, ep: Endpoint, timeout_s: float):
+        self.endpoint = ep
+        self.refused = 0
+        try:
+            self._sock = socket.create_connection((ep.host, ep.port), timeout=max(0.1, timeout_s))
+        except ConnectionRefusedError:
+            raise ConnectError(f"nothing listening at tcp:{ep.host}:{ep.port} (connection refused): "
+                               f"is the autopilot running and is this its MAVLink TCP port?") from None
+        except (socket.timeout, TimeoutError):
+            raise ConnectError(f"no answer from tcp:{ep.host}:{ep.port} within {timeout_s:.1f} s "
+                               f"(host down or port filtered?)") from None
+        except OSError as e:
+            raise ConnectError(f"cannot connect to tcp:{ep.host}:{ep.port}: {e.strerror or e}") from None
+        self._sock.setblocking(False)
+        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.closed_by_peer = False
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def send(self, data: bytes) -> None:
+        try:
+            self._sock.sendall(data)
+        except (BlockingIOError, BrokenPipeError, ConnectionResetError):
+            pass
+
+    def recv(self) -> bytes:
+        try:
+            data = self._sock.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except ConnectionResetError:
+            self.closed_by_peer = True
+            return b""
+        if not data:
+            self.closed_by_peer = True
+        return data
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class SerialTransport(Transport):
+    """A serial port in raw mode through termios (no pyserial needed)."""
+
+    def __init__(self, ep: Endpoint):
+        import termios
+        import tty
+        self.endpoint = ep
+        self.refused = 0
+        baud_const = getattr(termios, f"B{ep.baud}", None)
+        if baud_const is None:
+            raise ConnectError(f"unsupported baud rate {ep.baud} for {ep.device}")
+        try:
+            self._fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as e:
+            raise ConnectError(f"cannot open serial port {ep.device}: {e.strerror}") from None
+        try:
+            tty.setraw(self._fd)
+            attrs = termios.tcgetattr(self._fd)
+            attrs[4] = attrs[5] = baud_const
+            attrs[2] |= termios.CLOCAL | termios.CREAD
+            termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
+        except termios.error as e:
+            os.close(self._fd)
+            raise ConnectError(f"{ep.device} is not a serial port ({e})") from None
+
+    def fileno(self) -> int:
+        return self._fd
+
+    def send(self, data: bytes) -> None:
+        try:
+            os.write(self._fd, data)
+        except BlockingIOError:
+            pass
+
+    def recv(self) -> bytes:
+        try:
+            return os.read(self._fd, 4096)
+        except (BlockingIOError, InterruptedError):
+            return b""
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+def open_transport(ep: Endpoint, timeout_s: float = 5.0) -> Transport:
+    if ep.kind in ("udpin", "udpout"):
+        return UdpTransport(ep)
+    if ep.kind == "tcp":
+        return TcpTransport(ep, timeout_s)
+    return SerialTransport(ep)
+
+
+# --------------------------------------------------------------------------- the link
+
+
+@dataclass
+class LinkStats:
+    tx_msgs: int = 0
+    rx_msgs: int = 0
+    rx_bytes: int = 0
+    bad_frames: int = 0
+
+
+class Link:
+    """A transport and a MAVLink 2 codec. Records every frame to `tlog` when one is given."""
+
+    def __init__(self, transport: Transport, *, sysid: int = COMPANION_SYSID,
+                 compid: int = COMPANION_COMPID, tlog=None, clock=time.time):
+        self.transport = transport
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.tlog = tlog
+        self.stats = LinkStats()
+        self._clock = clock
+
+    @property
+    def endpoint(self) -> Endpoint:
+        return self.transport.endpoint
+
+    def set_signing_key(self, secret_key: bytes, link_id: int = 0) -> None:
+        """Sign outgoing frames (MAVLink 2 message signing, 32-byte key). Unsigned incoming
+        frames are still accepted: a later issue adds the full policy."""
+        if len(secret_key) != 32:
+            raise ValueError(f"a MAVLink signing key is 32 bytes, not {len(secret_key)}")
+        s = self.mav.signing
+        s.secret_key = bytes(secret_key)
+        s.link_id = link_id
+        s.sign_outgoing = True
+        # Timestamps are 10 us units since 2015-01-01 and must only increase.
+        s.timestamp = max(s.timestamp, int((time.time() - 1420070400) * 100000))
+        s.allow_unsigned_callback = lambda mav, msg_id: True
+
+    def send(self, msg) -> bytes:
+        buf = msg.pack(self.mav)
+        self.transport.send(buf)
+        self.stats.tx_msgs += 1
+        if self.tlog is not None:
+            self.tlog.write(buf, self._clock())
+        return buf
+
+    def receive(self) -> list:
+        """Everything that has arrived, decoded, oldest first. Never blocks."""
+        out = []
+        while True:
+            data = self.transport.recv()
+            if not data:
+                return out
+            self.stats.rx_bytes += len(data)
+            msgs = self.mav.parse_buffer(data)
+            if not msgs:
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.stats.bad_frames += 1
+                    continue
+                self.stats.rx_msgs += 1
+                if self.tlog is not None:
+                    self.tlog.write(m.get_msgbuf(), self._clock())
+                out.append(m)
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block until data can be read or `timeout_s` passes. select.select, not epoll:
+        it does not round sub-millisecond waits up to a whole millisecond (PERF_NOTES.md)."""
+        if timeout_s <= 0.0:
+            return False
+        try:
+            r, _, _ = select.select([self.transport], [], [], timeout_s)
+        except InterruptedError:
+            return False
+        return bool(r)
+
+    def close(self) -> None:
+        self.transport.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleIdentity:
+    """Who answered: from the autopilot's first heartbeat."""
+
+    sysid: int
+    compid: int
+    autopilot: int  # MAV_AUTOPILOT_*
+    vehicle_type: int  # MAV_TYPE_*
+
+    @property
+    def autopilot_name(self) -> str:
+        e = mavlink2.enums["MAV_AUTOPILOT"].get(self.autopilot)
+        return e.name.replace("MAV_AUTOPILOT_", "") if e else str(self.autopilot)
+
+    @property
+    def type_name(self) -> str:
+        e = mavlink2.enums["MAV_TYPE"].get(self.vehicle_type)
+        return e.name.replace("MAV_TYPE_", "") if e else str(self.vehicle_type)
+
+
+def companion_heartbeat():
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
+        mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+def is_autopilot_heartbeat(msg) -> bool:
+    return (msg.get_type() == "HEARTBEAT"
+            and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+            and msg.type not in _NOT_AUTOPILOT_TYPES)
+
+
+def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | None = None,
+            on_message=None, clock=time.monotonic) -> tuple[Link, VehicleIdentity, list]:
+    """Open `url` and wait up to `timeout_s` for an autopilot heartbeat.
+
+    Returns (link, identity, messages received so far). Raises BadUrl for a malformed URL and
+    ConnectError with a message saying what was heard otherwise. We send our own heartbeat
+    twice a second while waiting: on udpout and tcp the vehicle only learns where we are when
+    we speak first ("every link replies to whoever last spoke to it")."""
+    ep = parse_url(url)
+    t0 = clock()
+    transport = open_transport(ep, timeout_s)
+    link = Link(transport, tlog=tlog)
+    heard_systems: dict[int, str] = {}
+    seen = []
+    next_hb = t0
+    try:
+        while True:
+            now = clock()
+            if now >= next_hb:
+                link.send(companion_heartbeat())
+                next_hb = now + 0.5
+            for m in link.receive():
+                seen.append(m)
+                if on_message is not None:
+                    on_message(m)
+                if m.get_type() == "HEARTBEAT":
+                    sysid = m.get_srcSystem()
+                    if is_autopilot_heartbeat(m) and (target_sysid is None or sysid == target_sysid):
+                        ident = VehicleIdentity(sysid, m.get_srcComponent(), m.autopilot, m.type)
+                        return link, ident, seen
+                    heard_systems.setdefault(sysid, f"system {sysid} (type {m.type}, autopilot {m.autopilot})")
+            if isinstance(transport, TcpTransport) and transport.closed_by_peer:
+                raise ConnectError(f"tcp:{ep.host}:{ep.port} closed the connection before any autopilot heartbeat")
+            if now - t0 >= timeout_s:
+                raise ConnectError(_no_heartbeat_reason(ep, link, heard_systems, timeout_s))
+            link.wait(min(0.05, max(0.0, next_hb - now), max(0.0, t0 + timeout_s - now)))
+    except BaseException:
+        link.close()
+        raise
+
+
+def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float) -> str:
+    st = link.stats
+    within = f"within {timeout_s:.1f} s"
+    if ep.kind == "udpout" and link.transport.refused and st.rx_bytes == 0:
+        return (f"nothing listening at {ep.host}:{ep.port} (ICMP port unreachable): is the "
+                f"autopilot running, and is {ep.port} its MAVLink port?")
+    if st.rx_bytes == 0:
+        if ep.kind == "udpin":
+            return (f"no MAVLink traffic on {ep} {within}: nothing is sending to UDP port {ep.port}. "
+                    f"Is the autopilot running and configured to send there (PX4 SITL sends its "
+                    f"offboard link to 14540)? To reach a vehicle that waits to be spoken to, use "
+                    f"udpout:HOST:PORT.")
+        return f"no data from {ep} {within}: is the autopilot running and is this its MAVLink port?"
+    if st.rx_msgs == 0:
+        return (f"received {st.rx_bytes} bytes on {ep} {within} but no valid MAVLink 2 frame "
+                f"({st.bad_frames} bad): wrong baud rate, wrong protocol, or not a MAVLink port?")
+    if heard:
+        return (f"heard MAVLink on {ep} from {', '.join(heard.values())} but no autopilot "
+                f"heartbeat {within}")
+    return f"MAVLink traffic on {ep} {within} but no heartbeat from an autopilot"

@@ -1,0 +1,551 @@
+"""PX4-style inner loops of the bundled vehicle: rate PID with feed-forward, quaternion
+attitude P, and a position/velocity cascade for takeoff, hold and land.
+
+Structure and laws follow PX4's multicopter libraries (v1.14):
+- `RateControl`: src/lib/rate_control/rate_control.cpp. torque = P e + I + FF rate_sp
+  - D angular_accel, in *normalized* torque; the integrator is frozen while landed or
+  while the rotors saturate, limited to +-int_lim, and its gain shrinks for large errors.
+- `AttitudeControl`: src/modules/mc_att_control/AttitudeControl/AttitudeControl.cpp.
+  Reduced-attitude (thrust axis first) quaternion error, yaw weighted by `yaw_weight`,
+  rate setpoint = P * 2 imag(q_e), plus the yaw-rate feed-forward about world z, limited.
+- `PositionControl`: src/modules/mc_pos_control/PositionControl/PositionControl.cpp.
+  P on position -> velocity setpoint (limited), PID on velocity -> acceleration setpoint,
+  acceleration -> thrust vector through the hover thrust, tilt limited, vertical thrust
+  prioritised with a horizontal margin, vertical and tracking anti-windup.
+  NaN in a setpoint axis means "not controlled at this level" exactly as in PX4.
+
+Everything here works in the model's frames (SPEC.md): world NWU, body FLU, quaternions
+(w, x, y, z) rotating FLU into NWU. Callers convert MAVLink NED/FRD through quadlink.frames.
+
+Normalized torque uses the torque normalisers of ARCHITECTURE.md (kp l w_max^2 for roll and
+pitch, 2 cd w_max^2 for yaw), so gains keep PX4's units and the SET_ACTUATOR_CONTROL_TARGET
+path and the rate loop speak the same numbers. Normalized thrust T maps to F = T F_max.
+
+The paper's model (eq. 8) lets the moments drive Euler-angle accelerations; at small tilt
+these equal body-axis angular accelerations. The rate loop, as PX4 does with any airframe,
+treats the moments as body moments and lets feedback absorb the difference.
+
+All loops run at the vehicle's control rate (250 Hz: every 4th 1 kHz physics step).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+from quadlink import frames
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+NAN = float("nan")
+NAN3 = (NAN, NAN, NAN)
+ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _g(default, lo, hi, unit, doc):
+    return field(default=default, metadata={"lo": lo, "hi": hi, "unit": unit, "doc": doc})
+
+
+@dataclass(frozen=True)
+class InnerGains:
+    """Inner-loop gains, PX4 names (as lower-case fields; the parameter is the upper-case
+    name) and PX4 meanings. Defaults are PX4's, except yaw-rate P/I which are raised
+    because this airframe's yaw authority (2 cd w_max^2 = 0.10 N m for Izz = 7.7e-3 kg m^2)
+    gives PX4's 0.2 a time constant near 0.4 s."""
+
+    mc_rollrate_p: float = _g(0.15, 0.0, 5.0, "1/(rad/s)", "roll rate P, normalized torque per rad/s")
+    mc_rollrate_i: float = _g(0.2, 0.0, 10.0, "1/rad", "roll rate I")
+    mc_rollrate_d: float = _g(0.003, 0.0, 0.1, "s/rad", "roll rate D (on measured angular acceleration)")
+    mc_rollrate_ff: float = _g(0.0, 0.0, 5.0, "1/(rad/s)", "roll rate feed-forward")
+    mc_pitchrate_p: float = _g(0.15, 0.0, 5.0, "1/(rad/s)", "pitch rate P")
+    mc_pitchrate_i: float = _g(0.2, 0.0, 10.0, "1/rad", "pitch rate I")
+    mc_pitchrate_d: float = _g(0.003, 0.0, 0.1, "s/rad", "pitch rate D")
+    mc_pitchrate_ff: float = _g(0.0, 0.0, 5.0, "1/(rad/s)", "pitch rate feed-forward")
+    mc_yawrate_p: float = _g(0.6, 0.0, 5.0, "1/(rad/s)", "yaw rate P")
+    mc_yawrate_i: float = _g(0.2, 0.0, 10.0, "1/rad", "yaw rate I")
+    mc_yawrate_d: float = _g(0.0, 0.0, 0.1, "s/rad", "yaw rate D")
+    mc_yawrate_ff: float = _g(0.0, 0.0, 5.0, "1/(rad/s)", "yaw rate feed-forward")
+    mc_rr_int_lim: float = _g(0.3, 0.0, 1.0, "", "roll rate integrator limit (normalized torque)")
+    mc_pr_int_lim: float = _g(0.3, 0.0, 1.0, "", "pitch rate integrator limit")
+    mc_yr_int_lim: float = _g(0.3, 0.0, 1.0, "", "yaw rate integrator limit")
+    mc_dterm_cutoff: float = _g(30.0, 0.0, 120.0, "Hz", "low-pass on the D-term's angular acceleration (0: off)")
+    mc_roll_p: float = _g(6.5, 0.0, 20.0, "1/s", "roll attitude P")
+    mc_pitch_p: float = _g(6.5, 0.0, 20.0, "1/s", "pitch attitude P")
+    mc_yaw_p: float = _g(2.8, 0.0, 10.0, "1/s", "yaw attitude P")
+    mc_yaw_weight: float = _g(0.4, 0.0, 1.0, "", "yaw weight in the reduced-attitude error")
+    mc_rollrate_max: float = _g(220.0, 1.0, 1800.0, "deg/s", "roll rate limit of the attitude loop")
+    mc_pitchrate_max: float = _g(220.0, 1.0, 1800.0, "deg/s", "pitch rate limit of the attitude loop")
+    mc_yawrate_max: float = _g(200.0, 1.0, 1800.0, "deg/s", "yaw rate limit of the attitude loop")
+    mpc_xy_p: float = _g(0.95, 0.0, 5.0, "1/s", "horizontal position P")
+    mpc_z_p: float = _g(1.0, 0.0, 5.0, "1/s", "vertical position P")
+    mpc_xy_vel_p_acc: float = _g(1.8, 0.0, 10.0, "1/s", "horizontal velocity P (m/s^2 per m/s)")
+    mpc_xy_vel_i_acc: float = _g(0.4, 0.0, 10.0, "1/s^2", "horizontal velocity I")
+    mpc_xy_vel_d_acc: float = _g(0.2, 0.0, 2.0, "", "horizontal velocity D")
+    mpc_z_vel_p_acc: float = _g(4.0, 0.0, 15.0, "1/s", "vertical velocity P")
+    mpc_z_vel_i_acc: float = _g(2.0, 0.0, 10.0, "1/s^2", "vertical velocity I")
+    mpc_z_vel_d_acc: float = _g(0.0, 0.0, 2.0, "", "vertical velocity D")
+    mpc_xy_vel_max: float = _g(5.0, 0.1, 20.0, "m/s", "horizontal speed limit")
+    mpc_z_vel_max_up: float = _g(3.0, 0.1, 8.0, "m/s", "climb rate limit")
+    mpc_z_vel_max_dn: float = _g(1.5, 0.1, 4.0, "m/s", "descent rate limit")
+    mpc_tiltmax_air: float = _g(45.0, 5.0, 80.0, "deg", "tilt limit of the position loop")
+    mpc_thr_min: float = _g(0.12, 0.0, 0.5, "", "minimum collective thrust in the air (normalized)")
+    mpc_thr_max: float = _g(1.0, 0.5, 1.0, "", "maximum collective thrust (normalized)")
+    mpc_thr_xy_marg: float = _g(0.3, 0.0, 0.5, "", "horizontal thrust margin kept when vertical saturates")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            lo, hi = f.metadata["lo"], f.metadata["hi"]
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"inner-loop gain {f.name} = {v!r} outside [{lo}, {hi}] {f.metadata['unit']}")
+
+
+# --------------------------------------------------------------------------- demands
+# What the autopilot asks the inner loops to track, in NWU/FLU (already converted).
+
+@dataclass(frozen=True, slots=True)
+class IdleDemand:
+    """Armed on the ground, rotors at idle: no thrust, no moment."""
+
+
+@dataclass(frozen=True, slots=True)
+class RateDemand:
+    rate_flu_rad_s: Vec3
+    thrust_norm: float
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeDemand:
+    q_nwu: Quat
+    thrust_norm: float
+    yaw_rate_ff_rad_s: float = 0.0  # about world up (NWU), i.e. -(NED yaw rate)
+
+
+@dataclass(frozen=True, slots=True)
+class PositionDemand:
+    """Per-axis NaN = not controlled at that level (PX4 semantics). yaw NaN: hold the yaw
+    at the time the demand started (or follow yaw_rate if that is finite)."""
+
+    pos_nwu_m: Vec3 = NAN3
+    vel_nwu_m_s: Vec3 = NAN3
+    acc_nwu_m_s2: Vec3 = NAN3
+    yaw_rad: float = NAN  # NWU yaw (psi)
+    yaw_rate_rad_s: float = NAN  # NWU yaw rate
+    vel_up_max_m_s: float = NAN  # overrides MPC_Z_VEL_MAX_UP when finite (takeoff speed)
+    vel_dn_max_m_s: float = NAN  # overrides MPC_Z_VEL_MAX_DN when finite (land speed)
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueDemand:
+    """Direct actuator control: normalized FLU moments and normalized thrust."""
+
+    torque_flu_norm: Vec3
+    thrust_norm: float
+
+
+@dataclass(frozen=True, slots=True)
+class InnerStatus:
+    """What the loops tracked in the last update (ATTITUDE_TARGET echoes it)."""
+
+    q_sp_nwu: Quat = (1.0, 0.0, 0.0, 0.0)
+    rate_sp_flu_rad_s: Vec3 = ZERO3
+    thrust_norm: float = 0.0
+    torque_flu_norm: Vec3 = ZERO3
+    attitude_tracked: bool = False
+    rates_tracked: bool = False
+
+
+# --------------------------------------------------------------------------- quaternions
+
+def q_mul(a: Quat, b: Quat) -> Quat:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def q_conj(q: Quat) -> Quat:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def q_normalized(q: Quat) -> Quat:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def q_canonical(q: Quat) -> Quat:
+    """The representative with w >= 0 (q and -q are the same rotation)."""
+    for c in q:
+        if c != 0.0:
+            return q if c > 0.0 else (-q[0], -q[1], -q[2], -q[3])
+    return q
+
+
+def q_dcm_z(q: Quat) -> Vec3:
+    """Third column of the rotation matrix: body z expressed in the world frame."""
+    w, x, y, z = q
+    return (2.0 * (w * y + x * z), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z)
+
+
+def q_from_two_vectors(src: Vec3, dst: Vec3) -> Quat:
+    """Shortest rotation taking direction src to direction dst (PX4 matrix::Quaternion)."""
+    cx = src[1] * dst[2] - src[2] * dst[1]
+    cy = src[2] * dst[0] - src[0] * dst[2]
+    cz = src[0] * dst[1] - src[1] * dst[0]
+    dot = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
+    if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-5 and dot < 0.0:
+        a = (abs(src[0]), abs(src[1]), abs(src[2]))
+        if a[0] < a[1]:
+            axis = (1.0, 0.0, 0.0) if a[0] < a[2] else (0.0, 0.0, 1.0)
+        else:
+            axis = (0.0, 1.0, 0.0) if a[1] < a[2] else (0.0, 0.0, 1.0)
+        cx = src[1] * axis[2] - src[2] * axis[1]
+        cy = src[2] * axis[0] - src[0] * axis[2]
+        cz = src[0] * axis[1] - src[1] * axis[0]
+        w = 0.0
+    else:
+        n2s = src[0] ** 2 + src[1] ** 2 + src[2] ** 2
+        n2d = dst[0] ** 2 + dst[1] ** 2 + dst[2] ** 2
+        w = dot + math.sqrt(n2s * n2d)
+    return q_normalized((w, cx, cy, cz))
+
+
+def q_from_dcm_columns(bx: Vec3, by: Vec3, bz: Vec3) -> Quat:
+    """Quaternion of the rotation whose matrix has columns bx, by, bz (Shepperd)."""
+    r00, r10, r20 = bx
+    r01, r11, r21 = by
+    r02, r12, r22 = bz
+    tr = r00 + r11 + r22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
+    elif r00 > r11 and r00 > r22:
+        s = math.sqrt(1.0 + r00 - r11 - r22) * 2.0
+        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
+    elif r11 > r22:
+        s = math.sqrt(1.0 + r11 - r00 - r22) * 2.0
+        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
+    else:
+        s = math.sqrt(1.0 + r22 - r00 - r11) * 2.0
+        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
+    return q_canonical(q_normalized(q))
+
+
+def q_rotate_inverse(q: Quat, v: Vec3) -> Vec3:
+    """q^-1 v q: a world vector expressed in the body frame."""
+    r = q_mul(q_mul(q_conj(q), (0.0, v[0], v[1], v[2])), q)
+    return (r[1], r[2], r[3])
+
+
+def body_z_yaw_to_quat(body_z: Vec3, yaw: float) -> Quat:
+    """Attitude with body z (up) along `body_z` and heading `yaw` (PX4 bodyzToAttitude, NWU)."""
+    n = math.sqrt(body_z[0] ** 2 + body_z[1] ** 2 + body_z[2] ** 2)
+    if not n > 1e-9:
+        body_z = (0.0, 0.0, 1.0)
+    else:
+        body_z = (body_z[0] / n, body_z[1] / n, body_z[2] / n)
+    yc = (-math.sin(yaw), math.cos(yaw), 0.0)
+    bx = (yc[1] * body_z[2] - yc[2] * body_z[1],
+          yc[2] * body_z[0] - yc[0] * body_z[2],
+          yc[0] * body_z[1] - yc[1] * body_z[0])
+    if body_z[2] < 0.0:
+        bx = (-bx[0], -bx[1], -bx[2])  # keep the nose forward while inverted
+    if abs(body_z[2]) < 1e-6:
+        bx = (0.0, 0.0, 1.0)  # thrust horizontal: heading undefined
+    nb = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
+    bx = (bx[0] / nb, bx[1] / nb, bx[2] / nb)
+    by = (body_z[1] * bx[2] - body_z[2] * bx[1],
+          body_z[2] * bx[0] - body_z[0] * bx[2],
+          body_z[0] * bx[1] - body_z[1] * bx[0])
+    return q_from_dcm_columns(bx, by, body_z)
+
+
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+# --------------------------------------------------------------------------- the loops
+
+class RateControl:
+    """Body-rate PID with feed-forward -> normalized torque (PX4 RateControl)."""
+
+    def __init__(self):
+        self.p = self.i = self.d = self.ff = ZERO3
+        self.int_lim = (0.3, 0.3, 0.3)
+        self.reset()
+
+    def set_gains(self, p: Vec3, i: Vec3, d: Vec3, ff: Vec3, int_lim: Vec3) -> None:
+        self.p, self.i, self.d, self.ff, self.int_lim = p, i, d, ff, int_lim
+
+    def reset(self) -> None:
+        self.integral = [0.0, 0.0, 0.0]
+
+    def update(self, rate: Vec3, rate_sp: Vec3, ang_accel: Vec3, dt: float,
+               landed: bool, saturated: bool) -> Vec3:
+        out = []
+        for k in range(3):
+            e = rate_sp[k] - rate[k]
+            out.append(self.p[k] * e + self.integral[k] - self.d[k] * ang_accel[k]
+                       + self.ff[k] * rate_sp[k])
+            if not landed and not saturated:
+                f = e / math.radians(400.0)
+                f = max(0.0, 1.0 - f * f)
+                v = self.integral[k] + f * self.i[k] * e * dt
+                if math.isfinite(v):
+                    self.integral[k] = _clamp(v, -self.int_lim[k], self.int_lim[k])
+        return (out[0], out[1], out[2])
+
+
+class AttitudeControl:
+    """Quaternion attitude P with reduced-attitude yaw weighting (PX4 AttitudeControl)."""
+
+    def __init__(self):
+        self.p = (6.5, 6.5, 2.8)
+        self.yaw_weight = 0.4
+        self.rate_limit = (math.radians(220.0),) * 3
+
+    def set_gains(self, p: Vec3, yaw_weight: float, rate_limit: Vec3) -> None:
+        self.p, self.rate_limit = p, rate_limit
+        self.yaw_weight = yaw_weight if p[2] > 0.0 else 0.0
+
+    def update(self, q: Quat, qd: Quat, yawspeed_ff: float) -> Vec3:
+        ez = q_dcm_z(q)
+        ezd = q_dcm_z(qd)
+        qd_red = q_from_two_vectors(ez, ezd)
+        if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
+            qd_red = qd
+        else:
+            qd_red = q_mul(qd_red, q)
+        q_mix = q_canonical(q_mul(q_conj(qd_red), qd))
+        w0 = _clamp(q_mix[0], -1.0, 1.0)
+        w3 = _clamp(q_mix[3], -1.0, 1.0)
+        yw = self.yaw_weight
+        qd = q_mul(qd_red, (math.cos(yw * math.acos(w0)), 0.0, 0.0, math.sin(yw * math.asin(w3))))
+        qe = q_canonical(q_mul(q_conj(q), qd))
+        rate = [2.0 * qe[1] * self.p[0], 2.0 * qe[2] * self.p[1], 2.0 * qe[3] * self.p[2]]
+        if math.isfinite(yawspeed_ff) and yawspeed_ff != 0.0:
+            zb = q_rotate_inverse(q, (0.0, 0.0, 1.0))
+            for k in range(3):
+                rate[k] += zb[k] * yawspeed_ff
+        return tuple(_clamp(rate[k], -self.rate_limit[k], self.rate_limit[k]) for k in range(3))
+
+
+class PositionControl:
+    """Position P -> velocity PID -> thrust vector, NWU, normalized thrust (PX4 PositionControl)."""
+
+    def __init__(self, hover_thrust: float, g: float):
+        self.hover = hover_thrust
+        self.g = g
+        self.set_gains(InnerGains())
+        self.reset()
+
+    def set_gains(self, gn: InnerGains) -> None:
+        self.pos_p = (gn.mpc_xy_p, gn.mpc_xy_p, gn.mpc_z_p)
+        self.vel_p = (gn.mpc_xy_vel_p_acc, gn.mpc_xy_vel_p_acc, gn.mpc_z_vel_p_acc)
+        self.vel_i = (gn.mpc_xy_vel_i_acc, gn.mpc_xy_vel_i_acc, gn.mpc_z_vel_i_acc)
+        self.vel_d = (gn.mpc_xy_vel_d_acc, gn.mpc_xy_vel_d_acc, gn.mpc_z_vel_d_acc)
+        self.vel_xy_max = gn.mpc_xy_vel_max
+        self.vel_up_max = gn.mpc_z_vel_max_up
+        self.vel_dn_max = gn.mpc_z_vel_max_dn
+        self.tilt_max = math.radians(gn.mpc_tiltmax_air)
+        self.thr_min = gn.mpc_thr_min
+        self.thr_max = gn.mpc_thr_max
+        self.thr_xy_marg = gn.mpc_thr_xy_marg
+
+    def reset(self) -> None:
+        self.vel_int = [0.0, 0.0, 0.0]
+        self.vel_sp = NAN3
+        self.acc_sp = ZERO3
+
+    def update(self, pos: Vec3, vel: Vec3, vel_dot: Vec3, d: PositionDemand, dt: float) -> Vec3:
+        """Returns the normalized thrust vector in NWU (its norm is the collective thrust)."""
+        # position P -> velocity setpoint (NaN where neither position nor velocity is set)
+        vel_sp = list(d.vel_nwu_m_s)
+        for k in range(3):
+            if not math.isnan(d.pos_nwu_m[k]):
+                vp = (d.pos_nwu_m[k] - pos[k]) * self.pos_p[k]
+                vel_sp[k] = vp if math.isnan(vel_sp[k]) else vel_sp[k] + vp
+        if not (math.isnan(vel_sp[0]) or math.isnan(vel_sp[1])):
+            n = math.hypot(vel_sp[0], vel_sp[1])
+            if n > self.vel_xy_max:
+                vel_sp[0] *= self.vel_xy_max / n
+                vel_sp[1] *= self.vel_xy_max / n
+        up = d.vel_up_max_m_s if math.isfinite(d.vel_up_max_m_s) else self.vel_up_max
+        dn = d.vel_dn_max_m_s if math.isfinite(d.vel_dn_max_m_s) else self.vel_dn_max
+        if not math.isnan(vel_sp[2]):
+            vel_sp[2] = _clamp(vel_sp[2], -dn, up)
+        # velocity PID -> acceleration setpoint (adds to the acceleration feed-forward)
+        self.vel_int[2] = _clamp(self.vel_int[2], -self.g, self.g)
+        vel_err = [0.0, 0.0, 0.0]
+        acc_sp = [0.0 if math.isnan(a) else a for a in d.acc_nwu_m_s2]
+        for k in range(3):
+            if not math.isnan(vel_sp[k]):
+                vel_err[k] = vel_sp[k] - vel[k]
+                acc_sp[k] += self.vel_p[k] * vel_err[k] + self.vel_int[k] - self.vel_d[k] * vel_dot[k]
+        # acceleration -> thrust (horizontal/vertical decoupled, as MPC_ACC_DECOUPLE=1)
+        bz = (acc_sp[0], acc_sp[1], self.g)
+        n = math.sqrt(bz[0] ** 2 + bz[1] ** 2 + bz[2] ** 2)
+        bz = (bz[0] / n, bz[1] / n, bz[2] / n)
+        bz = _limit_tilt(bz, self.tilt_max)
+        thr_z = (acc_sp[2] + self.g) * (self.hover / self.g)
+        collective = max(thr_z / bz[2], self.thr_min)
+        thr = [bz[0] * collective, bz[1] * collective, bz[2] * collective]
+        # vertical anti-windup
+        if (thr[2] <= self.thr_min and vel_err[2] <= 0.0) or (thr[2] >= self.thr_max and vel_err[2] >= 0.0):
+            vel_err[2] = 0.0
+        # prioritise vertical thrust, keep a horizontal margin
+        xy = math.hypot(thr[0], thr[1])
+        alloc_xy = min(xy, self.thr_xy_marg)
+        thr[2] = min(thr[2], math.sqrt(max(0.0, self.thr_max ** 2 - alloc_xy ** 2)))
+        xy_max_sq = self.thr_max ** 2 - thr[2] ** 2
+        xy_max = math.sqrt(xy_max_sq) if xy_max_sq > 0.0 else 0.0
+        if xy > xy_max:
+            thr[0] *= xy_max / xy
+            thr[1] *= xy_max / xy
+        # horizontal tracking anti-windup (Rundqwist)
+        scale = self.g / self.hover
+        prod = (thr[0] * scale, thr[1] * scale)
+        if self.vel_p[0] > 0.0:
+            arw = 2.0 / self.vel_p[0]
+            if acc_sp[0] ** 2 + acc_sp[1] ** 2 > prod[0] ** 2 + prod[1] ** 2:
+                vel_err[0] -= arw * (acc_sp[0] - prod[0])
+                vel_err[1] -= arw * (acc_sp[1] - prod[1])
+        for k in range(3):
+            if not math.isnan(vel_sp[k]):
+                self.vel_int[k] += vel_err[k] * self.vel_i[k] * dt
+        self.vel_sp = tuple(vel_sp)
+        self.acc_sp = tuple(acc_sp)
+        return (thr[0], thr[1], thr[2])
+
+
+def _limit_tilt(bz: Vec3, max_angle: float) -> Vec3:
+    dot = _clamp(bz[2], -1.0, 1.0)
+    angle = min(math.acos(dot), max_angle)
+    rej = (bz[0], bz[1], 0.0)
+    n = math.hypot(rej[0], rej[1])
+    if n < 1e-7:
+        rej, n = (1.0, 0.0, 0.0), 1.0
+    s, c = math.sin(angle), math.cos(angle)
+    return (s * rej[0] / n, s * rej[1] / n, c)
+
+
+class InnerLoops:
+    """Glue: runs the loop a demand needs and returns (thrust_n, moment_flu_nm).
+
+    Owns the gains, the torque/thrust normalisers of ARCHITECTURE.md, the D-term filter and
+    the yaw hold; resets integrators while landed, on a change of demand kind, and on
+    `reset()` (disarm). A non-finite output falls back to zero torque and the last finite
+    thrust and is counted in `nonfinite_outputs`.
+    """
+
+    def __init__(self, mass_kg: float, g_m_s2: float, kp_n_s2: float, cd_nm_s2: float,
+                 arm_m: float, rotor_max_rad_s: float, gains: InnerGains | None = None):
+        w2 = rotor_max_rad_s ** 2
+        self.thrust_max_n = 4.0 * kp_n_s2 * w2
+        self.torque_norm_nm = (kp_n_s2 * arm_m * w2, kp_n_s2 * arm_m * w2, 2.0 * cd_nm_s2 * w2)
+        self.hover_thrust = mass_kg * g_m_s2 / self.thrust_max_n
+        self.g = g_m_s2
+        self.rate = RateControl()
+        self.att = AttitudeControl()
+        self.pos = PositionControl(self.hover_thrust, g_m_s2)
+        self.status = InnerStatus()
+        self.nonfinite_outputs = 0
+        self.set_gains(gains or InnerGains())
+        self.reset()
+
+    def set_gains(self, gn: InnerGains) -> None:
+        self.gains = gn
+        self.rate.set_gains((gn.mc_rollrate_p, gn.mc_pitchrate_p, gn.mc_yawrate_p),
+                            (gn.mc_rollrate_i, gn.mc_pitchrate_i, gn.mc_yawrate_i),
+                            (gn.mc_rollrate_d, gn.mc_pitchrate_d, gn.mc_yawrate_d),
+                            (gn.mc_rollrate_ff, gn.mc_pitchrate_ff, gn.mc_yawrate_ff),
+                            (gn.mc_rr_int_lim, gn.mc_pr_int_lim, gn.mc_yr_int_lim))
+        self.att.set_gains((gn.mc_roll_p, gn.mc_pitch_p, gn.mc_yaw_p), gn.mc_yaw_weight,
+                           (math.radians(gn.mc_rollrate_max), math.radians(gn.mc_pitchrate_max),
+                            math.radians(gn.mc_yawrate_max)))
+        self.pos.set_gains(gn)
+
+    def reset(self) -> None:
+        self.rate.reset()
+        self.pos.reset()
+        self._kind = None
+        self._yaw_hold = NAN
+        self._prev_rate = None
+        self._prev_vel = None
+        self._ang_acc = ZERO3
+        self._vel_dot = ZERO3
+        self._last_thrust_n = 0.0
+        self.status = InnerStatus()
+
+    def update(self, x, demand, dt: float, landed: bool, saturated: bool):
+        """x: the 12-state (NWU, ZYX Euler, Euler rates). Returns (thrust_n, moment_flu_nm)."""
+        dt = _clamp(dt, 1e-4, 0.05)
+        kind = type(demand)
+        if kind is not self._kind:
+            self.rate.reset()
+            self.pos.reset()
+            self._yaw_hold = NAN
+            self._kind = kind
+        euler = (x[6], x[7], x[8])
+        rate = frames.euler_rates_to_body_rates(euler, (x[9], x[10], x[11]))
+        self._filter_derivatives(rate, (x[3], x[4], x[5]), dt)
+        if landed:
+            self.rate.reset()
+            self.pos.vel_int = [0.0, 0.0, 0.0]
+        if isinstance(demand, IdleDemand):
+            self.status = InnerStatus()
+            return self._out(0.0, ZERO3)
+        if isinstance(demand, TorqueDemand):
+            self.status = InnerStatus(thrust_norm=demand.thrust_norm, torque_flu_norm=demand.torque_flu_norm)
+            return self._out(demand.thrust_norm, demand.torque_flu_norm)
+        q = frames.euler_to_quat(euler)
+        att_tracked = True
+        if isinstance(demand, RateDemand):
+            rate_sp, thrust, q_sp, att_tracked = demand.rate_flu_rad_s, demand.thrust_norm, q, False
+        else:
+            if isinstance(demand, AttitudeDemand):
+                q_sp, thrust, yff = demand.q_nwu, demand.thrust_norm, demand.yaw_rate_ff_rad_s
+            else:
+                thr = self.pos.update((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot, demand, dt)
+                thrust = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
+                yaw, yff = demand.yaw_rad, demand.yaw_rate_rad_s
+                if math.isnan(yaw):
+                    if math.isfinite(yff):
+                        yaw = x[8]  # yaw-rate control: no yaw error, feed-forward only
+                    else:
+                        if math.isnan(self._yaw_hold):
+                            self._yaw_hold = x[8]
+                        yaw = self._yaw_hold
+                if not math.isfinite(yff):
+                    yff = 0.0
+                q_sp = body_z_yaw_to_quat(thr, yaw)
+            rate_sp = self.att.update(q, q_sp, yff)
+        torque = self.rate.update(rate, rate_sp, self._ang_acc, dt, landed, saturated)
+        self.status = InnerStatus(q_sp_nwu=q_sp, rate_sp_flu_rad_s=rate_sp, thrust_norm=thrust,
+                                  torque_flu_norm=torque, attitude_tracked=att_tracked,
+                                  rates_tracked=True)
+        return self._out(thrust, torque)
+
+    def _filter_derivatives(self, rate: Vec3, vel: Vec3, dt: float) -> None:
+        fc = self.gains.mc_dterm_cutoff
+        a = 1.0 if fc <= 0.0 else dt / (dt + 1.0 / (2.0 * math.pi * fc))
+        if self._prev_rate is not None:
+            self._ang_acc = tuple(f + a * ((r - p) / dt - f)
+                                  for f, r, p in zip(self._ang_acc, rate, self._prev_rate))
+        self._prev_rate = rate
+        av = dt / (dt + 1.0 / (2.0 * math.pi * 5.0))  # velocity derivative: 5 Hz, as PX4's
+        if self._prev_vel is not None:
+            self._vel_dot = tuple(f + av * ((v - p) / dt - f)
+                                  for f, v, p in zip(self._vel_dot, vel, self._prev_vel))
+        self._prev_vel = vel
+
+    def _out(self, thrust_norm: float, torque_norm: Vec3):
+        thrust_n = thrust_norm * self.thrust_max_n
+        m = (torque_norm[0] * self.torque_norm_nm[0], torque_norm[1] * self.torque_norm_nm[1],
+             torque_norm[2] * self.torque_norm_nm[2])
+        if not (math.isfinite(thrust_n) and all(math.isfinite(v) for v in m)):
+            self.nonfinite_outputs += 1
+            return self._last_thrust_n, ZERO3
+        self._last_thrust_n = thrust_n
+        return thrust_n, m

@@ -1,0 +1,297 @@
+"""Vehicle-side settings of the bundled MAVLink vehicle (configs/sim.toml) and its parameters.
+
+The physical truth comes from configs/vehicle.toml (`vehicle_file` in sim.toml, relative to
+sim.toml), optionally overridden by a scenario's [true_vehicle] table and disturbance.
+Every table is a frozen dataclass; unknown keys are rejected with file, line and key
+(quadlink.config). `PARAM_DEFS` is the one table of MAVLink parameters the vehicle serves:
+name, where its initial value comes from, range, whether PARAM_SET may change it, unit.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from quadlink.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+
+from . import disturbances
+from .inner import InnerGains
+from .params import VehicleParams
+
+SIM_FILE = CONFIG_DIR / "sim.toml"
+
+# Telemetry the vehicle can stream (and send once on MAV_CMD_REQUEST_MESSAGE).
+STREAM_NAMES = ("HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION",
+                "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION",
+                "EXTENDED_SYS_STATE", "ALTITUDE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME")
+LINK_NAMES = ("api", "gcs")
+CONTROL_RATE_HZ = 250.0  # inner loops, failsafe logic and real-time pacing tick
+PHYSICS_RATE_HZ = 1000.0
+
+
+@dataclass(frozen=True)
+class Links:
+    bind_host: str = "127.0.0.1"     # PX4 binds 0.0.0.0; local by default, see docs/vehicle.md
+    remote_host: str = "127.0.0.1"   # where each link sends until someone speaks to it
+    api_bind_port: int = 14580
+    api_remote_port: int = 14540
+    gcs_bind_port: int = 18570
+    gcs_remote_port: int = 14550
+
+    def __post_init__(self) -> None:
+        for name in ("api_bind_port", "api_remote_port", "gcs_bind_port", "gcs_remote_port"):
+            v = getattr(self, name)
+            if not (0 <= v < 65536):
+                raise ValueError(f"{name} must be a UDP port in [0, 65535] (0: any free port), not {v}")
+
+
+@dataclass(frozen=True)
+class Identity:
+    system_id: int = 1
+    component_id: int = 1
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.system_id <= 255 and 1 <= self.component_id <= 255):
+            raise ValueError("system_id and component_id must be in [1, 255]")
+
+
+@dataclass(frozen=True)
+class Home:
+    lat_deg: float = 47.397742   # PX4 SITL's default home (Zurich)
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0         # AMSL
+
+    def __post_init__(self) -> None:
+        if not (-85.0 < self.lat_deg < 85.0 and -180.0 <= self.lon_deg <= 180.0):
+            raise ValueError("home lat_deg must be in (-85, 85) and lon_deg in [-180, 180]")
+
+
+@dataclass(frozen=True)
+class Timing:
+    lockstep_hz: float = 100.0         # QL_LOCKSTEP_HZ: sim time per received setpoint = 1/this
+    lockstep_fallback_s: float = 1.0   # wall time without a setpoint before real-time pacing
+    status_interval_s: float = 2.0     # progress line period of `quadlink sim` (wall)
+    spin_s: float = 0.0                # busy-wait before each real-time deadline (0: sleep only)
+
+    def __post_init__(self) -> None:
+        check_lockstep_hz(self.lockstep_hz)
+        if not (0.05 <= self.lockstep_fallback_s <= 60.0):
+            raise ValueError("lockstep_fallback_s must be in [0.05, 60] s")
+        if not (0.0 <= self.spin_s <= 0.002):
+            raise ValueError("spin_s must be in [0, 0.002] s")
+
+
+def check_lockstep_hz(hz: float) -> int:
+    """Physics steps per lockstep step; 1000/hz must be a whole number of 1 ms steps."""
+    if not (math.isfinite(hz) and 1.0 <= hz <= PHYSICS_RATE_HZ):
+        raise ValueError(f"lockstep rate must be in [1, {PHYSICS_RATE_HZ:.0f}] Hz, not {hz!r}")
+    n = PHYSICS_RATE_HZ / hz
+    if abs(n - round(n)) > 1e-9:
+        raise ValueError(f"lockstep rate {hz:g} Hz is not a whole number of 1 ms physics steps "
+                         f"(use 1000/N: 50, 100, 200, 250, 500 ...)")
+    return int(round(n))
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    offboard_loss_timeout_s: float = 1.0     # COM_OF_LOSS_T
+    offboard_loss_land_delay_s: float = 5.0  # QL_OF_LAND_T: hold this long, then land
+    offboard_entry_fresh_s: float = 0.5      # a setpoint this recent is needed (the > 2 Hz rule)
+    disarm_after_land_s: float = 2.0         # COM_DISARM_LAND (< 0: never)
+    disarm_preflight_s: float = 10.0         # COM_DISARM_PRFLT: armed but never took off (< 0: never)
+    arm_max_tilt_deg: float = 30.0           # QL_ARM_TILT: arming refused above this tilt
+
+
+@dataclass(frozen=True)
+class Flight:
+    takeoff_alt_m: float = 2.5       # MIS_TAKEOFF_ALT, above home
+    takeoff_speed_m_s: float = 1.5   # MPC_TKO_SPEED
+    land_speed_m_s: float = 0.7      # MPC_LAND_SPEED
+    rtl_return_alt_m: float = 10.0   # RTL_RETURN_ALT, above home
+    takeoff_accept_m: float = 0.15   # takeoff done within this of the target altitude
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Setpoints beyond these are rejected (counted, STATUSTEXT), never clamped."""
+
+    rate_max_rad_s: float = 10.0      # QL_SP_RATE_MAX: body-rate setpoints
+    pos_max_m: float = 10000.0        # |x|, |y|, |z| of position setpoints (NED from home)
+    vel_max_m_s: float = 30.0
+    acc_max_m_s2: float = 50.0
+    quat_norm_tol: float = 0.1        # |  |q| - 1 | above this is rejected; below, normalised
+
+
+@dataclass(frozen=True)
+class Battery:
+    cells: int = 4
+    capacity_mah: float = 5000.0
+    cell_full_v: float = 4.2
+    cell_empty_v: float = 3.5
+    idle_current_a: float = 0.5
+    full_thrust_current_a: float = 40.0
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.cells <= 10):
+            raise ValueError("battery cells must be in [1, 10]")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    links: Links = field(default_factory=Links)
+    identity: Identity = field(default_factory=Identity)
+    home: Home = field(default_factory=Home)
+    timing: Timing = field(default_factory=Timing)
+    failsafe: Failsafe = field(default_factory=Failsafe)
+    flight: Flight = field(default_factory=Flight)
+    limits: Limits = field(default_factory=Limits)
+    battery: Battery = field(default_factory=Battery)
+    gains: InnerGains = field(default_factory=InnerGains)
+    rates: dict = field(default_factory=dict)  # link -> {message name: Hz}
+    disturbance_table: object = None
+    scenario_name: str = ""
+    path: Path | None = None
+
+    def disturbance(self):
+        return disturbances.from_config(self.disturbance_table, f"{self.scenario_name or 'sim'}: [disturbance]")
+
+    def with_ports(self, **ports) -> "SimConfig":
+        return dataclasses.replace(self, links=dataclasses.replace(self.links, **ports))
+
+
+_TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
+           "failsafe": Failsafe, "flight": Flight, "limits": Limits, "battery": Battery,
+           "gains": InnerGains}
+TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates"}
+
+
+def load_sim_config(path: Path | str | None = None) -> SimConfig:
+    """configs/sim.toml (or `path`), validated; the vehicle file it names is loaded too."""
+    path = Path(path) if path else SIM_FILE
+    data = load_toml(path)
+    for k in data:
+        if k not in TOP_KEYS:
+            raise ConfigError(f"{where(path, k)}: unknown table or key{suggest(k, TOP_KEYS)}")
+    kwargs = {}
+    for key, cls in _TABLES.items():
+        kwargs[key] = build_dataclass(cls, data.get(key, {}), path, key)
+    vfile = data.get("vehicle_file", "vehicle.toml")
+    if not isinstance(vfile, str):
+        raise ConfigError(f"{where(path, 'vehicle_file')}: expected a file name")
+    vpath = (path.parent / vfile).resolve()
+    vdata = load_toml(vpath)
+    for k in vdata:
+        if k != "vehicle":
+            raise ConfigError(f"{where(vpath, k)}: unknown table{suggest(k, ['vehicle'])}")
+    kwargs["vehicle"] = build_dataclass(VehicleParams, vdata.get("vehicle", {}), vpath, "vehicle")
+    kwargs["rates"] = _load_rates(data.get("rates", {}), path)
+    return SimConfig(path=path, **kwargs)
+
+
+def _load_rates(table: dict, path) -> dict:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where(path, 'rates')} must be a table of links")
+    out = {}
+    for link in LINK_NAMES:
+        out[link] = {}
+    for link, rates in table.items():
+        if link not in LINK_NAMES:
+            raise ConfigError(f"{where(path, 'rates.' + link)}: unknown link{suggest(link, LINK_NAMES)}")
+        if not isinstance(rates, dict):
+            raise ConfigError(f"{where(path, 'rates.' + link)} must be a table of message = Hz")
+        for name, hz in rates.items():
+            dotted = f"rates.{link}.{name}"
+            if name not in STREAM_NAMES:
+                raise ConfigError(f"{where(path, dotted)}: not a message the vehicle streams{suggest(name, STREAM_NAMES)}")
+            if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not (0.0 <= hz <= CONTROL_RATE_HZ):
+                raise ConfigError(f"{where(path, dotted)}: rate must be a number of Hz in [0, {CONTROL_RATE_HZ:.0f}] (0: off), got {hz!r}")
+            out[link][name] = float(hz)
+    return out
+
+
+def apply_scenario(cfg: SimConfig, name: str) -> SimConfig:
+    """The true vehicle and disturbance of configs/scenarios/NAME.toml (quadlink.scenarios);
+    the reference, noise and timing of a scenario belong to the offline simulation and are
+    not used by the vehicle."""
+    from quadlink.scenarios import load_scenario  # the shared loader (validates everything)
+    sc = load_scenario(name)
+    # sc.true_vehicle is based on configs/vehicle.toml; rebase its overrides on our vehicle.
+    overrides = load_toml(sc.path).get("true_vehicle", {}) if sc.path else {}
+    truth = build_dataclass(VehicleParams, overrides, sc.path, "true_vehicle", base=cfg.vehicle)
+    return dataclasses.replace(cfg, vehicle=truth, disturbance_table=sc.disturbance_table,
+                               scenario_name=sc.name)
+
+
+# --------------------------------------------------------------------------- parameters
+
+@dataclass(frozen=True)
+class ParamDef:
+    name: str
+    source: str          # "section.field" of SimConfig, or "derived"
+    lo: float
+    hi: float
+    writable: bool
+    unit: str
+    doc: str
+
+
+def _gain_defs():
+    out = []
+    for f in dataclasses.fields(InnerGains):
+        out.append(ParamDef(f.name.upper(), f"gains.{f.name}", f.metadata["lo"], f.metadata["hi"],
+                            True, f.metadata["unit"], f.metadata["doc"]))
+    return tuple(out)
+
+
+PARAM_DEFS: tuple[ParamDef, ...] = (
+    ParamDef("COM_OF_LOSS_T", "failsafe.offboard_loss_timeout_s", 0.1, 60.0, True, "s",
+             "offboard setpoint timeout: no setpoint this long in OFFBOARD -> Hold"),
+    ParamDef("QL_OF_LAND_T", "failsafe.offboard_loss_land_delay_s", 0.0, 3600.0, True, "s",
+             "after an offboard loss, hold this long, then land"),
+    ParamDef("COM_DISARM_LAND", "failsafe.disarm_after_land_s", -1.0, 20.0, True, "s",
+             "auto-disarm this long after landing (< 0: never)"),
+    ParamDef("COM_DISARM_PRFLT", "failsafe.disarm_preflight_s", -1.0, 60.0, True, "s",
+             "auto-disarm when armed on the ground without taking off (< 0: never)"),
+    ParamDef("QL_ARM_TILT", "failsafe.arm_max_tilt_deg", 1.0, 90.0, True, "deg",
+             "arming refused above this tilt"),
+    ParamDef("MIS_TAKEOFF_ALT", "flight.takeoff_alt_m", 0.5, 100.0, True, "m",
+             "takeoff altitude above home when MAV_CMD_NAV_TAKEOFF gives none"),
+    ParamDef("MPC_TKO_SPEED", "flight.takeoff_speed_m_s", 0.3, 5.0, True, "m/s", "takeoff climb rate"),
+    ParamDef("MPC_LAND_SPEED", "flight.land_speed_m_s", 0.2, 1.8, True, "m/s",
+             "landing descent rate (the physics calls > 2 m/s touchdowns a crash)"),
+    ParamDef("RTL_RETURN_ALT", "flight.rtl_return_alt_m", 1.0, 200.0, True, "m",
+             "return altitude above home"),
+    ParamDef("QL_SP_RATE_MAX", "limits.rate_max_rad_s", 0.5, 50.0, True, "rad/s",
+             "body-rate setpoints above this are rejected"),
+    ParamDef("QL_LOCKSTEP_HZ", "timing.lockstep_hz", 1.0, 1000.0, True, "Hz",
+             "lockstep: each setpoint advances the simulation by 1/QL_LOCKSTEP_HZ (1000/N)"),
+    ParamDef("MPC_THR_HOVER", "derived", 0.0, 1.0, False, "",
+             "hover thrust, normalized: m g / F_max"),
+    ParamDef("QL_MASS_KG", "vehicle.mass_kg", 0.0, math.inf, False, "kg", "vehicle mass"),
+    ParamDef("QL_ROT_MAX", "vehicle.rotor_speed_max_rad_s", 0.0, math.inf, False, "rad/s",
+             "maximum rotor speed w_max"),
+    ParamDef("QL_KP", "vehicle.kp_n_s2", 0.0, math.inf, False, "N s^2", "rotor thrust coefficient"),
+    ParamDef("QL_CD", "vehicle.cd_nm_s2", 0.0, math.inf, False, "N m s^2", "rotor drag coefficient"),
+    ParamDef("QL_ARM_M", "vehicle.arm_m", 0.0, math.inf, False, "m", "arm length l"),
+) + _gain_defs()
+
+PARAM_BY_NAME = {d.name: d for d in PARAM_DEFS}
+assert all(len(n) <= 16 for n in PARAM_BY_NAME), "MAVLink param ids are at most 16 characters"
+
+
+def initial_param_values(cfg: SimConfig) -> dict[str, float]:
+    out = {}
+    for d in PARAM_DEFS:
+        if d.source == "derived":
+            v = cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
+        else:
+            section, name = d.source.split(".")
+            v = getattr(getattr(cfg, section), name)
+        out[d.name] = float(v)
+    return out
+
+
+def gains_from_params(values: dict[str, float]) -> InnerGains:
+    return InnerGains(**{f.name: values[f.name.upper()] for f in dataclasses.fields(InnerGains)})
