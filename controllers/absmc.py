@@ -33,7 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from math import cos, isfinite, sin, tanh
 
-from .common import SWITCHES, ControllerBase, ControllerStatus, clamp_dt, thrust_and_angles, wrap_pi
+from .common import (SWITCHES, ControllerBase, ControllerStatus, clamp_dt, new_command,
+                     new_diagnostics, thrust_and_angles, wrap_pi)
 from .params import ModelParams
 from .types import Command, Diagnostics, Reference, State
 
@@ -66,17 +67,18 @@ class AbsmcGains:
     """
 
     c0_pos_1_s: tuple = (2.0, 2.0, 2.0)
-    c0_att_1_s: tuple = (20.0, 20.0, 8.0)
-    eps_pos_m_s: tuple = (0.1, 0.1, 0.1)
-    eps_att_rad_s: tuple = (0.1, 0.1, 0.1)
-    c1_init_pos_m_s2: tuple = (0.5, 0.5, 0.5)
-    c1_init_att_rad_s2: tuple = (5.0, 5.0, 2.0)
+    c0_att_1_s: tuple = (15.0, 15.0, 5.0)
+    eps_pos_m_s: tuple = (0.15, 0.15, 0.15)
+    eps_att_rad_s: tuple = (0.5, 0.5, 0.1)
+    c1_init_pos_m_s2: tuple = (0.6, 0.6, 0.6)
+    c1_init_att_rad_s2: tuple = (7.5, 7.5, 1.0)
     r_pos_1_s2: tuple = (1.0, 1.0, 1.0)
-    r_att_1_s2: tuple = (1.0, 1.0, 1.0)
-    c1_max_pos_m_s2: float = 3.0
-    c1_max_att_rad_s2: float = 30.0
+    r_att_1_s2: tuple = (0.1, 0.1, 0.1)
+    c1_max_pos_m_s2: float = 4.0
+    c1_max_att_rad_s2: float = 15.0
     switch: str = "tanh"
-    filter_wn_rad_s: float = 60.0
+    sign_in_position: bool = True
+    filter_wn_rad_s: float = 50.0
 
     def __post_init__(self):
         for n in ("c0_pos_1_s", "c0_att_1_s", "eps_pos_m_s", "eps_att_rad_s"):
@@ -90,6 +92,8 @@ class AbsmcGains:
                 raise ValueError(f"{n} must be finite and >= the initial c1_hat {max(init)!r}, not {v!r}")
         if self.switch not in SWITCHES:
             raise ValueError(f"unknown switch {self.switch!r}; valid: {', '.join(SWITCHES)}")
+        if not isinstance(self.sign_in_position, bool):
+            raise ValueError(f"sign_in_position must be true or false, not {self.sign_in_position!r}")
         if not (self.filter_wn_rad_s > 0.0 and isfinite(self.filter_wn_rad_s)):
             raise ValueError(f"filter_wn_rad_s must be > 0, not {self.filter_wn_rad_s!r}")
 
@@ -103,12 +107,12 @@ class AbsmcExtGains(AbsmcGains):
     estimates ka/I [1/rad].
     """
 
-    gamma_pos_1_m2: tuple = (1.0, 1.0, 1.0)
+    gamma_pos_1_m2: tuple = (50.0, 50.0, 200.0)
     gamma_att_s2_rad4: tuple = (1.0, 1.0, 1.0)
     rho_min_pos_1_s: float = 0.0
-    rho_max_pos_1_s: float = 5.0
+    rho_max_pos_1_s: float = 1.0
     rho_min_att_1_rad: float = 0.0
-    rho_max_att_1_rad: float = 200.0
+    rho_max_att_1_rad: float = 5.0
 
     def __post_init__(self):
         AbsmcGains.__post_init__(self)
@@ -142,18 +146,20 @@ class ABSMC(ControllerBase):
         self._c0 = g.c0_pos_1_s + g.c0_att_1_s
         self._ieps = tuple(1.0 / e for e in g.eps_pos_m_s + g.eps_att_rad_s)
         self._r = g.r_pos_1_s2 + g.r_att_1_s2
-        self._cmax = (g.c1_max_pos_m_s2,) * 3 + (g.c1_max_att_rad_s2,) * 3
-        self._sign = g.switch == "sign"
+        self._cmax = (g.c1_max_pos_m_s2, g.c1_max_att_rad_s2)
+        self._sign_att = g.switch == "sign"
+        self._sign_pos = self._sign_att and g.sign_in_position
         if self._extended:
             self._gam = g.gamma_pos_1_m2 + g.gamma_att_s2_rad4
-            self._rlo = (g.rho_min_pos_1_s,) * 3 + (g.rho_min_att_1_rad,) * 3
-            self._rhi = (g.rho_max_pos_1_s,) * 3 + (g.rho_max_att_1_rad,) * 3
+            self._rbounds = (g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad,
+                             g.rho_max_att_1_rad)
 
     def _initial_rho(self) -> tuple:
         raw = self._kfm + self._kai
         if not self._extended:
             return raw
-        return tuple(lo if v < lo else hi if v > hi else v for v, lo, hi in zip(raw, self._rlo, self._rhi))
+        lp, hp, la, ha = self._rbounds
+        return tuple(max(lo, min(v, hi)) for v, lo, hi in zip(raw, (lp,) * 3 + (la,) * 3, (hp,) * 3 + (ha,) * 3))
 
     def _reset_law(self) -> None:
         g = self.gains
@@ -162,6 +168,7 @@ class ABSMC(ControllerBase):
         self._rho = self._initial_rho()
         self._rhodot = (0.0,) * 6
         self._s = (0.0,) * 6
+        self._adapting = False
 
     @property
     def c1_hat(self) -> tuple:
@@ -174,9 +181,11 @@ class ABSMC(ControllerBase):
 
     @property
     def status(self) -> ControllerStatus:
-        return ControllerStatus(**self._status_common(), c1_hat=self._c1, c1_hat_dot=self._c1dot,
+        z6 = (0.0,) * 6
+        return ControllerStatus(**self._status_common(), c1_hat=self._c1,
+                                c1_hat_dot=self._c1dot if self._adapting else z6,
                                 rho=self._rho if self._extended else None,
-                                rho_dot=self._rhodot if self._extended else None)
+                                rho_dot=(self._rhodot if self._adapting else z6) if self._extended else None)
 
     def update(self, state: State, reference: Reference, dt: float) -> Command:
         """One control step: state and reference at this instant, dt [s] since the last."""
@@ -197,79 +206,111 @@ class ABSMC(ControllerBase):
         ext = self._extended
 
         # advance the estimates over the last interval (forward Euler), then project
-        if self._updates:
-            cm = self._cmax
-            c1x, c1y, c1z, c1f, c1t, c1s = [
-                0.0 if v < 0.0 else hi if v > hi else v
-                for v, hi in zip([c + dt * d for c, d in zip(self._c1, self._c1dot)], cm)]
+        c1x, c1y, c1z, c1f, c1t, c1s = self._c1
+        rx, ry, rz, rf_, rt_, rs_ = self._rho
+        if self._adapting:
+            # (conditionals, not min/max: those builtins cost ~0.25 us each here)
+            dx_, dy_, dz_, df_, dt_, ds_ = self._c1dot
+            cmp, cma = self._cmax
+            c1x += dt * dx_  # c1_hat only grows (r |S| >= 0), so only its upper bound can act
+            if c1x > cmp:
+                c1x = cmp
+            c1y += dt * dy_
+            if c1y > cmp:
+                c1y = cmp
+            c1z += dt * dz_
+            if c1z > cmp:
+                c1z = cmp
+            c1f += dt * df_
+            if c1f > cma:
+                c1f = cma
+            c1t += dt * dt_
+            if c1t > cma:
+                c1t = cma
+            c1s += dt * ds_
+            if c1s > cma:
+                c1s = cma
             if ext:
-                rx, ry, rz, rf_, rt_, rs_ = [
-                    lo if v < lo else hi if v > hi else v
-                    for v, lo, hi in zip([c + dt * d for c, d in zip(self._rho, self._rhodot)],
-                                         self._rlo, self._rhi)]
-            else:
-                rx, ry, rz, rf_, rt_, rs_ = self._rho
-        else:
-            c1x, c1y, c1z, c1f, c1t, c1s = self._c1
-            rx, ry, rz, rf_, rt_, rs_ = self._rho
+                dx_, dy_, dz_, df_, dt_, ds_ = self._rhodot
+                lp, hp, la, ha = self._rbounds
+                rx += dt * dx_
+                rx = lp if rx < lp else hp if rx > hp else rx
+                ry += dt * dy_
+                ry = lp if ry < lp else hp if ry > hp else ry
+                rz += dt * dz_
+                rz = lp if rz < lp else hp if rz > hp else rz
+                rf_ += dt * df_
+                rf_ = la if rf_ < la else ha if rf_ > ha else rf_
+                rt_ += dt * dt_
+                rt_ = la if rt_ < la else ha if rt_ > ha else rt_
+                rs_ += dt * ds_
+                rs_ = la if rs_ < la else ha if rs_ > ha else rs_
 
         c0x, c0y, c0z, c0f, c0t, c0s = self._c0
         iex, iey, iez, ief, iet, ies = self._ieps
 
         # position layer: S = c0 e + e', nu = -e - c0 e' + q_dd_d - c1_hat sw(S)   (eqs. 26, 28)
-        ex, dex = x - xd, vx - vxd
-        ey, dey = y - yd, vy - vyd
-        ez, dez = z - zd, vz - vzd
+        ex = x - xd
+        ey = y - yd
+        ez = z - zd
+        dex = vx - vxd
+        dey = vy - vyd
+        dez = vz - vzd
         sx = c0x * ex + dex
         sy = c0y * ey + dey
         sz = c0z * ez + dez
-        if self._sign:
+        if self._sign_pos:
             wx = (sx > 0.0) - (sx < 0.0)
             wy = (sy > 0.0) - (sy < 0.0)
             wz = (sz > 0.0) - (sz < 0.0)
         else:
-            wx, wy, wz = tanh(sx * iex), tanh(sy * iey), tanh(sz * iez)
-        v1 = -ex - c0x * dex + axd - c1x * wx + rx * vx
-        v2 = -ey - c0y * dey + ayd - c1y * wy + ry * vy
-        v3 = -ez - c0z * dez + azd - c1z * wz + rz * vz
-        u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, self._m, self._g,
-                                                 self._thrust_max, self._tan_tilt)
+            wx = tanh(sx * iex)
+            wy = tanh(sy * iey)
+            wz = tanh(sz * iez)
+        m, g, tmax, ttilt, ix, iy, iz, cg1, cg2, cg3, jr1, jr2 = self._k
+        u1, phi_r, th_r, sat = thrust_and_angles(
+            -ex - c0x * dex + axd - c1x * wx + rx * vx,
+            -ey - c0y * dey + ayd - c1y * wy + ry * vy,
+            -ez - c0z * dez + azd - c1z * wz + rz * vz, psid, m, g, tmax, ttilt)
         phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
 
-        # attitude layer (eqs. 31, 38): u = I (nu - f), drag part of f from rho
-        ef, def_ = phi - phid, dphi - dphid
-        et, det = th - thd, dth - dthd
-        es, des = wrap_pi(psi - psid), dpsi - dpsid
+        # attitude layer (eqs. 31, 38): u = I (nu - f), the drag part of f from rho
+        ef = phi - phid
+        et = th - thd
+        es = wrap_pi(psi - psid)
+        def_ = dphi - dphid
+        det = dth - dthd
+        des = dpsi - dpsid
         sf_ = c0f * ef + def_
         st_ = c0t * et + det
         ss_ = c0s * es + des
-        if self._sign:
+        if self._sign_att:
             wf = (sf_ > 0.0) - (sf_ < 0.0)
             wt = (st_ > 0.0) - (st_ < 0.0)
             ws = (ss_ > 0.0) - (ss_ < 0.0)
         else:
-            wf, wt, ws = tanh(sf_ * ief), tanh(st_ * iet), tanh(ss_ * ies)
-        nuf = -ef - c0f * def_ + ddphid - c1f * wf
-        nut = -et - c0t * det + ddthd - c1t * wt
-        nus = -es - c0s * des + ddpsid - c1s * ws
-        gf, gt, gs = dphi * abs(dphi), dth * abs(dth), dpsi * abs(dpsi)
+            wf = tanh(sf_ * ief)
+            wt = tanh(st_ * iet)
+            ws = tanh(ss_ * ies)
+        gf = dphi * abs(dphi)
+        gt = dth * abs(dth)
+        gs = dpsi * abs(dpsi)
         wr = self._wr
-        ff = self._cg1 * dth * dpsi - self._jr1 * dth * wr - rf_ * gf
-        ft = self._cg2 * dphi * dpsi + self._jr2 * dphi * wr - rt_ * gt
-        fs = self._cg3 * dphi * dth - rs_ * gs
-        u2 = self._ix * (nuf - ff)
-        u3 = self._iy * (nut - ft)
-        u4 = self._iz * (nus - fs)
+        u2 = ix * (-ef - c0f * def_ + ddphid - c1f * wf - cg1 * dth * dpsi + jr1 * dth * wr + rf_ * gf)
+        u3 = iy * (-et - c0t * det + ddthd - c1t * wt - cg2 * dphi * dpsi - jr2 * dphi * wr + rt_ * gt)
+        u4 = iz * (-es - c0s * des + ddpsid - c1s * ws - cg3 * dphi * dth + rs_ * gs)
 
         # rate setpoint: eta_dot_d - c0 e (the virtual rate that makes S = 0), through W(eta)
         pf = dphid - c0f * ef
         pt = dthd - c0t * et
         ps = dpsid - c0s * es
-        snf, csf = sin(phi), cos(phi)
-        snt, cst = sin(th), cos(th)
+        snf = sin(phi)
+        csf = cos(phi)
+        snt = sin(th)
+        cst = cos(th)
         p = pf - snt * ps
         q = csf * pt + snf * cst * ps
-        r = -snf * pt + csf * cst * ps
+        r = csf * cst * ps - snf * pt
 
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self._filter.undo()  # finite but absurd inputs overflowed: change nothing
@@ -277,11 +318,13 @@ class ABSMC(ControllerBase):
         wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
         sat = sat or rotor_sat
 
-        c1 = (c1x, c1y, c1z, c1f, c1t, c1s)
-        s = (sx, sy, sz, sf_, st_, ss_)
-        if sat:  # departure 7: no adaptation on a command the vehicle cannot follow
-            self._c1dot = self._rhodot = (0.0,) * 6
+        # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
+        # while the vehicle cannot follow the command)
+        s6 = (sx, sy, sz, sf_, st_, ss_)
+        if sat:
+            self._adapting = False
         else:
+            self._adapting = True
             rr = self._r
             self._c1dot = (rr[0] * abs(sx), rr[1] * abs(sy), rr[2] * abs(sz),
                            rr[3] * abs(sf_), rr[4] * abs(st_), rr[5] * abs(ss_))
@@ -289,12 +332,16 @@ class ABSMC(ControllerBase):
                 gm = self._gam
                 self._rhodot = (-gm[0] * sx * vx, -gm[1] * sy * vy, -gm[2] * sz * vz,
                                 -gm[3] * sf_ * gf, -gm[4] * st_ * gt, -gm[5] * ss_ * gs)
-        rho = (rx, ry, rz, rf_, rt_, rs_) if ext else self._rho
-        cmd = Command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r),
-                      Diagnostics(s, c1, rho if ext else None, sat, False))
+        c1 = (c1x, c1y, c1z, c1f, c1t, c1s)
+        if ext:
+            rho = (rx, ry, rz, rf_, rt_, rs_)
+            self._rho = rho
+        else:
+            rho = None
+        cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r),
+                          new_diagnostics(s6, c1, rho, sat, False))
         self._c1 = c1
-        self._rho = rho
-        self._s = s
+        self._s = s6
         self._wr = wr_next
         self._last = cmd
         self._sat = sat

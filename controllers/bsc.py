@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from math import cos, isfinite, sin
 
-from .common import DIAG_OK, DIAG_SAT, ControllerBase, clamp_dt, thrust_and_angles, wrap_pi
+from .common import DIAG_OK, DIAG_SAT, ControllerBase, clamp_dt, new_command, thrust_and_angles, wrap_pi
 from .params import ModelParams
 from .types import Command, Reference, State
 
@@ -34,11 +34,11 @@ class BscGains:
     """Lemma 1 gains per axis, (x, y, z) for position and (phi, theta, psi) for attitude.
     Units: with the paper's unit coefficient on e, a0 and a1 are rates [1/s]."""
 
-    a0_pos_1_s: tuple = (1.2, 1.2, 1.2)
-    a1_pos_1_s: tuple = (4.0, 4.0, 4.0)
-    a0_att_1_s: tuple = (18.0, 18.0, 6.0)
-    a1_att_1_s: tuple = (18.0, 18.0, 6.0)
-    filter_wn_rad_s: float = 60.0
+    a0_pos_1_s: tuple = (3.0, 3.0, 3.0)
+    a1_pos_1_s: tuple = (3.0, 3.0, 3.0)
+    a0_att_1_s: tuple = (15.0, 15.0, 6.0)
+    a1_att_1_s: tuple = (15.0, 15.0, 6.0)
+    filter_wn_rad_s: float = 50.0
 
     def __post_init__(self):
         for n in ("a0_pos_1_s", "a1_pos_1_s", "a0_att_1_s", "a1_att_1_s"):
@@ -62,8 +62,8 @@ class BSC(ControllerBase):
     def set_gains(self, gains: BscGains) -> None:
         """Swap gains (PX4 style setter). The filter frequency is fixed at construction."""
         self.gains = gains
-        self._a0p, self._a1p = gains.a0_pos_1_s, gains.a1_pos_1_s
-        self._a0a, self._a1a = gains.a0_att_1_s, gains.a1_att_1_s
+        self._gk = gains.a0_pos_1_s + gains.a1_pos_1_s + gains.a0_att_1_s + gains.a1_att_1_s
+        self._drag = self._kfm + self._kai
 
     def update(self, state: State, reference: Reference, dt: float) -> Command:
         """One control step: state and reference at this instant, dt [s] since the last."""
@@ -83,53 +83,54 @@ class BSC(ControllerBase):
         dt = clamp_dt(dt)
 
         # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
-        a0x, a0y, a0z = self._a0p
-        a1x, a1y, a1z = self._a1p
-        kfx, kfy, kfz = self._kfm
-        e, de = x - xd, vx - vxd
-        v1 = -e - a0x * de + axd - a1x * (de + a0x * e) + kfx * vx
-        e, de = y - yd, vy - vyd
-        v2 = -e - a0y * de + ayd - a1y * (de + a0y * e) + kfy * vy
-        e, de = z - zd, vz - vzd
-        v3 = -e - a0z * de + azd - a1z * (de + a0z * e) + kfz * vz
-        u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, self._m, self._g,
-                                                 self._thrust_max, self._tan_tilt)
+        a0x, a0y, a0z, a1x, a1y, a1z, a0f, a0t, a0s, a1f, a1t, a1s = self._gk
+        kfx, kfy, kfz, kax, kay, kaz = self._drag
+        m, g, tmax, ttilt, ix, iy, iz, cg1, cg2, cg3, jr1, jr2 = self._k
+        ex = x - xd
+        ey = y - yd
+        ez = z - zd
+        dex = vx - vxd
+        dey = vy - vyd
+        dez = vz - vzd
+        u1, phi_r, th_r, sat = thrust_and_angles(
+            -ex - a0x * dex + axd - a1x * (dex + a0x * ex) + kfx * vx,
+            -ey - a0y * dey + ayd - a1y * (dey + a0y * ey) + kfy * vy,
+            -ez - a0z * dez + azd - a1z * (dez + a0z * ez) + kfz * vz, psid, m, g, tmax, ttilt)
         phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
 
         # attitude layer, eq. 23 with departure 5: u = I (nu - f)
-        a0f, a0t, a0s = self._a0a
-        a1f, a1t, a1s = self._a1a
-        kax, kay, kaz = self._kai
         wr = self._wr
-        ef, def_ = phi - phid, dphi - dphid
-        et, det = th - thd, dth - dthd
-        es, des = wrap_pi(psi - psid), dpsi - dpsid
-        nuf = -ef - a0f * def_ + ddphid - a1f * (def_ + a0f * ef)
-        nut = -et - a0t * det + ddthd - a1t * (det + a0t * et)
-        nus = -es - a0s * des + ddpsid - a1s * (des + a0s * es)
-        ff = self._cg1 * dth * dpsi - self._jr1 * dth * wr - kax * dphi * abs(dphi)
-        ft = self._cg2 * dphi * dpsi + self._jr2 * dphi * wr - kay * dth * abs(dth)
-        fs = self._cg3 * dphi * dth - kaz * dpsi * abs(dpsi)
-        u2 = self._ix * (nuf - ff)
-        u3 = self._iy * (nut - ft)
-        u4 = self._iz * (nus - fs)
+        ef = phi - phid
+        et = th - thd
+        es = wrap_pi(psi - psid)
+        def_ = dphi - dphid
+        det = dth - dthd
+        des = dpsi - dpsid
+        u2 = ix * (-ef - a0f * def_ + ddphid - a1f * (def_ + a0f * ef)
+                   - cg1 * dth * dpsi + jr1 * dth * wr + kax * dphi * abs(dphi))
+        u3 = iy * (-et - a0t * det + ddthd - a1t * (det + a0t * et)
+                   - cg2 * dphi * dpsi - jr2 * dphi * wr + kay * dth * abs(dth))
+        u4 = iz * (-es - a0s * des + ddpsid - a1s * (des + a0s * es)
+                   - cg3 * dphi * dth + kaz * dpsi * abs(dpsi))
 
         # rate setpoint: the virtual rate eta_dot_d - a0 e, through W(eta)
         rf = dphid - a0f * ef
         rt = dthd - a0t * et
         rs = dpsid - a0s * es
-        sf, cf = sin(phi), cos(phi)
-        st, ct = sin(th), cos(th)
+        sf = sin(phi)
+        cf = cos(phi)
+        st = sin(th)
+        ct = cos(th)
         p = rf - st * rs
         q = cf * rt + sf * ct * rs
-        r = -sf * rt + cf * ct * rs
+        r = cf * ct * rs - sf * rt
 
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self._filter.undo()  # finite but absurd inputs overflowed: change nothing
             return self._hold(state, reference, "command")
         wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
         sat = sat or rotor_sat
-        cmd = Command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
+        cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
         self._wr = wr_next
         self._last = cmd
         self._sat = sat

@@ -331,6 +331,9 @@ class ControllerBase:
         self._cg3 = (m.ixx_kg_m2 - m.iyy_kg_m2) / m.izz_kg_m2
         self._jr1 = m.jr_kg_m2 / m.ixx_kg_m2
         self._jr2 = m.jr_kg_m2 / m.iyy_kg_m2
+        # everything the update path needs from the model, unpacked in one go
+        self._k = (self._m, self._g, self._thrust_max, self._tan_tilt, self._ix, self._iy,
+                   self._iz, self._cg1, self._cg2, self._cg3, self._jr1, self._jr2)
         self._kfm = m.drag_over_mass()
         self._kai = m.drag_over_inertia()
         self._rotors = RotorModel(m)

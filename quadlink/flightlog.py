@@ -35,7 +35,7 @@ SIM_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
               "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
               "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
-EXTRA_FIELDS = ("t_companion_s", "vx_ref", "vy_ref", "vz_ref",
+EXTRA_FIELDS = ("t_companion_s", "t_vehicle_s", "vx_ref", "vy_ref", "vz_ref",
                 "ex_m", "ey_m", "ez_m",
                 "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",
                 "sp_0", "sp_1", "sp_2", "sp_3", "sp_thrust",
@@ -80,7 +80,7 @@ class FlightCsv:
             raise ValueError(f"flight log row has {len(row)} values, expected {len(FIELDS)}")
         self.rows.append(row)
         if self._f is not None:
-            self._w.writerow([f"{v:.9g}" for v in row])
+            self._w.writerow(row)  # repr of each float: exact, and formatted in C
 
     def arrays(self) -> dict:
         arr = np.array(self.rows, dtype=float).reshape(-1, len(FIELDS))

@@ -292,17 +292,18 @@ class Link:
         return self.transport.endpoint
 
     def set_signing_key(self, secret_key: bytes, link_id: int = 0) -> None:
-        """Sign outgoing frames (MAVLink 2 message signing, 32-byte key). Unsigned incoming
-        frames are still accepted: a later issue adds the full policy."""
-        if len(secret_key) != 32:
-            raise ValueError(f"a MAVLink signing key is 32 bytes, not {len(secret_key)}")
-        s = self.mav.signing
-        s.secret_key = bytes(secret_key)
-        s.link_id = link_id
-        s.sign_outgoing = True
-        # Timestamps are 10 us units since 2015-01-01 and must only increase.
-        s.timestamp = max(s.timestamp, int((time.time() - 1420070400) * 100000))
-        s.allow_unsigned_callback = lambda mav, msg_id: True
+        """MAVLink 2 signing (quadlink.signing): outgoing frames are signed; incoming frames
+        are believed only if correctly signed (or a HEARTBEAT / RADIO_STATUS, the usual
+        allow-list). Rejections are counted in `signing_rejected`."""
+        from .signing import SigningPolicy
+        self.policy = SigningPolicy(secret_key)
+        self.policy.attach(self.mav, link_id=link_id)
+
+    policy = None
+
+    @property
+    def signing_rejected(self) -> int:
+        return self.policy.stats().rejected if self.policy is not None else 0
 
     def send(self, msg) -> bytes:
         buf = msg.pack(self.mav)
@@ -326,6 +327,8 @@ class Link:
             for m in msgs:
                 if m.get_type() == "BAD_DATA":
                     self.stats.bad_frames += 1
+                    continue
+                if self.policy is not None and not self.policy.accept(m, time.time()):
                     continue
                 self.stats.rx_msgs += 1
                 if self.tlog is not None:

@@ -367,6 +367,14 @@ class IllegalTransition(RuntimeError):
         self.phase, self.event = phase, event
 
 
+TELEMETRY_MAX_HZ = 250.0
+_TELEMETRY_ONLY = frozenset({"ATTITUDE", "LOCAL_POSITION_NED"})
+# Parameters only the bundled vehicle serves (or, for QL_LOCKSTEP, may serve one day): asked
+# for once, without retries, and their absence is not worth a warning.
+OPTIONAL_PARAMS = ("QL_LOCKSTEP", "QL_LOCKSTEP_HZ", "QL_MASS_KG", "QL_ROT_MAX", "QL_KP", "QL_CD",
+                   "QL_ARM_M")
+
+
 @dataclass(frozen=True)
 class MissionConfig:
     takeoff_alt_m: float = 1.0
@@ -388,8 +396,7 @@ class MissionConfig:
     # Fallbacks when the autopilot does not serve the parameter (the loop says which was used).
     hover_thrust: float = math.nan
     offboard_loss_s: float = 1.0
-    extra_params: tuple = ("QL_LOCKSTEP", "QL_LOCKSTEP_HZ", "QL_MASS_KG", "QL_ROT_MAX", "QL_KP",
-                           "QL_CD", "QL_ARM_M")
+    extra_params: tuple = OPTIONAL_PARAMS
 
     def __post_init__(self):
         for name in ("takeoff_alt_m", "duration_s", "rate_hz"):
@@ -427,7 +434,8 @@ class Mission:
         self.abort_outcome: Outcome | None = None  # the first reason to abort is the one reported
         self.abort_reason = ""
         self.params: dict[str, ParamValue] = {}
-        self.lockstep = False
+        self.lockstep: bool | None = False  # None: the vehicle may be lockstep, probe it
+        self.lockstep_rate_ok = False
         self.history: list[tuple[float, Phase, str, Phase]] = []
         self._started = False
         self._param_pending: dict[str, _Pending] = {}
@@ -465,9 +473,16 @@ class Mission:
     def handle(self, msg, now: float) -> list:
         """Feed one decoded message from the link."""
         kind = msg.get_type()
+        if kind in _TELEMETRY_ONLY:
+            # The bulk of the traffic: kept for the next tick, no phase logic per message.
+            self.tel.update(msg, now)
+            return self._drain()
         if self.tel.update(msg, now):
             if kind == "STATUSTEXT" and self.tel.statustexts[-1][1] <= mavlink2.MAV_SEVERITY_WARNING:
-                self._emit(Notice(f"autopilot: {self.tel.statustexts[-1][2]}", "warn"))
+                text = self.tel.statustexts[-1][2]
+                # Asking for a parameter that only the bundled vehicle has is expected to fail.
+                if not any(f"'{name}'" in text for name in OPTIONAL_PARAMS):
+                    self._emit(Notice(f"autopilot: {text}", "warn"))
         elif msg.get_srcSystem() == self.vehicle.sysid:
             if kind == "COMMAND_ACK":
                 self._on_ack(msg, now)
@@ -585,10 +600,15 @@ class Mission:
     def _on_param(self, msg, now: float) -> None:
         name = _param_id(msg)
         self.params[name] = ParamValue(float(msg.param_value), "autopilot")
+        if self._lockstep_pending and name == "QL_LOCKSTEP_HZ":
+            # The echo of our PARAM_SET; an unchanged value is a refusal: keep retrying it
+            # (a late answer to an earlier read looks the same) until the attempts run out.
+            if abs(msg.param_value - self.cfg.rate_hz) < 1e-3:
+                self._lockstep_pending = False
+                self.lockstep_rate_ok = True
+                self._param_pending.pop(name, None)
+            return
         self._param_pending.pop(name, None)
-        if self._lockstep_pending and name == "QL_LOCKSTEP_HZ" and abs(msg.param_value - self.cfg.rate_hz) < 1e-3:
-            self._lockstep_pending = False
-            self._emit(Notice(f"lockstep: the vehicle advances 1/{self.cfg.rate_hz:g} s per setpoint"))
 
     def _resend(self, now: float) -> None:
         c = self._cmd
@@ -657,7 +677,9 @@ class Mission:
         self._started = True
         self.phase_t = now
         v, cfg = self.vehicle, self.cfg
-        rate = cfg.rate_hz
+        # PX4 streams an onboard link at up to ~250 Hz; asking for more is refused by some
+        # autopilots (the bundled vehicle) and silently capped by others.
+        rate = min(cfg.rate_hz, TELEMETRY_MAX_HZ)
         for msg_id, hz in ((mavlink2.MAVLINK_MSG_ID_ATTITUDE, rate),
                            (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
                            (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)):
@@ -667,7 +689,10 @@ class Mission:
             if name in self.params:
                 continue
             msg = param_request(v, name)
-            self._param_pending[name] = _Pending(name, msg, now)
+            # optional ones are asked once more only (a vehicle that lacks them stays quiet or
+            # says so; either way a second silence is an answer)
+            self._param_pending[name] = _Pending(name, msg, now,
+                                                 attempts=cfg.param_attempts - 1 if name in OPTIONAL_PARAMS else 1)
             self._emit(Send(msg))
 
     def _preflight_problems(self, now: float) -> list[str]:
@@ -702,6 +727,21 @@ class Mission:
                 self._emit(Notice(f"{name} not served by the autopilot: using {fallback:g} from config",
                                   "warn"))
 
+    def _lockstep_setup(self, now: float) -> None:
+        """Lockstep (ARCHITECTURE.md): a vehicle serving QL_LOCKSTEP_HZ can step by 1/rate
+        per setpoint. Whether it does is QL_LOCKSTEP (1: lockstep, 0: real time) when served;
+        otherwise `lockstep` stays None and the loop probes (quadlink.offboard)."""
+        cfg = self.cfg
+        flag = self.param("QL_LOCKSTEP")
+        if not cfg.want_lockstep or self.param("QL_LOCKSTEP_HZ") is None or (flag is not None and flag < 0.5):
+            self.lockstep = False
+            return
+        self.lockstep = True if flag is not None else None
+        self._lockstep_pending = True
+        msg = param_set(self.vehicle, "QL_LOCKSTEP_HZ", cfg.rate_hz)
+        self._param_pending["QL_LOCKSTEP_HZ"] = _Pending("QL_LOCKSTEP_HZ", msg, now)
+        self._emit(Send(msg))
+
     def param(self, name: str) -> float | None:
         p = self.params.get(name)
         return p.value if p is not None else None
@@ -719,16 +759,16 @@ class Mission:
             if not self._param_pending and not self._params_resolved:
                 self._params_resolved = True
                 self._resolve_params()
-                if cfg.want_lockstep and (self.param("QL_LOCKSTEP") or 0.0) >= 0.5:
-                    self.lockstep = True
-                    self._lockstep_pending = True
-                    msg = param_set(self.vehicle, "QL_LOCKSTEP_HZ", cfg.rate_hz)
-                    self._param_pending["QL_LOCKSTEP_HZ"] = _Pending("QL_LOCKSTEP_HZ", msg, now)
-                    self._emit(Send(msg))
+                self._lockstep_setup(now)
             if self._lockstep_pending and "QL_LOCKSTEP_HZ" in self._param_missing:
-                self._finish(now, "abort", Outcome.ABORTED,
-                             f"preflight failed: the vehicle did not confirm QL_LOCKSTEP_HZ={cfg.rate_hz:g}")
-                return self._drain()
+                self._lockstep_pending = False
+                if self.lockstep:
+                    self._finish(now, "abort", Outcome.ABORTED,
+                                 f"preflight failed: the lockstep vehicle refused QL_LOCKSTEP_HZ="
+                                 f"{cfg.rate_hz:g} (lockstep needs 1000/N Hz: 50, 100, 200, 250, 500)")
+                    return self._drain()
+                self._emit(Notice(f"the vehicle refused QL_LOCKSTEP_HZ={cfg.rate_hz:g} (lockstep "
+                                  f"needs 1000/N Hz): no lockstep at this rate", "warn"))
             problems = self._preflight_problems(now)
             if not problems:
                 airborne = t.armed and (t.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR or t.alt_m > 0.5)
@@ -739,7 +779,7 @@ class Mission:
 
         elif ph is P.ARMING:
             ok, why = self._command_result(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
-            if t.armed:
+            if t.armed or ok:  # PX4 acknowledges once armed; the heartbeat comes at 1 Hz
                 self._go(now, "armed")
             elif ok is False:
                 self._finish(now, "give_up", Outcome.REFUSED, f"arming refused: {why}")
@@ -750,7 +790,9 @@ class Mission:
             ok, why = self._command_result(mavlink2.MAV_CMD_NAV_TAKEOFF)
             if ok is False:
                 self._abort(now, Outcome.REFUSED, f"takeoff refused: {why}")
-            elif t.alt_m >= 0.9 * cfg.takeoff_alt_m and (t.heartbeat is None or not self.profile.is_takeoff(t.heartbeat)):
+            elif t.alt_m >= 0.9 * cfg.takeoff_alt_m and (
+                    t.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR  # takeoff done (5 Hz)
+                    or (self.tel.heartbeat_count > self._phase_hb_count and not self.profile.is_takeoff(t.heartbeat))):
                 self._go(now, "at_altitude")
             elif not t.armed and age > 1.0:
                 self._finish(now, "give_up", Outcome.ABORTED, "takeoff: the vehicle disarmed")

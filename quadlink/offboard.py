@@ -51,10 +51,12 @@ from .flightlog import (CSV_NAME, EVENTS_NAME, METRICS_NAME, TLOG_NAME, FlightCs
                         write_json)
 from .link import DEFAULT_URL, Link, companion_heartbeat, connect
 from .mission import (Finished, Mission, MissionConfig, Notice, Outcome, Send, SetpointMode,
-                      StartTrajectory, StopTrajectory, Target, profile_for)
+                      StartTrajectory, StopTrajectory, Target, command_long, profile_for)
 from .trajectories import anchored
 
 SETPOINT_LEVELS = ("rates", "attitude", "torque")
+LOCKSTEP_UNUSED_STREAMS = ("ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ALTITUDE",
+                           "ATTITUDE_TARGET", "VFR_HUD")
 RATE_MIN_HZ, RATE_MAX_HZ = 10.0, 500.0
 NAN6 = (math.nan,) * 6
 TYPEMASK_IGNORE_RATES = 0b0000_0111  # ATTITUDE_TARGET_TYPEMASK_BODY_{ROLL,PITCH,YAW}_RATE_IGNORE
@@ -155,19 +157,21 @@ class SetpointEncoder:
         T = 0.0 if T < 0.0 else 1.0 if T > 1.0 else T
         ts = self.target
         if self.level == "rates":
+            _check(cmd.rate_d_b_rad_s, "rates")
             p, q, r = frames.flu_to_frd(cmd.rate_d_b_rad_s)
-            _check((p, q, r), "rates")
             msg = mavlink2.MAVLink_set_attitude_target_message(
                 self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0],
                 p, q, r, T)
             return msg, (p, q, r, 0.0, T)
         if self.level == "attitude":
+            _check(cmd.att_d_euler_rad, "attitude")
             quat = frames.euler_to_quat(frames.euler_nwu_to_ned(cmd.att_d_euler_rad))
             _check(quat, "attitude")
             msg = mavlink2.MAVLink_set_attitude_target_message(
                 self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_RATES, list(quat),
                 0.0, 0.0, 0.0, T)
             return msg, (*quat, T)
+        _check(cmd.moment_b_nm, "torque")
         mx, my, mz = frames.flu_to_frd(cmd.moment_b_nm)
         s = self.torque
         c = (_clip1(mx / s.roll_nm), _clip1(my / s.pitch_nm), _clip1(mz / s.yaw_nm))
@@ -464,6 +468,17 @@ class Flight:
             try:
                 self._connect()
                 self._fly()
+            except Exception as e:
+                # A bug must not leave the vehicle in offboard with nobody streaming: ask for
+                # hold and land (the offboard-loss failsafe would follow anyway), then re-raise.
+                if self.mission is not None and self.link is not None and not self.mission.done:
+                    v = self.mission.vehicle
+                    for _ in range(2):
+                        self.link.send(self.mission.profile.set_hold(v))
+                        self.link.send(self.mission.profile.land(v))
+                    self.say(f"internal error ({type(e).__name__}: {e}): asked the autopilot "
+                             f"for hold and land", "error")
+                raise
             finally:
                 if self.link is not None:
                     self.link.close()
@@ -574,10 +589,67 @@ class Flight:
         if ms.done:
             return
         self._setup_encoder()
+        if ms.lockstep is None:
+            ms.lockstep = self._probe_lockstep()
+        if ms.lockstep and not ms.lockstep_rate_ok:
+            self._execute(ms.fault(self.now(), f"the vehicle runs lockstep but refused QL_LOCKSTEP_HZ="
+                                               f"{self.cfg.rate_hz:g} (it needs 1000/N Hz: 50, 100, 200, 250, 500)"))
         if ms.lockstep:
+            self.say(f"lockstep: each setpoint advances the vehicle by 1/{self.cfg.rate_hz:g} s; "
+                     f"the companion runs on simulated time")
+            # A simulated vehicle in lockstep has no other client on this link: switch off the
+            # streams the companion does not read (each costs a parse per step).
+            for name in LOCKSTEP_UNUSED_STREAMS:
+                msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+                self.link.send(command_long(ms.vehicle, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1.0))
             self._run_lockstep()
         else:
+            self.say(f"real time: setpoints at {self.cfg.rate_hz:g} Hz on absolute deadlines")
             self._run_realtime()
+
+    def _probe_lockstep(self, n: int = 6) -> bool:
+        """Does the vehicle step its simulation by one period per setpoint? (It serves
+        QL_LOCKSTEP_HZ but not QL_LOCKSTEP.) Send `n` neutral setpoints back to back, each
+        after the telemetry of the previous one: a lockstep vehicle answers each at once,
+        its clock advancing by exactly n/QL_LOCKSTEP_HZ, and then stays silent; a real-time
+        vehicle keeps streaming on its own clock."""
+        tel, link = self.mission.tel, self.link
+        self._drain()
+        if tel.attitude is None:
+            return False
+        stamps = []
+        wall0 = None
+        for _ in range(n):
+            prev = tel.attitude
+            link.send(self.encoder.neutral(tel.yaw_nwu()))
+            until = time.monotonic() + 0.1
+            while not _newer(tel.attitude, prev) and time.monotonic() < until:
+                link.wait(until - time.monotonic())
+                self._drain()
+            if not _newer(tel.attitude, prev):
+                self.say("lockstep probe: no telemetry within 0.1 s of a setpoint: real time")
+                return False
+            stamps.append(tel.attitude.time_boot_ms)
+            if wall0 is None:
+                wall0 = time.monotonic()
+        wall = time.monotonic() - wall0
+        steps = [b - a for a, b in zip(stamps, stamps[1:])]
+        advance_s = (stamps[-1] - stamps[0]) / 1000.0
+        last = tel.attitude
+        until = time.monotonic() + 0.06
+        while time.monotonic() < until:
+            link.wait(until - time.monotonic())
+            self._drain()
+        silent = tel.attitude is last
+        step = advance_s / (n - 1)
+        regular = max(steps) - min(steps) <= 1
+        lockstep = silent and regular and step > 0.0 and wall < 0.9 * advance_s
+        self.say(f"lockstep probe: {n - 1} setpoints advanced the vehicle {1e3 * advance_s:.0f} ms in "
+                 f"{1e3 * wall:.1f} ms of wall time, then it {'stayed silent' if silent else 'kept streaming'}: "
+                 f"{'lockstep' if lockstep else 'real time'}")
+        if lockstep and abs(step - 1.0 / self.cfg.rate_hz) > 1.5e-3:
+            self.mission.lockstep_rate_ok = False
+        return lockstep
 
     def _check_interrupts(self) -> None:
         for name in self.intr.poll():
@@ -749,7 +821,7 @@ class Flight:
                          *rp, ref.yaw_rad, err, cmd.thrust_n, *cmd.moment_b_nm,
                          *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
                          *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0,
-                         now, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
+                         now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
                          *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0))
         self._last_err = err
 

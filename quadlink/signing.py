@@ -26,16 +26,25 @@ That enforcement falls short of the guide in four ways, which is why acceptance 
 1. it records a frame's timestamp in the stream table *before* checking the signature, so one
    forged frame carrying a large timestamp makes every later genuine frame of that stream
    look like a replay (the C library checks the signature first);
-2. the one-minute age limit applies only to the first frame of a stream, and is measured
-   against `mav.signing.timestamp`, which is 0 unless the caller initialises it, so by
-   default any old captured frame opens a new stream;
+2. the one-minute age limit applies only to the first frame of a stream (as in the C
+   library; the guide states it for every frame), and is measured against
+   `mav.signing.timestamp`, which on a bare `MAVLink` codec is 0 until set (mavutil's
+   `setup_signing` sets it from the clock), so by default any old captured frame opens a
+   new stream;
 3. the same `allow_unsigned_callback` is asked about unsigned *and* wrongly signed frames
    and receives only the message id, so a caller cannot tell the two apart or count them;
 4. a rejection is a bare `MAVError("Invalid signature")`, with no reason.
 
+(And with no key set, pymavlink accepts signed frames without looking at the signature.)
+
 `enable_signing` still lets a caller use pymavlink's own enforcement (with
 `allow_ids_callback`) where those limits do not matter; `SigningPolicy.attach` instead makes
 the codec pass every frame through and leaves acceptance to `SigningPolicy.accept`.
+
+A contract for every signing sender: pymavlink advances the outgoing timestamp by one tick
+per frame only, so it falls behind the wall clock; call `refresh_timestamp(mav, now_s)` every
+few seconds (a codec attached to a `SigningPolicy` gets this on every `check`), or a peer
+applying the guide's one-minute rule will start rejecting the link a minute in.
 
 Key files (`load_key`) hold the 32-byte secret as raw bytes, as 64 hex digits, or as a text
 passphrase hashed the way MAVProxy's `signing setup PASSPHRASE` does: SHA-256 of the
@@ -62,10 +71,14 @@ KEY_LEN_B = 32
 MAVLINK_EPOCH_UNIX_S = 1420070400          # 2015-01-01T00:00:00Z
 TICKS_PER_S = 100_000                      # signing timestamps count 10 us ticks
 MAX_AGE_TICKS = 6_000_000                  # one minute: the guide's limit behind the local clock
-TIMESTAMP_MAX = (1 << 48) - 1
 
 MSG_ID_HEARTBEAT = 0
 MSG_ID_RADIO_STATUS = 109
+# The project's default allow-list. For comparison: PX4's MavlinkSignControl accepts unsigned
+# RADIO_STATUS, ADSB_VEHICLE and COLLISION (not HEARTBEAT); MAVProxy RADIO and RADIO_STATUS.
+# An allow-listed message is unauthenticated and has no replay protection, so anyone on the
+# network can forge or replay it: nothing safety-relevant (a link-loss failsafe fed by
+# HEARTBEATs, say) should be driven by an unsigned HEARTBEAT when signing is on.
 DEFAULT_ALLOW_UNSIGNED = frozenset({MSG_ID_HEARTBEAT, MSG_ID_RADIO_STATUS})
 
 _STX_V1 = 0xFE
@@ -99,7 +112,8 @@ def passphrase_to_key(passphrase: str) -> bytes:
 def parse_key(data: bytes, source: str = "signing key") -> bytes:
     """Decode a key file's bytes. Accepted forms, tried in this order:
 
-    - exactly 32 bytes that are not all printable ASCII: the raw key (`quadlink keygen`);
+    - exactly 32 bytes that are not all printable ASCII or whitespace: the raw key (as
+      `quadlink keygen` writes it; a random key looks like text with probability ~5e-14);
     - text whose stripped content is 64 hex digits: the key in hex;
     - any other single line of ASCII text: a passphrase, `passphrase_to_key` (leading and
       trailing whitespace, including the newline, is not part of it, as in MAVProxy).
@@ -108,11 +122,13 @@ def parse_key(data: bytes, source: str = "signing key") -> bytes:
     passphrase; that is refused rather than guessed.
     """
     if len(data) == KEY_LEN_B:
-        if not all(0x20 <= b < 0x7F for b in data):
-            return _check_not_zero(bytes(data), source)
-        raise ConfigError(f"{source}: 32 printable characters and no newline could be a raw key "
-                          "or a passphrase; end the file with a newline if it is a passphrase, "
-                          "or make a raw key with `quadlink keygen FILE`")
+        if not all(0x20 <= b < 0x7F or b in b"\t\n\r" for b in data):
+            return _check_not_zero(bytes(data), source)       # binary: the raw key
+        if data.strip() == data:
+            raise ConfigError(f"{source}: 32 printable characters and no newline could be a raw "
+                              "key or a passphrase; end the file with a newline if it is a "
+                              "passphrase, or make a raw key with `quadlink keygen FILE`")
+        # otherwise 32 bytes of text, e.g. a 31-character passphrase and its newline
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
@@ -255,6 +271,21 @@ def enable_signing(mav, key: bytes, *, link_id: int, now_s: float | None = None,
     s.allow_unsigned_callback = allow_unsigned_callback
 
 
+def refresh_timestamp(mav, now_s: float | None = None) -> int:
+    """Advance the codec's outgoing signing timestamp to at least the wall clock.
+
+    pymavlink only adds one per frame sent (10 us), so at any real frame rate a link's
+    timestamp falls behind the wall clock by nearly a second per second, and after a minute
+    a peer that applies the guide's age rule to every frame (`SigningPolicy` does by
+    default) rejects it as too old. Call this at least every few seconds on any
+    codec that signs (MAVProxy does it every 10 s); `SigningPolicy.check` does it for its
+    attached codec. Never moves the timestamp back. Returns the new timestamp."""
+    now_s = time.time() if now_s is None else now_s
+    s = mav.signing
+    s.timestamp = max(int(s.timestamp), signing_timestamp(now_s))
+    return s.timestamp
+
+
 def disable_signing(mav) -> None:
     """Stop signing and stop pymavlink's enforcement; keeps the timestamp (it must not go back)."""
     s = mav.signing
@@ -330,9 +361,12 @@ class SigningPolicy:
     Feed it whole frames (`check(frame, now_s)`) or pymavlink messages (`accept(msg, now_s)`);
     `now_s` is Unix time and drives the local signing clock. Checks, in order: framing,
     signature (constant-time compare), replay (timestamp must exceed the stream's last
-    accepted one), age (no more than `max_age_s` behind the local clock, for every frame, not
-    only a stream's first). Only a fully accepted frame updates the stream table and the
-    clock. Message ids in `allow_unsigned_ids` are accepted even when unsigned or failing a
+    accepted one), age (no more than `max_age_s` behind the local clock). The guide states
+    the age rule for every signed frame and that is the default: it bounds how long a
+    withheld frame stays deliverable. The C library and pymavlink apply it only to a
+    stream's first frame; `age_check_known_streams=False` does the same, for peers that
+    never advance their timestamp to the wall clock (see `refresh_timestamp`). Only a fully
+    accepted frame updates the stream table and the clock. Message ids in `allow_unsigned_ids` are accepted even when unsigned or failing a
     check (as the C library and pymavlink do for their accept-unsigned callback); they never
     update the stream table.
 
@@ -341,7 +375,8 @@ class SigningPolicy:
     """
 
     def __init__(self, key: bytes, *, allow_unsigned_ids: Iterable[int] = DEFAULT_ALLOW_UNSIGNED,
-                 max_age_s: float = MAX_AGE_TICKS / TICKS_PER_S):
+                 max_age_s: float = MAX_AGE_TICKS / TICKS_PER_S,
+                 age_check_known_streams: bool = True):
         key = bytes(key)
         if len(key) != KEY_LEN_B:
             raise ConfigError(f"a signing key is {KEY_LEN_B} bytes, not {len(key)}")
@@ -350,6 +385,7 @@ class SigningPolicy:
         self._key = key
         self._allow = frozenset(int(i) for i in allow_unsigned_ids)
         self._max_age_ticks = int(round(max_age_s * TICKS_PER_S))
+        self._age_known = bool(age_check_known_streams)
         self._streams: dict[tuple[int, int, int], int] = {}
         self._clock_ticks = 0           # highest accepted incoming timestamp (and attach time)
         self._codec = None
@@ -371,7 +407,9 @@ class SigningPolicy:
     def attach(self, mav, *, link_id: int, now_s: float | None = None,
                sign_outgoing: bool = True) -> None:
         """Sign what `mav` sends with this policy's key, and make its `decode()` pass every
-        frame through so that `accept()` decides (see the module docstring for why)."""
+        frame through so that `accept()` decides (see the module docstring for why). Each
+        `check` then also keeps the codec's outgoing timestamp at least at the wall clock
+        and adopts newer accepted peer timestamps, as the guide asks."""
         enable_signing(mav, self._key, link_id=link_id, now_s=now_s, sign_outgoing=sign_outgoing,
                        allow_unsigned_callback=_codec_accepts_all)
         self._codec = mav
@@ -386,6 +424,8 @@ class SigningPolicy:
 
     # -- the rules ----------------------------------------------------------------------------
     def check(self, frame: bytes, now_s: float) -> Verdict:
+        if self._codec is not None:
+            refresh_timestamp(self._codec, now_s)
         n = len(frame)
         if n < _HEADER_V1_B + _CRC_B:
             return self._reject(REJECT_MALFORMED, None)
@@ -415,7 +455,8 @@ class SigningPolicy:
         last = self._streams.get(stream)
         if last is not None and timestamp <= last:
             return self._failed(REJECT_REPLAY, msg_id, stream, timestamp)
-        if timestamp + self._max_age_ticks < self.local_timestamp(now_s):
+        if (last is None or self._age_known) and \
+                timestamp + self._max_age_ticks < self.local_timestamp(now_s):
             return self._failed(REJECT_TOO_OLD, msg_id, stream, timestamp)
 
         self._streams[stream] = timestamp
@@ -445,8 +486,8 @@ class SigningPolicy:
         return Verdict(False, reason, msg_id)
 
     # -- status ---------------------------------------------------------------------------------
-    @property
     def stats(self) -> SigningStats:
+        """A frozen snapshot of the counters (a method, like `Relay.stats()`)."""
         return SigningStats(**{**self._counts, "streams": len(self._streams)})
 
     def last_timestamp(self, stream: tuple[int, int, int]) -> int | None:

@@ -265,8 +265,31 @@ def test_lockstep_vehicle_is_asked_for_the_companion_rate():
                         "QL_LOCKSTEP_HZ": 250.0, "MIS_TAKEOFF_ALT": 2.5})
     p = Pair(mission(rate_hz=200.0), v)
     p.run(until_s=3.0, stop=lambda p: p.m.phase is not Phase.PREFLIGHT)
-    assert p.m.lockstep and v.params["QL_LOCKSTEP_HZ"] == 200.0
-    assert p.m.phase is Phase.ARMING
+    assert p.m.lockstep is True and p.m.lockstep_rate_ok and v.params["QL_LOCKSTEP_HZ"] == 200.0
+    assert p.m.history[0][2] == "ready_on_ground"
+
+
+def test_vehicle_with_a_lockstep_rate_but_no_lockstep_flag_is_left_to_the_probe():
+    v = FakePX4(params={"MPC_THR_HOVER": 0.25, "COM_OF_LOSS_T": 1.0, "QL_LOCKSTEP_HZ": 250.0,
+                        "MIS_TAKEOFF_ALT": 2.5})
+    p = Pair(mission(rate_hz=100.0), v)
+    p.run(until_s=3.0, stop=lambda p: p.m.phase is not Phase.PREFLIGHT)
+    assert p.m.lockstep is None and p.m.lockstep_rate_ok and v.params["QL_LOCKSTEP_HZ"] == 100.0
+
+
+class RefusingRates(FakePX4):
+    def handle(self, msg, now):
+        if msg.get_type() == "PARAM_SET" and msg.param_id == "QL_LOCKSTEP_HZ" and msg.param_value not in (100.0, 250.0):
+            return [mavlink2.MAVLink_param_value_message(b"QL_LOCKSTEP_HZ", self.params["QL_LOCKSTEP_HZ"], 9, 1, 0)]
+        return super().handle(msg, now)
+
+
+def test_lockstep_vehicle_refusing_the_rate_fails_preflight_with_the_reason():
+    v = RefusingRates(params={"MPC_THR_HOVER": 0.25, "COM_OF_LOSS_T": 1.0, "QL_LOCKSTEP": 1.0,
+                              "QL_LOCKSTEP_HZ": 250.0, "MIS_TAKEOFF_ALT": 2.5})
+    p = Pair(mission(rate_hz=300.0), v)
+    fin = p.run()
+    assert fin.outcome is Outcome.ABORTED and "1000/N" in fin.reason and not v.armed
 
 
 def test_arming_refused_reports_the_autopilots_reason():

@@ -1,0 +1,236 @@
+"""`quadlink fly`: take control of an autopilot in offboard mode, fly a reference trajectory with
+one of the controllers, and hand the vehicle back (hold, land, disarm) whatever happens.
+
+The work is in quadlink.offboard (`fly(FlyConfig)`), quadlink.mission and quadlink.link; this
+module only turns arguments into a FlyConfig and the result into output and an exit status.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from .mission import EXIT_CODES, EXIT_CONNECT_FAILED
+
+EPILOG = """\
+setpoint levels:
+  rates     SET_ATTITUDE_TARGET body rates + normalized thrust (PX4, ArduPilot later, bundled vehicle)
+  attitude  SET_ATTITUDE_TARGET quaternion + normalized thrust
+  torque    SET_ACTUATOR_CONTROL_TARGET moments + thrust: the paper's full attitude laws run in
+            the companion. The bundled vehicle only (quadlink sim / quadlink demo).
+
+exit status:
+""" + "\n".join(f"  {code:<4} {text}" for code, text in sorted(EXIT_CODES.items())) + """
+
+examples:
+  quadlink sim &                                  # the bundled vehicle, PX4 SITL ports
+  quadlink fly --scenario disturbed_unknown_drag  # absmc-ext on the helix, rate setpoints
+  quadlink fly --controller bsc --setpoint torque --rate 250 --plot
+  quadlink fly --connect udpout:192.168.1.20:14580 --trajectory circle --duration 20
+"""
+
+
+def add_parser(sub):
+    p = sub.add_parser(
+        "fly", help="fly a controller against an autopilot over MAVLink (offboard)",
+        description="Connect to an autopilot (PX4, or the bundled vehicle of `quadlink sim`), arm, "
+                    "take off, switch to offboard and fly a reference trajectory with one of the "
+                    "controllers, streaming setpoints at a fixed rate; then hold, land and disarm. "
+                    "Ctrl-C at any point hands the vehicle to hold and lands it (Ctrl-C again "
+                    "leaves at once). Against a lockstep vehicle the flight runs in simulated time.",
+        epilog=EPILOG, formatter_class=_Formatter)
+    p.add_argument("--connect", default="udpin:0.0.0.0:14540", metavar="URL",
+                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE,BAUD "
+                        "(default udpin:0.0.0.0:14540, where PX4 SITL and `quadlink sim` send)")
+    p.add_argument("--controller", default="absmc-ext", help="bsc, absmc, absmc-ext or pid (default absmc-ext)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--trajectory", default=None,
+                     help="hover, step, circle, helix or figure8 (default helix), anchored where the "
+                          "vehicle is when offboard starts")
+    src.add_argument("--scenario", default=None,
+                     help="a scenario of configs/scenarios (its trajectory, duration and steady window; "
+                          "start the bundled vehicle with the same --scenario for its truth)")
+    p.add_argument("--setpoint", choices=("rates", "attitude", "torque"), default="rates",
+                   help="setpoint level (default rates; torque: bundled vehicle only)")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="setpoint rate, 10-500 Hz (default 100; lockstep needs 1000/N)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of trajectory in offboard (default: the scenario's, else 30)")
+    p.add_argument("--takeoff-alt", type=float, default=2.0, metavar="M",
+                   help="takeoff altitude above home (default 2.0 m)")
+    p.add_argument("--hold", type=float, default=2.0, metavar="S",
+                   help="seconds in hold after the trajectory, before landing (default 2)")
+    p.add_argument("--log", default=None, metavar="DIR",
+                   help="log directory: flight.csv, flight.tlog (all MAVLink traffic), metrics.json, "
+                        "events.log (default ./quadlink-logs/fly-<time>)")
+    p.add_argument("--plot", action="store_true", help="write the figures of `compare` into LOG_DIR/figures")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (as `simulate --json`)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="sign outgoing MAVLink 2 frames with this key (see `quadlink keygen`) and "
+                        "accept only signed frames")
+    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
+                   help="seconds to wait for the autopilot's heartbeat (default 5)")
+    p.add_argument("--switch", choices=("tanh", "sign"), default=None, help="sliding-mode switch (absmc, absmc-ext)")
+    p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
+    p.add_argument("--no-lockstep", action="store_true",
+                   help="fly in real time even if the vehicle offers lockstep")
+    p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
+    p.set_defaults(func=run)
+    return p
+
+
+class _Formatter(__import__("argparse").RawDescriptionHelpFormatter):
+    pass
+
+
+def build_config(args, *, notice=None, status=None):
+    """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
+    from .config import ConfigError
+    from .offboard import FlyConfig
+    from .scenarios import load_scenario, load_vehicle, model_from_vehicle
+    from .trajectories import make_trajectory
+    from .gains import load_gains
+    from .link import BadUrl, parse_url
+    try:
+        parse_url(args.connect)
+    except BadUrl as e:
+        raise ConfigError(str(e)) from None
+    load_gains(args.controller, args.gains, switch=args.switch)  # validate before connecting
+    scn = None
+    if args.scenario:
+        scn = load_scenario(args.scenario)
+        traj, traj_name = scn.trajectory, f"scenario {scn.name}"
+        model = scn.model
+        duration = scn.timing.duration_s
+        steady_from = scn.timing.steady_from_s
+    else:
+        name = args.trajectory or "helix"
+        traj, traj_name = make_trajectory(name), name
+        model = model_from_vehicle(load_vehicle())
+        duration, steady_from = 30.0, 10.0
+    if args.duration is not None:
+        duration = args.duration
+    signing_key = None
+    if args.signing_key:
+        from .signing import load_key
+        signing_key = load_key(args.signing_key)
+    log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
+    try:
+        return FlyConfig(trajectory=traj, trajectory_name=traj_name, model=model, url=args.connect,
+                         controller=args.controller, scenario=scn, setpoint=args.setpoint,
+                         rate_hz=args.rate, duration_s=duration,
+                         steady_from_s=min(steady_from, 0.5 * duration),
+                         takeoff_alt_m=args.takeoff_alt, hold_s=args.hold, log_dir=log_dir,
+                         connect_timeout_s=args.connect_timeout, signing_key=signing_key,
+                         switch=args.switch, gains_path=args.gains,
+                         use_lockstep=not args.no_lockstep, notice=notice, status=status)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+
+
+class Console:
+    """Notices as lines on stderr; on a terminal, one status line rewritten in place."""
+
+    def __init__(self, quiet: bool = False, stream=None):
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self.tty = self.stream.isatty()
+        self._line = False
+        self._t0 = time.monotonic()
+
+    def notice(self, text: str, level: str = "info") -> None:
+        if self.quiet and level == "info":
+            return
+        self._clear()
+        tag = {"info": "", "warn": "warning: ", "error": "error: "}[level]
+        print(f"[{time.monotonic() - self._t0:7.2f}] {tag}{text}", file=self.stream, flush=True)
+
+    def status(self, s: dict) -> None:
+        if self.quiet or not self.tty:
+            return
+        parts = [f"{s['phase']:<16}", f"mode {s['mode']:<12}", f"alt {s['alt_m']:5.2f} m"]
+        if s.get("tau_s") is not None:
+            parts.append(f"t {min(s['tau_s'], s['duration_s']):5.1f}/{s['duration_s']:g} s")
+        if s.get("err_m") is not None:
+            parts.append(f"err {100 * s['err_m']:6.2f} cm")
+        if s.get("late_p99_ms") is not None:
+            parts.append(f"late p99 {s['late_p99_ms']:.2f} ms, {s['misses']} missed")
+        if s.get("realtime_factor"):
+            parts.append(f"lockstep {s['realtime_factor']:.0f}x real time")
+        print("\r" + "  ".join(parts)[:150].ljust(150), end="", file=self.stream, flush=True)
+        self._line = True
+
+    def _clear(self) -> None:
+        if self._line:
+            print("\r" + " " * 150 + "\r", end="", file=self.stream)
+            self._line = False
+
+    def done(self) -> None:
+        self._clear()
+
+
+def run(args) -> int:
+    from .link import ConnectError
+    from .mission import UnsupportedAutopilot
+    from .offboard import fly
+    con = Console(quiet=args.quiet)
+    cfg = build_config(args, notice=con.notice, status=con.status)
+    try:
+        res = fly(cfg)
+    except ConnectError as e:
+        con.done()
+        print(f"quadlink fly: cannot connect: {e}", file=sys.stderr)
+        return EXIT_CONNECT_FAILED
+    except UnsupportedAutopilot as e:
+        con.done()
+        print(f"quadlink fly: {e}", file=sys.stderr)
+        return EXIT_CONNECT_FAILED
+    con.done()
+    report(res, cfg, args)
+    return res.exit_code
+
+
+def report(res, cfg, args, out=None) -> None:
+    from .report import table
+    out = out or sys.stdout
+    if args.plot and res.log is not None and cfg.log_dir is not None:
+        from .cmd_plot import plot_dir
+        figs = plot_dir(cfg.log_dir)
+        res.figures = figs
+    if args.json:
+        obj = res.metrics if res.metrics is not None else {
+            "controller": cfg.controller, "scenario": cfg.scenario.name if cfg.scenario else cfg.trajectory_name,
+            "flight": {"outcome": res.outcome.name.lower(), "exit_code": res.exit_code, "reason": res.reason,
+                       "loop": res.loop}}
+        print(json.dumps(obj, default=_json_default), file=out)
+        return
+    if res.metrics is not None:
+        print(table([res.metrics]), file=out)
+    print(f"outcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}", file=out)
+    print(loop_line(res.loop), file=out)
+    if cfg.log_dir is not None:
+        print(f"log: {cfg.log_dir}/ (flight.csv, flight.tlog, metrics.json, events.log)", file=out)
+    if getattr(res, "figures", None):
+        print(f"figures: {Path(res.figures[0]).parent}/", file=out)
+
+
+def loop_line(loop: dict) -> str:
+    def f(v, fmt):
+        return "-" if v is None else fmt.format(v)
+    if loop.get("lockstep"):
+        return (f"loop: lockstep at {loop['rate_hz']:g} Hz, {loop.get('ticks', 0)} steps, "
+                f"{f(loop.get('sim_s'), '{:.1f}')} s simulated at "
+                f"{f(loop.get('realtime_factor'), '{:.1f}')}x real time")
+    return (f"loop: {f(loop.get('achieved_hz'), '{:.1f}')} Hz achieved of {loop['rate_hz']:g}, "
+            f"{loop.get('deadline_misses', 0)} deadlines missed, lateness p50 "
+            f"{f(loop.get('lateness_p50_ms'), '{:.3f}')} / p99 {f(loop.get('lateness_p99_ms'), '{:.3f}')} / "
+            f"max {f(loop.get('lateness_max_ms'), '{:.2f}')} ms, period jitter "
+            f"{f(loop.get('jitter_ms'), '{:.3f}')} ms, {loop.get('stale_ticks', 0)} stale ticks")
+
+
+def _json_default(o):
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)

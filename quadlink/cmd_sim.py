@@ -1,0 +1,152 @@
+"""`quadlink sim`: run the bundled software vehicle (the paper's dynamics behind a PX4-like
+autopilot on MAVLink/UDP) in the foreground until Ctrl-C.
+
+    quadlink sim [--config FILE] [--scenario NAME] [--speed X | --lockstep] [--signing-key FILE]
+                 [--api-port N] [--api-remote-port N] [--gcs-port N] [--gcs-remote-port N]
+
+`make_server(...)` builds the same vehicle for tests (in a thread: `server.start()`), and
+`python -m quadlink.cmd_sim ...` runs it as a child process; it prints one line
+"quadlink sim: ready api=PORT gcs=PORT ..." once both links are bound (port 0 = any free port).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from .config import ConfigError  # noqa: E402
+
+PORT_OPTIONS = (("api_port", "api_bind_port"), ("api_remote_port", "api_remote_port"),
+                ("gcs_port", "gcs_bind_port"), ("gcs_remote_port", "gcs_remote_port"),
+                ("bind_host", "bind_host"), ("remote_host", "remote_host"))
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "sim", help="run the bundled MAVLink vehicle (PX4 SITL ports)",
+        description="Run the bundled software vehicle: the paper's quadrotor dynamics behind a "
+                    "PX4-like autopilot on MAVLink/UDP. QGroundControl, MAVProxy and MAVSDK "
+                    "connect to it as to PX4 SITL. Ctrl-C stops it.")
+    _add_arguments(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="vehicle-side settings (default configs/sim.toml)")
+    p.add_argument("--scenario", metavar="NAME",
+                   help="true vehicle and disturbance of configs/scenarios/NAME.toml (or a path)")
+    t = p.add_mutually_exclusive_group()
+    t.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="run X times faster than real time (default 1)")
+    t.add_argument("--lockstep", action="store_true",
+                   help="each received setpoint advances the simulation by 1/QL_LOCKSTEP_HZ")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (32 raw bytes, 64 hex digits, or a passphrase "
+                        "line as MAVProxy's `signing setup`): sign everything sent, drop frames "
+                        "unsigned (except HEARTBEAT, RADIO_STATUS), badly signed or replayed")
+    p.add_argument("--api-port", type=int, metavar="N", help="API link bind port (default 14580)")
+    p.add_argument("--api-remote-port", type=int, metavar="N",
+                   help="API link sends here until someone speaks (default 14540)")
+    p.add_argument("--gcs-port", type=int, metavar="N", help="GCS link bind port (default 18570)")
+    p.add_argument("--gcs-remote-port", type=int, metavar="N",
+                   help="GCS link sends here until someone speaks (default 14550)")
+    p.add_argument("--bind-host", metavar="HOST", help="address both links bind (default 127.0.0.1)")
+    p.add_argument("--remote-host", metavar="HOST", help="default destination host (default 127.0.0.1)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of wall time")
+    p.add_argument("--quiet", action="store_true", help="no periodic status line")
+
+
+def make_server(config: str | None = None, scenario: str | None = None, *, speed: float = 1.0,
+                lockstep: bool = False, signing_key_file: str | None = None, on_status=None,
+                **ports):
+    """The vehicle, bound and ready (not yet running). `ports`: api_bind_port,
+    api_remote_port, gcs_bind_port, gcs_remote_port, bind_host, remote_host."""
+    from sim_bridge.server import VehicleServer
+
+    from .signing import load_key
+    from sim_bridge.vehicle_config import apply_scenario, load_sim_config
+    cfg = load_sim_config(config)
+    if scenario:
+        cfg = apply_scenario(cfg, scenario)
+    if ports:
+        try:
+            cfg = cfg.with_ports(**ports)
+        except (TypeError, ValueError) as e:
+            raise ConfigError(f"bad port option: {e}") from None
+    key = load_key(signing_key_file) if signing_key_file else None  # ConfigError says why not
+    if not (speed > 0.0):
+        raise ConfigError(f"--speed must be > 0, not {speed}")
+    try:
+        return VehicleServer(cfg, speed=speed, lockstep=lockstep, signing_key=key, on_status=on_status)
+    except OSError as e:
+        raise ConfigError(str(e)) from None
+
+
+def run(args) -> int:
+    ports = {dst: getattr(args, src) for src, dst in PORT_OPTIONS if getattr(args, src, None) is not None}
+    quiet = args.quiet
+
+    def status(line: str) -> None:
+        if not quiet:
+            print(line, flush=True)
+
+    server = make_server(args.config, args.scenario, speed=args.speed, lockstep=args.lockstep,
+                         signing_key_file=args.signing_key, on_status=status, **ports)
+    lk = server.cfg.links
+    timing = "lockstep" if args.lockstep else f"speed x{args.speed:g}"
+    print(f"quadlink sim: ready api={server.ports['api']} gcs={server.ports['gcs']} "
+          f"(api -> {lk.remote_host}:{lk.api_remote_port}, gcs -> {lk.remote_host}:{lk.gcs_remote_port}; "
+          f"{timing}; scenario {server.cfg.scenario_name or 'none'}"
+          f"{'; signing on' if args.signing_key else ''})", flush=True)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _sigterm)
+    t0 = time.monotonic()
+    try:
+        server.run(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+    print(summary(server, time.monotonic() - t0), flush=True)
+    return 0
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+def summary(server, wall_s: float) -> str:
+    v = server.vehicle
+    p = server.pacing()
+    line = (f"quadlink sim: stopped after {wall_s:.1f} s wall, {v.now:.1f} s simulated "
+            f"(x{v.now / max(wall_s, 1e-9):.2f}); real-time ticks {p['ticks']}, "
+            f"lateness p50 {1e3 * p['p50_s']:.2f} ms p99 {1e3 * p['p99_s']:.2f} ms max {1e3 * p['max_s']:.1f} ms, "
+            f"resyncs {p['resyncs']}")
+    if server.lockstep:
+        line += f"; lockstep steps {server.lockstep_steps}"
+    s = v.ap.stats
+    return line + f"; setpoints ok/rejected {s.setpoints_accepted}/{s.setpoints_rejected}"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m quadlink.cmd_sim", description=__doc__.splitlines()[0])
+    _add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except ConfigError as e:
+        print(f"quadlink sim: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

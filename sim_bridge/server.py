@@ -1,0 +1,383 @@
+"""The bundled vehicle on UDP: `SimVehicle` (no I/O) and `VehicleServer` (sockets, pacing).
+
+`SimVehicle` composes Physics (1 kHz), the inner loops and the autopilot: every 4th physics
+step (250 Hz) the autopilot's mode logic and failsafes run and the inner loops compute a new
+command, held over the next four steps (zero-order hold). It can be stepped with no network.
+
+`VehicleServer` is the thin outer layer (PX4 SITL's two links, ARCHITECTURE.md):
+- link "api" binds api_bind_port (14580) and sends to api_remote_port (14540),
+  link "gcs" binds gcs_bind_port (18570) and sends to gcs_remote_port (14550); each link
+  replies to whoever last sent it a valid MAVLink frame. One pymavlink codec per link.
+- real time (default) and --speed X: 4 ms of simulation per tick, ticks at absolute
+  deadlines t0 + k * 4 ms / X; between ticks select.select waits on the sockets (sub-ms
+  timeouts are honoured, PERF_NOTES.md), so an idle vehicle sleeps. A tick more than 0.25 s
+  late resynchronises instead of bursting (counted).
+- --lockstep: every received SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED /
+  SET_ACTUATOR_CONTROL_TARGET (valid or not, any mode) advances the simulation by
+  1/QL_LOCKSTEP_HZ, then the telemetry due in that period is sent once, plus ATTITUDE and
+  LOCAL_POSITION_NED on the link the setpoint came from, all stamped with simulation time.
+  After `lockstep_fallback_s` (1 s) of wall time without a setpoint it paces in real time
+  until the next setpoint, so failsafes still fire.
+- MAVLink 2 signing (optional, quadlink.signing): outgoing frames signed; incoming frames
+  that are unsigned, badly signed, replayed or too old are dropped and counted
+  (quadlink.signing.SigningPolicy: HEARTBEAT and RADIO_STATUS may come unsigned).
+"""
+from __future__ import annotations
+
+import collections
+import os
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from quadlink.signing import SigningPolicy  # noqa: E402
+
+from .autopilot import SETPOINT_MSG_TYPES, Autopilot, VehicleState  # noqa: E402
+from .inner import InnerLoops  # noqa: E402
+from .physics import Physics  # noqa: E402
+from .vehicle_config import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, SimConfig  # noqa: E402
+
+STEPS_PER_TICK = int(PHYSICS_RATE_HZ / CONTROL_RATE_HZ)  # 4
+LOCKSTEP_FORCED = ("ATTITUDE", "LOCAL_POSITION_NED")
+RESYNC_LATE_S = 0.25
+
+
+class SimVehicle:
+    """Physics + inner loops + autopilot, stepped in 1 ms steps. No sockets, no clock."""
+
+    def __init__(self, cfg: SimConfig, unix_time_at_start_s: float = 0.0):
+        self.cfg = cfg
+        self.ap = Autopilot(cfg, unix_time_at_start_s)
+        v = cfg.vehicle
+        self.inner = InnerLoops(v.mass_kg, v.g_m_s2, v.kp_n_s2, v.cd_nm_s2, v.arm_m,
+                                v.rotor_speed_max_rad_s, self.ap.gains)
+        self._gains_version = self.ap.gains_version
+        self.dt_s = 1.0 / PHYSICS_RATE_HZ
+        self._new_physics()
+        self.state = self._snapshot()
+
+    def _new_physics(self) -> None:
+        dist = self.cfg.disturbance() if self.cfg.disturbance_table is not None else None
+        self.physics = Physics(self.cfg.vehicle, disturbance=dist, dt_s=self.dt_s)
+        self.steps = 0
+
+    @property
+    def now(self) -> float:
+        """Simulation time [s] from the step count (no accumulated rounding)."""
+        return self.steps * self.dt_s
+
+    def _snapshot(self) -> VehicleState:
+        ph = self.physics
+        return VehicleState(self.now, ph.x, ph.landed, ph.crash.reason if ph.crash else None,
+                            ph.applied[0] / self.inner.thrust_max_n, self.inner.status)
+
+    def handle(self, msg, link: str) -> None:
+        self.ap.handle(msg, link, self.now, self.state)
+        if self.ap.reboot_requested:
+            self.ap.reboot()
+            self.inner.reset()
+            self._new_physics()
+            self.state = self._snapshot()
+
+    def advance(self, n_steps: int) -> None:
+        ph = self.physics
+        for _ in range(n_steps):
+            if self.steps % STEPS_PER_TICK == 0:
+                self._control()
+            ph.step()
+            self.steps += 1
+        self.state = self._snapshot()
+
+    def _control(self) -> None:
+        ph = self.physics
+        demand = self.ap.tick(self.now, self._snapshot())
+        if self.ap.gains_version != self._gains_version:
+            self.inner.set_gains(self.ap.gains)
+            self._gains_version = self.ap.gains_version
+        if demand is None:
+            self.inner.reset()
+            ph.set_command(0.0, 0.0, 0.0, 0.0)
+            return
+        thrust, m = self.inner.update(ph.x, demand, STEPS_PER_TICK * self.dt_s, ph.landed, ph.saturated)
+        ph.set_command(thrust, m[0], m[1], m[2])
+
+    def telemetry(self, force_link: str | None = None, force=()) -> None:
+        self.ap.telemetry(self.now, self.state, force_link, force)
+
+    def drain(self) -> list:
+        return self.ap.drain()
+
+
+@dataclass
+class LinkStats:
+    rx_datagrams: int = 0
+    rx_msgs: int = 0
+    tx_msgs: int = 0
+    bad_frames: int = 0
+    bad_signatures: int = 0
+    send_errors: int = 0
+
+
+class UdpLink:
+    """One bound UDP socket and one MAVLink 2 codec; replies to the last valid sender."""
+
+    def __init__(self, name: str, bind: tuple[str, int], remote: tuple[str, int],
+                 sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0):
+        self.name = name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            self.sock.bind(bind)
+        except OSError as e:
+            self.sock.close()
+            raise OSError(e.errno, f"{name} link cannot bind {bind[0]}:{bind[1]}: {e.strerror} "
+                                   f"(another vehicle or PX4 SITL running? use other ports)") from None
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.peer = remote
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.stats = LinkStats()
+        self.signing = None
+        if signing_key is not None:
+            self.signing = SigningPolicy(signing_key)
+            self.signing.attach(self.mav, link_id=link_id, now_s=time.time())
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def send(self, msg) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        try:
+            self.sock.sendto(buf, self.peer)
+            self.stats.tx_msgs += 1
+        except OSError:
+            self.stats.send_errors += 1  # full buffer, unreachable: a lost datagram, as on any UDP link
+
+    def receive(self) -> list:
+        out = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:
+                self.stats.send_errors += 1  # an ICMP error from an earlier send
+                continue
+            self.stats.rx_datagrams += 1
+            valid = 0
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    self.stats.bad_frames += 1
+                    continue
+                if self.signing is not None and not self.signing.accept(m, time.time()):
+                    self.stats.bad_signatures += 1
+                    continue
+                valid += 1
+                out.append(m)
+            if valid:
+                self.stats.rx_msgs += valid
+                self.peer = addr
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class VehicleServer:
+    """The vehicle on two UDP links. `run()` in the foreground, or `start()` a thread."""
+
+    def __init__(self, cfg: SimConfig, *, speed: float = 1.0, lockstep: bool = False,
+                 signing_key: bytes | None = None, on_status=None, clock=time.monotonic):
+        if not (speed > 0.0 and speed < 1e6):
+            raise ValueError(f"--speed must be a positive number, not {speed!r}")
+        if lockstep and speed != 1.0:
+            raise ValueError("--speed and --lockstep exclude each other")
+        self.cfg = cfg
+        self.speed = speed
+        self.lockstep = lockstep
+        self.on_status = on_status
+        self.clock = clock
+        self.vehicle = SimVehicle(cfg, time.time())
+        lk = cfg.links
+        ident = cfg.identity
+        self.links = {}
+        try:
+            self.links["api"] = UdpLink("api", (lk.bind_host, lk.api_bind_port),
+                                        (lk.remote_host, lk.api_remote_port),
+                                        ident.system_id, ident.component_id, signing_key, 0)
+            self.links["gcs"] = UdpLink("gcs", (lk.bind_host, lk.gcs_bind_port),
+                                        (lk.remote_host, lk.gcs_remote_port),
+                                        ident.system_id, ident.component_id, signing_key, 1)
+        except OSError:
+            for link in self.links.values():
+                link.close()
+            raise
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._stop = threading.Event()
+        self._thread = None
+        self._lock = threading.Lock()
+        # measurements
+        self.lateness_s = collections.deque(maxlen=20000)
+        self.ticks = 0
+        self.resyncs = 0
+        self.lockstep_steps = 0
+        self.fallback_ticks = 0
+        self.t_wall0 = None
+        self.error: BaseException | None = None
+
+    @property
+    def ports(self) -> dict:
+        return {name: link.port for name, link in self.links.items()}
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> "VehicleServer":
+        self._thread = threading.Thread(target=self._run_thread, name="quadlink-sim", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_thread(self) -> None:
+        try:
+            self.run()
+        except BaseException as e:  # reported by stop(), never lost
+            self.error = e
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        self.close()
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise RuntimeError(f"vehicle thread failed: {err!r}") from err
+
+    def close(self) -> None:
+        for link in self.links.values():
+            link.close()
+        for s in (self._wake_r, self._wake_w):
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # ------------------------------------------------------------------ the loop
+
+    def run(self, duration_s: float | None = None) -> None:
+        """Serve until stop() (or `duration_s` of wall time). KeyboardInterrupt propagates."""
+        clock = self.clock
+        veh = self.vehicle
+        tick_wall = STEPS_PER_TICK / PHYSICS_RATE_HZ / self.speed
+        fallback = self.cfg.timing.lockstep_fallback_s
+        spin = self.cfg.timing.spin_s
+        status_every = self.cfg.timing.status_interval_s
+        socks = [self._wake_r] + list(self.links.values())
+        t0 = self.t_wall0 = clock()
+        end = t0 + duration_s if duration_s is not None else float("inf")
+        next_deadline = t0
+        last_sp = t0
+        realtime_prev = not self.lockstep
+        next_status = t0 + status_every
+        status_mark = (t0, veh.now)
+        with self._lock:  # the power-on telemetry (HEARTBEAT ...), even before a lockstep setpoint
+            veh.telemetry()
+            self._flush()
+        while not self._stop.is_set():
+            now_w = clock()
+            if now_w >= end:
+                break
+            realtime = (not self.lockstep) or (now_w - last_sp > fallback)
+            if realtime and not realtime_prev:
+                next_deadline = now_w
+            realtime_prev = realtime
+            if realtime and now_w >= next_deadline:
+                with self._lock:
+                    veh.advance(STEPS_PER_TICK)
+                    veh.telemetry()
+                    self._flush()
+                self.ticks += 1
+                if self.lockstep:
+                    self.fallback_ticks += 1
+                self.lateness_s.append(now_w - next_deadline)
+                next_deadline += tick_wall
+                now_w = clock()
+                if now_w - next_deadline > RESYNC_LATE_S:
+                    self.resyncs += 1
+                    next_deadline = now_w
+            if now_w >= next_status:
+                if self.on_status is not None:
+                    self.on_status(self._status_line(now_w, status_mark))
+                status_mark = (now_w, veh.now)
+                next_status = now_w + status_every
+            wake_at = min(next_deadline - spin if realtime else last_sp + fallback, next_status, end)
+            timeout = max(0.0, wake_at - now_w)
+            try:
+                readable, _, _ = select.select(socks, [], [], timeout)
+            except InterruptedError:
+                continue
+            for s in readable:
+                if s is self._wake_r:
+                    try:
+                        self._wake_r.recv(64)
+                    except OSError:
+                        pass
+                    continue
+                for msg in s.receive():
+                    with self._lock:
+                        veh.handle(msg, s.name)
+                        if self.lockstep and msg.get_type() in SETPOINT_MSG_TYPES:
+                            veh.advance(veh.ap.lockstep_steps)
+                            veh.telemetry(s.name, LOCKSTEP_FORCED)
+                            self.lockstep_steps += 1
+                            last_sp = clock()
+                        self._flush()
+            if spin > 0.0 and realtime and not readable:
+                while clock() < next_deadline:
+                    pass
+
+    def _flush(self) -> None:
+        for link_name, msg in self.vehicle.drain():
+            if link_name is None:
+                for link in self.links.values():
+                    link.send(msg)
+            else:
+                self.links[link_name].send(msg)
+
+    # ------------------------------------------------------------------ reporting
+
+    def pacing(self) -> dict:
+        """Lateness of real-time ticks against their absolute deadlines [s]."""
+        lat = sorted(self.lateness_s)
+        if not lat:
+            return {"ticks": self.ticks, "p50_s": 0.0, "p99_s": 0.0, "max_s": 0.0, "resyncs": self.resyncs}
+        return {"ticks": self.ticks, "p50_s": lat[len(lat) // 2], "p99_s": lat[int(0.99 * (len(lat) - 1))],
+                "max_s": lat[-1], "resyncs": self.resyncs}
+
+    def _status_line(self, now_w: float, mark) -> str:
+        w0, s0 = mark
+        rtf = (self.vehicle.now - s0) / max(1e-9, now_w - w0)
+        api, gcs = self.links["api"].stats, self.links["gcs"].stats
+        p = self.pacing()
+        extra = f" lockstep steps={self.lockstep_steps}" if self.lockstep else f" late p99={1e3 * p['p99_s']:.2f}ms"
+        sig = ""
+        if api.bad_signatures or gcs.bad_signatures:
+            sig = f" badsig={api.bad_signatures + gcs.bad_signatures}"
+        return (f"{self.vehicle.ap.status_line()} x{rtf:.2f} "
+                f"api rx/tx={api.rx_msgs}/{api.tx_msgs} gcs rx/tx={gcs.rx_msgs}/{gcs.tx_msgs}{extra}{sig}")

@@ -1,0 +1,132 @@
+"""Helpers for the MAVLink flight tests (test_fly_*.py, test_demo.py): the bundled vehicle in a
+thread or a child process on free loopback ports, flight configs, and the offline reference
+run under the same conditions. No tests here."""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import controllers
+from quadlink.offboard import FlyConfig
+from quadlink.scenarios import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def sim_config_file(tmp_path: Path, **failsafe) -> Path:
+    """configs/sim.toml with some [failsafe] values replaced (keys as in the file)."""
+    text = (REPO / "configs" / "sim.toml").read_text()
+    for key, value in failsafe.items():
+        text, n = re.subn(rf"(?m)^{key}\s*=\s*[^#\n]*", f"{key} = {value} ", text)
+        assert n == 1, key
+    path = tmp_path / "sim.toml"
+    path.write_text(text.replace('vehicle_file = "vehicle.toml"',
+                                 f'vehicle_file = "{REPO / "configs" / "vehicle.toml"}"'))
+    return path
+
+
+@contextlib.contextmanager
+def vehicle_thread(scenario: str | None = "nominal", *, lockstep: bool = True, config=None):
+    """The bundled vehicle in this process (it can be inspected: server.vehicle.ap ...)."""
+    from quadlink.cmd_sim import make_server
+    dead = free_udp_port()
+    server = make_server(str(config) if config else None, scenario, lockstep=lockstep,
+                         api_bind_port=0, gcs_bind_port=0, api_remote_port=dead, gcs_remote_port=dead)
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@contextlib.contextmanager
+def vehicle_process(scenario: str | None = "nominal", *, lockstep: bool = True, config=None):
+    """`python -m quadlink.cmd_sim` as a child process; yields (Popen, api_port)."""
+    dead = free_udp_port()
+    cmd = [sys.executable, "-m", "quadlink.cmd_sim", "--api-port", "0", "--gcs-port", "0",
+           "--api-remote-port", str(dead), "--gcs-remote-port", str(dead), "--quiet"]
+    if lockstep:
+        cmd.append("--lockstep")
+    if scenario:
+        cmd += ["--scenario", scenario]
+    if config:
+        cmd += ["--config", str(config)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=ENV, cwd=REPO)
+    try:
+        line = proc.stdout.readline()
+        m = re.search(r"ready api=(\d+)", line)
+        assert m, f"vehicle did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
+        yield proc, int(m.group(1))
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+def fly_config(port: int, log_dir: Path, *, controller="absmc-ext", scenario="nominal",
+               setpoint="rates", rate_hz=100.0, duration_s=20.0, **kw) -> FlyConfig:
+    scn = load_scenario(scenario)
+    base = dict(trajectory=scn.trajectory, trajectory_name=scn.name, model=scn.model,
+                scenario=scn, url=f"udpout:127.0.0.1:{port}", controller=controller,
+                setpoint=setpoint, rate_hz=rate_hz, duration_s=duration_s,
+                steady_from_s=min(scn.timing.steady_from_s, duration_s / 2), takeoff_alt_m=1.5,
+                hold_s=0.5, log_dir=log_dir, connect_timeout_s=5.0, handle_signals=False,
+                controller_obj=controllers.make_controller(controller, scn.model))
+    base.update(kw)
+    return FlyConfig(**base)
+
+
+def shifted_disturbance(table, t0_s: float):
+    """A `sines` disturbance table as seen from time t0_s: d'(t) = d(t + t0_s)."""
+    if table is None or table.get("kind", "none") == "none":
+        return table
+    assert table["kind"] == "sines", table["kind"]
+    terms = {axis: [[a, w, (p[0] if p else 0.0) + w * t0_s] for a, w, *p in lst]
+             for axis, lst in table.get("terms", {}).items()}
+    return {**table, "terms": terms}
+
+
+def offline_reference(controller: str, scenario: str, *, rate_hz: float, duration_s: float,
+                      disturbance_t0_s: float = 0.0) -> dict:
+    """quadlink.simulate at the flight's control rate, optionally with the disturbance clock
+    shifted to where the vehicle's was when offboard began (the vehicle's disturbance runs on
+    its own simulated time, which includes takeoff)."""
+    from quadlink.simulate import simulate
+    scn = load_scenario(scenario)
+    timing = dataclasses.replace(scn.timing, control_rate_hz=rate_hz, duration_s=duration_s,
+                                 steady_from_s=min(scn.timing.steady_from_s, duration_s / 2))
+    scn = dataclasses.replace(scn, timing=timing,
+                              disturbance_table=shifted_disturbance(scn.disturbance_table, disturbance_t0_s))
+    return simulate(controller, scn, controller=controllers.make_controller(controller, scn.model)).metrics
+
+
+def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.02):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if pred():
+            return time.monotonic() - t0
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
