@@ -63,21 +63,29 @@ class AbsmcGains:
 
     c0: sliding-surface slope [1/s]. eps: boundary-layer width of tanh(S/eps), in the units of
     S ([m/s] position, [rad/s] attitude). c1_init: initial switching gain c1_hat [m/s^2 or
-    rad/s^2], r: its adaptation rate [1/s^2] (eq. 27), c1_max: its projection bound.
+    rad/s^2], r: its adaptation rate [1/s^2] (eq. 27), c1_max: its projection bound (per axis:
+    yaw authority is only ~7 rad/s^2 at hover, so the yaw bound is small).
+
+    switch: "tanh" (Remark 4, departure 6) or "sign" (the printed law). sign_in_position:
+    with switch = "sign", whether the position layer uses sign too. Default false: the printed
+    position-layer sign makes phi_d, theta_d jump every tick, and the command filter's second
+    derivative passes the jumps to the moments at wn^2 * c1_hat / g -- the reason Remark 4
+    gives for tanh -- so with sign the position layer keeps tanh unless this is set. See
+    `sign_in_position` results in the project report before turning it on.
     """
 
     c0_pos_1_s: tuple = (2.0, 2.0, 2.0)
     c0_att_1_s: tuple = (15.0, 15.0, 5.0)
     eps_pos_m_s: tuple = (0.15, 0.15, 0.15)
-    eps_att_rad_s: tuple = (0.5, 0.5, 0.1)
+    eps_att_rad_s: tuple = (2.0, 2.0, 0.1)
     c1_init_pos_m_s2: tuple = (0.6, 0.6, 0.6)
-    c1_init_att_rad_s2: tuple = (7.5, 7.5, 1.0)
+    c1_init_att_rad_s2: tuple = (30.0, 30.0, 1.0)
     r_pos_1_s2: tuple = (1.0, 1.0, 1.0)
     r_att_1_s2: tuple = (0.1, 0.1, 0.1)
-    c1_max_pos_m_s2: float = 4.0
-    c1_max_att_rad_s2: float = 15.0
+    c1_max_pos_m_s2: tuple = (4.0, 4.0, 4.0)
+    c1_max_att_rad_s2: tuple = (40.0, 40.0, 3.0)
     switch: str = "tanh"
-    sign_in_position: bool = True
+    sign_in_position: bool = False
     filter_wn_rad_s: float = 50.0
 
     def __post_init__(self):
@@ -88,8 +96,9 @@ class AbsmcGains:
         for n, init in (("c1_max_pos_m_s2", self.c1_init_pos_m_s2),
                         ("c1_max_att_rad_s2", self.c1_init_att_rad_s2)):
             v = getattr(self, n)
-            if not (isfinite(v) and v >= max(init)):
-                raise ValueError(f"{n} must be finite and >= the initial c1_hat {max(init)!r}, not {v!r}")
+            _check3(n, v, allow_zero=True)
+            if any(hi < lo for hi, lo in zip(v, init)):
+                raise ValueError(f"{n} {v!r} must be >= the initial c1_hat {init!r} on every axis")
         if self.switch not in SWITCHES:
             raise ValueError(f"unknown switch {self.switch!r}; valid: {', '.join(SWITCHES)}")
         if not isinstance(self.sign_in_position, bool):
@@ -112,7 +121,7 @@ class AbsmcExtGains(AbsmcGains):
     rho_min_pos_1_s: float = 0.0
     rho_max_pos_1_s: float = 1.0
     rho_min_att_1_rad: float = 0.0
-    rho_max_att_1_rad: float = 5.0
+    rho_max_att_1_rad: float = 2.0
 
     def __post_init__(self):
         AbsmcGains.__post_init__(self)
@@ -140,19 +149,27 @@ class ABSMC(ControllerBase):
         self._reset_law()
 
     def set_gains(self, gains: AbsmcGains) -> None:
-        """Swap gains (PX4 style setter); estimates are kept, then projected onto the new
-        bounds at the next update. The filter frequency is fixed at construction."""
+        """Swap gains (PX4 style setter). Estimates are kept, projected onto the new bounds.
+        The command filter's frequency is fixed at construction."""
+        if type(gains) is not self._gains_cls:
+            raise TypeError(f"{type(self).__name__} needs {self._gains_cls.__name__}, not {type(gains).__name__}")
         self.gains = g = gains
         self._c0 = g.c0_pos_1_s + g.c0_att_1_s
         self._ieps = tuple(1.0 / e for e in g.eps_pos_m_s + g.eps_att_rad_s)
         self._r = g.r_pos_1_s2 + g.r_att_1_s2
-        self._cmax = (g.c1_max_pos_m_s2, g.c1_max_att_rad_s2)
+        self._cmax = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
         self._sign_att = g.switch == "sign"
         self._sign_pos = self._sign_att and g.sign_in_position
         if self._extended:
             self._gam = g.gamma_pos_1_m2 + g.gamma_att_s2_rad4
             self._rbounds = (g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad,
                              g.rho_max_att_1_rad)
+        if hasattr(self, "_c1"):  # a swap, not the construction: project what we have
+            self._c1 = tuple(hi if c > hi else c for c, hi in zip(self._c1, self._cmax))
+            if self._extended:
+                lp, hp, la, ha = self._rbounds
+                self._rho = tuple(max(lo, min(v, hi)) for v, lo, hi in
+                                  zip(self._rho, (lp,) * 3 + (la,) * 3, (hp,) * 3 + (ha,) * 3))
 
     def _initial_rho(self) -> tuple:
         raw = self._kfm + self._kai
@@ -211,25 +228,25 @@ class ABSMC(ControllerBase):
         if self._adapting:
             # (conditionals, not min/max: those builtins cost ~0.25 us each here)
             dx_, dy_, dz_, df_, dt_, ds_ = self._c1dot
-            cmp, cma = self._cmax
+            mx, my, mz, mf, mt, ms = self._cmax
             c1x += dt * dx_  # c1_hat only grows (r |S| >= 0), so only its upper bound can act
-            if c1x > cmp:
-                c1x = cmp
+            if c1x > mx:
+                c1x = mx
             c1y += dt * dy_
-            if c1y > cmp:
-                c1y = cmp
+            if c1y > my:
+                c1y = my
             c1z += dt * dz_
-            if c1z > cmp:
-                c1z = cmp
+            if c1z > mz:
+                c1z = mz
             c1f += dt * df_
-            if c1f > cma:
-                c1f = cma
+            if c1f > mf:
+                c1f = mf
             c1t += dt * dt_
-            if c1t > cma:
-                c1t = cma
+            if c1t > mt:
+                c1t = mt
             c1s += dt * ds_
-            if c1s > cma:
-                c1s = cma
+            if c1s > ms:
+                c1s = ms
             if ext:
                 dx_, dy_, dz_, df_, dt_, ds_ = self._rhodot
                 lp, hp, la, ha = self._rbounds

@@ -61,6 +61,8 @@ class BSC(ControllerBase):
 
     def set_gains(self, gains: BscGains) -> None:
         """Swap gains (PX4 style setter). The filter frequency is fixed at construction."""
+        if not isinstance(gains, BscGains):
+            raise TypeError(f"BSC needs BscGains, not {type(gains).__name__}")
         self.gains = gains
         self._gk = gains.a0_pos_1_s + gains.a1_pos_1_s + gains.a0_att_1_s + gains.a1_att_1_s
         self._drag = self._kfm + self._kai

@@ -53,7 +53,7 @@ class PidGains:
     rate_ff: tuple = (1.0, 1.0, 1.0)
     rate_int_max_rad_s2: float = 20.0
     d_lpf_hz: float = 30.0
-    filter_wn_rad_s: float = 60.0
+    filter_wn_rad_s: float = 50.0
 
     def __post_init__(self):
         for n in ("pos_p_1_s", "vel_p_1_s", "att_p_1_s", "rate_p_1_s", "rate_max_rad_s"):
@@ -85,6 +85,10 @@ class PID(ControllerBase):
         self._reset_law()
 
     def set_gains(self, gains: PidGains) -> None:
+        """Swap gains (PX4 style setter); integrators are kept. The command filter's frequency
+        is fixed at construction."""
+        if not isinstance(gains, PidGains):
+            raise TypeError(f"PID needs PidGains, not {type(gains).__name__}")
         self.gains = gains
         self._lpf_dt = -1.0
         self._alpha = 0.0

@@ -162,7 +162,10 @@ def run(args) -> int:
         raise ConfigError(f"{flag}: {e}") from None
 
     stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    in_main = threading.current_thread() is threading.main_thread()   # signals: main thread only
+    if in_main:
+        prev_term = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        prev_int = signal.getsignal(signal.SIGINT)
     err = sys.stderr
     live = err.isatty()
     lhost, lport = relay.listen_address
@@ -189,17 +192,19 @@ def run(args) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        signal.signal(signal.SIGTERM, previous)
-        if live and interval:
-            print(file=err)
+        if in_main:
+            signal.signal(signal.SIGTERM, prev_term)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut the summary
         try:
-            final = relay.stop()
-        except RuntimeError as e:
-            print(f"quadlink relay: error: {e}", file=err)
-            final, status = relay.stats(), 1
-    if args.json:
-        print(json.dumps(final.as_dict()))
-    else:
-        print(final.summary())
-    sys.stdout.flush()
+            if live and interval:
+                print(file=err)
+            try:
+                final = relay.stop()
+            except RuntimeError as e:
+                print(f"quadlink relay: error: {e}", file=err)
+                final, status = relay.stats(), 1
+            print(json.dumps(final.as_dict()) if args.json else final.summary(), flush=True)
+        finally:
+            if in_main:
+                signal.signal(signal.SIGINT, prev_int)
     return status

@@ -132,7 +132,8 @@ def summary(server, wall_s: float) -> str:
             f"lateness p50 {1e3 * p['p50_s']:.2f} ms p99 {1e3 * p['p99_s']:.2f} ms max {1e3 * p['max_s']:.1f} ms, "
             f"resyncs {p['resyncs']}")
     if server.lockstep:
-        line += f"; lockstep steps {server.lockstep_steps}"
+        line += (f"; lockstep steps {server.lockstep_steps} ({server.lockstep_steps / max(wall_s, 1e-9):.0f}/s "
+                 f"averaged over the run), real-time fallback ticks {server.fallback_ticks}")
     s = v.ap.stats
     return line + f"; setpoints ok/rejected {s.setpoints_accepted}/{s.setpoints_rejected}"
 

@@ -397,6 +397,9 @@ class MissionConfig:
     hover_thrust: float = math.nan
     offboard_loss_s: float = 1.0
     extra_params: tuple = OPTIONAL_PARAMS
+    # When True, preflight also waits for `Mission.loop_ready()`: the loop sets itself up
+    # (thrust scale, lockstep probe) from the parameters before anything is armed.
+    wait_for_loop: bool = False
 
     def __post_init__(self):
         for name in ("takeoff_alt_m", "duration_s", "rate_hz"):
@@ -448,6 +451,7 @@ class Mission:
         self._first_setpoint_t = None
         self._tracked = False
         self._params_resolved = False
+        self._loop_ready = not config.wait_for_loop
         self._phase_hb_count = 0
         self._low_since = None
         self._interrupts = 0
@@ -522,6 +526,15 @@ class Mission:
             self._emit(Send(self.profile.land(self.vehicle)))
         self._finish(now, "link_lost", Outcome.LINK_LOST, detail)
         return self._drain()
+
+    @property
+    def params_done(self) -> bool:
+        """Every parameter read (or given up on) and the lockstep rate settled."""
+        return self._params_resolved and not self._param_pending and not self._lockstep_pending
+
+    def loop_ready(self, now: float) -> list:
+        self._loop_ready = True
+        return self._step(now)
 
     def fault(self, now: float, detail: str) -> list:
         """The companion cannot go on flying (e.g. the controller keeps producing non-finite
@@ -670,8 +683,9 @@ class Mission:
         elif ph is P.LANDING:
             self._request(now, mavlink2.MAV_CMD_NAV_LAND, pr.land(v))
         elif ph is P.DISARMING:
-            if self.tel.armed:
-                self._request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, pr.arm(v, False))
+            # Sent even if the last heartbeat said disarmed: it may predate an accepted arm
+            # command, and disarming a disarmed vehicle is harmless.
+            self._request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, pr.arm(v, False))
 
     def _start(self, now: float) -> None:
         self._started = True
@@ -707,6 +721,8 @@ class Mission:
             problems.append("parameters not read yet: " + ", ".join(sorted(self._param_pending)))
         if self._lockstep_pending:
             problems.append(f"lockstep rate QL_LOCKSTEP_HZ={cfg.rate_hz:g} not confirmed")
+        if not self._loop_ready:
+            problems.append("the setpoint loop is not set up")
         if now - t.attitude_t > cfg.telemetry_fresh_s:
             problems.append("no ATTITUDE telemetry (attitude estimate)")
         if now - t.position_t > cfg.telemetry_fresh_s:
@@ -794,7 +810,7 @@ class Mission:
                     t.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR  # takeoff done (5 Hz)
                     or (self.tel.heartbeat_count > self._phase_hb_count and not self.profile.is_takeoff(t.heartbeat))):
                 self._go(now, "at_altitude")
-            elif not t.armed and age > 1.0:
+            elif not t.armed and self.tel.heartbeat_count > self._phase_hb_count:
                 self._finish(now, "give_up", Outcome.ABORTED, "takeoff: the vehicle disarmed")
             elif age > cfg.takeoff_timeout_s:
                 self._abort(now, Outcome.ABORTED,
@@ -864,7 +880,7 @@ class Mission:
 
         elif ph is P.DISARMING:
             ok, why = self._command_result(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
-            if not t.armed:
+            if ok or (not t.armed and self.tel.heartbeat_count > self._phase_hb_count):
                 self._complete(now, "disarmed")
             elif ok is False or age > cfg.disarm_timeout_s:
                 self._emit(Notice(f"disarm not confirmed ({why or 'timeout'}): the autopilot will auto-disarm", "warn"))

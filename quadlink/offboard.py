@@ -502,6 +502,7 @@ class Flight:
             hover_fb = m.mass_kg * m.g_m_s2 / m.thrust_max_n
         mc = MissionConfig(takeoff_alt_m=cfg.takeoff_alt_m, duration_s=cfg.duration_s,
                            hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
+                           wait_for_loop=True,
                            hover_thrust=hover_fb, offboard_loss_s=cfg.offboard_loss_fallback_s,
                            **cfg.mission_overrides)
         self.mission = Mission(profile, mc, Target(ident.sysid, ident.compid))
@@ -577,23 +578,37 @@ class Flight:
 
     def _fly(self) -> None:
         ms = self.mission
-        # Preflight runs on the wall clock (the vehicle paces itself until setpoints come).
+        # Preflight runs on the wall clock (a lockstep vehicle paces itself until setpoints
+        # come): parameters first, then the loop sets itself up, then the checks pass.
         self._execute(ms.tick(self.now()))
+        set_up = False
         while not ms.done and ms.phase.value == "preflight":
             self._check_interrupts()
             self._heartbeat()
             self.link.wait(0.01)
             self._drain()
             self._check_link_preflight()
+            if not set_up and ms.params_done and not ms.done:
+                set_up = True
+                self._set_up_loop()
+                self._execute(ms.loop_ready(self.now()))
             self._execute(ms.tick(self.now()))
         if ms.done:
             return
+        if ms.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+
+    def _set_up_loop(self) -> None:
+        ms = self.mission
         self._setup_encoder()
         if ms.lockstep is None:
             ms.lockstep = self._probe_lockstep()
         if ms.lockstep and not ms.lockstep_rate_ok:
             self._execute(ms.fault(self.now(), f"the vehicle runs lockstep but refused QL_LOCKSTEP_HZ="
                                                f"{self.cfg.rate_hz:g} (it needs 1000/N Hz: 50, 100, 200, 250, 500)"))
+            return
         if ms.lockstep:
             self.say(f"lockstep: each setpoint advances the vehicle by 1/{self.cfg.rate_hz:g} s; "
                      f"the companion runs on simulated time")
@@ -602,10 +617,8 @@ class Flight:
             for name in LOCKSTEP_UNUSED_STREAMS:
                 msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
                 self.link.send(command_long(ms.vehicle, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1.0))
-            self._run_lockstep()
         else:
             self.say(f"real time: setpoints at {self.cfg.rate_hz:g} Hz on absolute deadlines")
-            self._run_realtime()
 
     def _probe_lockstep(self, n: int = 6) -> bool:
         """Does the vehicle step its simulation by one period per setpoint? (It serves
@@ -642,7 +655,7 @@ class Flight:
             self._drain()
         silent = tel.attitude is last
         step = advance_s / (n - 1)
-        regular = max(steps) - min(steps) <= 1
+        regular = max(steps) - min(steps) <= 2  # stamps are whole milliseconds, truncated
         lockstep = silent and regular and step > 0.0 and wall < 0.9 * advance_s
         self.say(f"lockstep probe: {n - 1} setpoints advanced the vehicle {1e3 * advance_s:.0f} ms in "
                  f"{1e3 * wall:.1f} ms of wall time, then it {'stayed silent' if silent else 'kept streaming'}: "

@@ -8,7 +8,9 @@ a second socket on an OS-chosen port, so a vehicle that "replies to whoever last
 (PX4 SITL, the bundled vehicle) answers the relay. The vehicle's datagrams go back to the
 companion's most recent address. Datagrams arriving at the vehicle-side socket from anyone
 but the vehicle are ignored (counted), and nothing is ever sent anywhere but those two
-addresses. The relay forwards bytes: it neither parses nor signs MAVLink, so it is
+addresses. (Anyone who can reach the listen port becomes "the companion" by sending one
+datagram, as with PX4's reply-to-last-sender links: this is a test tool, bind it to
+127.0.0.1.) The relay forwards bytes: it neither parses nor signs MAVLink, so it is
 transparent to MAVLink 2 signing (a replayed or duplicated signed frame is the receiver's
 problem, which is the point of testing through it).
 

@@ -259,8 +259,11 @@ class Autopilot:
         self._state = VehicleState.at_rest()
 
     def reboot(self) -> None:
-        """Back to power-on (parameters and stream rates are kept, as PX4 keeps them)."""
+        """Back to power-on: parameters are kept (PX4 stores them), stream rates return to
+        their defaults (SET_MESSAGE_INTERVAL is not persistent); the caller restarts the
+        clock at 0."""
         self._boot()
+        self._streams = {link: self._default_streams(link) for link in LINK_NAMES}
 
     def fire(self, event: Event) -> Mode:
         """Apply one transition of TRANSITIONS; raises IllegalTransition if it has none."""
@@ -439,8 +442,11 @@ class Autopilot:
 
     def _cmd_arm_disarm(self, msg, link, now, p, frame):
         cmd = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-        force = round(p[1]) == FORCE_MAGIC
-        if p[0] > 0.5:
+        force = p[1] == FORCE_MAGIC
+        if _as_int(p[0]) not in (0, 1):
+            self._ack(msg, link, cmd, DENIED, f"Arm/disarm: param1 must be 1 (arm) or 0 (disarm), not {p[0]}")
+            return
+        if p[0] == 1:
             reason = self.arming_refusal(now, force)
             if reason:
                 self._ack(msg, link, cmd, TEMP_REJECTED, f"Arming denied: {reason}")
@@ -495,7 +501,12 @@ class Autopilot:
         self.statustext(severity, text)
 
     def _cmd_set_mode(self, msg, link, now, p, frame):
-        self._set_mode(msg, link, now, int(p[0]), int(p[1]), int(p[2]))
+        base, main, sub = _as_int(p[0]), _as_int(p[1]), _as_int(p[2]) or 0  # sub may be NaN/0: none
+        if base is None or main is None:
+            self._ack(msg, link, mavlink.MAV_CMD_DO_SET_MODE, DENIED,
+                      f"Mode change denied: base mode {p[0]} and custom main mode {p[1]} must be given")
+            return
+        self._set_mode(msg, link, now, base, main, sub)
 
     def _set_mode(self, msg, link, now, base_mode, main, sub):
         cmd = mavlink.MAV_CMD_DO_SET_MODE
@@ -620,7 +631,7 @@ class Autopilot:
             n, e = global_to_local(lat, lon, self.cfg.home.lat_deg, self.cfg.home.lon_deg)
             w = -e
         if math.isfinite(alt):
-            if frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT:
+            if frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
                 up = alt
             else:
                 up = alt - self.cfg.home.alt_m
@@ -639,7 +650,7 @@ class Autopilot:
 
     def _cmd_set_message_interval(self, msg, link, now, p, frame):
         cmd = mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
-        mid, interval_us = int(p[0]), p[1]
+        mid, interval_us = _as_int(p[0]), p[1]
         name = _STREAM_IDS.get(mid)
         if name is None:
             self._ack(msg, link, cmd, UNSUPPORTED, None)
@@ -663,7 +674,7 @@ class Autopilot:
         self._ack(msg, link, cmd, ACCEPTED)
 
     def _cmd_get_message_interval(self, msg, link, now, p, frame):
-        mid = int(p[0])
+        mid = _as_int(p[0])
         name = _STREAM_IDS.get(mid)
         if name is None:
             interval = 0  # "not available"
@@ -671,10 +682,10 @@ class Autopilot:
             period = self._streams[link][name][0]
             interval = -1 if period is None else int(round(period * 1e6))
         self._ack(msg, link, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, ACCEPTED)
-        self._send(mavlink.MAVLink_message_interval_message(mid, interval), link)
+        self._send(mavlink.MAVLink_message_interval_message(mid or 0, interval), link)
 
     def _cmd_request_message(self, msg, link, now, p, frame):
-        mid = int(p[0])
+        mid = _as_int(p[0])
         name = _STREAM_IDS.get(mid) or _ONE_SHOT_EXTRA.get(mid)
         if name is None:
             self._ack(msg, link, mavlink.MAV_CMD_REQUEST_MESSAGE, UNSUPPORTED)
@@ -692,7 +703,7 @@ class Autopilot:
 
     def _cmd_reboot(self, msg, link, now, p, frame):
         cmd = mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN
-        if round(p[0]) != 1:
+        if _as_int(p[0]) != 1:
             self._ack(msg, link, cmd, UNSUPPORTED, None)
             self.statustext(SEV_INFO, "Only autopilot reboot (param1=1) is supported")
             return
@@ -1088,6 +1099,13 @@ def _param_name(pid) -> str:
     if isinstance(pid, bytes):
         pid = pid.decode("ascii", "replace")
     return pid.split("\x00", 1)[0].strip()
+
+
+def _as_int(v) -> int | None:
+    """A command parameter that must be a whole number, or None (NaN, inf, fractional)."""
+    if not math.isfinite(v) or v != round(v) or abs(v) > 2 ** 31:
+        return None
+    return int(v)
 
 
 def _check_vec(what: str, v, limit: float, unit: str) -> None:

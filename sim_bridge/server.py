@@ -28,8 +28,10 @@ import collections
 import os
 import select
 import socket
+import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -37,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from quadlink.signing import SigningPolicy  # noqa: E402
 
-from .autopilot import SETPOINT_MSG_TYPES, Autopilot, VehicleState  # noqa: E402
+from .autopilot import SETPOINT_MSG_TYPES, SEV_CRITICAL, Autopilot, VehicleState  # noqa: E402
 from .inner import InnerLoops  # noqa: E402
 from .physics import Physics  # noqa: E402
 from .vehicle_config import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, SimConfig  # noqa: E402
@@ -60,6 +62,8 @@ class SimVehicle:
         self.dt_s = 1.0 / PHYSICS_RATE_HZ
         self._new_physics()
         self.state = self._snapshot()
+        self.handler_errors = 0
+        self.last_error = ""
 
     def _new_physics(self) -> None:
         dist = self.cfg.disturbance() if self.cfg.disturbance_table is not None else None
@@ -77,7 +81,12 @@ class SimVehicle:
                             ph.applied[0] / self.inner.thrust_max_n, self.inner.status)
 
     def handle(self, msg, link: str) -> None:
-        self.ap.handle(msg, link, self.now, self.state)
+        try:
+            self.ap.handle(msg, link, self.now, self.state)
+        except Exception as e:  # a bug must not take the vehicle down: counted, said, kept
+            self.handler_errors += 1
+            self.last_error = f"{msg}\n{traceback.format_exc()}"
+            self.ap.statustext(SEV_CRITICAL, f"Internal error on {msg.get_type()}: {e!r}"[:200])
         if self.ap.reboot_requested:
             self.ap.reboot()
             self.inner.reset()
@@ -341,7 +350,11 @@ class VehicleServer:
                     continue
                 for msg in s.receive():
                     with self._lock:
+                        n_err = veh.handler_errors
                         veh.handle(msg, s.name)
+                        if veh.handler_errors != n_err:
+                            print(f"quadlink sim: internal error (vehicle kept running):\n{veh.last_error}",
+                                  file=sys.stderr, flush=True)
                         if self.lockstep and msg.get_type() in SETPOINT_MSG_TYPES:
                             veh.advance(veh.ap.lockstep_steps)
                             veh.telemetry(s.name, LOCKSTEP_FORCED)

@@ -420,3 +420,11 @@ def test_exit_codes_are_distinct_and_documented():
     codes = [o.exit_code for o in Outcome]
     assert len(codes) == len(set(codes))
     assert set(EXIT_CODES) >= {0, 1, 2, 3, 4, 5, 130}
+
+
+def test_preflight_waits_for_the_loop_to_be_set_up_when_asked():
+    p = Pair(mission(wait_for_loop=True), FakePX4())
+    p.run(until_s=3.0)
+    assert p.m.phase is Phase.PREFLIGHT and p.m.params_done and not p.v.armed
+    p._do(p.m.loop_ready(p.now))
+    assert p.m.history[0][2] == "ready_on_ground" and p.v.armed

@@ -130,3 +130,48 @@ def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.02):
             return time.monotonic() - t0
         time.sleep(poll_s)
     raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+STATE_COLUMNS = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
+
+
+def offline_matched(controller: str, scenario: str, log: dict, *, rate_hz: float, duration_s: float) -> dict:
+    """The offline closed loop started where the MAVLink flight started: the same physics
+    (sim_bridge.physics, 1 kHz) and controller as quadlink.simulate, but from the vehicle's
+    state when offboard began (hovering at the anchor, not at rest on the ground), against the
+    same anchored reference, with the disturbance clock where the vehicle's was. quadlink.simulate
+    has no initial-state option; for the adaptive controllers the ground start's large initial
+    transient leaves different adaptive gains at t = 10 s, which changes the steady error by
+    20-50 %, so this is the like-for-like reference for a torque flight."""
+    import math
+
+    from quadlink.metrics import compute_metrics
+    from quadlink.simulate import state_from_tuple
+    from quadlink.trajectories import anchored
+    from sim_bridge import disturbances
+    from sim_bridge.physics import Physics
+
+    scn = load_scenario(scenario)
+    x0 = tuple(float(log[k][0]) for k in STATE_COLUMNS)
+    t_vehicle0 = float(log["t_vehicle_s"][0])
+    dist = disturbances.from_config(shifted_disturbance(scn.disturbance_table, t_vehicle0))
+    ref0 = (float(log["x_ref"][0]), float(log["y_ref"][0]), float(log["z_ref"][0]))
+    traj = anchored(scn.trajectory, ref0, float(log["yaw_ref"][0]))
+    ctrl = controllers.make_controller(controller, scn.model)
+    ph = Physics(scn.true_vehicle, dist, 1e-3, x0=x0)
+    ph.landed = False
+    every = round(1000.0 / rate_hz)
+    ts, es, ms, th = [], [], [], []
+    for k in range(round(duration_s * 1000.0)):
+        if k % every == 0:
+            t = ph.t_s
+            ref = traj.sample(t)
+            c = ctrl.update(state_from_tuple(ph.x), ref, every * 1e-3)
+            ph.set_command(c.thrust_n, *c.moment_b_nm)
+            ts.append(t)
+            es.append(math.dist(ph.x[:3], ref.pos_w_m))
+            ms.append(c.moment_b_nm)
+            th.append(c.thrust_n)
+        ph.step()
+    return compute_metrics(ts, es, ms, th, steady_from_s=min(scn.timing.steady_from_s, duration_s / 2),
+                           crashed=ph.crash is not None)

@@ -88,54 +88,58 @@ def test_missing_key_file_points_at_keygen(tmp_path):
 # ---------------------------------------------------------------------------------------------
 # keygen
 
-def run_cli(capsys, *args):
-    from quadlink.cli import main
+@pytest.fixture
+def run_cli(capsys, monkeypatch):
+    """`quadlink ARGS` in-process: (exit status, stdout, stderr)."""
     import quadlink.cli as cli
-    if "keygen" not in cli.SUBCOMMANDS:                 # the lead adds it; test it meanwhile
-        cli.SUBCOMMANDS = cli.SUBCOMMANDS + ("keygen",)
-    try:
-        status = main(list(args))
-    except SystemExit as e:
-        status = e.code
-    out = capsys.readouterr()
-    return status, out.out, out.err
+    if "keygen" not in cli.SUBCOMMANDS:                 # until the lead registers it
+        monkeypatch.setattr(cli, "SUBCOMMANDS", cli.SUBCOMMANDS + ("keygen",))
+
+    def run(*args):
+        try:
+            status = cli.main(list(args))
+        except SystemExit as e:
+            status = e.code
+        out = capsys.readouterr()
+        return status, out.out, out.err
+    return run
 
 
-def test_keygen_writes_a_random_key_with_mode_0600(tmp_path, capsys):
+def test_keygen_writes_a_random_key_with_mode_0600(tmp_path, run_cli):
     path = tmp_path / "k.key"
-    status, out, _ = run_cli(capsys, "keygen", str(path))
+    status, out, _ = run_cli("keygen", str(path))
     assert status == 0 and str(path) in out
     key = path.read_bytes()
     assert len(key) == 32 and sg.load_key(path) == key
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     assert key.hex() not in out                          # never print the secret
-    run_cli(capsys, "keygen", str(tmp_path / "k2.key"))
+    run_cli("keygen", str(tmp_path / "k2.key"))
     assert (tmp_path / "k2.key").read_bytes() != key
 
 
-def test_keygen_refuses_to_overwrite_without_force(tmp_path, capsys):
+def test_keygen_refuses_to_overwrite_without_force(tmp_path, run_cli):
     path = tmp_path / "k.key"
     path.write_bytes(b"old")
-    status, _, err = run_cli(capsys, "keygen", str(path))
+    status, _, err = run_cli("keygen", str(path))
     assert status == 2 and "--force" in err and "already exists" in err
     assert path.read_bytes() == b"old"
     os.chmod(path, 0o644)
-    status, _, _ = run_cli(capsys, "keygen", str(path), "--force")
+    status, _, _ = run_cli("keygen", str(path), "--force")
     assert status == 0 and len(path.read_bytes()) == 32
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     assert [p.name for p in tmp_path.iterdir()] == ["k.key"]     # no temporary left behind
 
 
-def test_keygen_hex_form_round_trips(tmp_path, capsys):
+def test_keygen_hex_form_round_trips(tmp_path, run_cli):
     path = tmp_path / "k.hex"
-    assert run_cli(capsys, "keygen", "--hex", str(path))[0] == 0
+    assert run_cli("keygen", "--hex", str(path))[0] == 0
     text = path.read_text()
     assert len(text) == 65 and text.endswith("\n")
     assert sg.load_key(path) == bytes.fromhex(text.strip())
 
 
-def test_keygen_into_a_missing_directory_is_a_clear_error(tmp_path, capsys):
-    status, _, err = run_cli(capsys, "keygen", str(tmp_path / "no" / "k.key"))
+def test_keygen_into_a_missing_directory_is_a_clear_error(tmp_path, run_cli):
+    status, _, err = run_cli("keygen", str(tmp_path / "no" / "k.key"))
     assert status == 2 and "does not exist" in err
 
 

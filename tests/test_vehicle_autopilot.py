@@ -413,3 +413,82 @@ def test_sim_vehicle_takes_off_holds_and_lands_without_network():
     veh.handle(cmd(21), "api")
     veh.advance(8000)
     assert veh.physics.landed and not veh.ap.armed and veh.physics.crash is None
+
+
+def test_scenario_sets_the_true_vehicle_and_disturbance_and_hold_rejects_it():
+    from sim_bridge.vehicle_config import apply_scenario
+    base = load_sim_config()
+    cfg = apply_scenario(base, "disturbed_unknown_drag")
+    assert cfg.scenario_name == "disturbed_unknown_drag"
+    assert cfg.vehicle.kfx_n_s_m == 0.25 and base.vehicle.kfx_n_s_m != 0.25
+    assert cfg.vehicle.mass_kg == base.vehicle.mass_kg
+    veh = SimVehicle(cfg)
+    assert veh.physics.disturbance is not None
+    veh.handle(cmd(400, 1), "api")
+    veh.handle(cmd(22, 0, 0, 0, 0, 0, 0, float("nan")), "api")
+    veh.advance(10000)
+    worst = 0.0
+    for _ in range(50):  # 5 s of Hold under a 0.5-0.8 m/s^2 disturbance
+        veh.advance(100)
+        x = veh.physics.x
+        worst = max(worst, math.dist(x[:3], veh.ap._target))
+    assert veh.ap.mode is Mode.HOLD and worst < 0.3
+
+
+def test_unknown_scenario_is_a_config_error():
+    from quadlink.config import ConfigError
+    from sim_bridge.vehicle_config import apply_scenario
+    with pytest.raises(ConfigError, match="unknown scenario 'nominl'.*did you mean 'nominal'"):
+        apply_scenario(load_sim_config(), "nominl")
+
+
+def test_pymavlinks_px4_mode_map_round_trips():
+    """MAVProxy and mavutil name PX4 modes with pymavlink's px4_map / interpret_px4_mode."""
+    from pymavlink import mavutil
+    b = Bench()
+    b.send(rates_sp())
+    for name in ("TAKEOFF", "LOITER", "OFFBOARD", "LAND", "RTL"):
+        if name == "RTL":
+            b.state = VehicleState(b.now, (0.0, 0.0, 3.0) + (0.0,) * 9, landed=False)
+        base, main, sub = mavutil.px4_map[name]
+        out = b.send(cmd(176, base, main, sub))
+        assert acks(out)[0].result == mavlink.MAV_RESULT_ACCEPTED, (name, texts(out))
+        assert mavutil.interpret_px4_mode(0, b.ap.custom_mode) == name
+
+
+def test_reposition_goes_to_a_global_point_in_hold():
+    b = Bench()
+    b.send(cmd(400, 1))
+    b.state = VehicleState(0.0, (0.0, 0.0, 3.0) + (0.0,) * 9, landed=False)
+    lat, lon = local_to_global(10.0, 5.0, b.cfg.home.lat_deg, b.cfg.home.lon_deg)
+    out = b.send(wire(mavlink.MAVLink_command_int_message(
+        1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+        -1, 0, 0, 90.0, round(lat * 1e7), round(lon * 1e7), 4.0)))
+    assert acks(out)[0].result == mavlink.MAV_RESULT_ACCEPTED
+    assert b.ap.mode is Mode.HOLD
+    assert b.ap._target == pytest.approx((10.0, -5.0, 4.0), abs=0.02)  # NWU: east is -y
+    assert b.ap._target_yaw == pytest.approx(-math.pi / 2)
+
+
+def test_rtl_climbs_returns_home_and_lands():
+    veh = SimVehicle(load_sim_config())
+    veh.handle(cmd(400, 1), "api")
+    veh.handle(cmd(22, 0, 0, 0, 0, 0, 0, float("nan")), "api")
+    veh.advance(6000)
+    lat, lon = local_to_global(8.0, -6.0, veh.cfg.home.lat_deg, veh.cfg.home.lon_deg)
+    veh.handle(cmd(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, float("nan"), lat, lon, veh.cfg.home.alt_m + 3.0), "api")
+    veh.advance(10000)
+    x = veh.physics.x
+    assert (x[0], -x[1], x[2]) == pytest.approx((8.0, -6.0, 3.0), abs=0.1)  # NED north 8, east -6
+    veh.handle(cmd(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH), "api")
+    assert veh.ap.mode is Mode.RTL
+    peak = 0.0
+    for _ in range(300):
+        veh.advance(100)
+        peak = max(peak, veh.physics.x[2])
+        if not veh.ap.armed:
+            break
+    x = veh.physics.x
+    assert peak == pytest.approx(veh.ap.params["RTL_RETURN_ALT"], abs=0.3)
+    assert not veh.ap.armed and veh.physics.landed and veh.physics.crash is None
+    assert math.hypot(x[0], x[1]) < 0.5

@@ -1,0 +1,145 @@
+"""Property tests of the controllers' building blocks and of every controller's outputs over
+many inputs (hypothesis), plus a convergence grid over start states (PX4 style)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controllers import NAMES, REGISTRY, make_controller
+from controllers.common import (CommandFilter, body_rates, switch, thrust_and_angles,
+                                wrap_pi)
+from controllers.params import ModelParams
+from controllers.types import Reference, State
+from quadlink.frames import euler_rates_to_body_rates, rotation_matrix
+from sim_bridge.dynamics import rk4_step
+from sim_bridge.mixer import mix
+from sim_bridge.params import VehicleParams
+
+MODEL = ModelParams()
+M, G, TMAX, TT = MODEL.mass_kg, MODEL.g_m_s2, MODEL.thrust_max_n, math.tan(MODEL.tilt_max_rad)
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
+angle = st.floats(min_value=-3.0, max_value=3.0)
+small_angle = st.floats(min_value=-0.5, max_value=0.5)
+
+
+@given(v1=st.floats(-3.0, 3.0), v2=st.floats(-3.0, 3.0), v3=st.floats(-3.0, 3.0), psi=angle)
+def test_eq20_angles_and_eq10_thrust_invert_eq9_when_nothing_saturates(v1, v2, v3, psi):
+    u1, phi, th, sat = thrust_and_angles(v1, v2, v3, psi, M, G, TMAX, TT)
+    assert not sat
+    r = rotation_matrix((phi, th, psi))
+    a = tuple(u1 / M * r[i][2] for i in range(3))  # eq. 9: (u1/m) R e3 - g e3
+    assert math.isclose(a[0], v1, abs_tol=1e-9)
+    assert math.isclose(a[1], v2, abs_tol=1e-9)
+    assert math.isclose(a[2] - G, v3, abs_tol=1e-9)
+
+
+@given(v1=finite, v2=finite, v3=finite, psi=angle)
+def test_thrust_and_tilt_never_exceed_their_limits(v1, v2, v3, psi):
+    u1, phi, th, sat = thrust_and_angles(v1, v2, v3, psi, M, G, TMAX, TT)
+    assert 0.0 < u1 <= TMAX * (1 + 1e-12)
+    assert math.acos(min(1.0, math.cos(phi) * math.cos(th))) <= MODEL.tilt_max_rad + 1e-9
+    assert all(math.isfinite(v) for v in (u1, phi, th))
+
+
+@given(phi=angle, th=st.floats(-1.5, 1.5), dphi=finite, dth=finite, dpsi=finite)
+def test_w_eta_product_agrees_with_quadlink_frames(phi, th, dphi, dth, dpsi):
+    a = body_rates(phi, th, dphi, dth, dpsi)
+    b = euler_rates_to_body_rates((phi, th, 0.0), (dphi, dth, dpsi))
+    for x, y in zip(a, b):
+        assert math.isclose(x, y, rel_tol=1e-12, abs_tol=1e-9)
+
+
+@given(a=st.floats(-1e4, 1e4))
+def test_wrap_pi_gives_the_same_angle_in_range(a):
+    w = wrap_pi(a)
+    assert -math.pi <= w < math.pi
+    assert math.isclose(math.sin(w), math.sin(a), abs_tol=1e-9)
+    assert math.isclose(math.cos(w), math.cos(a), abs_tol=1e-9)
+
+
+@given(s=finite, eps=st.floats(1e-3, 10.0))
+def test_switches_are_odd_and_bounded(s, eps):
+    for kind in ("tanh", "sign"):
+        v = switch(s, eps, kind)
+        assert -1.0 <= v <= 1.0
+        assert switch(-s, eps, kind) == -v
+    assert switch(s, eps, "sign") in (-1.0, 0.0, 1.0)
+
+
+@given(r1=small_angle, r2=small_angle, dt=st.floats(1e-4, 0.02), n=st.integers(1, 300))
+def test_command_filter_approaches_a_step_without_overshoot(r1, r2, dt, n):
+    f = CommandFilter(50.0)
+    f.update(0.0, 0.0, dt)
+    for _ in range(n):
+        x1, v1, a1, x2, v2, a2 = f.update(r1, r2, dt)
+        assert min(0.0, r1) - 1e-12 <= x1 <= max(0.0, r1) + 1e-12
+        assert min(0.0, r2) - 1e-12 <= x2 <= max(0.0, r2) + 1e-12
+        assert all(math.isfinite(v) for v in (v1, a1, v2, a2))
+
+
+def _state(draw_vals):
+    p, v, e, w = draw_vals
+    return State(p, v, e, w)
+
+
+vec_pos = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-1, 6))
+vec_vel = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-5, 5))
+vec_eul = st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-3.1, 3.1))
+vec_rate = st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-10, 10))
+states = st.builds(State, vec_pos, vec_vel, vec_eul, vec_rate)
+refs = st.builds(Reference, vec_pos, vec_vel, st.tuples(*[st.floats(-3, 3)] * 3),
+                 st.tuples(*[st.floats(-3, 3)] * 3), st.floats(-3.1, 3.1), st.floats(-1, 1),
+                 st.floats(-1, 1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seq=st.lists(st.tuples(states, refs, st.floats(1e-4, 0.05)), min_size=1, max_size=20))
+def test_every_controller_gives_finite_bounded_commands_and_bounded_estimates(seq):
+    for name in NAMES:
+        ctrl = make_controller(name, MODEL)
+        g = ctrl.gains
+        for s, r, dt in seq:
+            cmd = ctrl.update(s, r, dt)
+            vals = (cmd.thrust_n, *cmd.moment_b_nm, *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s)
+            assert all(math.isfinite(v) for v in vals), (name, cmd)
+            assert 0.0 < cmd.thrust_n <= MODEL.thrust_max_n * (1 + 1e-12)
+            d = cmd.diag
+            if d.c1_hat is not None:
+                hi = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
+                assert all(0.0 <= c <= h for c, h in zip(d.c1_hat, hi))
+            if d.rho is not None:
+                lo = (g.rho_min_pos_1_s,) * 3 + (g.rho_min_att_1_rad,) * 3
+                hi = (g.rho_max_pos_1_s,) * 3 + (g.rho_max_att_1_rad,) * 3
+                assert all(a <= x <= b for x, a, b in zip(d.rho, lo, hi))
+
+
+# ---------------------------------------------------------------------------------------------
+# convergence grid over start states: hover at (0, 0, 1), from displaced, tilted, moving starts
+
+
+def _hover_flight(name: str, x0: tuple, duration_s: float = 4.0) -> float:
+    """Fly the bare model (no ground) and return the final position error [m]."""
+    p = VehicleParams()
+    ctrl = make_controller(name, MODEL)
+    ref = Reference((0.0, 0.0, 1.0))
+    x = x0
+    for k in range(round(duration_s / 2e-3)):
+        cmd = ctrl.update(State(x[0:3], x[3:6], x[6:9], x[9:12]), ref, 2e-3)
+        m = cmd.moment_b_nm
+        u, _ = mix(cmd.thrust_n, m[0], m[1], m[2], p)
+        x = rk4_step(k * 2e-3, x, u, p, 2e-3)
+    return math.dist(x[0:3], (0.0, 0.0, 1.0))
+
+
+@settings(max_examples=6, deadline=None)
+@given(dp=st.tuples(*[st.floats(-0.5, 0.5)] * 3), dv=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
+       eul=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),
+       rates=st.tuples(*[st.floats(-1.0, 1.0)] * 3))
+def test_every_controller_returns_to_hover_from_many_start_states(dp, dv, eul, rates):
+    x0 = (dp[0], dp[1], 1.0 + dp[2], *dv, *eul, *rates)
+    for name in NAMES:
+        assert _hover_flight(name, x0) < 0.05, name
