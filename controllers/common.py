@@ -120,9 +120,12 @@ class CommandFilter:
     Discretised exactly for an input held over the step (the critically damped solution),
     so it is stable for any dt. Its group delay for slow inputs is 2 / wn [s]; wn is a gain
     (`filter_wn_rad_s`). The first sample initialises the filter at rest on its input.
+    Note the second derivative has a direct feed-through from the input (x'' = wn^2 (r - x)
+    - ...): an input that jumps every tick (sign switching in the position layer) reaches the
+    moments at wn^2 times the jump.
     """
 
-    __slots__ = ("wn", "started", "x_phi", "v_phi", "x_th", "v_th", "_dt", "_ewt", "_prev")
+    __slots__ = ("wn", "_s", "_prev", "_dt", "_ewt")
 
     def __init__(self, wn_rad_s: float):
         if not (wn_rad_s > 0.0 and isfinite(wn_rad_s)):
@@ -133,45 +136,51 @@ class CommandFilter:
         self.reset()
 
     def reset(self) -> None:
-        self.started = False
-        self.x_phi = self.v_phi = self.x_th = self.v_th = 0.0
-        self._prev = (False, 0.0, 0.0, 0.0, 0.0)
+        self._s = None  # (phi, phi_dot, theta, theta_dot), None before the first sample
+        self._prev = None
+
+    @property
+    def started(self) -> bool:
+        return self._s is not None
+
+    @property
+    def state(self) -> tuple[float, float, float, float]:
+        """(phi [rad], phi_dot [rad/s], theta [rad], theta_dot [rad/s]); zeros before start."""
+        return self._s if self._s is not None else (0.0, 0.0, 0.0, 0.0)
 
     def update(self, phi_r: float, theta_r: float, dt_s: float):
         """Advance by dt_s with inputs (phi_r, theta_r) [rad]. Returns
         (phi, phi_dot, phi_ddot, theta, theta_dot, theta_ddot) [rad, rad/s, rad/s^2]."""
-        wn = self.wn
-        self._prev = (self.started, self.x_phi, self.v_phi, self.x_th, self.v_th)
-        if not self.started:
-            self.started = True
-            self.x_phi, self.v_phi, self.x_th, self.v_th = phi_r, 0.0, theta_r, 0.0
+        s = self._s
+        self._prev = s
+        if s is None:
+            self._s = (phi_r, 0.0, theta_r, 0.0)
             return phi_r, 0.0, 0.0, theta_r, 0.0, 0.0
+        wn = self.wn
         if dt_s != self._dt:
             self._dt = dt_s
             self._ewt = exp(-wn * dt_s)
         ewt = self._ewt
         wdt = wn * dt_s
+        xp, vp, xt, vt = s
         # error e = x - r: e(t) = (e0 + (v0 + wn e0) t) exp(-wn t), v(t) = (v0 - wn (v0 + wn e0) t) exp(-wn t)
-        e0 = self.x_phi - phi_r
-        b = self.v_phi + wn * e0
+        e0 = xp - phi_r
+        b = vp + wn * e0
         e1 = (e0 + b * dt_s) * ewt
-        v1 = (self.v_phi - wdt * b) * ewt
-        self.x_phi = x1 = phi_r + e1
-        self.v_phi = v1
-        a1 = -wn * (wn * e1 + 2.0 * v1)
-        e0 = self.x_th - theta_r
-        b = self.v_th + wn * e0
+        v1 = (vp - wdt * b) * ewt
+        e0 = xt - theta_r
+        b = vt + wn * e0
         e2 = (e0 + b * dt_s) * ewt
-        v2 = (self.v_th - wdt * b) * ewt
-        self.x_th = x2 = theta_r + e2
-        self.v_th = v2
-        a2 = -wn * (wn * e2 + 2.0 * v2)
-        return x1, v1, a1, x2, v2, a2
+        v2 = (vt - wdt * b) * ewt
+        x1 = phi_r + e1
+        x2 = theta_r + e2
+        self._s = (x1, v1, x2, v2)
+        return x1, v1, -wn * (wn * e1 + 2.0 * v1), x2, v2, -wn * (wn * e2 + 2.0 * v2)
 
     def undo(self) -> None:
         """Take back the last `update` (a controller whose output turned out non-finite
         must leave its state as it was)."""
-        self.started, self.x_phi, self.v_phi, self.x_th, self.v_th = self._prev
+        self._s = self._prev
 
 
 class RotorModel:
@@ -273,7 +282,9 @@ DIAG_SAT = Diagnostics(saturated=True)
 _new = object.__new__
 _CMD_SET = tuple(Command.__dict__[f.name].__set__ for f in dataclasses.fields(Command))
 _DIAG_SET = tuple(Diagnostics.__dict__[f.name].__set__ for f in dataclasses.fields(Diagnostics))
-assert len(_CMD_SET) == 5 and len(_DIAG_SET) == 5, "controllers.types changed: update common.py"
+if len(_CMD_SET) != 5 or len(_DIAG_SET) != 5:
+    raise ImportError("controllers.types.Command or Diagnostics changed: update new_command / "
+                      "new_diagnostics in controllers/common.py")
 
 
 def new_command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag,
@@ -375,10 +386,10 @@ class ControllerBase:
         return last
 
     def _status_common(self) -> dict:
-        f = self._filter
+        xp, vp, xt, vt = self._filter.state
         return dict(name=self.name, updates=self._updates, dt_s=self._dt, saturated=self._sat,
                     held=self._held, omega_r_est_rad_s=self._wr,
-                    filter_euler_rad=(f.x_phi, f.x_th), filter_rate_rad_s=(f.v_phi, f.v_th))
+                    filter_euler_rad=(xp, xt), filter_rate_rad_s=(vp, vt))
 
     @property
     def status(self) -> ControllerStatus:

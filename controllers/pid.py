@@ -21,7 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from math import cos, exp, isfinite, pi, sin, sqrt
 
-from .common import DIAG_OK, DIAG_SAT, ControllerBase, ControllerStatus, clamp_dt, thrust_and_angles, wrap_pi
+from .common import (DIAG_OK, DIAG_SAT, ControllerBase, ControllerStatus, clamp_dt, new_command,
+                     thrust_and_angles, wrap_pi)
 from .params import ModelParams
 from .types import Command, Reference, State
 
@@ -94,10 +95,10 @@ class PID(ControllerBase):
         self._alpha = 0.0
 
     def _reset_law(self) -> None:
-        self._vi = [0.0, 0.0, 0.0]  # velocity integrators [m/s^2]
-        self._ri = [0.0, 0.0, 0.0]  # rate integrators [rad/s^2]
+        self._vi = (0.0, 0.0, 0.0)  # velocity integrators [m/s^2]
+        self._ri = (0.0, 0.0, 0.0)  # rate integrators [rad/s^2]
         self._prev = None  # (vx, vy, vz, p, q, r) at the last update
-        self._dv = [0.0] * 6  # low-passed (dv/dt, domega/dt)
+        self._dv = (0.0,) * 6  # low-passed (dv/dt, domega/dt)
 
     @property
     def status(self) -> ControllerStatus:
@@ -133,23 +134,31 @@ class PID(ControllerBase):
             self._lpf_dt = dt
             self._alpha = exp(-2.0 * pi * g.d_lpf_hz * dt)
         prev = self._prev
-        dv = self._dv
         if prev is None:
-            dv_new = [0.0] * 6
+            dvx = dvy = dvz = dwp = dwq = dwr = 0.0
         else:
             a = self._alpha
             b = (1.0 - a) / dt
-            cur = (vx, vy, vz, wp, wq, wrr)
-            dv_new = [a * d + b * (c - pr) for d, c, pr in zip(dv, cur, prev)]
+            ox, oy, oz, op, oq, orr = prev
+            fx, fy, fz, fp_, fq_, fr_ = self._dv
+            dvx = a * fx + b * (vx - ox)
+            dvy = a * fy + b * (vy - oy)
+            dvz = a * fz + b * (vz - oz)
+            dwp = a * fp_ + b * (wp - op)
+            dwq = a * fq_ + b * (wq - oq)
+            dwr = a * fr_ + b * (wrr - orr)
 
         # position P -> velocity setpoint (PX4: feed-forward plus P, then limited)
         kpx, kpy, kpz = g.pos_p_1_s
         vsx = vxd + kpx * (xd - x)
         vsy = vyd + kpy * (yd - y)
-        vsz = _clip(vzd + kpz * (zd - z), g.vel_max_z_m_s)
-        h = sqrt(vsx * vsx + vsy * vsy)
-        if h > g.vel_max_xy_m_s:
-            k = g.vel_max_xy_m_s / h
+        vsz = vzd + kpz * (zd - z)
+        lim = g.vel_max_z_m_s
+        vsz = -lim if vsz < -lim else lim if vsz > lim else vsz
+        lim = g.vel_max_xy_m_s
+        h2 = vsx * vsx + vsy * vsy
+        if h2 > lim * lim:
+            k = lim / sqrt(h2)
             vsx *= k
             vsy *= k
 
@@ -158,9 +167,10 @@ class PID(ControllerBase):
         kvx, kvy, kvz = g.vel_p_1_s
         kdx, kdy, kdz = g.vel_d
         evx, evy, evz = vsx - vx, vsy - vy, vsz - vz
-        asx = axd + kvx * evx + vi[0] - kdx * dv_new[0]
-        asy = ayd + kvy * evy + vi[1] - kdy * dv_new[1]
-        asz = azd + kvz * evz + vi[2] - kdz * dv_new[2]
+        vix, viy, viz = vi
+        asx = axd + kvx * evx + vix - kdx * dvx
+        asy = ayd + kvy * evy + viy - kdy * dvy
+        asz = azd + kvz * evz + viz - kdz * dvz
         u1, phi_r, th_r, sat = thrust_and_angles(asx, asy, asz, psid, self._m, self._g,
                                                  self._thrust_max, self._tan_tilt)
         phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
@@ -174,9 +184,12 @@ class PID(ControllerBase):
         rt = dthd + kat * et
         rs = dpsid + kas * es
         lp, lq, lr = g.rate_max_rad_s
-        p = _clip(rf - st * rs, lp)
-        q = _clip(cf * rt + sf * ct * rs, lq)
-        r = _clip(-sf * rt + cf * ct * rs, lr)
+        p = rf - st * rs
+        p = -lp if p < -lp else lp if p > lp else p
+        q = cf * rt + sf * ct * rs
+        q = -lq if q < -lq else lq if q > lq else q
+        r = cf * ct * rs - sf * rt
+        r = -lr if r < -lr else lr if r > lr else r
         # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
         fp = ddphid - st * ddpsid
         fq = cf * ddthd + sf * ct * ddpsid
@@ -187,10 +200,11 @@ class PID(ControllerBase):
         kp_, kq_, kr_ = g.rate_p_1_s
         dp_, dq_, dr_ = g.rate_d
         ffp, ffq, ffr = g.rate_ff
+        rip, riq, rir = ri
         ep, eq, er = p - wp, q - wq, r - wrr
-        u2 = self._ix * (kp_ * ep + ri[0] - dp_ * dv_new[3] + ffp * fp)
-        u3 = self._iy * (kq_ * eq + ri[1] - dq_ * dv_new[4] + ffq * fq)
-        u4 = self._iz * (kr_ * er + ri[2] - dr_ * dv_new[5] + ffr * fr)
+        u2 = self._ix * (kp_ * ep + rip - dp_ * dwp + ffp * fp)
+        u3 = self._iy * (kq_ * eq + riq - dq_ * dwq + ffq * fq)
+        u4 = self._iz * (kr_ * er + rir - dr_ * dwr + ffr * fr)
 
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self._filter.undo()
@@ -200,15 +214,15 @@ class PID(ControllerBase):
         if not sat:  # anti-windup: integrate only on commands the vehicle can follow
             ivx, ivy, ivz = g.vel_i_1_s2
             lim = g.vel_int_max_m_s2
-            self._vi = [_clip(vi[0] + ivx * evx * dt, lim), _clip(vi[1] + ivy * evy * dt, lim),
-                        _clip(vi[2] + ivz * evz * dt, lim)]
+            self._vi = (_clip(vix + ivx * evx * dt, lim), _clip(viy + ivy * evy * dt, lim),
+                        _clip(viz + ivz * evz * dt, lim))
             irp, irq, irr = g.rate_i_1_s2
             lim = g.rate_int_max_rad_s2
-            self._ri = [_clip(ri[0] + irp * ep * dt, lim), _clip(ri[1] + irq * eq * dt, lim),
-                        _clip(ri[2] + irr * er * dt, lim)]
-        self._dv = dv_new
+            self._ri = (_clip(rip + irp * ep * dt, lim), _clip(riq + irq * eq * dt, lim),
+                        _clip(rir + irr * er * dt, lim))
+        self._dv = (dvx, dvy, dvz, dwp, dwq, dwr)
         self._prev = (vx, vy, vz, wp, wq, wrr)
-        cmd = Command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
+        cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
         self._wr = wr_next
         self._last = cmd
         self._sat = sat

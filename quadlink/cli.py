@@ -9,7 +9,7 @@ import sys
 
 os.environ.setdefault("MAVLINK20", "1")  # before any pymavlink import: signing needs MAVLink 2
 
-SUBCOMMANDS = ("demo", "simulate", "compare", "sim", "fly", "plot", "relay", "bench")
+SUBCOMMANDS = ("demo", "simulate", "compare", "sim", "fly", "plot", "relay", "keygen", "bench")
 
 EXIT_OK = 0
 EXIT_USAGE = 2

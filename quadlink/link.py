@@ -385,7 +385,8 @@ def is_autopilot_heartbeat(msg) -> bool:
 
 
 def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | None = None,
-            on_message=None, clock=time.monotonic) -> tuple[Link, VehicleIdentity, list]:
+            on_message=None, signing_key: bytes | None = None,
+            clock=time.monotonic) -> tuple[Link, VehicleIdentity, list]:
     """Open `url` and wait up to `timeout_s` for an autopilot heartbeat.
 
     Returns (link, identity, messages received so far). Raises BadUrl for a malformed URL and
@@ -396,6 +397,8 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
     t0 = clock()
     transport = open_transport(ep, timeout_s)
     link = Link(transport, tlog=tlog)
+    if signing_key is not None:
+        link.set_signing_key(signing_key)  # before the first frame leaves
     heard_systems: dict[int, str] = {}
     seen = []
     next_hb = t0

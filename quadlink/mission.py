@@ -215,6 +215,7 @@ class Telemetry:
         self.position_t = -math.inf
         self.landed_state = mavlink2.MAV_LANDED_STATE_UNDEFINED
         self.statustexts: deque = deque(maxlen=20)  # (t, severity, text)
+        self._chunks: dict[int, list[str]] = {}
         self.attitude_count = 0
         self.position_count = 0
         self.heartbeat_count = 0
@@ -238,10 +239,30 @@ class Telemetry:
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = msg.landed_state
         elif kind == "STATUSTEXT":
-            text = msg.text.decode(errors="replace") if isinstance(msg.text, bytes) else msg.text
-            self.statustexts.append((now, msg.severity, text.rstrip("\x00")))
+            return self._statustext(msg, now)
         else:
             return False
+        return True
+
+    def _statustext(self, msg, now: float) -> bool:
+        """Keep a STATUSTEXT; MAVLink 2 splits texts over 50 characters into chunks that share
+        a nonzero `id` (chunk_seq 0, 1, ...), the last one shorter than 50. True when a whole
+        text has arrived."""
+        raw = msg.text.encode("utf-8", "replace") if isinstance(msg.text, str) else bytes(msg.text)
+        full = len(raw) >= 50 and b"\x00" not in raw
+        text = raw.split(b"\x00", 1)[0].decode("utf-8", "replace")
+        chunk_id = getattr(msg, "id", 0) or 0
+        if chunk_id == 0:
+            self.statustexts.append((now, msg.severity, text))
+            return True
+        parts = self._chunks.setdefault(chunk_id, [])
+        if getattr(msg, "chunk_seq", 0) == 0:
+            parts.clear()
+        parts.append(text)
+        if full and len(parts) < 20:
+            return False  # more to come
+        del self._chunks[chunk_id]
+        self.statustexts.append((now, msg.severity, "".join(parts)))
         return True
 
     @property
@@ -446,6 +467,8 @@ class Mission:
         self._cmd: _Pending | None = None  # at most one command in flight
         self._cmd_done: dict[int, int] = {}  # command id -> MAV_RESULT of the last ack
         self._cmd_failed: dict[int, str] = {}  # command id -> why it failed
+        self._cmd_unanswered: set[int] = set()  # ... of those, the ones never acknowledged
+        self._last_unanswered = False
         self._lockstep_pending = False
         self._setpoints_sent = 0
         self._first_setpoint_t = None
@@ -630,6 +653,7 @@ class Mission:
                 self._cmd = None
                 self._cmd_failed[c.key] = (f"{command_name(c.key)}: no answer after "
                                            f"{c.attempts} attempts")
+                self._cmd_unanswered.add(c.key)
                 return
             c.attempts += 1
             c.last_sent = now
@@ -652,15 +676,25 @@ class Mission:
     def _command_result(self, key) -> tuple[bool | None, str]:
         """(True, "") accepted, (False, why) refused or unanswered, (None, "") still waiting."""
         if key in self._cmd_failed:
+            self._last_unanswered = key in self._cmd_unanswered
+            self._cmd_unanswered.discard(key)
             return False, self._cmd_failed.pop(key)
         if self._cmd_done.get(key) == mavlink2.MAV_RESULT_ACCEPTED:
             return True, ""
         return None, ""
 
+    def _refusal(self) -> Outcome:
+        """An acknowledged refusal is REFUSED; a command never answered is ABORTED."""
+        return Outcome.ABORTED if self._last_unanswered else Outcome.REFUSED
+
+    def _refused_word(self) -> str:
+        return "not answered" if self._last_unanswered else "refused"
+
     def _request(self, now: float, key, msg) -> None:
         """Send `msg` as the phase's command, forgetting any earlier answer to it."""
         self._cmd_done.pop(key, None)
         self._cmd_failed.pop(key, None)
+        self._cmd_unanswered.discard(key)
         self._send_command(now, key, msg)
 
     def _enter(self, now: float, prev: Phase) -> None:
@@ -798,14 +832,14 @@ class Mission:
             if t.armed or ok:  # PX4 acknowledges once armed; the heartbeat comes at 1 Hz
                 self._go(now, "armed")
             elif ok is False:
-                self._finish(now, "give_up", Outcome.REFUSED, f"arming refused: {why}")
+                self._finish(now, "give_up", self._refusal(), f"arming {self._refused_word()}: {why}")
             elif age > cfg.command_retry_s * (cfg.command_attempts + 1):
                 self._finish(now, "give_up", Outcome.REFUSED, "arming: accepted but the vehicle never reported armed")
 
         elif ph is P.TAKEOFF:
             ok, why = self._command_result(mavlink2.MAV_CMD_NAV_TAKEOFF)
             if ok is False:
-                self._abort(now, Outcome.REFUSED, f"takeoff refused: {why}")
+                self._abort(now, self._refusal(), f"takeoff {self._refused_word()}: {why}")
             elif t.alt_m >= 0.9 * cfg.takeoff_alt_m and (
                     t.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR  # takeoff done (5 Hz)
                     or (self.tel.heartbeat_count > self._phase_hb_count and not self.profile.is_takeoff(t.heartbeat))):
@@ -830,7 +864,7 @@ class Mission:
             if ok or self._offboard_now():
                 self._go(now, "offboard")
             elif ok is False:
-                self._abort(now, Outcome.REFUSED, f"offboard refused: {why}")
+                self._abort(now, self._refusal(), f"offboard {self._refused_word()}: {why}")
 
         elif ph is P.TRACKING:
             # Only a heartbeat sent after the switch can say the autopilot has left offboard.

@@ -488,11 +488,12 @@ class Flight:
     def _connect(self) -> None:
         cfg = self.cfg
         self.say(f"connecting to {cfg.url} (timeout {cfg.connect_timeout_s:g} s)")
-        link, ident, early = connect(cfg.url, timeout_s=cfg.connect_timeout_s, tlog=self.tlog)
+        link, ident, early = connect(cfg.url, timeout_s=cfg.connect_timeout_s, tlog=self.tlog,
+                                     signing_key=cfg.signing_key)
         self.link = link
         if cfg.signing_key is not None:
-            link.set_signing_key(cfg.signing_key)
-            self.say("signing outgoing MAVLink frames with the given key")
+            self.say("MAVLink 2 signing: outgoing frames signed, unsigned incoming frames ignored "
+                     "(HEARTBEAT and RADIO_STATUS excepted)")
         profile = profile_for(ident.autopilot)
         self.say(f"autopilot: {ident.autopilot_name} {ident.type_name} (system {ident.sysid}, "
                  f"component {ident.compid}) via {link.endpoint}; profile {profile.name}")
@@ -509,6 +510,9 @@ class Flight:
         now = self.now()
         for m in early:
             self._execute(self.mission.handle(m, now))
+        if cfg.signing_key is None and any(_is_signed_frame(m) for m in early):
+            self.say("the autopilot signs its messages (MAVLink 2 signing) and will probably ignore "
+                     "unsigned commands: give its key with --signing-key FILE", "warn")
 
     # -------------------------------------------------------------- the loop
 
@@ -869,6 +873,9 @@ class Flight:
 
     def _result(self) -> FlightResult:
         fin = self.finished
+        if self.link is not None and self.link.signing_rejected and (fin is None or fin.outcome is not Outcome.COMPLETED):
+            self.say(f"{self.link.signing_rejected} incoming frames failed the signature check "
+                     f"(wrong --signing-key, or the autopilot does not sign?)", "warn")
         outcome = fin.outcome if fin else Outcome.ABORTED
         reason = fin.reason if fin else "the mission did not finish"
         log = self.csv.arrays() if self.csv.rows else None
@@ -937,6 +944,12 @@ class Flight:
                        "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,
                        "url": cfg.url, "loop": loop},
         }
+
+
+def _is_signed_frame(msg) -> bool:
+    """A MAVLink 2 frame with the signed flag (whether or not we can check the signature)."""
+    buf = msg.get_msgbuf()
+    return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)
 
 
 def _newer(msg, old) -> bool:

@@ -29,8 +29,8 @@ def row(m: dict) -> str:
         est += f" ({truth[0]:.3g})"
     return (f"{m['controller']:<10} {m['scenario']:<23} {str(m.get('switch') or '-'):<6} "
             f"{_mm(m['steady_rms_error_m']):>10} {_mm(m['steady_max_error_m']):>10} "
-            f"{_mm(m['rms_error_m']):>9} {_num(m['chattering'], '{:9.2f}'):>9} "
-            f"{_num(m['effort'], '{:8.4f}'):>8} {est:<22} {'YES' if m['diverged'] else 'no':<4} "
+            f"{_mm(m['rms_error_m']):>9} {_num(m['chattering'], '{:9.3g}'):>9} "
+            f"{_num(m['effort'], '{:8.3g}'):>8} {est:<22} {'YES' if m['diverged'] else 'no':<4} "
             f"{m.get('wall_s', 0.0):6.2f}")
 
 

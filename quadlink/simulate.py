@@ -50,6 +50,30 @@ def state_from_tuple(x) -> State:
     return State((x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8]), (x[9], x[10], x[11]))
 
 
+def build_log(ts, xs, refs, cmds) -> dict:
+    """Arrays keyed by LOG_FIELDS from per-tick times, true states, references and commands."""
+    n = len(ts)
+    cols = {"t": np.array(ts, dtype=float)}
+    x = np.array(xs, dtype=float).reshape(n, 12)
+    for i, name in enumerate(LOG_FIELDS[1:13]):
+        cols[name] = x[:, i]
+    rp = np.array([r.pos_w_m for r in refs], dtype=float).reshape(n, 3)
+    cols["x_ref"], cols["y_ref"], cols["z_ref"] = rp[:, 0], rp[:, 1], rp[:, 2]
+    cols["yaw_ref"] = np.array([r.yaw_rad for r in refs], dtype=float)
+    cols["err_m"] = np.sqrt(np.sum((x[:, :3] - rp) ** 2, axis=1))
+    cols["thrust_n"] = np.array([c.thrust_n for c in cmds], dtype=float)
+    for group, names in ((lambda c: c.moment_b_nm, ("mx_nm", "my_nm", "mz_nm")),
+                         (lambda c: c.att_d_euler_rad, ("phi_d", "theta_d", "psi_d")),
+                         (lambda c: c.rate_d_b_rad_s, ("p_d", "q_d", "r_d")),
+                         (lambda c: c.diag.c1_hat or NAN6, tuple(f for f in LOG_FIELDS if f.startswith("c1_"))),
+                         (lambda c: c.diag.rho or NAN6, tuple(f for f in LOG_FIELDS if f.startswith("rho_")))):
+        a = np.array([group(c) for c in cmds], dtype=float).reshape(n, len(names))
+        for i, name in enumerate(names):
+            cols[name] = a[:, i]
+    cols["saturated"] = np.array([1.0 if c.diag.saturated else 0.0 for c in cmds], dtype=float)
+    return {name: cols[name] for name in LOG_FIELDS}
+
+
 def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = None,
              switch: str | None = None, gains_path=None, progress=None, controller=None) -> SimResult:
     """Run one flight. `progress(t_s)` is called about once per simulated second."""
@@ -65,17 +89,18 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     delay_steps = round(tm.control_delay_s / dt_phys)
     phys = Physics(scn.true_vehicle, scn.disturbance(), dt_phys)
     noise = MeasurementNoise(scn.noise)
+    noisy = not scn.noise.is_zero
     past = collections.deque(maxlen=delay_steps + 1)
     traj = scn.trajectory
     n_steps = round(duration / dt_phys)
-    rows = []
+    ts, xs, refs, cmds = [], [], [], []
     cmd = None
     next_progress = 1.0
     for k in range(n_steps):
         past.append(phys.x)
         if k % every == 0:
             t = phys.t_s
-            meas = noise.apply(past[0])
+            meas = noise.apply(past[0]) if noisy else past[0]
             ref = traj.sample(t)
             try:
                 cmd = ctrl.update(state_from_tuple(meas), ref, dt_ctrl)
@@ -83,29 +108,29 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
                 break
             m = cmd.moment_b_nm
             phys.set_command(cmd.thrust_n, m[0], m[1], m[2])
-            x = phys.x
-            rp = ref.pos_w_m
-            err = math.sqrt((x[0] - rp[0]) ** 2 + (x[1] - rp[1]) ** 2 + (x[2] - rp[2]) ** 2)
-            d = cmd.diag
-            rows.append((t, *x, *rp, ref.yaw_rad, err, cmd.thrust_n, *m,
-                         *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
-                         *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0))
+            # keep references only; arrays are built once at the end (per-tick tuple
+            # building cost as much as the controller)
+            ts.append(t)
+            xs.append(phys.x)
+            refs.append(ref)
+            cmds.append(cmd)
             if progress is not None and t >= next_progress:
                 progress(t)
                 next_progress += 1.0
         phys.step()
         if phys.crash is not None:
             break
-    arr = np.array(rows, dtype=float).reshape(-1, len(LOG_FIELDS))
-    log = {name: arr[:, i] for i, name in enumerate(LOG_FIELDS)}
-    met = compute_metrics(log["t"], log["err_m"], arr[:, 19:22], log["thrust_n"],
-                          steady_from_s=tm.steady_from_s, crashed=phys.crash is not None)
+    log = build_log(ts, xs, refs, cmds)
+    met = compute_metrics(log["t"], log["err_m"],
+                          np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]]),
+                          log["thrust_n"], steady_from_s=tm.steady_from_s,
+                          crashed=phys.crash is not None)
     d = cmd.diag if cmd is not None else None
     metrics = {
         "controller": controller_name,
         "scenario": scn.name,
         "switch": getattr(getattr(ctrl, "gains", None), "switch", None),
-        "duration_s": float(log["t"][-1] + dt_ctrl) if len(rows) else 0.0,
+        "duration_s": float(log["t"][-1] + dt_ctrl) if ts else 0.0,
         **met,
         "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
                       "rho": list(d.rho) if d and d.rho else None},

@@ -248,6 +248,7 @@ class Autopilot:
         self._offboard_demand = None
         self._failsafe_land_at = math.inf
         self._target = None          # (north, west, up) hold / takeoff / land point, NWU
+        self._ramp = None            # a straight-line goto in progress (Ramp)
         self._target_yaw = NAN
         self._rtl_phase = "climb"
         self._hold_on_ground = True
@@ -255,6 +256,7 @@ class Autopilot:
         self._reject_text_t = -math.inf
         self._reject_suppressed = 0
         self._consumed_mah = 0.0
+        self._amps = 0.0
         self._last_tick = None
         self._state = VehicleState.at_rest()
 
@@ -303,6 +305,8 @@ class Autopilot:
             return
         self._statustext_id = self._statustext_id % 65535 + 1
         chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+        if len(chunks[-1]) == STATUSTEXT_LEN:
+            chunks.append(b"")  # the last chunk must be short (or NUL-terminated)
         for seq, chunk in enumerate(chunks):
             self._send(mavlink.MAVLink_statustext_message(severity, chunk, self._statustext_id, seq))
 
@@ -566,12 +570,13 @@ class Autopilot:
         x = self._state.x
         landed = self._state.landed
         self._target_yaw = x[8]
+        self._ramp = None
         if mode is Mode.HOLD:
             self._hold_on_ground = landed
             self._target = _braking_point(x, self.gains)
         elif mode is Mode.TAKEOFF:
-            home_up = 0.0
-            alt = takeoff_alt_up if math.isfinite(takeoff_alt_up) else home_up + self.params["MIS_TAKEOFF_ALT"]
+            # NWU z is height above home
+            alt = takeoff_alt_up if math.isfinite(takeoff_alt_up) else self.params["MIS_TAKEOFF_ALT"]
             self._takeoff_alt_up = alt
             self._target = (x[0], x[1], alt)
         elif mode is Mode.LAND:
@@ -579,7 +584,7 @@ class Autopilot:
             self._target = (bp[0], bp[1], NAN)
         elif mode is Mode.RTL:
             self._rtl_phase = "climb"
-            self._target = (x[0], x[1], max(x[2], self.params["RTL_RETURN_ALT"]))
+            self._goto(now, (x[0], x[1], x[2]), (x[0], x[1], max(x[2], self.params["RTL_RETURN_ALT"])))
 
     def _cmd_takeoff(self, msg, link, now, p, frame):
         cmd = mavlink.MAV_CMD_NAV_TAKEOFF
@@ -643,7 +648,7 @@ class Autopilot:
         self.failsafe = False
         self._failsafe_land_at = math.inf
         self._hold_on_ground = False
-        self._target = (n, w, up)
+        self._goto(now, (x[0], x[1], x[2]), (n, w, up))
         if math.isfinite(p[3]):
             self._target_yaw = frames.euler_ned_to_nwu((0.0, 0.0, math.radians(p[3])))[2]
         self._ack(msg, link, cmd, ACCEPTED)
@@ -886,7 +891,7 @@ class Autopilot:
             if self._hold_on_ground and s.landed:
                 return inner.IdleDemand()
             self._hold_on_ground = False
-            return inner.PositionDemand(pos_nwu_m=self._target, yaw_rad=self._target_yaw)
+            return self._hold_demand(now)
         if m is Mode.TAKEOFF:
             if abs(x[2] - self._takeoff_alt_up) <= self.cfg.flight.takeoff_accept_m and not s.landed:
                 self.fire(Event.TAKEOFF_DONE)
@@ -906,13 +911,32 @@ class Autopilot:
         alt = self._target[2]
         if self._rtl_phase == "climb" and x[2] >= alt - 0.3:
             self._rtl_phase = "return"
-            self._target = (0.0, 0.0, alt)
+            self._goto(now, (x[0], x[1], x[2]), (0.0, 0.0, alt))
             self.statustext(SEV_INFO, "RTL: returning home")
-        if self._rtl_phase == "return" and math.hypot(x[0], x[1]) < 0.5 and math.hypot(x[3], x[4]) < 0.5:
+        if (self._rtl_phase == "return" and self._ramp is None and math.hypot(x[0], x[1]) < 0.3
+                and math.hypot(x[3], x[4]) < 0.3):
             self.fire(Event.RTL_HOME)
             self._enter_mode(Mode.LAND, now)
+            self._target = (0.0, 0.0, NAN)  # land on home, not where the braking would end
             self.statustext(SEV_INFO, "RTL: home reached, landing")
             return self._demand(now, s)
+        return self._hold_demand(now)
+
+    def _goto(self, now: float, start, target) -> None:
+        """Fly a straight line to `target` (NWU) on a trapezoidal speed profile, as PX4's AUTO
+        modes smooth their setpoints (offboard setpoints are not smoothed, as in PX4)."""
+        g = self.gains
+        self._target = target
+        self._ramp = Ramp.between(start, target, now, g.mpc_xy_vel_max, g.mpc_z_vel_max_up,
+                                  g.mpc_z_vel_max_dn, self.params["MPC_ACC_HOR"])
+
+    def _hold_demand(self, now: float):
+        if self._ramp is not None:
+            pos, vel, acc = self._ramp.at(now)
+            if self._ramp.done(now):
+                self._ramp = None
+            return inner.PositionDemand(pos_nwu_m=pos, vel_nwu_m_s=vel, acc_nwu_m_s2=acc,
+                                        yaw_rad=self._target_yaw)
         return inner.PositionDemand(pos_nwu_m=self._target, yaw_rad=self._target_yaw)
 
     # ------------------------------------------------------------------ battery
@@ -1001,7 +1025,7 @@ class Autopilot:
                 health &= ~mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
             return mavlink.MAVLink_sys_status_message(
                 _SENSORS, _SENSORS, health, 0, int(self._battery_volts() * 1000.0),
-                int(getattr(self, "_amps", 0.0) * 100.0), int(100 * self.battery_remaining()),
+                int(self._amps * 100.0), int(100 * self.battery_remaining()),
                 0, 0, min(self.stats.setpoints_rejected, 65535), 0, 0, 0)
         if name == "BATTERY_STATUS":
             b = self.cfg.battery
@@ -1009,7 +1033,7 @@ class Autopilot:
             volts = [cell_mv] * b.cells + [65535] * (10 - b.cells)
             return mavlink.MAVLink_battery_status_message(
                 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
-                int(getattr(self, "_amps", 0.0) * 100.0), int(self._consumed_mah), -1,
+                int(self._amps * 100.0), int(self._consumed_mah), -1,
                 int(100 * self.battery_remaining()))
         if name == "EXTENDED_SYS_STATE":
             if s.landed:
@@ -1118,6 +1142,60 @@ def _check_vec(what: str, v, limit: float, unit: str) -> None:
 
 def _i16(v: float) -> int:
     return max(-32768, min(32767, int(round(v))))
+
+
+@dataclass(frozen=True, slots=True)
+class Ramp:
+    """Position, velocity and acceleration along a straight line from p0 to p1,
+    trapezoidal in speed: accelerate at `acc`, cruise at `speed`, decelerate; from t0 [s]."""
+
+    p0: tuple
+    p1: tuple
+    t0: float
+    speed: float
+    acc: float
+    t_acc: float
+    t_cruise: float
+    length: float
+
+    @staticmethod
+    def between(p0, p1, t0, xy_max, up_max, dn_max, acc) -> "Ramp":
+        d = math.dist(p0, p1)
+        if d < 1e-6:
+            return Ramp(p0, p1, t0, 1.0, acc, 0.0, 0.0, 0.0)
+        u = [(b - a) / d for a, b in zip(p0, p1)]
+        limits = []
+        if math.hypot(u[0], u[1]) > 1e-6:
+            limits.append(xy_max / math.hypot(u[0], u[1]))
+        if abs(u[2]) > 1e-6:
+            limits.append((up_max if u[2] > 0.0 else dn_max) / abs(u[2]))
+        v = min(limits)
+        t_acc = v / acc
+        if acc * t_acc * t_acc > d:  # never reaches cruise: a triangle
+            t_acc = math.sqrt(d / acc)
+            v = acc * t_acc
+        t_cruise = (d - acc * t_acc * t_acc) / v
+        return Ramp(tuple(p0), tuple(p1), t0, v, acc, t_acc, t_cruise, d)
+
+    def done(self, t: float) -> bool:
+        return t - self.t0 >= 2.0 * self.t_acc + self.t_cruise
+
+    def at(self, t: float):
+        if self.length == 0.0 or self.done(t):
+            return self.p1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)
+        tau = max(0.0, t - self.t0)
+        a, v, ta, tc = self.acc, self.speed, self.t_acc, self.t_cruise
+        if tau < ta:
+            s, sd, sdd = 0.5 * a * tau * tau, a * tau, a
+        elif tau < ta + tc:
+            s, sd, sdd = 0.5 * a * ta * ta + v * (tau - ta), v, 0.0
+        else:
+            r = 2.0 * ta + tc - tau
+            s, sd, sdd = self.length - 0.5 * a * r * r, a * r, -a
+        d = [b - a0 for a0, b in zip(self.p0, self.p1)]
+        L = self.length
+        return (tuple(a0 + di * s / L for a0, di in zip(self.p0, d)),
+                tuple(di * sd / L for di in d), tuple(di * sdd / L for di in d))
 
 
 def _braking_point(x, g: inner.InnerGains):

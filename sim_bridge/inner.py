@@ -510,13 +510,15 @@ class InnerLoops:
                 thr = self.pos.update((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot, demand, dt)
                 thrust = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
                 yaw, yff = demand.yaw_rad, demand.yaw_rate_rad_s
-                if math.isnan(yaw):
-                    if math.isfinite(yff):
-                        yaw = x[8]  # yaw-rate control: no yaw error, feed-forward only
-                    else:
-                        if math.isnan(self._yaw_hold):
-                            self._yaw_hold = x[8]
-                        yaw = self._yaw_hold
+                if not math.isnan(yaw):
+                    self._yaw_hold = yaw  # held when a later setpoint leaves yaw out
+                elif math.isfinite(yff):
+                    yaw = x[8]  # yaw-rate control: no yaw error, feed-forward only
+                    self._yaw_hold = NAN
+                else:
+                    if math.isnan(self._yaw_hold):
+                        self._yaw_hold = x[8]
+                    yaw = self._yaw_hold
                 if not math.isfinite(yff):
                     yff = 0.0
                 q_sp = body_z_yaw_to_quat(thr, yaw)

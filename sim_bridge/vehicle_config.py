@@ -109,6 +109,7 @@ class Flight:
     takeoff_speed_m_s: float = 1.5   # MPC_TKO_SPEED
     land_speed_m_s: float = 0.7      # MPC_LAND_SPEED
     rtl_return_alt_m: float = 10.0   # RTL_RETURN_ALT, above home
+    goto_acc_m_s2: float = 3.0       # MPC_ACC_HOR: acceleration of AUTO-mode straight lines
     takeoff_accept_m: float = 0.15   # takeoff done within this of the target altitude
 
 
@@ -263,6 +264,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
              "landing descent rate (the physics calls > 2 m/s touchdowns a crash)"),
     ParamDef("RTL_RETURN_ALT", "flight.rtl_return_alt_m", 1.0, 200.0, True, "m",
              "return altitude above home"),
+    ParamDef("MPC_ACC_HOR", "flight.goto_acc_m_s2", 0.5, 10.0, True, "m/s^2",
+             "acceleration of AUTO-mode goto lines (reposition, RTL)"),
     ParamDef("QL_SP_RATE_MAX", "limits.rate_max_rad_s", 0.5, 50.0, True, "rad/s",
              "body-rate setpoints above this are rejected"),
     ParamDef("QL_LOCKSTEP_HZ", "timing.lockstep_hz", 1.0, 1000.0, True, "Hz",

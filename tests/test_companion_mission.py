@@ -428,3 +428,16 @@ def test_preflight_waits_for_the_loop_to_be_set_up_when_asked():
     assert p.m.phase is Phase.PREFLIGHT and p.m.params_done and not p.v.armed
     p._do(p.m.loop_ready(p.now))
     assert p.m.history[0][2] == "ready_on_ground" and p.v.armed
+
+
+def test_chunked_statustext_is_reassembled():
+    from quadlink.mission import Telemetry
+    tel = Telemetry(Target(1, 1))
+    codec, rx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), mavlink2.MAVLink(None)
+    text = "Switching to OFFBOARD denied: no setpoints (stream one at > 2 Hz first)"
+    chunks = [text[i:i + 50].encode() for i in range(0, len(text), 50)]
+    done = []
+    for seq, c in enumerate(chunks):
+        msg = rx.parse_buffer(mavlink2.MAVLink_statustext_message(2, c, 9, seq).pack(codec))[0]
+        done.append(tel.update(msg, 0.0))
+    assert done == [False, True] and tel.statustexts[-1][2] == text

@@ -457,28 +457,29 @@ def test_adaptation_freezes_while_thrust_or_tilt_is_saturated(name):
 
 @pytest.mark.parametrize("name", ["bsc", "absmc", "absmc-ext"])
 def test_c1_nominal_tracking_error_is_millimetric(name):
-    """Steady RMS <= 5 mm on nominal. Measured: bsc 0.55, absmc 0.32, absmc-ext 0.29 mm."""
+    """Steady RMS <= 5 mm on nominal. Measured: bsc 0.55, absmc 0.33, absmc-ext 0.30 mm."""
     f = fly(name, "nominal")
     assert f.crash is None and f.all_finite
     assert f.rms_m <= 5e-3, f
 
 
 def test_c2_absmc_rejects_the_disturbance_at_least_twice_as_well_as_bsc():
-    """Ratio <= 0.5. Measured: absmc 26.0 mm, bsc 71.9 mm (ratio 0.36). Caveat in the
-    report: at equal linearised gain the two laws are the same; ABSMC's edge is its
-    boundary-layer gain c1_hat / eps, which adapts upward."""
+    """Ratio <= 0.5. Measured: absmc 26.4 mm, bsc 71.9 mm (ratio 0.37). Caveat: inside the
+    boundary layer ABSMC is a linear law of gain K = c1_hat / eps, and its edge here is that
+    K adapts upward; BSC with the same end-of-flight linear gain (a0 = 2, a1 = 17.5) gets
+    19.9 mm."""
     a, b = fly("absmc", "disturbed"), fly("bsc", "disturbed")
     assert a.rms_m <= 0.5 * b.rms_m, (a.rms_m, b.rms_m)
 
 
 def test_c3_extended_absmc_beats_absmc_with_unknown_drag():
-    """Ratio <= 0.5. Measured: absmc-ext 0.35 mm, absmc 11.2 mm (ratio 0.03)."""
+    """Ratio <= 0.5. Measured: absmc-ext 0.36 mm, absmc 11.5 mm (ratio 0.03)."""
     e, a = fly("absmc-ext", "unknown_drag"), fly("absmc", "unknown_drag")
     assert e.rms_m <= 0.5 * a.rms_m, (e.rms_m, a.rms_m)
 
 
 def test_extended_absmc_tracks_within_3_cm_with_disturbance_and_unknown_drag():
-    """<= 30 mm. Measured 23.3 mm (23 % margin)."""
+    """<= 30 mm. Measured 23.7 mm (21 % margin)."""
     f = fly("absmc-ext", "disturbed_unknown_drag")
     assert f.crash is None and f.rms_m <= 0.030, f
 
@@ -486,7 +487,8 @@ def test_extended_absmc_tracks_within_3_cm_with_disturbance_and_unknown_drag():
 @pytest.mark.parametrize("name, scenario", [("absmc", "disturbed"), ("absmc-ext", "nominal")])
 def test_c4_sign_chatters_ten_times_more_than_tanh_at_similar_tracking(name, scenario):
     """switch = "sign" (attitude layer; the position layer keeps tanh, sign_in_position =
-    false). Measured: chattering ~125-131 N m/s against ~0.004, RMS within 0.05 mm of tanh's."""
+    false). Measured: chattering 472-478 N m/s against 0.0000-0.0037, RMS 0.41 vs 0.30 mm
+    (absmc-ext nominal) and 26.5 vs 26.4 mm (absmc disturbed)."""
     t = fly(name, scenario)
     s = fly(name, scenario, sign_gains(name))
     assert s.crash is None

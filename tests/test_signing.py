@@ -89,11 +89,9 @@ def test_missing_key_file_points_at_keygen(tmp_path):
 # keygen
 
 @pytest.fixture
-def run_cli(capsys, monkeypatch):
+def run_cli(capsys):
     """`quadlink ARGS` in-process: (exit status, stdout, stderr)."""
     import quadlink.cli as cli
-    if "keygen" not in cli.SUBCOMMANDS:                 # until the lead registers it
-        monkeypatch.setattr(cli, "SUBCOMMANDS", cli.SUBCOMMANDS + ("keygen",))
 
     def run(*args):
         try:

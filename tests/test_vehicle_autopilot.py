@@ -476,10 +476,16 @@ def test_rtl_climbs_returns_home_and_lands():
     veh.handle(cmd(22, 0, 0, 0, 0, 0, 0, float("nan")), "api")
     veh.advance(6000)
     lat, lon = local_to_global(8.0, -6.0, veh.cfg.home.lat_deg, veh.cfg.home.lon_deg)
-    veh.handle(cmd(mavlink.MAV_CMD_DO_REPOSITION, -1, 0, 0, float("nan"), lat, lon, veh.cfg.home.alt_m + 3.0), "api")
-    veh.advance(10000)
+    veh.handle(wire(mavlink.MAVLink_command_int_message(  # COMMAND_INT: float32 lat/lon lose ~0.4 m
+        1, 1, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, float("nan"),
+        round(lat * 1e7), round(lon * 1e7), veh.cfg.home.alt_m + 3.0)), "api")
+    overshoot = 0.0
+    for _ in range(90):  # a straight line on a speed profile (no jerk limit: a little overshoot)
+        veh.advance(100)
+        overshoot = max(overshoot, veh.physics.x[0] - 8.0)
     x = veh.physics.x
-    assert (x[0], -x[1], x[2]) == pytest.approx((8.0, -6.0, 3.0), abs=0.1)  # NED north 8, east -6
+    assert (x[0], -x[1], x[2]) == pytest.approx((8.0, -6.0, 3.0), abs=0.05)  # NED north 8, east -6
+    assert overshoot < 0.5
     veh.handle(cmd(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH), "api")
     assert veh.ap.mode is Mode.RTL
     peak = 0.0
@@ -491,4 +497,22 @@ def test_rtl_climbs_returns_home_and_lands():
     x = veh.physics.x
     assert peak == pytest.approx(veh.ap.params["RTL_RETURN_ALT"], abs=0.3)
     assert not veh.ap.armed and veh.physics.landed and veh.physics.crash is None
-    assert math.hypot(x[0], x[1]) < 0.5
+    assert math.hypot(x[0], x[1]) < 0.1
+
+
+def test_config_typos_name_file_line_and_key(tmp_path):
+    from quadlink.config import ConfigError
+    vehicle = load_sim_config().path.parent / "vehicle.toml"
+    bad = tmp_path / "sim.toml"
+    bad.write_text(f'vehicle_file = "{vehicle}"\n[failsafe]\noffboard_los_timeout_s = 2.0\n')
+    with pytest.raises(ConfigError, match=r"sim.toml:3: key 'failsafe.offboard_los_timeout_s'.*did you mean 'offboard_loss_timeout_s'"):
+        load_sim_config(bad)
+    bad.write_text(f'vehicle_file = "{vehicle}"\n[rates.api]\nATTITUDES = 50\n')
+    with pytest.raises(ConfigError, match="not a message the vehicle streams.*did you mean 'ATTITUDE'"):
+        load_sim_config(bad)
+    bad.write_text(f'vehicle_file = "{vehicle}"\n[timing]\nlockstep_hz = 300.0\n')
+    with pytest.raises(ConfigError, match="whole number of 1 ms physics steps"):
+        load_sim_config(bad)
+    bad.write_text(f'vehicle_file = "{vehicle}"\n[gains]\nmc_roll_p = nan\n')
+    with pytest.raises(ConfigError, match="must be finite"):
+        load_sim_config(bad)

@@ -5,7 +5,6 @@ attitude rates, land. Skipped when mavsdk is not installed (`pip install mavsdk`
 The vehicle runs at --speed 2 (MAVSDK's timeouts are wall-clock; its offboard setpoints come
 at 20 Hz wall = 10 Hz simulated, well above PX4's 2 Hz minimum).
 """
-import math
 import socket
 import time
 

@@ -639,3 +639,22 @@ def test_quadlink_cli_sim_subcommand_runs_and_reports(capsys):
     assert "stopped after 0.5 s wall, 2.0 s simulated (x4.00)" in out, out
     assert main(["sim", "--config", "/nonexistent/sim.toml"]) == 2
     assert "file not found" in capsys.readouterr().err
+
+
+def test_garbage_and_truncated_datagrams_are_counted_and_change_nothing(vehicle):
+    srv, api, _ = vehicle(lockstep=True)
+    intruder = Client()
+    intruder.dst = api.dst
+    intruder.sock.sendto(b"\x00\xff garbage \xfd\x09", api.dst)
+    frame = mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(intruder.mav)
+    intruder.sock.sendto(frame[:-3], api.dst)  # truncated: bad CRC
+    corrupt = bytearray(frame)
+    corrupt[12] ^= 0x55
+    intruder.sock.sendto(bytes(corrupt), api.dst)
+    time.sleep(0.2)
+    stats = srv.links["api"].stats
+    assert stats.rx_datagrams == 3 and stats.rx_msgs == 0 and stats.bad_frames >= 2
+    assert not srv.vehicle.ap.armed
+    assert srv.links["api"].peer[1] == api.port  # garbage does not steal the link
+    assert api.command(400, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    intruder.close()

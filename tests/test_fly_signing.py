@@ -1,0 +1,41 @@
+"""`quadlink fly --signing-key`: a short lockstep flight against a signing vehicle, and what
+happens with the wrong key or none (the full signing policy is a later issue)."""
+from __future__ import annotations
+
+import os
+
+from quadlink.mission import Outcome
+from quadlink.offboard import fly
+from quadlink.signing import load_key
+
+from test_fly_support import fly_config, free_udp_port
+
+
+def signing_vehicle(key_file):
+    from quadlink.cmd_sim import make_server
+    dead = free_udp_port()
+    return make_server(None, "nominal", lockstep=True, signing_key_file=str(key_file),
+                       api_bind_port=0, gcs_bind_port=0, api_remote_port=dead, gcs_remote_port=dead)
+
+
+def test_signed_flight_completes(tmp_path):
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(os.urandom(32).hex() + "\n")
+    with signing_vehicle(key_file) as server:
+        res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0,
+                             signing_key=load_key(key_file)))
+        assert server.links["api"].stats.bad_signatures == 0
+    assert res.outcome is Outcome.COMPLETED, res.reason
+    # every frame we sent is signed (incompat flag), as the tlog shows
+    data = (tmp_path / "log" / "flight.tlog").read_bytes()
+    assert data[8] == 0xFD and data[10] & 0x01
+
+
+def test_unsigned_companion_is_told_why_nothing_answers(tmp_path):
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(os.urandom(32).hex() + "\n")
+    with signing_vehicle(key_file) as server:
+        res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0,
+                             mission_overrides={"command_attempts": 2}))
+    assert res.outcome is Outcome.ABORTED and "no answer" in res.reason
+    assert any("signs its messages" in text and "--signing-key" in text for _, _, text in res.events)
