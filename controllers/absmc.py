@@ -27,6 +27,11 @@ state with explicit derivatives (`c1_hat_dot`, `rho_dot`): each update first adv
 dt times the derivative computed at the previous update (forward Euler), then projects.
 Initial values: c1_hat = the gains' c1_init; rho = what the model says (kf/m, ka/I), clipped
 into the bounds.
+
+Thrust, desired angles, command filter, omega_r and the non-finite policy are as in BSC
+(`controllers.common`). The rate setpoint is eta_dot_d - c0 e (the rate that puts the
+attitude on S = 0) through W(eta). With tanh, S never reaches zero, so c1_hat (eq. 27)
+grows for ever and its bound c1_max decides the boundary-layer gain c1_hat / eps in the end.
 """
 from __future__ import annotations
 
@@ -36,7 +41,7 @@ from math import cos, isfinite, sin, tanh
 from .common import (SWITCHES, ControllerBase, ControllerStatus, clamp_dt, new_command,
                      new_diagnostics, thrust_and_angles, wrap_pi)
 from .params import ModelParams
-from .types import Command, Diagnostics, Reference, State
+from .types import Command, Reference, State
 
 
 def c1_hat_dot(r: float, s: float) -> float:
@@ -70,8 +75,8 @@ class AbsmcGains:
     with switch = "sign", whether the position layer uses sign too. Default false: the printed
     position-layer sign makes phi_d, theta_d jump every tick, and the command filter's second
     derivative passes the jumps to the moments at wn^2 * c1_hat / g -- the reason Remark 4
-    gives for tanh -- so with sign the position layer keeps tanh unless this is set. See
-    `sign_in_position` results in the project report before turning it on.
+    gives for tanh -- so with sign the position layer keeps tanh unless this is set (measured
+    effect: configs/controllers.toml, [absmc]).
     """
 
     c0_pos_1_s: tuple = (2.0, 2.0, 2.0)

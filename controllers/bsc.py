@@ -12,7 +12,9 @@ a1 (x2 + a0 x1)^2). f_j is the model's known drift: gyroscopic coupling, rotor g
 with omega_r estimated from the previous command, and angular drag ka_j q_dot|q_dot| / I_j
 (departure 2). Thrust and desired roll/pitch come from eqs. 10 and 20 (`common`), the desired
 roll/pitch derivatives from the command filter. The rate setpoint is the backstepping virtual
-rate eta_dot_d - a0 e mapped to FLU body rates through W(eta).
+rate eta_dot_d - a0 e mapped to FLU body rates through W(eta) at the current attitude.
+Command.att_d_euler_rad is what the attitude layer tracks: the filtered (phi_d, theta_d) and
+the reference's psi_d. The reference's jerk is not used (the filter supplies the derivatives).
 """
 from __future__ import annotations
 

@@ -68,9 +68,9 @@ def make_server(config: str | None = None, scenario: str | None = None, *, speed
     """The vehicle, bound and ready (not yet running). `ports`: api_bind_port,
     api_remote_port, gcs_bind_port, gcs_remote_port, bind_host, remote_host."""
     from sim_bridge.server import VehicleServer
+    from sim_bridge.vehicle_config import load_sim_config
 
     from .signing import load_key
-    from sim_bridge.vehicle_config import apply_scenario, load_sim_config
     cfg = load_sim_config(config)
     if scenario:
         cfg = apply_scenario(cfg, scenario)
@@ -88,13 +88,31 @@ def make_server(config: str | None = None, scenario: str | None = None, *, speed
         raise ConfigError(str(e)) from None
 
 
+def apply_scenario(cfg, name: str):
+    """The vehicle config with the true vehicle and disturbance of configs/scenarios/NAME.toml
+    (or a path), loaded and validated by quadlink.scenarios. The scenario's [true_vehicle]
+    overrides apply on top of the config's own vehicle file; its reference, noise and timing
+    belong to the offline simulation and the companion, not to the vehicle."""
+    import dataclasses
+
+    from sim_bridge.params import VehicleParams
+
+    from .config import build_dataclass, load_toml
+    from .scenarios import load_scenario
+    sc = load_scenario(name)
+    overrides = load_toml(sc.path).get("true_vehicle", {}) if sc.path else {}
+    truth = build_dataclass(VehicleParams, overrides, sc.path, "true_vehicle", base=cfg.vehicle)
+    return dataclasses.replace(cfg, vehicle=truth, disturbance_table=sc.disturbance_table,
+                               scenario_name=sc.name)
+
+
 def run(args) -> int:
     ports = {dst: getattr(args, src) for src, dst in PORT_OPTIONS if getattr(args, src, None) is not None}
     quiet = args.quiet
 
     def status(line: str) -> None:
         if not quiet:
-            print(line, flush=True)
+            _print(line)
 
     server = make_server(args.config, args.scenario, speed=args.speed, lockstep=args.lockstep,
                          signing_key_file=args.signing_key, on_status=status, **ports)
@@ -116,8 +134,15 @@ def run(args) -> int:
         server.close()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    print(summary(server, time.monotonic() - t0), flush=True)
+    _print(summary(server, time.monotonic() - t0))
     return 0
+
+
+def _print(line: str) -> None:
+    try:
+        print(line, flush=True)
+    except BrokenPipeError:  # stdout piped into e.g. `head`: the vehicle keeps running quietly
+        pass
 
 
 def _sigterm(signum, frame):

@@ -631,9 +631,15 @@ class Flight:
         its clock advancing by exactly n/QL_LOCKSTEP_HZ, and then stays silent; a real-time
         vehicle keeps streaming on its own clock."""
         tel, link = self.mission.tel, self.link
-        self._drain()
         if tel.attitude is None:
             return False
+        # A first setpoint takes a lockstep vehicle out of its real-time fallback; whatever
+        # it had in flight from a real-time tick arrives meanwhile and is not counted.
+        link.send(self.encoder.neutral(tel.yaw_nwu()))
+        until = time.monotonic() + 0.03
+        while time.monotonic() < until:
+            link.wait(until - time.monotonic())
+            self._drain()
         stamps = []
         wall0 = None
         for _ in range(n):
@@ -660,10 +666,13 @@ class Flight:
         silent = tel.attitude is last
         step = advance_s / (n - 1)
         regular = max(steps) - min(steps) <= 2  # stamps are whole milliseconds, truncated
-        lockstep = silent and regular and step > 0.0 and wall < 0.9 * advance_s
-        self.say(f"lockstep probe: {n - 1} setpoints advanced the vehicle {1e3 * advance_s:.0f} ms in "
-                 f"{1e3 * wall:.1f} ms of wall time, then it {'stayed silent' if silent else 'kept streaming'}: "
-                 f"{'lockstep' if lockstep else 'real time'}")
+        # Silence is the telling sign: a real-time vehicle streams ATTITUDE at >= 10 Hz whatever
+        # we do (and answered each probe only because its stream came round). Wall time is
+        # reported but not used: on a loaded machine round trips can take as long as a step.
+        lockstep = silent and regular and step > 0.0
+        self.say(f"lockstep probe: {n - 1} setpoints advanced the vehicle {1e3 * advance_s:.0f} ms "
+                 f"(steps {steps} ms) in {1e3 * wall:.1f} ms of wall time, then it "
+                 f"{'stayed silent' if silent else 'kept streaming'}: {'lockstep' if lockstep else 'real time'}")
         if lockstep and abs(step - 1.0 / self.cfg.rate_hz) > 1.5e-3:
             self.mission.lockstep_rate_ok = False
         return lockstep
@@ -703,6 +712,9 @@ class Flight:
         period = 1.0 / self.cfg.rate_hz
         sched = Scheduler(period, self.now() + period)
         self.sched = sched
+        # The bundled vehicle gets neutral setpoints in every phase: should it be a lockstep
+        # vehicle after all, they keep its clock running.
+        always = ms.param("QL_LOCKSTEP_HZ") is not None
         while not ms.done:
             wait_until(sched.deadline, self.now, link.wait, self._drain)
             now = self.now()
@@ -714,7 +726,7 @@ class Flight:
             self._execute(ms.tick(now))
             if ms.done:
                 break
-            self._control_tick(now, late, send_always=False)
+            self._control_tick(now, late, send_always=always)
             self._status(now)
 
     def _run_lockstep(self) -> None:

@@ -1,7 +1,9 @@
 """Vehicle-side settings of the bundled MAVLink vehicle (configs/sim.toml) and its parameters.
 
 The physical truth comes from configs/vehicle.toml (`vehicle_file` in sim.toml, relative to
-sim.toml), optionally overridden by a scenario's [true_vehicle] table and disturbance.
+sim.toml); quadlink.cmd_sim.apply_scenario replaces it with a scenario's true vehicle and
+disturbance (the glue does that, so sim_bridge never imports the scenario loader, which
+imports controllers).
 Every table is a frozen dataclass; unknown keys are rejected with file, line and key
 (quadlink.config). `PARAM_DEFS` is the one table of MAVLink parameters the vehicle serves:
 name, where its initial value comes from, range, whether PARAM_SET may change it, unit.
@@ -210,19 +212,6 @@ def _load_rates(table: dict, path) -> dict:
                 raise ConfigError(f"{where(path, dotted)}: rate must be a number of Hz in [0, {CONTROL_RATE_HZ:.0f}] (0: off), got {hz!r}")
             out[link][name] = float(hz)
     return out
-
-
-def apply_scenario(cfg: SimConfig, name: str) -> SimConfig:
-    """The true vehicle and disturbance of configs/scenarios/NAME.toml (quadlink.scenarios);
-    the reference, noise and timing of a scenario belong to the offline simulation and are
-    not used by the vehicle."""
-    from quadlink.scenarios import load_scenario  # the shared loader (validates everything)
-    sc = load_scenario(name)
-    # sc.true_vehicle is based on configs/vehicle.toml; rebase its overrides on our vehicle.
-    overrides = load_toml(sc.path).get("true_vehicle", {}) if sc.path else {}
-    truth = build_dataclass(VehicleParams, overrides, sc.path, "true_vehicle", base=cfg.vehicle)
-    return dataclasses.replace(cfg, vehicle=truth, disturbance_table=sc.disturbance_table,
-                               scenario_name=sc.name)
 
 
 # --------------------------------------------------------------------------- parameters

@@ -257,6 +257,81 @@ def test_at_the_reference_with_zero_error_the_command_is_hover(name):
     assert not cmd.diag.saturated
 
 
+def _manual_inputs():
+    ref = Helix().sample(1.3)
+    s = State((0.3, 0.9, 1.0), (0.1, 0.3, 0.05), (0.02, -0.03, 0.05), (0.1, -0.2, 0.05))
+    return s, ref
+
+
+def _applied_acc(cmd: Command):
+    from quadlink.frames import rotation_matrix
+    r = rotation_matrix(cmd.att_d_euler_rad)
+    return tuple(cmd.thrust_n / MODEL.mass_kg * r[i][2] - (MODEL.g_m_s2 if i == 2 else 0.0)
+                 for i in range(3))
+
+
+def _drift(s: State, wr: float = 0.0):
+    """f_j of SPEC eq. 8 (everything but u and d), with the model's numbers."""
+    m = MODEL
+    dphi, dth, dpsi = s.euler_rate_rad_s
+    return ((((m.iyy_kg_m2 - m.izz_kg_m2) * dth * dpsi - m.jr_kg_m2 * dth * wr - m.kax_nm_s2 * dphi * abs(dphi)) / m.ixx_kg_m2),
+            (((m.izz_kg_m2 - m.ixx_kg_m2) * dphi * dpsi + m.jr_kg_m2 * dphi * wr - m.kay_nm_s2 * dth * abs(dth)) / m.iyy_kg_m2),
+            (((m.ixx_kg_m2 - m.iyy_kg_m2) * dphi * dth - m.kaz_nm_s2 * dpsi * abs(dpsi)) / m.izz_kg_m2))
+
+
+def test_bsc_implements_eq19_and_eq23():
+    """On the first update the filter sits on its input (zero desired-angle derivatives), so
+    the command can be checked against the printed laws by hand."""
+    s, r = _manual_inputs()
+    g = controllers.BscGains()
+    cmd = make_controller("bsc", MODEL).update(s, r, 1e-3)
+    kf = MODEL.drag_over_mass()
+    for i, a in enumerate(_applied_acc(cmd)):
+        e, de = s.pos_w_m[i] - r.pos_w_m[i], s.vel_w_m_s[i] - r.vel_w_m_s[i]
+        a0, a1 = g.a0_pos_1_s[i], g.a1_pos_1_s[i]
+        nu = -e - a0 * de + r.acc_w_m_s2[i] - a1 * (de + a0 * e)  # eq. 19
+        assert a == pytest.approx(nu + kf[i] * s.vel_w_m_s[i], abs=1e-9)
+    f = _drift(s)
+    des = cmd.att_d_euler_rad
+    for j, (inertia, u) in enumerate(zip(MODEL.inertia, cmd.moment_b_nm)):
+        e, de = s.euler_rad[j] - des[j], s.euler_rate_rad_s[j] - (r.yaw_rate_rad_s if j == 2 else 0.0)
+        a0, a1 = g.a0_att_1_s[j], g.a1_att_1_s[j]
+        nu = -e - a0 * de + (r.yaw_acc_rad_s2 if j == 2 else 0.0) - a1 * (de + a0 * e)  # eq. 23
+        assert u == pytest.approx(inertia * (nu - f[j]), rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("name", ["absmc", "absmc-ext"])
+def test_absmc_implements_eqs_26_to_31(name):
+    s, r = _manual_inputs()
+    ctrl = make_controller(name, MODEL)
+    g = ctrl.gains
+    cmd = ctrl.update(s, r, 1e-3)
+    kf, ka = MODEL.drag_over_mass(), MODEL.drag_over_inertia()  # also the initial rho
+    c1 = g.c1_init_pos_m_s2 + g.c1_init_att_rad_s2
+    eps = g.eps_pos_m_s + g.eps_att_rad_s
+    for i, a in enumerate(_applied_acc(cmd)):
+        e, de = s.pos_w_m[i] - r.pos_w_m[i], s.vel_w_m_s[i] - r.vel_w_m_s[i]
+        sl = g.c0_pos_1_s[i] * e + de
+        nu = -e - g.c0_pos_1_s[i] * de + r.acc_w_m_s2[i] - c1[i] * math.tanh(sl / eps[i])  # eq. 26
+        assert a == pytest.approx(nu + kf[i] * s.vel_w_m_s[i], abs=1e-9)
+        assert cmd.diag.sliding[i] == pytest.approx(sl)
+    f = _drift(s)
+    des = cmd.att_d_euler_rad
+    for j, (inertia, u) in enumerate(zip(MODEL.inertia, cmd.moment_b_nm)):
+        e, de = s.euler_rad[j] - des[j], s.euler_rate_rad_s[j] - (r.yaw_rate_rad_s if j == 2 else 0.0)
+        sl = g.c0_att_1_s[j] * e + de
+        nu = (-e - g.c0_att_1_s[j] * de + (r.yaw_acc_rad_s2 if j == 2 else 0.0)
+              - c1[3 + j] * math.tanh(sl / eps[3 + j]))  # eq. 31
+        assert u == pytest.approx(inertia * (nu - f[j]), rel=1e-9, abs=1e-12)
+    assert ctrl.status.c1_hat_dot == pytest.approx(  # eq. 27: r |S|
+        tuple(rr * abs(x) for rr, x in zip(g.r_pos_1_s2 + g.r_att_1_s2, cmd.diag.sliding)))
+    if name == "absmc-ext":  # eqs. 33, 38: -gamma S w, w = q_dot (position), q_dot|q_dot| (attitude)
+        w = s.vel_w_m_s + tuple(q * abs(q) for q in s.euler_rate_rad_s)
+        gam = g.gamma_pos_1_m2 + g.gamma_att_s2_rad4
+        assert ctrl.status.rho_dot == pytest.approx(
+            tuple(-gg * x * ww for gg, x, ww in zip(gam, cmd.diag.sliding, w)))
+
+
 # ---------------------------------------------------------------------------------------------
 # non-finite input (SPEC departure 8)
 

@@ -2,13 +2,12 @@
 many inputs (hypothesis), plus a convergence grid over start states (PX4 style)."""
 from __future__ import annotations
 
-import dataclasses
 import math
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controllers import NAMES, REGISTRY, make_controller
+from controllers import NAMES, make_controller
 from controllers.common import (CommandFilter, body_rates, switch, thrust_and_angles,
                                 wrap_pi)
 from controllers.params import ModelParams
@@ -79,11 +78,6 @@ def test_command_filter_approaches_a_step_without_overshoot(r1, r2, dt, n):
         assert min(0.0, r1) - 1e-12 <= x1 <= max(0.0, r1) + 1e-12
         assert min(0.0, r2) - 1e-12 <= x2 <= max(0.0, r2) + 1e-12
         assert all(math.isfinite(v) for v in (v1, a1, v2, a2))
-
-
-def _state(draw_vals):
-    p, v, e, w = draw_vals
-    return State(p, v, e, w)
 
 
 vec_pos = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-1, 6))

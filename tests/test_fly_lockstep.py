@@ -60,7 +60,7 @@ def test_lockstep_flight(vehicle, controller, setpoint, tmp_path):
     cfg = fly_config(server.ports["api"], tmp_path, controller=controller, scenario=scenario,
                      setpoint=setpoint, rate_hz=100.0, duration_s=DURATION_S)
     res = fly(cfg)
-    assert res.outcome is Outcome.COMPLETED, (res.reason, res.events[-5:])
+    assert res.outcome is Outcome.COMPLETED, (res.reason, res.events)
     assert res.lockstep
     m = res.metrics
     assert not m["diverged"] and m["steady_rms_error_m"] is not None

@@ -416,7 +416,7 @@ def test_sim_vehicle_takes_off_holds_and_lands_without_network():
 
 
 def test_scenario_sets_the_true_vehicle_and_disturbance_and_hold_rejects_it():
-    from sim_bridge.vehicle_config import apply_scenario
+    from quadlink.cmd_sim import apply_scenario
     base = load_sim_config()
     cfg = apply_scenario(base, "disturbed_unknown_drag")
     assert cfg.scenario_name == "disturbed_unknown_drag"
@@ -437,7 +437,7 @@ def test_scenario_sets_the_true_vehicle_and_disturbance_and_hold_rejects_it():
 
 def test_unknown_scenario_is_a_config_error():
     from quadlink.config import ConfigError
-    from sim_bridge.vehicle_config import apply_scenario
+    from quadlink.cmd_sim import apply_scenario
     with pytest.raises(ConfigError, match="unknown scenario 'nominl'.*did you mean 'nominal'"):
         apply_scenario(load_sim_config(), "nominl")
 

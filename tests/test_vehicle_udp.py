@@ -340,28 +340,33 @@ def test_offboard_rate_setpoints_act_like_the_physics_says(vehicle):
 
 
 def test_offboard_loss_hold_then_land_then_disarm(vehicle):
-    srv, api, _ = vehicle(lockstep=False, speed=10.0)
+    """At --speed 4: COM_OF_LOSS_T = 1 s simulated is 0.25 s of wall time, far above the
+    client's own jitter on a shared machine."""
+    srv, api, _ = vehicle(lockstep=False, speed=4.0)
     api.send(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
     api.wait_type("HEARTBEAT", 3.0)
     assert api.param_set("QL_OF_LAND_T", 1.0).param_value == 1.0
+    assert api.param_set("MIS_TAKEOFF_ALT", 1.5).param_value == 1.5
     assert api.command(511, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 20000).result == mavlink.MAV_RESULT_ACCEPTED
     assert api.command(400, 1).result == mavlink.MAV_RESULT_ACCEPTED
     assert api.command(22, 0, 0, 0, 0, 0, 0, NAN).result == mavlink.MAV_RESULT_ACCEPTED
-    api.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD and api.pos[2] < -2.3, 3.0,
+    api.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD and api.pos[2] < -1.35, 5.0,
              "Hold after takeoff")
-    events = []  # (sim ms, custom_mode, armed) from HEARTBEATs at 50 Hz
-    sp = position(0.0, 0.0, -2.5)
-    t_end = time.monotonic() + 0.3
-    while time.monotonic() < t_end:  # stream at ~100 Hz wall = 10 Hz simulated
-        api.send(sp)
-        api.pump(0.01)
+    sp = position(0.0, 0.0, -1.5)
+
+    def stream(wall_s):  # ~200 Hz wall = 50 Hz simulated
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            api.send(sp)
+            api.pump(0.005)
+
+    stream(0.1)
     assert api.command(176, 1, 6).result == mavlink.MAV_RESULT_ACCEPTED, api.texts
-    t_end = time.monotonic() + 0.2
-    while time.monotonic() < t_end:
-        api.send(sp)
-        api.pump(0.01)
+    stream(0.3)
+    api.pump(0.0)
     t_last_sp = api.last["ATTITUDE"].time_boot_ms
-    end = time.monotonic() + 3.0
+    events = []  # (sim ms, custom_mode, armed) from HEARTBEATs at 50 Hz
+    end = time.monotonic() + 5.0
     while time.monotonic() < end:
         for m in api.pump(0.05):
             if m.get_type() == "HEARTBEAT":
@@ -372,12 +377,13 @@ def test_offboard_loss_hold_then_land_then_disarm(vehicle):
     for t, mode, armed in events:
         if not modes or modes[-1][1:] != (mode, armed):
             modes.append((t, mode, armed))
-    assert [(m, a) for _, m, a in modes] == [(OFFBOARD, True), (HOLD, True), (LAND, True), (HOLD, False)], modes
+    assert [(m, a) for _, m, a in modes] == [(OFFBOARD, True), (HOLD, True), (LAND, True), (HOLD, False)], \
+        (modes, api.texts)
     t_hold, t_land, t_disarm = modes[1][0], modes[2][0], modes[3][0]
     p = srv.vehicle.ap.params
-    assert t_hold - t_last_sp == pytest.approx(1000 * p["COM_OF_LOSS_T"], abs=150)
-    assert t_land - t_hold == pytest.approx(1000 * p["QL_OF_LAND_T"], abs=60)
-    assert t_disarm - t_land == pytest.approx(1000 * (2.5 / p["MPC_LAND_SPEED"] + p["COM_DISARM_LAND"]), abs=700)
+    assert t_hold - t_last_sp == pytest.approx(1000 * p["COM_OF_LOSS_T"], abs=100)
+    assert t_land - t_hold == pytest.approx(1000 * p["QL_OF_LAND_T"], abs=40)
+    assert t_disarm - t_land == pytest.approx(1000 * (1.5 / p["MPC_LAND_SPEED"] + p["COM_DISARM_LAND"]), abs=500)
     joined = " | ".join(api.texts)
     assert "offboard setpoints lost" in joined and "Failsafe: landing" in joined and "auto-disarmed" in joined
     assert srv.vehicle.physics.crash is None
