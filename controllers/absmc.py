@@ -21,8 +21,8 @@ Lyapunov functions (V3 + c1_tilde^2 / 2r, V4 = V3 + rho_tilde^2 / 2 gamma, eqs. 
 the laws above; gamma = 1 is the paper's.
 
 Departure 7: every estimate is projected onto its bounds (c1_hat in [0, c1_max], rho in
-[rho_min, rho_max]) and adaptation is frozen while thrust, tilt or a rotor is saturated (the
-command then is not what the law assumed was applied). Estimates are part of the controller's
+[rho_min, rho_max]) and adaptation is frozen while thrust, tilt, yaw or a rotor is saturated
+(the command then is not what the law assumed was applied). Estimates are part of the controller's
 state with explicit derivatives (`c1_hat_dot`, `rho_dot`): each update first advances them by
 dt times the derivative computed at the previous update (forward Euler), then projects.
 Initial values: c1_hat = the gains' c1_init; rho = what the model says (kf/m, ka/I), clipped
@@ -72,11 +72,12 @@ class AbsmcGains:
     yaw authority is only ~7 rad/s^2 at hover, so the yaw bound is small).
 
     switch: "tanh" (Remark 4, departure 6) or "sign" (the printed law). sign_in_position:
-    with switch = "sign", whether the position layer uses sign too. Default false: the printed
-    position-layer sign makes phi_d, theta_d jump every tick, and the command filter's second
-    derivative passes the jumps to the moments at wn^2 * c1_hat / g -- the reason Remark 4
-    gives for tanh -- so with sign the position layer keeps tanh unless this is set (measured
-    effect: configs/controllers.toml, [absmc]).
+    with switch = "sign", whether the position layer uses sign too. Default false, so that
+    "sign" compares the switches at equal tracking: the printed position-layer sign makes
+    phi_d, theta_d jump every tick, and the command filter's second derivative passes the
+    jumps to the moments at wn^2 * c1_hat / g (Remark 4's reason for tanh); it then tracks
+    differently and saturates the rotors a third to a half of the time (measured effect:
+    configs/controllers.toml, [absmc]).
     """
 
     c0_pos_1_s: tuple = (2.0, 2.0, 2.0)
@@ -337,7 +338,7 @@ class ABSMC(ControllerBase):
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self._filter.undo()  # finite but absurd inputs overflowed: change nothing
             return self._hold(state, reference, "command")
-        wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
+        u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
         sat = sat or rotor_sat
 
         # the adaptive laws' derivatives, applied at the next update (departure 7: frozen

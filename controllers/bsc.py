@@ -132,7 +132,7 @@ class BSC(ControllerBase):
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self._filter.undo()  # finite but absurd inputs overflowed: change nothing
             return self._hold(state, reference, "command")
-        wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
+        u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
         sat = sat or rotor_sat
         cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
         self._wr = wr_next

@@ -1,7 +1,12 @@
 """Pieces every control law shares: dt clamping, the position layer (paper eqs. 10 and 20),
 the command filter that gives the attitude layer its desired-angle derivatives, the switch
-function, projection of adaptive estimates, the rotor-speed estimate for the gyroscopic term,
-W(eta), and the hold-last-safe-output behaviour on non-finite input (SPEC.md departure 8).
+function, projection of adaptive estimates, the rotor model (omega_r estimate for the
+gyroscopic term, rotor-range check, yaw gives way first), W(eta), and the
+hold-last-safe-output behaviour on non-finite input (SPEC.md departure 8).
+
+Beyond SPEC.md (said here as it asks): the yaw moment is cut, PX4-mixer style, to what the
+rotors can give beside the commanded thrust and roll/pitch moments (`RotorModel.shape`);
+"saturated" (which freezes adaptation and integrators) also covers that cut and rotor range.
 
 Everything here is plain floats and `math`: on 3-vectors numpy costs 10-20x (PERF_NOTES.md).
 Frames as in `controllers.types`: world NWU, body FLU, ZYX Euler angles, Euler-angle rates.
@@ -185,9 +190,14 @@ class CommandFilter:
 
 class RotorModel:
     """Inverse mixing with the controller's model (kp, cd, arm; SPEC eqs. 3-7, departure 4),
-    used for two things: the rotor-speed sum omega_r = w1 - w2 + w3 - w4 [rad/s] that the
+    used for three things: the rotor-speed sum omega_r = w1 - w2 + w3 - w4 [rad/s] that the
     gyroscopic drift term needs (estimated from the controller's own previous command, since
-    rotor speeds are not measured), and whether a command asks a rotor for more than it has."""
+    rotor speeds are not measured); whether a command asks a rotor for more than it has; and
+    yaw priority. Yaw authority is tiny (cd / kp ~ 0.011 m: about 0.05 N m, 7 rad/s^2, at
+    hover), and the vehicle clips each rotor on its own, so a large yaw demand would take
+    thrust and roll/pitch with it. Like PX4's mixer, `shape` therefore gives up yaw first: u4
+    is cut to the range that keeps every rotor within [0, w_max^2] for the commanded thrust
+    and roll/pitch moments."""
 
     __slots__ = ("inv_kp", "inv_kl", "inv_cd", "w2_max")
 
@@ -225,6 +235,54 @@ class RotorModel:
             w4 = 0.0 if w4 < 0.0 else top
             sat = True
         return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
+
+    def shape(self, u1: float, u2: float, u3: float, u4: float):
+        """Yaw priority, then omega_r: returns (u4 [N m] limited, omega_r [rad/s], saturated),
+        saturated when yaw had to be cut or a rotor is still out of range (then the thrust or
+        roll/pitch demand itself is infeasible, and u4 is put mid-window)."""
+        a = u1 * self.inv_kp
+        b = u2 * self.inv_kl
+        c = u3 * self.inv_kl
+        d = u4 * self.inv_cd
+        top4 = 4.0 * self.w2_max
+        ab = b if b > 0.0 else -b
+        ac = c if c > 0.0 else -c
+        # w1, w3 = (a - d)/4 -+ c/2 and w2, w4 = (a + d)/4 -+ b/2 must lie in [0, w_max^2]
+        lo = a + 2.0 * ac - top4
+        lo2 = 2.0 * ab - a
+        if lo2 > lo:
+            lo = lo2
+        hi = a - 2.0 * ac
+        hi2 = top4 - a - 2.0 * ab
+        if hi2 < hi:
+            hi = hi2
+        if lo <= d <= hi:
+            sat = False
+        else:
+            sat = True
+            d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
+            u4 = d / self.inv_cd
+        # omega_r as in `omega_r`, written out here to save a call
+        s24 = 0.5 * (a + d)
+        s13 = 0.5 * (a - d)
+        top = self.w2_max
+        w1 = 0.5 * (s13 - c)
+        w2 = 0.5 * (s24 - b)
+        w3 = 0.5 * (s13 + c)
+        w4 = 0.5 * (s24 + b)
+        if w1 < 0.0 or w1 > top:
+            w1 = 0.0 if w1 < 0.0 else top
+            sat = True
+        if w2 < 0.0 or w2 > top:
+            w2 = 0.0 if w2 < 0.0 else top
+            sat = True
+        if w3 < 0.0 or w3 > top:
+            w3 = 0.0 if w3 < 0.0 else top
+            sat = True
+        if w4 < 0.0 or w4 > top:
+            w4 = 0.0 if w4 < 0.0 else top
+            sat = True
+        return u4, sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
 
 
 def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> Vec3:

@@ -11,8 +11,9 @@ It is not in the paper: it is the yardstick a PX4 user would compare against.
     rate PID + FF   tau = I (Kp_rate (omega_sp - omega) + int Ki_rate (...) - Kd_rate domega/dt
                     + ff_rate domega_d/dt),  omega = W(eta) eta_dot, domega_d/dt = W(eta) eta_dd_d
 
-No model knowledge beyond mass and inertia (no drag or gyroscopic compensation). Integrators
-stop while thrust, tilt or a rotor is saturated (PX4's anti-windup) and are clamped to limits.
+No model knowledge beyond mass, inertia and the rotor mixing (no drag or gyroscopic
+compensation). Integrators stop while thrust, tilt, yaw or a rotor is saturated (PX4's
+anti-windup) and are clamped to limits.
 The measured-derivative terms use a first-order low-pass at d_lpf_hz, as PX4 filters D.
 Gains are in physical units: velocity and rate P are bandwidths [1/s], I in [1/s^2].
 """
@@ -209,7 +210,7 @@ class PID(ControllerBase):
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self._filter.undo()
             return self._hold(state, reference, "command")
-        wr_next, rotor_sat = self._rotors.omega_r(u1, u2, u3, u4)
+        u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
         sat = sat or rotor_sat
         if not sat:  # anti-windup: integrate only on commands the vehicle can follow
             ivx, ivy, ivz = g.vel_i_1_s2

@@ -306,7 +306,7 @@ def test_absmc_implements_eqs_26_to_31(name):
     ctrl = make_controller(name, MODEL)
     g = ctrl.gains
     cmd = ctrl.update(s, r, 1e-3)
-    kf, ka = MODEL.drag_over_mass(), MODEL.drag_over_inertia()  # also the initial rho
+    kf = MODEL.drag_over_mass()  # also the initial rho
     c1 = g.c1_init_pos_m_s2 + g.c1_init_att_rad_s2
     eps = g.eps_pos_m_s + g.eps_att_rad_s
     for i, a in enumerate(_applied_acc(cmd)):

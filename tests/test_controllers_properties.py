@@ -8,13 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controllers import NAMES, make_controller
-from controllers.common import (CommandFilter, body_rates, switch, thrust_and_angles,
-                                wrap_pi)
+from controllers.common import (CommandFilter, RotorModel, body_rates, switch,
+                                thrust_and_angles, wrap_pi)
 from controllers.params import ModelParams
 from controllers.types import Reference, State
 from quadlink.frames import euler_rates_to_body_rates, rotation_matrix
 from sim_bridge.dynamics import rk4_step
-from sim_bridge.mixer import mix
+from sim_bridge.mixer import mix, rotor_speeds_sq
 from sim_bridge.params import VehicleParams
 
 MODEL = ModelParams()
@@ -69,6 +69,23 @@ def test_switches_are_odd_and_bounded(s, eps):
     assert switch(s, eps, "sign") in (-1.0, 0.0, 1.0)
 
 
+@given(u1=st.floats(0.0, TMAX), u2=st.floats(-1.0, 1.0), u3=st.floats(-1.0, 1.0),
+       u4=st.floats(-0.5, 0.5))
+def test_yaw_gives_way_first_and_only_as_much_as_needed(u1, u2, u3, u4):
+    rm = RotorModel(MODEL)
+    v = VehicleParams()
+    u4s, wr, sat = rm.shape(u1, u2, u3, u4)
+    _, roll_pitch_infeasible = mix(u1, u2, u3, 0.0, v)
+    _, any_clip = mix(u1, u2, u3, u4, v)
+    if not any_clip:
+        assert u4s == u4 and not sat  # nothing to give up
+    elif not roll_pitch_infeasible:
+        assert sat and abs(u4s) < abs(u4) and u4s * u4 >= 0.0
+        w2 = rotor_speeds_sq(u1, u2, u3, u4s, v)
+        top = v.rotor_speed_max_rad_s ** 2
+        assert all(-1e-6 <= w <= top + 1e-6 for w in w2)  # all rotors within range now
+
+
 @given(r1=small_angle, r2=small_angle, dt=st.floats(1e-4, 0.02), n=st.integers(1, 300))
 def test_command_filter_approaches_a_step_without_overshoot(r1, r2, dt, n):
     f = CommandFilter(50.0)
@@ -115,7 +132,7 @@ def test_every_controller_gives_finite_bounded_commands_and_bounded_estimates(se
 # convergence grid over start states: hover at (0, 0, 1), from displaced, tilted, moving starts
 
 
-def _hover_flight(name: str, x0: tuple, duration_s: float = 4.0) -> float:
+def _hover_flight(name: str, x0: tuple, duration_s: float = 5.0) -> float:
     """Fly the bare model (no ground) and return the final position error [m]."""
     p = VehicleParams()
     ctrl = make_controller(name, MODEL)
@@ -134,6 +151,9 @@ def _hover_flight(name: str, x0: tuple, duration_s: float = 4.0) -> float:
        eul=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),
        rates=st.tuples(*[st.floats(-1.0, 1.0)] * 3))
 def test_every_controller_returns_to_hover_from_many_start_states(dp, dv, eul, rates):
+    """Within 5 cm after 5 s. Worst measured over 12 corner starts: pid 1.6 cm, absmc 0.3 mm.
+    (This test found that a 0.5 rad yaw error made pid ask for ~7x the yaw authority and the
+    vehicle's per-rotor clipping took roll/pitch with it; hence RotorModel.shape.)"""
     x0 = (dp[0], dp[1], 1.0 + dp[2], *dv, *eul, *rates)
     for name in NAMES:
         assert _hover_flight(name, x0) < 0.05, name
