@@ -9,7 +9,6 @@ figures, and stops the vehicle. About 10-20 s of wall time on a laptop.
 from __future__ import annotations
 
 import socket
-import sys
 import time
 from pathlib import Path
 

@@ -7,7 +7,6 @@ CSVs work too. Several logs are drawn on the same axes, labelled by directory na
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from .flightlog import CSV_NAME, METRICS_NAME, read_csv

@@ -1,12 +1,15 @@
-"""`quadlink sim`: run the bundled software vehicle (the paper's dynamics behind a PX4-like
-autopilot on MAVLink/UDP) in the foreground until Ctrl-C.
+"""`quadlink sim`: run the bundled software vehicle (the paper's dynamics behind a PX4-like or
+ArduCopter-like autopilot on MAVLink) in the foreground until Ctrl-C.
 
-    quadlink sim [--config FILE] [--scenario NAME] [--speed X | --lockstep] [--signing-key FILE]
-                 [--api-port N] [--api-remote-port N] [--gcs-port N] [--gcs-remote-port N]
+    quadlink sim [--autopilot px4|ardupilot] [--config FILE] [--scenario NAME]
+                 [--speed X | --lockstep] [--signing-key FILE]
+                 PX4:       [--api-port N] [--api-remote-port N] [--gcs-port N] [--gcs-remote-port N]
+                 ArduPilot: [--tcp-port N] [--udp-port N] [--udp-remote-port N]
 
 `make_server(...)` builds the same vehicle for tests (in a thread: `server.start()`), and
-`python -m quadlink.cmd_sim ...` runs it as a child process; it prints one line
-"quadlink sim: ready api=PORT gcs=PORT ..." once both links are bound (port 0 = any free port).
+`python -m quadlink.cmd_sim ...` runs it as a child process; it prints one line once its links
+are bound (port 0 = any free port): "quadlink sim: ready api=PORT gcs=PORT ..." as PX4,
+"quadlink sim: ready tcp=PORT udp=PORT ..." as ArduPilot.
 """
 from __future__ import annotations
 
@@ -23,21 +26,30 @@ from .config import ConfigError  # noqa: E402
 
 PORT_OPTIONS = (("api_port", "api_bind_port"), ("api_remote_port", "api_remote_port"),
                 ("gcs_port", "gcs_bind_port"), ("gcs_remote_port", "gcs_remote_port"),
+                ("tcp_port", "tcp_port"), ("udp_port", "udp_bind_port"),
+                ("udp_remote_port", "udp_remote_port"),
                 ("bind_host", "bind_host"), ("remote_host", "remote_host"))
+# Port settings that only one personality has (the other one's links do not use them)
+PERSONALITY_PORTS = {"px4": ("api_bind_port", "api_remote_port", "gcs_bind_port", "gcs_remote_port"),
+                     "ardupilot": ("tcp_port", "udp_bind_port", "udp_remote_port")}
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "sim", help="run the bundled MAVLink vehicle (PX4 SITL ports)",
+        "sim", help="run the bundled MAVLink vehicle (PX4 or ArduCopter SITL ports)",
         description="Run the bundled software vehicle: the paper's quadrotor dynamics behind a "
-                    "PX4-like autopilot on MAVLink/UDP. QGroundControl, MAVProxy and MAVSDK "
-                    "connect to it as to PX4 SITL. Ctrl-C stops it.")
+                    "PX4-like (default) or ArduCopter-like autopilot on MAVLink. QGroundControl, "
+                    "MAVProxy, MAVSDK and pymavlink connect to it as to PX4 SITL (UDP 14540/14550) "
+                    "or ArduPilot SITL (TCP 5760, UDP to 14550). Ctrl-C stops it.")
     _add_arguments(p)
     p.set_defaults(func=run)
     return p
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
+                   help="the autopilot the vehicle behaves as on MAVLink (default: the config's "
+                        "`autopilot`, px4); see docs/autopilots.md")
     p.add_argument("--config", metavar="FILE", help="vehicle-side settings (default configs/sim.toml)")
     p.add_argument("--scenario", metavar="NAME",
                    help="true vehicle and disturbance of configs/scenarios/NAME.toml (or a path)")
@@ -56,22 +68,41 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs-port", type=int, metavar="N", help="GCS link bind port (default 18570)")
     p.add_argument("--gcs-remote-port", type=int, metavar="N",
                    help="GCS link sends here until someone speaks (default 14550)")
+    p.add_argument("--tcp-port", type=int, metavar="N",
+                   help="ArduPilot: MAVLink over TCP listens here (default 5760)")
+    p.add_argument("--udp-port", type=int, metavar="N",
+                   help="ArduPilot: the UDP link binds here (default 0: any free port)")
+    p.add_argument("--udp-remote-port", type=int, metavar="N",
+                   help="ArduPilot: the UDP link sends here until someone speaks (default 14550)")
     p.add_argument("--bind-host", metavar="HOST", help="address both links bind (default 127.0.0.1)")
     p.add_argument("--remote-host", metavar="HOST", help="default destination host (default 127.0.0.1)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds of wall time")
     p.add_argument("--quiet", action="store_true", help="no periodic status line")
 
 
-def make_server(config: str | None = None, scenario: str | None = None, *, speed: float = 1.0,
-                lockstep: bool = False, signing_key_file: str | None = None, on_status=None,
-                **ports):
-    """The vehicle, bound and ready (not yet running). `ports`: api_bind_port,
-    api_remote_port, gcs_bind_port, gcs_remote_port, bind_host, remote_host."""
+def make_server(config: str | None = None, scenario: str | None = None, *, autopilot: str | None = None,
+                speed: float = 1.0, lockstep: bool = False, signing_key_file: str | None = None,
+                on_status=None, **ports):
+    """The vehicle, bound and ready (not yet running). `autopilot`: "px4" or "ardupilot"
+    (default: the config's). `ports`: bind_host, remote_host and, for PX4, api_bind_port,
+    api_remote_port, gcs_bind_port, gcs_remote_port; for ArduPilot, tcp_port, udp_bind_port,
+    udp_remote_port."""
     from sim_bridge.server import VehicleServer
-    from sim_bridge.vehicle_config import load_sim_config
+    from sim_bridge.vehicle_config import AUTOPILOTS, load_sim_config
 
     from .signing import load_key
     cfg = load_sim_config(config)
+    if autopilot is not None:
+        if autopilot not in AUTOPILOTS:
+            raise ConfigError(f"unknown autopilot {autopilot!r}; valid: {', '.join(AUTOPILOTS)}")
+        cfg = cfg.with_autopilot(autopilot)
+    for other, keys in PERSONALITY_PORTS.items():
+        given = [k for k in keys if k in ports]
+        if other != cfg.autopilot and given:
+            opts = ", ".join("--" + _option_of(k) for k in given)
+            mine = ", ".join("--" + _option_of(k) for k in PERSONALITY_PORTS[cfg.autopilot])
+            raise ConfigError(f"{opts}: {other} links, but the vehicle is {cfg.autopilot} "
+                              f"(its links: {mine})")
     if scenario:
         cfg = apply_scenario(cfg, scenario)
     if ports:
@@ -86,6 +117,10 @@ def make_server(config: str | None = None, scenario: str | None = None, *, speed
         return VehicleServer(cfg, speed=speed, lockstep=lockstep, signing_key=key, on_status=on_status)
     except OSError as e:
         raise ConfigError(str(e)) from None
+
+
+def _option_of(setting: str) -> str:
+    return next(opt for opt, key in PORT_OPTIONS if key == setting).replace("_", "-")
 
 
 def apply_scenario(cfg, name: str):
@@ -114,14 +149,10 @@ def run(args) -> int:
         if not quiet:
             _print(line)
 
-    server = make_server(args.config, args.scenario, speed=args.speed, lockstep=args.lockstep,
-                         signing_key_file=args.signing_key, on_status=status, **ports)
-    lk = server.cfg.links
-    timing = "lockstep" if args.lockstep else f"speed x{args.speed:g}"
-    print(f"quadlink sim: ready api={server.ports['api']} gcs={server.ports['gcs']} "
-          f"(api -> {lk.remote_host}:{lk.api_remote_port}, gcs -> {lk.remote_host}:{lk.gcs_remote_port}; "
-          f"{timing}; scenario {server.cfg.scenario_name or 'none'}"
-          f"{'; signing on' if args.signing_key else ''})", flush=True)
+    server = make_server(args.config, args.scenario, autopilot=args.autopilot, speed=args.speed,
+                         lockstep=args.lockstep, signing_key_file=args.signing_key, on_status=status,
+                         **ports)
+    print(ready_line(server, args), flush=True)
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _sigterm)
@@ -136,6 +167,20 @@ def run(args) -> int:
             signal.signal(signal.SIGTERM, previous)
     _print(summary(server, time.monotonic() - t0))
     return 0
+
+
+def ready_line(server, args) -> str:
+    lk, cfg = server.cfg.links, server.cfg
+    timing = "lockstep" if args.lockstep else f"speed x{args.speed:g}"
+    tail = (f"{timing}; scenario {cfg.scenario_name or 'none'}"
+            f"{'; signing on' if args.signing_key else ''})")
+    if cfg.autopilot == "ardupilot":
+        return (f"quadlink sim: ready tcp={server.ports['api']} udp={server.ports['gcs']} "
+                f"(ArduCopter; MAVLink over TCP on {lk.bind_host}:{server.ports['api']}, "
+                f"udp -> {lk.remote_host}:{lk.udp_remote_port}; {tail}")
+    return (f"quadlink sim: ready api={server.ports['api']} gcs={server.ports['gcs']} "
+            f"(api -> {lk.remote_host}:{lk.api_remote_port}, gcs -> {lk.remote_host}:{lk.gcs_remote_port}; "
+            f"{tail}")
 
 
 def _print(line: str) -> None:

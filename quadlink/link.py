@@ -407,6 +407,11 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
             now = clock()
             if now >= next_hb:
                 link.send(companion_heartbeat())
+                if ep.kind != "udpin":
+                    # Ask for a heartbeat rather than wait up to a second for the next one.
+                    link.send(mavlink2.MAVLink_command_long_message(
+                        0, 0, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+                        0, 0, 0, 0, 0, 0))
                 next_hb = now + 0.5
             for m in link.receive():
                 seen.append(m)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -510,6 +510,12 @@ class Mission:
                 # Asking for a parameter that only the bundled vehicle has is expected to fail.
                 if not any(f"'{name}'" in text for name in OPTIONAL_PARAMS):
                     self._emit(Notice(f"autopilot: {text}", "warn"))
+                # The bundled vehicle says when it has no such parameter (PX4 stays silent):
+                # no need to ask again.
+                for name in list(self._param_pending):
+                    if f"unknown parameter '{name}'" in text and not (self._lockstep_pending and name == "QL_LOCKSTEP_HZ"):
+                        del self._param_pending[name]
+                        self._param_missing.add(name)
         elif msg.get_srcSystem() == self.vehicle.sysid:
             if kind == "COMMAND_ACK":
                 self._on_ack(msg, now)
@@ -601,9 +607,8 @@ class Mission:
         self._emit(Notice(reason, level))
         if self.phase is P.TRACKING:
             self._emit(StopTrajectory(now))
-        if self.phase is P.ARMING and not self.tel.armed:
-            self._finish(now, "give_up", outcome, reason)
-            return
+        # (ARMING goes to DISARMING even if no heartbeat says armed yet: the arm command may
+        # have been accepted on the way.)
         if self.phase is P.PREFLIGHT:
             self._finish(now, "abort", outcome, reason)
             return

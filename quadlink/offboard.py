@@ -36,7 +36,6 @@ import gc
 import math
 import signal
 import statistics
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -583,23 +582,24 @@ class Flight:
 
     def _fly(self) -> None:
         ms = self.mission
-        # Preflight runs on the wall clock (a lockstep vehicle paces itself until setpoints
-        # come): parameters first, then the loop sets itself up, then the checks pass.
+        # Until the parameters are in, the wall clock (a lockstep vehicle paces itself in real
+        # time until setpoints come). Then the loop sets itself up (thrust scale, lockstep
+        # probe) and the rest of preflight runs in the loop proper, so that a lockstep
+        # vehicle is stepped while its checks are made.
         self._execute(ms.tick(self.now()))
-        set_up = False
-        while not ms.done and ms.phase.value == "preflight":
+        while not ms.done and not ms.params_done:
             self._check_interrupts()
             self._heartbeat()
             self.link.wait(0.01)
             self._drain()
             self._check_link_preflight()
-            if not set_up and ms.params_done and not ms.done:
-                set_up = True
-                self._set_up_loop()
-                self._execute(ms.loop_ready(self.now()))
             self._execute(ms.tick(self.now()))
         if ms.done:
             return
+        self._set_up_loop()
+        if ms.done:
+            return
+        self._execute(ms.loop_ready(self.now()))
         # Everything allocated so far (modules, the controller, pymavlink's tables) moves to
         # the permanent generation: the collector then scans only what the loop allocates, and
         # its occasional full collections stop costing milliseconds mid-flight (measured: p99
@@ -641,11 +641,9 @@ class Flight:
         its clock advancing by exactly n/QL_LOCKSTEP_HZ, and then stays silent; a real-time
         vehicle keeps streaming on its own clock."""
         tel, link = self.mission.tel, self.link
-        if tel.attitude is None:
-            return False
         # A first setpoint takes a lockstep vehicle out of its real-time fallback; whatever
         # it had in flight from a real-time tick arrives meanwhile and is not counted.
-        link.send(self.encoder.neutral(tel.yaw_nwu()))
+        link.send(self.encoder.neutral(tel.yaw_nwu() if tel.attitude is not None else 0.0))
         until = time.monotonic() + 0.03
         while time.monotonic() < until:
             link.wait(until - time.monotonic())
@@ -654,7 +652,7 @@ class Flight:
         wall0 = None
         for _ in range(n):
             prev = tel.attitude
-            link.send(self.encoder.neutral(tel.yaw_nwu()))
+            link.send(self.encoder.neutral(tel.yaw_nwu() if prev is not None else 0.0))
             until = time.monotonic() + 0.1
             while not _newer(tel.attitude, prev) and time.monotonic() < until:
                 link.wait(until - time.monotonic())
@@ -703,8 +701,10 @@ class Flight:
             self._execute(self.mission.link_lost(self.now(), "heartbeats stopped during preflight"))
 
     def _link_age_s(self) -> float:
+        """Wall time since the last telemetry; 0 before the first (preflight's own timeout
+        names what never came)."""
         if self.telemetry_wall is None:
-            return time.monotonic() - self._mono0
+            return 0.0
         return time.monotonic() - self.telemetry_wall
 
     def _check_link(self) -> bool:
@@ -722,9 +722,6 @@ class Flight:
         period = 1.0 / self.cfg.rate_hz
         sched = Scheduler(period, self.now() + period)
         self.sched = sched
-        # The bundled vehicle gets neutral setpoints in every phase: should it be a lockstep
-        # vehicle after all, they keep its clock running.
-        always = ms.param("QL_LOCKSTEP_HZ") is not None
         while not ms.done:
             wait_until(sched.deadline, self.now, link.wait, self._drain)
             now = self.now()
@@ -736,7 +733,7 @@ class Flight:
             self._execute(ms.tick(now))
             if ms.done:
                 break
-            self._control_tick(now, late, send_always=always)
+            self._control_tick(now, late, send_always=False)
             self._status(now)
 
     def _run_lockstep(self) -> None:
@@ -746,8 +743,10 @@ class Flight:
         self._lock_steps = 0
         self.lockstep = True
         self._drain()  # telemetry paced in real time before the switch is old now
-        period = 1.0 / self.cfg.rate_hz
-        wall_ticks, wall_late = [], []
+        wall_ticks = []
+        # A setpoint or its telemetry lost on the way (rare on loopback): send it again. If it
+        # was the telemetry that was lost, the vehicle steps twice for one step of ours; the
+        # count is reported (lockstep_resends) and the tests require zero.
         resend_after = 0.25
         while not ms.done:
             now = self.now()

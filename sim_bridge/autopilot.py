@@ -1,4 +1,5 @@
-"""The bundled vehicle's MAVLink face: a sans-I/O, PX4-like autopilot state machine.
+"""The bundled vehicle's MAVLink face: a sans-I/O autopilot state machine, PX4-like or
+ArduCopter-like (`cfg.autopilot`, sim_bridge/personality.py).
 
 Fed decoded pymavlink messages (`handle(msg, link, now, state)`) and the passage of time
 (`tick(now, state)` at the control rate, `telemetry(now, state)`), it returns what to send
@@ -6,13 +7,24 @@ Fed decoded pymavlink messages (`handle(msg, link, now, state)`) and the passage
 track (`tick` returns an inner.*Demand, or None: motors off). No sockets, no clock: `now` is
 the simulation time in seconds, so timeouts are tested with a fake clock.
 
-Modes and arming follow PX4 (v1.14): HEARTBEAT custom_mode = main << 16 | sub << 24
-(px4_custom_mode.h); AUTO.LOITER (Hold) is the vehicle's own position hold, AUTO.TAKEOFF
-climbs to MIS_TAKEOFF_ALT and then holds, AUTO.LAND descends at MPC_LAND_SPEED, AUTO.RTL
-climbs to RTL_RETURN_ALT, flies home and lands, OFFBOARD tracks the latest setpoint and
-needs a fresh one to be entered (PX4: "a stream at > 2 Hz"). Every mode change is one
-entry of `TRANSITIONS`; firing an event that is not in it raises IllegalTransition, and
-every request that would do so is refused first with a COMMAND_ACK and a STATUSTEXT.
+PX4 personality (v1.14): HEARTBEAT custom_mode = main << 16 | sub << 24 (px4_custom_mode.h);
+AUTO.LOITER (Hold) is the vehicle's own position hold, AUTO.TAKEOFF climbs to MIS_TAKEOFF_ALT
+and then holds, AUTO.LAND descends at MPC_LAND_SPEED, AUTO.RTL climbs to RTL_RETURN_ALT, flies
+home and lands, OFFBOARD tracks the latest setpoint and needs a fresh one to be entered (PX4:
+"a stream at > 2 Hz"); setpoints are accepted in every mode.
+
+ArduPilot personality (ArduCopter 4.2+): custom_mode = the Copter mode number; boots in
+STABILIZE (no RC: idle on the ground, not enterable in flight), GUIDED holds its position until
+a GUIDED setpoint arrives and then tracks it (NAV_TAKEOFF only in GUIDED, armed: climbs at
+WPNAV_SPEED_UP to param7 above home), GUIDED_NOGPS tracks SET_ATTITUDE_TARGET only, LOITER
+holds, RTL climbs to RTL_ALT, returns and lands, LAND descends at LAND_SPEED and disarms on
+touchdown. SET_ATTITUDE_TARGET's thrust is a climb rate unless GUID_OPTIONS has bit 3; after
+GUID_TIMEOUT without setpoints the vehicle levels and holds its altitude (still GUIDED).
+Setpoints in other modes are rejected with a reason.
+
+Every mode change is one entry of the personality's transition table (`TRANSITIONS` is
+PX4's); firing an event that is not in it raises IllegalTransition, and every request that
+would do so is refused first with a COMMAND_ACK and a STATUSTEXT.
 
 Frames: MAVLink is NED/FRD; the state and the demands are NWU/FLU (the model's frames).
 Every conversion goes through quadlink.frames.
@@ -22,7 +34,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass
-from enum import Enum
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -30,10 +41,10 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from quadlink import frames  # noqa: E402
 
 from . import inner  # noqa: E402
+from .personality import PX4, REQUEST_EVENT, Event, Mode, ModeRefusal, Personality, personality  # noqa: E402,F401
 from .physics import tilt_rad  # noqa: E402
-from .vehicle_config import (CONTROL_RATE_HZ, LINK_NAMES, PARAM_BY_NAME, PARAM_DEFS,  # noqa: E402
-                             STREAM_NAMES, SimConfig, check_lockstep_hz, gains_from_params,
-                             initial_param_values)
+from .vehicle_config import (CONTROL_RATE_HZ, LINK_NAMES, STREAM_NAMES, SimConfig,  # noqa: E402
+                             check_lockstep_hz, gains_from_params, initial_param_values)
 
 NAN = float("nan")
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: skip checks (PX4, MAVLink)
@@ -49,61 +60,17 @@ PX4_MAIN_MANUAL, PX4_MAIN_ALTCTL, PX4_MAIN_POSCTL, PX4_MAIN_AUTO = 1, 2, 3, 4
 PX4_MAIN_ACRO, PX4_MAIN_OFFBOARD, PX4_MAIN_STABILIZED = 5, 6, 7
 PX4_AUTO_READY, PX4_AUTO_TAKEOFF, PX4_AUTO_LOITER, PX4_AUTO_MISSION = 1, 2, 3, 4
 PX4_AUTO_RTL, PX4_AUTO_LAND = 5, 6
-_MANUAL_MAIN_NAMES = {PX4_MAIN_MANUAL: "MANUAL", PX4_MAIN_ALTCTL: "ALTCTL", PX4_MAIN_POSCTL: "POSCTL",
-                      PX4_MAIN_ACRO: "ACRO", PX4_MAIN_STABILIZED: "STABILIZED"}
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
-class Mode(Enum):
-    HOLD = "AUTO.LOITER"
-    TAKEOFF = "AUTO.TAKEOFF"
-    LAND = "AUTO.LAND"
-    RTL = "AUTO.RTL"
-    OFFBOARD = "OFFBOARD"
-
-
 MODE_PX4 = {Mode.HOLD: (PX4_MAIN_AUTO, PX4_AUTO_LOITER), Mode.TAKEOFF: (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
             Mode.LAND: (PX4_MAIN_AUTO, PX4_AUTO_LAND), Mode.RTL: (PX4_MAIN_AUTO, PX4_AUTO_RTL),
             Mode.OFFBOARD: (PX4_MAIN_OFFBOARD, 0)}
 
-
-class Event(Enum):
-    ARM = "arm"
-    DISARM = "disarm"                  # commanded, auto-disarm, crash
-    REQUEST_HOLD = "request hold"
-    REQUEST_TAKEOFF = "request takeoff"
-    REQUEST_LAND = "request land"
-    REQUEST_RTL = "request RTL"
-    REQUEST_OFFBOARD = "request offboard"
-    TAKEOFF_DONE = "takeoff done"
-    RTL_HOME = "RTL arrived home"
-    OFFBOARD_LOST = "offboard setpoints lost"
-    FAILSAFE_LAND = "failsafe land"
-    REBOOT = "reboot"
-
-
-def _build_transitions():
-    t = {}
-    for m in Mode:
-        for ev, to in ((Event.REQUEST_HOLD, Mode.HOLD), (Event.REQUEST_TAKEOFF, Mode.TAKEOFF),
-                       (Event.REQUEST_LAND, Mode.LAND), (Event.REQUEST_RTL, Mode.RTL),
-                       (Event.REQUEST_OFFBOARD, Mode.OFFBOARD), (Event.REBOOT, Mode.HOLD)):
-            t[(m, ev)] = to
-        # Disarming leaves LAND/RTL for Hold so that the vehicle can be armed again.
-        t[(m, Event.DISARM)] = Mode.HOLD if m in (Mode.LAND, Mode.RTL) else m
-    for m in (Mode.HOLD, Mode.TAKEOFF, Mode.OFFBOARD):  # PX4 cannot arm in LAND or RTL
-        t[(m, Event.ARM)] = m
-    t[(Mode.TAKEOFF, Event.TAKEOFF_DONE)] = Mode.HOLD
-    t[(Mode.RTL, Event.RTL_HOME)] = Mode.LAND
-    t[(Mode.OFFBOARD, Event.OFFBOARD_LOST)] = Mode.HOLD
-    t[(Mode.HOLD, Event.FAILSAFE_LAND)] = Mode.LAND
-    return t
-
-
-TRANSITIONS: dict[tuple[Mode, Event], Mode] = _build_transitions()
+TRANSITIONS: dict[tuple[Mode, Event], Mode] = PX4.transitions
 
 
 class IllegalTransition(RuntimeError):
@@ -192,11 +159,7 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
             | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY | mavlink.MAV_SYS_STATUS_PREARM_CHECK)
-_CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                 | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
-FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # "PX4 1.14.0 official"-like
+FLIGHT_SW_VERSION = PX4.flight_sw_version  # "PX4 1.14.0 official"-like
 
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = (mavlink.MAV_SEVERITY_CRITICAL, mavlink.MAV_SEVERITY_WARNING,
                                                    mavlink.MAV_SEVERITY_NOTICE, mavlink.MAV_SEVERITY_INFO)
@@ -215,17 +178,24 @@ class AutopilotStats:
 
 
 class Autopilot:
-    """PX4-like autopilot; see the module docstring. One instance per vehicle (all links)."""
+    """PX4-like or ArduCopter-like autopilot (cfg.autopilot); see the module docstring. One
+    instance per vehicle (all links)."""
 
     def __init__(self, cfg: SimConfig, unix_time_at_start_s: float = 0.0):
         self.cfg = cfg
+        self.pers: Personality = personality(cfg.autopilot)
+        self.param_defs = self.pers.param_defs
+        self.param_by_name = self.pers.param_by_name
+        self._param_index = {d.name: i for i, d in enumerate(self.param_defs)}
         self.sysid = cfg.identity.system_id
         self.compid = cfg.identity.component_id
         self.unix_t0 = unix_time_at_start_s
         v = cfg.vehicle
         self.thrust_max_n = v.thrust_max_n
-        self.params = initial_param_values(cfg)
-        self.gains = gains_from_params(self.params)
+        self.params = initial_param_values(cfg, self.param_defs)
+        # The inner-loop gains are parameters only where they are served (PX4 names)
+        self._gains_served = "MC_ROLLRATE_P" in self.param_by_name
+        self.gains = gains_from_params(self.params) if self._gains_served else cfg.gains
         self.gains_version = 0
         self.stats = AutopilotStats()
         self._outbox: list = []
@@ -236,7 +206,7 @@ class Autopilot:
     # ------------------------------------------------------------------ state
 
     def _boot(self) -> None:
-        self.mode = Mode.HOLD
+        self.mode = self.pers.boot_mode
         self.armed = False
         self.failsafe = False
         self.reboot_requested = False
@@ -255,6 +225,9 @@ class Autopilot:
         self._takeoff_alt_up = NAN   # NWU z of the takeoff target
         self._reject_text_t = -math.inf
         self._reject_suppressed = 0
+        self._guided_tracking = False  # ArduPilot GUIDED: a setpoint took over from the hold
+        self._guided_timed_out = False
+        self._level_yaw = NAN
         self._consumed_mah = 0.0
         self._amps = 0.0
         self._last_tick = None
@@ -268,19 +241,27 @@ class Autopilot:
         self._streams = {link: self._default_streams(link) for link in LINK_NAMES}
 
     def fire(self, event: Event) -> Mode:
-        """Apply one transition of TRANSITIONS; raises IllegalTransition if it has none."""
-        to = TRANSITIONS.get((self.mode, event))
+        """Apply one transition of the personality's table; raises IllegalTransition if it has none."""
+        to = self.pers.transitions.get((self.mode, event))
         if to is None:
             raise IllegalTransition(self.mode, event)
         self.mode = to
         return to
 
     def can(self, event: Event) -> bool:
-        return (self.mode, event) in TRANSITIONS
+        return (self.mode, event) in self.pers.transitions
 
     @property
     def custom_mode(self) -> int:
-        return px4_custom_mode(*MODE_PX4[self.mode])
+        return self.pers.custom_mode(self.mode)
+
+    @property
+    def mode_name(self) -> str:
+        return self.pers.mode_name(self.mode)
+
+    def _q(self, what: str) -> float:
+        """A quantity in SI units from the personality's parameter for it."""
+        return self.pers.quantity(self.params, what)
 
     @property
     def lockstep_steps(self) -> int:
@@ -357,9 +338,8 @@ class Autopilot:
     def _on_SET_MODE(self, msg, link, now):
         if not self._for_us(msg.target_system):
             return
-        main = (msg.custom_mode >> 16) & 0xFF
-        sub = (msg.custom_mode >> 24) & 0xFF
-        self._set_mode(msg, link, now, msg.base_mode, main, sub)
+        want = self.pers.decode_set_mode(msg.custom_mode)
+        self._set_mode(msg, link, now, msg.base_mode, want, self.pers.set_mode_ack_command)
 
     def _on_MISSION_REQUEST_LIST(self, msg, link, now):
         if self._for_us(msg.target_system, msg.target_component):
@@ -370,39 +350,39 @@ class Autopilot:
     # -------------------------------------------------- parameters
 
     def _param_value(self, index: int):
-        d = PARAM_DEFS[index]
+        d = self.param_defs[index]
         return mavlink.MAVLink_param_value_message(d.name.encode(), self.params[d.name],
-                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(PARAM_DEFS), index)
+                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(self.param_defs), index)
 
     def _on_PARAM_REQUEST_LIST(self, msg, link, now):
         if self._for_us(msg.target_system, msg.target_component):
-            for i in range(len(PARAM_DEFS)):
+            for i in range(len(self.param_defs)):
                 self._send(self._param_value(i), link)
 
     def _on_PARAM_REQUEST_READ(self, msg, link, now):
         if not self._for_us(msg.target_system, msg.target_component):
             return
         if msg.param_index >= 0:
-            if msg.param_index >= len(PARAM_DEFS):
-                self.statustext(SEV_WARNING, f"Param index {msg.param_index} out of range (0..{len(PARAM_DEFS) - 1})")
+            if msg.param_index >= len(self.param_defs):
+                self.statustext(SEV_WARNING, f"Param index {msg.param_index} out of range (0..{len(self.param_defs) - 1})")
                 return
             self._send(self._param_value(msg.param_index), link)
             return
         name = _param_name(msg.param_id)
-        if name not in PARAM_BY_NAME:
+        if name not in self.param_by_name:
             self.statustext(SEV_WARNING, f"Param read: unknown parameter {name!r}")
             return
-        self._send(self._param_value(PARAM_DEFS.index(PARAM_BY_NAME[name])), link)
+        self._send(self._param_value(self._param_index[name]), link)
 
     def _on_PARAM_SET(self, msg, link, now):
         if not self._for_us(msg.target_system, msg.target_component):
             return
         name = _param_name(msg.param_id)
-        d = PARAM_BY_NAME.get(name)
+        d = self.param_by_name.get(name)
         if d is None:
             self.statustext(SEV_WARNING, f"Param set refused: unknown parameter {name!r}")
             return
-        index = PARAM_DEFS.index(d)
+        index = self._param_index[name]
         value = float(msg.param_value)
         reason = None
         if not d.writable:
@@ -411,6 +391,8 @@ class Autopilot:
             reason = f"{name} must be finite, not {value}"
         elif not (d.lo <= value <= d.hi):
             reason = f"{name}={value:g} outside [{d.lo:g}, {d.hi:g}] {d.unit}".rstrip()
+        elif d.integer and value != round(value):
+            reason = f"{name} must be a whole number (a bitmask), not {value:g}"
         elif name == "QL_LOCKSTEP_HZ":
             try:
                 check_lockstep_hz(value)
@@ -446,45 +428,49 @@ class Autopilot:
 
     def _cmd_arm_disarm(self, msg, link, now, p, frame):
         cmd = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
-        force = p[1] == FORCE_MAGIC
+        pers = self.pers
         if _as_int(p[0]) not in (0, 1):
             self._ack(msg, link, cmd, DENIED, f"Arm/disarm: param1 must be 1 (arm) or 0 (disarm), not {p[0]}")
             return
         if p[0] == 1:
-            reason = self.arming_refusal(now, force)
+            reason = self.arming_refusal(now, p[1] in pers.force_arm)
             if reason:
-                self._ack(msg, link, cmd, TEMP_REJECTED, f"Arming denied: {reason}")
+                self._ack(msg, link, cmd, pers.arm_refused_result, reason)
                 return
             if not self.armed:
                 self._arm(now)
             self._ack(msg, link, cmd, ACCEPTED)
         else:
-            if self.armed and not self._state.landed and not force:
-                self._ack(msg, link, cmd, TEMP_REJECTED,
-                          "Disarming denied: not landed (param2=21196 forces it)")
+            if self.armed and not self._state.landed and p[1] not in pers.force_disarm:
+                force = int(min(pers.force_disarm))
+                self._ack(msg, link, cmd, pers.arm_refused_result,
+                          f"Disarming denied: not landed (param2={force} forces it)")
                 return
             if self.armed:
                 self._disarm("Disarmed by command", SEV_INFO)
             self._ack(msg, link, cmd, ACCEPTED)
 
     def arming_refusal(self, now: float, force: bool = False) -> str | None:
-        """Why arming is refused now, or None (PX4 pre-arm checks, reduced to this vehicle)."""
+        """Why arming is refused now (the personality's wording), or None: the pre-arm and arm
+        checks of PX4 / ArduCopter, reduced to what this vehicle can fail."""
         s = self._state
+        text = self.pers.arm_text
         if s.crash_reason:
-            return f"crashed ({s.crash_reason}); reboot to reset"
+            return text("crashed", crash=s.crash_reason)
         if not self.can(Event.ARM):
-            return f"not possible in {self.mode.value}"
+            return text("mode", mode=self.mode_name)
         if self.mode is Mode.OFFBOARD and not self._offboard_fresh(now):
-            return "OFFBOARD without a setpoint stream"
+            return text("offboard_stream")
         if force:
             return None
         if not s.landed:
-            return "not landed"
+            return text("not_landed")
         tilt = math.degrees(tilt_rad(s.x[6], s.x[7]))
-        if tilt > self.params["QL_ARM_TILT"]:
-            return f"tilted {tilt:.0f} deg (limit {self.params['QL_ARM_TILT']:.0f} deg)"
+        limit = self._q("arm_tilt_deg")
+        if tilt > limit:
+            return text("tilt", tilt=tilt, limit=limit)
         if self.battery_remaining() < 0.10:
-            return f"battery low ({100 * self.battery_remaining():.0f} %)"
+            return text("battery", pct=100 * self.battery_remaining())
         return None
 
     def _arm(self, now):
@@ -495,7 +481,7 @@ class Autopilot:
         self._landed_since = now if self._state.landed else None
         # recapture targets with the vehicle as it is now (a pending takeoff keeps its altitude)
         self._enter_mode(self.mode, now, self._takeoff_alt_up)
-        self.statustext(SEV_INFO, f"Armed in {self.mode.value}")
+        self.statustext(SEV_INFO, f"Armed in {self.mode_name}")
 
     def _disarm(self, text: str, severity: int) -> None:
         self.fire(Event.DISARM)
@@ -505,96 +491,109 @@ class Autopilot:
         self.statustext(severity, text)
 
     def _cmd_set_mode(self, msg, link, now, p, frame):
-        base, main, sub = _as_int(p[0]), _as_int(p[1]), _as_int(p[2]) or 0  # sub may be NaN/0: none
-        if base is None or main is None:
+        want = self.pers.decode_do_set_mode(p)
+        if _as_int(p[0]) is None or want is None:
             self._ack(msg, link, mavlink.MAV_CMD_DO_SET_MODE, DENIED,
-                      f"Mode change denied: base mode {p[0]} and custom main mode {p[1]} must be given")
+                      self.pers.do_set_mode_usage_text.format(p0=p[0], p1=p[1]))
             return
-        self._set_mode(msg, link, now, base, main, sub)
+        self._set_mode(msg, link, now, _as_int(p[0]), want, mavlink.MAV_CMD_DO_SET_MODE)
 
-    def _set_mode(self, msg, link, now, base_mode, main, sub):
-        cmd = mavlink.MAV_CMD_DO_SET_MODE
+    def _set_mode(self, msg, link, now, base_mode, want, ack_command):
+        """`want`: the Mode the personality decoded, or its ModeRefusal."""
         if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._ack(msg, link, cmd, DENIED,
-                      "Mode change denied: set MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and a PX4 custom mode")
+            self._ack(msg, link, ack_command, DENIED, self.pers.no_custom_flag_text)
             return
-        want = None
-        if main == PX4_MAIN_OFFBOARD:
-            want = Mode.OFFBOARD
-        elif main == PX4_MAIN_AUTO:
-            want = {PX4_AUTO_LOITER: Mode.HOLD, PX4_AUTO_TAKEOFF: Mode.TAKEOFF,
-                    PX4_AUTO_LAND: Mode.LAND, PX4_AUTO_RTL: Mode.RTL}.get(sub)
-            if want is None:
-                why = ("no mission support (AUTO.MISSION)" if sub == PX4_AUTO_MISSION
-                       else f"AUTO sub mode {sub} unsupported")
-                self._ack(msg, link, cmd, DENIED, f"Mode change denied: {why}")
-                return
-        elif main in _MANUAL_MAIN_NAMES:
-            self._ack(msg, link, cmd, DENIED,
-                      f"Mode change denied: {_MANUAL_MAIN_NAMES[main]} needs manual control input (no RC)")
-            return
-        else:
-            self._ack(msg, link, cmd, DENIED, f"Mode change denied: unknown PX4 main mode {main}")
+        if isinstance(want, ModeRefusal):
+            self._ack(msg, link, ack_command, want.result, want.text)
             return
         reason = self.mode_refusal(want, now)
         if reason:
-            self._ack(msg, link, cmd, TEMP_REJECTED, f"Switching to {want.value} denied: {reason}")
+            self._ack(msg, link, ack_command, self.pers.mode_refused_result,
+                      self.pers.mode_refused_text(want, reason))
             return
         self.request_mode(want, now)
-        self._ack(msg, link, cmd, ACCEPTED)
+        self._ack(msg, link, ack_command, ACCEPTED)
 
     def mode_refusal(self, want: Mode, now: float) -> str | None:
-        if self._state.crash_reason and want is not Mode.HOLD:
+        s = self._state
+        if s.crash_reason and want not in (Mode.HOLD, self.pers.boot_mode):
             return "crashed"
         if want is Mode.OFFBOARD and not self._offboard_fresh(now):
             return "no setpoints (stream one at > 2 Hz first)"
-        if want is Mode.RTL and self._state.landed:
+        if want is Mode.RTL and s.landed:
             return "landed"
+        if want is Mode.STABILIZE and self.armed and not s.landed:
+            # ArduCopter would take the pilot's throttle: this vehicle has no RC, so it would fall
+            return "no RC input: the bundled vehicle has no pilot throttle in flight"
         return None
 
-    _REQUEST = {Mode.HOLD: Event.REQUEST_HOLD, Mode.TAKEOFF: Event.REQUEST_TAKEOFF,
-                Mode.LAND: Event.REQUEST_LAND, Mode.RTL: Event.REQUEST_RTL,
-                Mode.OFFBOARD: Event.REQUEST_OFFBOARD}
-
     def request_mode(self, want: Mode, now: float, takeoff_alt_up: float = NAN) -> None:
-        """A user's mode change (already checked): clears the failsafe."""
+        """A user's mode change (already checked): clears the failsafe. Asking for the mode the
+        vehicle shows already changes nothing (ArduPilot: GUIDED during GUIDED's takeoff)."""
         self.failsafe = False
         self._failsafe_land_at = math.inf
-        if want is self.mode and want is not Mode.TAKEOFF:
+        if want is not Mode.TAKEOFF and self.pers.custom_mode(want) == self.custom_mode:
             return
-        self.fire(self._REQUEST[want])
+        shown = self.mode_name
+        self.fire(REQUEST_EVENT[want])
         self._enter_mode(want, now, takeoff_alt_up)
-        self.statustext(SEV_INFO, f"Mode {want.value}")
+        if self.mode_name != shown:
+            self.statustext(SEV_INFO, f"Mode {self.mode_name}")
+        elif want is Mode.TAKEOFF:  # ArduPilot: GUIDED's takeoff
+            self.statustext(SEV_INFO, f"Takeoff: climbing to {self._takeoff_alt_up:.1f} m above home")
 
     def _enter_mode(self, mode: Mode, now: float, takeoff_alt_up: float = NAN) -> None:
         x = self._state.x
         landed = self._state.landed
         self._target_yaw = x[8]
         self._ramp = None
-        if mode is Mode.HOLD:
+        if mode in (Mode.HOLD, Mode.GUIDED):
             self._hold_on_ground = landed
             self._target = _braking_point(x, self.gains)
+            self._guided_tracking = False
+        elif mode is Mode.GUIDED_NOGPS:
+            # ArduCopter angle_control_start: level, zero climb rate, until a setpoint comes
+            self._guided_tracking = True
+            self._offboard_demand = None
+            self._guided_timed_out = False
+            self._level_yaw = x[8]
         elif mode is Mode.TAKEOFF:
             # NWU z is height above home
-            alt = takeoff_alt_up if math.isfinite(takeoff_alt_up) else self.params["MIS_TAKEOFF_ALT"]
+            alt = takeoff_alt_up if math.isfinite(takeoff_alt_up) else self._q("default_takeoff_alt_m")
             self._takeoff_alt_up = alt
             self._target = (x[0], x[1], alt)
-        elif mode is Mode.LAND:
+        elif mode in (Mode.LAND, Mode.RTL_LAND):
             bp = _braking_point(x, self.gains)
             self._target = (bp[0], bp[1], NAN)
         elif mode is Mode.RTL:
             self._rtl_phase = "climb"
-            self._goto(now, (x[0], x[1], x[2]), (x[0], x[1], max(x[2], self.params["RTL_RETURN_ALT"])))
+            self._goto(now, (x[0], x[1], x[2]), (x[0], x[1], max(x[2], self._q("rtl_alt_m"))))
 
     def _cmd_takeoff(self, msg, link, now, p, frame):
         cmd = mavlink.MAV_CMD_NAV_TAKEOFF
-        alt_amsl = p[6]
+        alt = p[6]
         home = self.cfg.home.alt_m
         up = NAN
-        if math.isfinite(alt_amsl):
-            up = alt_amsl - home
+        if self.pers.takeoff_alt_relative:
+            # ArduCopter: param7 above home; only armed, landed and in GUIDED (do_user_takeoff)
+            s = self._state
+            why = None
+            if not self.armed:
+                why = "not armed (arm in GUIDED first)"
+            elif self.mode is not Mode.GUIDED:
+                why = f"{self.mode_name} has no user takeoff (use GUIDED)"
+            elif not s.landed:
+                why = "already flying"
+            elif not (math.isfinite(alt) and alt >= 0.5):
+                why = f"altitude {alt} m above home must be at least 0.5 m"
+            if why:
+                self._ack(msg, link, cmd, FAILED, f"Takeoff failed: {why}")
+                return
+            up = alt
+        elif math.isfinite(alt):
+            up = alt - home
             if up < 0.5:
-                self._ack(msg, link, cmd, DENIED, f"Takeoff denied: altitude {alt_amsl:.1f} m AMSL is "
+                self._ack(msg, link, cmd, DENIED, f"Takeoff denied: altitude {alt:.1f} m AMSL is "
                           f"less than 0.5 m above home ({home:.1f} m AMSL)")
                 return
         reason = self.mode_refusal(Mode.TAKEOFF, now)
@@ -617,7 +616,8 @@ class Autopilot:
         self._ack(msg, link, mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, ACCEPTED)
 
     def _cmd_reposition(self, msg, link, now, p, frame):
-        """MAV_CMD_DO_REPOSITION: hold at a new point (QGC "go to", MAVSDK goto_location)."""
+        """MAV_CMD_DO_REPOSITION: hold at a new point (QGC "go to", MAVSDK goto_location); PX4
+        flies there in Hold, ArduCopter in GUIDED."""
         cmd = mavlink.MAV_CMD_DO_REPOSITION
         if not self.armed or self._state.landed:
             self._ack(msg, link, cmd, TEMP_REJECTED, "Reposition denied: not flying")
@@ -643,8 +643,12 @@ class Autopilot:
         if math.hypot(n - x[0], w - x[1]) > self.cfg.limits.pos_max_m or up < 0.5:
             self._ack(msg, link, cmd, DENIED, "Reposition denied: target too far or below 0.5 m")
             return
-        if self.mode is not Mode.HOLD:
-            self.request_mode(Mode.HOLD, now)
+        where = self.pers.reposition_mode  # PX4: Hold; ArduPilot: GUIDED
+        if self.mode is not where:
+            self.request_mode(where, now)
+        if self.can(Event.SETPOINT_TAKES_OVER):  # ArduPilot: a new GUIDED target ends its takeoff
+            self.fire(Event.SETPOINT_TAKES_OVER)
+        self._guided_tracking = False
         self.failsafe = False
         self._failsafe_land_at = math.inf
         self._hold_on_ground = False
@@ -735,6 +739,7 @@ class Autopilot:
 
     def _setpoint(self, now, parse, msg):
         try:
+            self._check_setpoint_mode(msg.get_type())
             demand = parse(msg)
         except SetpointRejected as e:
             self.stats.setpoints_rejected += 1
@@ -750,6 +755,22 @@ class Autopilot:
         self.stats.setpoints_accepted += 1
         self._last_sp_t = now
         self._offboard_demand = demand
+        if self.can(Event.SETPOINT_TAKES_OVER):  # ArduPilot: GUIDED's takeoff gives way to it
+            self.fire(Event.SETPOINT_TAKES_OVER)
+        if self.mode in (Mode.GUIDED, Mode.GUIDED_NOGPS):
+            self._guided_tracking = True
+            self._guided_timed_out = False
+
+    def _check_setpoint_mode(self, kind: str) -> None:
+        """ArduPilot takes GUIDED setpoints in its GUIDED modes only (PX4: in every mode)."""
+        pers = self.pers
+        if pers.accepts_setpoint(kind, self.mode):
+            return
+        modes = sorted({pers.mode_name(m) for m in pers.setpoint_modes[kind]})
+        if not modes:
+            raise SetpointRejected(f"{kind} is not an input of {pers.title}")
+        raise SetpointRejected(f"{kind} ignored in {self.mode_name}: {pers.title} accepts it in "
+                               f"{' and '.join(modes)} only")
 
     def _parse_attitude_target(self, m):
         mask = m.type_mask
@@ -767,7 +788,7 @@ class Autopilot:
                 raise SetpointRejected(f"type_mask {mask}: rates-only setpoint must give all three rates")
             r = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
             _check_vec("body rate", r, lim, "rad/s")
-            return inner.RateDemand(frames.frd_to_flu(r), t)
+            return inner.RateDemand(frames.frd_to_flu(r), *self.pers.thrust_meaning(t, self.params))
         q = tuple(m.q)
         if not all(math.isfinite(c) for c in q):
             raise SetpointRejected("non-finite attitude quaternion")
@@ -779,7 +800,8 @@ class Autopilot:
         if not rate_bits & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
             _check_vec("yaw rate", (m.body_yaw_rate,), lim, "rad/s")
             yaw_ff = frames.ned_to_nwu((0.0, 0.0, m.body_yaw_rate))[2]
-        return inner.AttitudeDemand(frames.quat_ned_to_nwu(q), t, yaw_ff)
+        thrust, climb = self.pers.thrust_meaning(t, self.params)
+        return inner.AttitudeDemand(frames.quat_ned_to_nwu(q), thrust, yaw_ff, climb)
 
     def _parse_position_target(self, m):
         if m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
@@ -844,8 +866,8 @@ class Autopilot:
                 self._disarm(f"Crash: {state.crash_reason}; disarmed", SEV_CRITICAL)
             else:
                 self.statustext(SEV_CRITICAL, f"Crash: {state.crash_reason}")
-            if self.mode is not Mode.HOLD:
-                self.fire(Event.REQUEST_HOLD)
+            if self.mode is not self.pers.boot_mode:
+                self.fire(REQUEST_EVENT[self.pers.boot_mode])
             self._hold_on_ground = True
         if not self.armed:
             return None
@@ -856,17 +878,14 @@ class Autopilot:
         else:
             self._landed_since = None
             self._took_off = True
-        t_land = self.params["COM_DISARM_LAND"]
-        t_pre = self.params["COM_DISARM_PRFLT"]
         if self._landed_since is not None:
-            if self._took_off and t_land >= 0.0 and now - self._landed_since >= t_land:
-                self._disarm("Landing detected: auto-disarmed", SEV_INFO)
+            delay = self.pers.auto_disarm_after_s(self.mode, self._took_off, self.params)
+            since = self._landed_since if self._took_off else self._armed_at
+            if delay is not None and now - since >= delay:
+                self._disarm("Landing detected: auto-disarmed" if self._took_off
+                             else f"Auto-disarmed: no takeoff within {delay:g} s of arming", SEV_INFO)
                 return None
-            if (not self._took_off and t_pre >= 0.0 and now - self._armed_at >= t_pre
-                    and self.mode is not Mode.TAKEOFF):
-                self._disarm(f"Auto-disarmed: no takeoff within {t_pre:g} s of arming", SEV_INFO)
-                return None
-        # offboard loss -> hold -> land
+        # PX4 offboard loss -> hold -> land
         if self.mode is Mode.OFFBOARD and now - self._last_sp_t > self.params["COM_OF_LOSS_T"]:
             self.fire(Event.OFFBOARD_LOST)
             self.failsafe = True
@@ -887,7 +906,11 @@ class Autopilot:
         m = self.mode
         if m is Mode.OFFBOARD:
             return self._offboard_demand
-        if m is Mode.HOLD:
+        if m is Mode.STABILIZE:
+            return inner.IdleDemand()  # no RC: throttle at zero (flight into STABILIZE is refused)
+        if m in (Mode.GUIDED, Mode.GUIDED_NOGPS) and self._guided_tracking:
+            return self._guided_demand(now, s)
+        if m in (Mode.HOLD, Mode.GUIDED):
             if self._hold_on_ground and s.landed:
                 return inner.IdleDemand()
             self._hold_on_ground = False
@@ -897,14 +920,15 @@ class Autopilot:
                 self.fire(Event.TAKEOFF_DONE)
                 self._hold_on_ground = False
                 self._target = (self._target[0], self._target[1], self._takeoff_alt_up)
-                self.statustext(SEV_INFO, f"Takeoff done at {x[2]:.1f} m: Hold")
+                then = "Hold" if self.mode is Mode.HOLD else f"holding in {self.mode_name}"
+                self.statustext(SEV_INFO, f"Takeoff done at {x[2]:.1f} m: {then}")
                 return inner.PositionDemand(pos_nwu_m=self._target, yaw_rad=self._target_yaw)
             return inner.PositionDemand(pos_nwu_m=self._target, yaw_rad=self._target_yaw,
-                                        vel_up_max_m_s=self.params["MPC_TKO_SPEED"])
-        if m is Mode.LAND:
+                                        vel_up_max_m_s=self._q("takeoff_speed_m_s"))
+        if m in (Mode.LAND, Mode.RTL_LAND):
             if s.landed:
                 return inner.IdleDemand()
-            v = self.params["MPC_LAND_SPEED"]
+            v = self._q("land_speed_m_s")
             return inner.PositionDemand(pos_nwu_m=self._target, vel_nwu_m_s=(NAN, NAN, -v),
                                         yaw_rad=self._target_yaw, vel_dn_max_m_s=v)
         # RTL: climb, return at altitude, then land
@@ -915,20 +939,49 @@ class Autopilot:
             self.statustext(SEV_INFO, "RTL: returning home")
         if (self._rtl_phase == "return" and self._ramp is None and math.hypot(x[0], x[1]) < 0.3
                 and math.hypot(x[3], x[4]) < 0.3):
-            self.fire(Event.RTL_HOME)
-            self._enter_mode(Mode.LAND, now)
+            self.fire(Event.RTL_HOME)  # PX4: AUTO.LAND; ArduPilot: RTL's own final descent
+            self._enter_mode(self.mode, now)
             self._target = (0.0, 0.0, NAN)  # land on home, not where the braking would end
             self.statustext(SEV_INFO, "RTL: home reached, landing")
             return self._demand(now, s)
         return self._hold_demand(now)
 
+    def _guided_demand(self, now: float, s: VehicleState):
+        """ArduCopter GUIDED / GUIDED_NOGPS tracking a setpoint. Attitude and rate setpoints
+        time out after GUID_TIMEOUT to level with zero climb rate (mode_guided.cpp
+        angle_control_run); velocity and acceleration targets time out to a stop; position
+        targets persist. On the ground only a climb (or thrust) above zero spools up."""
+        d = self._offboard_demand
+        stale = d is not None and now - self._last_sp_t > self._q("setpoint_timeout_s")
+        if stale and isinstance(d, inner.PositionDemand):
+            if all(math.isnan(v) for v in d.vel_nwu_m_s + d.acc_nwu_m_s2):
+                return d
+            self._guided_tracking = False
+            self._enter_mode(Mode.GUIDED, now)
+            self.statustext(SEV_WARNING, f"GUIDED: no setpoint for {self._q('setpoint_timeout_s'):g} s "
+                            f"(GUID_TIMEOUT): stopping")
+            return self._demand(now, s)
+        if d is None or stale:
+            if stale and not self._guided_timed_out:
+                self._guided_timed_out = True
+                self._level_yaw = s.x[8]
+                self.statustext(SEV_WARNING, f"GUIDED: no setpoint for {self._q('setpoint_timeout_s'):g} s "
+                                f"(GUID_TIMEOUT): levelling, holding altitude")
+            d = inner.AttitudeDemand(frames.euler_to_quat((0.0, 0.0, self._level_yaw)), NAN, 0.0, 0.0)
+        if s.landed and isinstance(d, (inner.RateDemand, inner.AttitudeDemand)):
+            up = d.climb_up_m_s if math.isfinite(d.climb_up_m_s) else d.thrust_norm
+            if not up > 0.0:
+                return inner.IdleDemand()
+        return d
+
     def _goto(self, now: float, start, target) -> None:
         """Fly a straight line to `target` (NWU) on a trapezoidal speed profile, as PX4's AUTO
-        modes smooth their setpoints (offboard setpoints are not smoothed, as in PX4)."""
-        g = self.gains
+        modes smooth their setpoints (offboard setpoints are not smoothed, as in PX4); the
+        speeds are the personality's (MPC_XY_VEL_MAX ... / WPNAV_SPEED ...)."""
+        q = self._q
         self._target = target
-        self._ramp = Ramp.between(start, target, now, g.mpc_xy_vel_max, g.mpc_z_vel_max_up,
-                                  g.mpc_z_vel_max_dn, self.params["MPC_ACC_HOR"])
+        self._ramp = Ramp.between(start, target, now, q("goto_xy_m_s"), q("goto_up_m_s"),
+                                  q("goto_dn_m_s"), q("goto_acc_m_s2"))
 
     def _hold_demand(self, now: float):
         if self._ramp is not None:
@@ -995,8 +1048,7 @@ class Autopilot:
         t_us = int(now * 1e6)
         home = self.cfg.home
         if name == "HEARTBEAT":
-            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED \
-                | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+            base = self.pers.base_mode_flags(self.mode)
             if self.armed:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             if s.crash_reason:
@@ -1005,11 +1057,11 @@ class Autopilot:
                 status = mavlink.MAV_STATE_CRITICAL
             else:
                 status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-            return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+            return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, self.pers.mav_autopilot,
                                                      base, self.custom_mode, status, 3)
         if name == "AUTOPILOT_VERSION":
             return mavlink.MAVLink_autopilot_version_message(
-                _CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, list(b"quadlink"), [0] * 8, [0] * 8, 0, 0,
+                self.pers.capabilities, self.pers.flight_sw_version, 0, 0, 0, list(b"quadlink"), [0] * 8, [0] * 8, 0, 0,
                 0x51_4C_00_00_00_00_00_00 | self.sysid)
         if name == "HOME_POSITION":
             return mavlink.MAVLink_home_position_message(
@@ -1040,7 +1092,7 @@ class Autopilot:
                 ls = mavlink.MAV_LANDED_STATE_ON_GROUND
             elif self.mode is Mode.TAKEOFF and self.armed:
                 ls = mavlink.MAV_LANDED_STATE_TAKEOFF
-            elif self.mode is Mode.LAND and self.armed:
+            elif self.mode in self.pers.landing_modes and self.armed:
                 ls = mavlink.MAV_LANDED_STATE_LANDING
             else:
                 ls = mavlink.MAV_LANDED_STATE_IN_AIR
@@ -1097,7 +1149,7 @@ class Autopilot:
         arm = "ARMED" if self.armed else "disarmed"
         fs = " FAILSAFE" if self.failsafe else ""
         crash = f" CRASHED({self._state.crash_reason})" if self._state.crash_reason else ""
-        return (f"t={self._state.t_s:8.2f}s {self.mode.value:<12} {arm}{fs}{crash} "
+        return (f"t={self._state.t_s:8.2f}s {self.mode_name:<12} {arm}{fs}{crash} "
                 f"pos_ned=({x[0]:+.2f},{-x[1]:+.2f},{-x[2]:+.2f}) m "
                 f"sp ok/rej={self.stats.setpoints_accepted}/{self.stats.setpoints_rejected}")
 

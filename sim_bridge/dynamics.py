@@ -44,7 +44,7 @@ def derivative(t: float, x, u, p: VehicleParams, d=ZERO6) -> tuple:
 
 def rk4_step(t: float, x, u, p: VehicleParams, h: float, disturbance=None) -> tuple:
     """One classical RK4 step with u held over the step; disturbance(t) -> d or None.
-    Reference implementation; `make_rk4` gives the same result about 2x faster."""
+    Reference implementation; `make_rk4` gives the same result about 3x faster."""
     f = derivative
     if disturbance is None:
         d0 = d1 = d2 = ZERO6
@@ -67,7 +67,11 @@ def make_rk4(p: VehicleParams):
     """A fast RK4 stepper for fixed parameters: step(t, x, u, h, disturbance) -> x_next.
 
     Same arithmetic as `rk4_step` (tested to agree to rounding), with the parameters folded
-    into constants and the stages written out, because tuple building dominated the step.
+    into constants. Without a disturbance the four stages are written out in full: calls,
+    tuple building and indexing were a third of the step (11.7 -> 7.9 us, benchmarks/), and
+    `q * abs(q)` is a conditional, not a builtin call. The constants are default arguments so
+    that they are fast locals, not closure cells. With a disturbance, `acc` keeps one copy
+    of the model.
     """
     m = p.mass_kg
     g = p.g_m_s2
@@ -93,7 +97,7 @@ def make_rk4(p: VehicleParams):
                 c2 * dphi * dpsi + j2 * dphi * wr - ka2 * wt + b3 + d[4],
                 c3 * dphi * dth - ka3 * wp + b4 + d[5])
 
-    def step(t, x, u, h, disturbance=None):
+    def step_general(t, x, u, h, disturbance=None):
         x0, y0, z0, vx, vy, vz, f0, t0, s0, df, dt_, ds = x
         u1, u2, u3, u4, wr = u
         a, b2, b3, b4 = u1 / m, u2 / ix, u3 / iy, u4 / iz
@@ -128,5 +132,117 @@ def make_rk4(p: VehicleParams):
                 df + h6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
                 dt_ + h6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
                 ds + h6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5]))
+
+    if not absdrag:  # the print's k q_dot^2: rare (reproduction only), no unrolled copy
+        return step_general
+
+    def step(t, x, u, h, disturbance=None, cos=cos, sin=sin, m=m, g=g, kfx=kfx, kfy=kfy,
+             kfz=kfz, ix=ix, iy=iy, iz=iz, c1=c1, c2=c2, c3=c3, j1=j1, j2=j2, ka1=ka1,
+             ka2=ka2, ka3=ka3):
+        if disturbance is not None:
+            return step_general(t, x, u, h, disturbance)
+        # stage k: (ax, ay, az) linear and (af, at, as) angular accelerations at the stage
+        # point (v*, f*, t*, s*, df*, dt*, ds*); x1 = x
+        x0, y0, z0, vx1, vy1, vz1, f1, t1, s1, df1, dt1, ds1 = x
+        u1, u2, u3, u4, wr = u
+        a = u1 / m
+        b2 = u2 / ix
+        b3 = u3 / iy
+        b4 = u4 / iz
+        jw1 = j1 * wr
+        jw2 = j2 * wr
+        hh = 0.5 * h
+        cf = cos(f1)
+        sf = sin(f1)
+        ct = cos(t1)
+        st = sin(t1)
+        cp = cos(s1)
+        sp = sin(s1)
+        stcf = st * cf
+        ax1 = a * (cp * stcf + sp * sf) - kfx * vx1
+        ay1 = a * (sp * stcf - cp * sf) - kfy * vy1
+        az1 = a * (ct * cf) - g - kfz * vz1
+        af1 = (c1 * ds1 - jw1) * dt1 - ka1 * df1 * (df1 if df1 > 0.0 else -df1) + b2
+        at1 = (c2 * ds1 + jw2) * df1 - ka2 * dt1 * (dt1 if dt1 > 0.0 else -dt1) + b3
+        as1 = c3 * df1 * dt1 - ka3 * ds1 * (ds1 if ds1 > 0.0 else -ds1) + b4
+        vx2 = vx1 + hh * ax1
+        vy2 = vy1 + hh * ay1
+        vz2 = vz1 + hh * az1
+        df2 = df1 + hh * af1
+        dt2 = dt1 + hh * at1
+        ds2 = ds1 + hh * as1
+        f2 = f1 + hh * df1
+        t2 = t1 + hh * dt1
+        s2 = s1 + hh * ds1
+        cf = cos(f2)
+        sf = sin(f2)
+        ct = cos(t2)
+        st = sin(t2)
+        cp = cos(s2)
+        sp = sin(s2)
+        stcf = st * cf
+        ax2 = a * (cp * stcf + sp * sf) - kfx * vx2
+        ay2 = a * (sp * stcf - cp * sf) - kfy * vy2
+        az2 = a * (ct * cf) - g - kfz * vz2
+        af2 = (c1 * ds2 - jw1) * dt2 - ka1 * df2 * (df2 if df2 > 0.0 else -df2) + b2
+        at2 = (c2 * ds2 + jw2) * df2 - ka2 * dt2 * (dt2 if dt2 > 0.0 else -dt2) + b3
+        as2 = c3 * df2 * dt2 - ka3 * ds2 * (ds2 if ds2 > 0.0 else -ds2) + b4
+        vx3 = vx1 + hh * ax2
+        vy3 = vy1 + hh * ay2
+        vz3 = vz1 + hh * az2
+        df3 = df1 + hh * af2
+        dt3 = dt1 + hh * at2
+        ds3 = ds1 + hh * as2
+        f3 = f1 + hh * df2
+        t3 = t1 + hh * dt2
+        s3 = s1 + hh * ds2
+        cf = cos(f3)
+        sf = sin(f3)
+        ct = cos(t3)
+        st = sin(t3)
+        cp = cos(s3)
+        sp = sin(s3)
+        stcf = st * cf
+        ax3 = a * (cp * stcf + sp * sf) - kfx * vx3
+        ay3 = a * (sp * stcf - cp * sf) - kfy * vy3
+        az3 = a * (ct * cf) - g - kfz * vz3
+        af3 = (c1 * ds3 - jw1) * dt3 - ka1 * df3 * (df3 if df3 > 0.0 else -df3) + b2
+        at3 = (c2 * ds3 + jw2) * df3 - ka2 * dt3 * (dt3 if dt3 > 0.0 else -dt3) + b3
+        as3 = c3 * df3 * dt3 - ka3 * ds3 * (ds3 if ds3 > 0.0 else -ds3) + b4
+        vx4 = vx1 + h * ax3
+        vy4 = vy1 + h * ay3
+        vz4 = vz1 + h * az3
+        df4 = df1 + h * af3
+        dt4 = dt1 + h * at3
+        ds4 = ds1 + h * as3
+        f4 = f1 + h * df3
+        t4 = t1 + h * dt3
+        s4 = s1 + h * ds3
+        cf = cos(f4)
+        sf = sin(f4)
+        ct = cos(t4)
+        st = sin(t4)
+        cp = cos(s4)
+        sp = sin(s4)
+        stcf = st * cf
+        ax4 = a * (cp * stcf + sp * sf) - kfx * vx4
+        ay4 = a * (sp * stcf - cp * sf) - kfy * vy4
+        az4 = a * (ct * cf) - g - kfz * vz4
+        af4 = (c1 * ds4 - jw1) * dt4 - ka1 * df4 * (df4 if df4 > 0.0 else -df4) + b2
+        at4 = (c2 * ds4 + jw2) * df4 - ka2 * dt4 * (dt4 if dt4 > 0.0 else -dt4) + b3
+        as4 = c3 * df4 * dt4 - ka3 * ds4 * (ds4 if ds4 > 0.0 else -ds4) + b4
+        h6 = h / 6.0
+        return (x0 + h6 * (vx1 + 2.0 * (vx2 + vx3) + vx4),
+                y0 + h6 * (vy1 + 2.0 * (vy2 + vy3) + vy4),
+                z0 + h6 * (vz1 + 2.0 * (vz2 + vz3) + vz4),
+                vx1 + h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4),
+                vy1 + h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4),
+                vz1 + h6 * (az1 + 2.0 * (az2 + az3) + az4),
+                f1 + h6 * (df1 + 2.0 * (df2 + df3) + df4),
+                t1 + h6 * (dt1 + 2.0 * (dt2 + dt3) + dt4),
+                s1 + h6 * (ds1 + 2.0 * (ds2 + ds3) + ds4),
+                df1 + h6 * (af1 + 2.0 * (af2 + af3) + af4),
+                dt1 + h6 * (at1 + 2.0 * (at2 + at3) + at4),
+                ds1 + h6 * (as1 + 2.0 * (as2 + as3) + as4))
 
     return step

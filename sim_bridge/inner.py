@@ -25,6 +25,11 @@ The paper's model (eq. 8) lets the moments drive Euler-angle accelerations; at s
 these equal body-axis angular accelerations. The rate loop, as PX4 does with any airframe,
 treats the moments as body moments and lets feedback absorb the difference.
 
+A rate or attitude demand may carry a climb rate instead of a thrust (ArduCopter's GUIDED
+angle control, mode_guided.cpp angle_control_run): the vertical loop then integrates an
+altitude target from the climb rate and closes it through PositionControl's z axis, and the
+collective is its vertical thrust divided by cos(tilt) (ArduPilot's angle boost).
+
 All loops run at the vehicle's control rate (250 Hz: every 4th 1 kHz physics step).
 """
 from __future__ import annotations
@@ -110,14 +115,16 @@ class IdleDemand:
 @dataclass(frozen=True, slots=True)
 class RateDemand:
     rate_flu_rad_s: Vec3
-    thrust_norm: float
+    thrust_norm: float                # NaN when climb_up_m_s gives the vertical demand
+    climb_up_m_s: float = NAN         # finite: hold this climb rate (the loops choose the thrust)
 
 
 @dataclass(frozen=True, slots=True)
 class AttitudeDemand:
     q_nwu: Quat
-    thrust_norm: float
-    yaw_rate_ff_rad_s: float = 0.0  # about world up (NWU), i.e. -(NED yaw rate)
+    thrust_norm: float                # NaN when climb_up_m_s gives the vertical demand
+    yaw_rate_ff_rad_s: float = 0.0    # about world up (NWU), i.e. -(NED yaw rate)
+    climb_up_m_s: float = NAN
 
 
 @dataclass(frozen=True, slots=True)
@@ -471,6 +478,7 @@ class InnerLoops:
         self.pos.reset()
         self._kind = None
         self._yaw_hold = NAN
+        self._z_target = NAN
         self._prev_rate = None
         self._prev_vel = None
         self._ang_acc = ZERO3
@@ -481,11 +489,15 @@ class InnerLoops:
     def update(self, x, demand, dt: float, landed: bool, saturated: bool):
         """x: the 12-state (NWU, ZYX Euler, Euler rates). Returns (thrust_n, moment_flu_nm)."""
         dt = _clamp(dt, 1e-4, 0.05)
-        kind = type(demand)
-        if kind is not self._kind:
+        climb = getattr(demand, "climb_up_m_s", NAN)
+        kind = (type(demand), math.isfinite(climb))
+        if kind != self._kind:
             self.rate.reset()
             self.pos.reset()
             self._yaw_hold = NAN
+            self._z_target = NAN
+            if kind[1] and self._kind is not None:
+                self._init_vertical(x)
             self._kind = kind
         euler = (x[6], x[7], x[8])
         rate = frames.euler_rates_to_body_rates(euler, (x[9], x[10], x[11]))
@@ -503,9 +515,13 @@ class InnerLoops:
         att_tracked = True
         if isinstance(demand, RateDemand):
             rate_sp, thrust, q_sp, att_tracked = demand.rate_flu_rad_s, demand.thrust_norm, q, False
+            if math.isfinite(climb):
+                thrust = self._climb_thrust(x, climb, dt)
         else:
             if isinstance(demand, AttitudeDemand):
                 q_sp, thrust, yff = demand.q_nwu, demand.thrust_norm, demand.yaw_rate_ff_rad_s
+                if math.isfinite(climb):
+                    thrust = self._climb_thrust(x, climb, dt)
             else:
                 thr = self.pos.update((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot, demand, dt)
                 thrust = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)
@@ -528,6 +544,33 @@ class InnerLoops:
                                   torque_flu_norm=torque, attitude_tracked=att_tracked,
                                   rates_tracked=True)
         return self._out(thrust, torque)
+
+    Z_LEASH_M = 0.5     # the altitude target stays this close to the vehicle (no wind-up)
+    CLIMB_ACC_M_S2 = 2.5  # the climb-rate demand is shaped to this acceleration (ArduPilot: PILOT_ACCEL_Z)
+
+    def _climb_thrust(self, x, climb_up_m_s: float, dt: float) -> float:
+        """Collective for a climb-rate demand: the climb rate shaped to CLIMB_ACC_M_S2, an
+        altitude target integrated from it, PositionControl's z loop on both, divided by
+        cos(tilt) (the angle boost) -- ArduPilot's set_pos_target_U_from_climb_rate."""
+        z = x[2]
+        if math.isnan(self._z_target):
+            self._z_target, self._climb_shaped = z, x[5]
+        step = self.CLIMB_ACC_M_S2 * dt
+        dv = _clamp(climb_up_m_s - self._climb_shaped, -step, step)
+        self._climb_shaped += dv
+        v = self._climb_shaped
+        self._z_target = _clamp(self._z_target + v * dt, z - self.Z_LEASH_M, z + self.Z_LEASH_M)
+        d = PositionDemand(pos_nwu_m=(NAN, NAN, self._z_target), vel_nwu_m_s=(NAN, NAN, v),
+                           acc_nwu_m_s2=(NAN, NAN, dv / dt))
+        thr = self.pos.update((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot, d, dt)
+        cos_tilt = max(0.5, math.cos(x[6]) * math.cos(x[7]))
+        return _clamp(thr[2] / cos_tilt, self.pos.thr_min, self.pos.thr_max)
+
+    def _init_vertical(self, x) -> None:
+        """Entering climb-rate control from another demand: start the vertical integrator at
+        the thrust the vehicle has now, so the switch does not jolt (ArduPilot init_U_controller)."""
+        thr_z = self._last_thrust_n / self.thrust_max_n * max(0.5, math.cos(x[6]) * math.cos(x[7]))
+        self.pos.vel_int[2] = _clamp(thr_z * self.g / self.hover_thrust - self.g, -self.g, self.g)
 
     def _filter_derivatives(self, rate: Vec3, vel: Vec3, dt: float) -> None:
         fc = self.gains.mc_dterm_cutoff

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .disturbances import NoDisturbance
 from .dynamics import make_rk4
 from .mixer import mix
 from .params import VehicleParams
@@ -43,6 +44,17 @@ class Physics:
         self.saturated = False
         self._cmd = (0.0, 0.0, 0.0, 0.0)
 
+    @property
+    def disturbance(self):
+        """d(t) -> 6-tuple, or None."""
+        return self._disturbance
+
+    @disturbance.setter
+    def disturbance(self, d) -> None:
+        self._disturbance = d
+        # the stepper's unrolled path is for "no disturbance"; NoDisturbance() is that too
+        self._dist = None if isinstance(d, NoDisturbance) else d
+
     def set_command(self, thrust_n: float, mx: float, my: float, mz: float) -> None:
         """Hold (u1, u2, u3, u4) in NWU/FLU from now on. Non-finite values are refused:
         the previous command stays (the caller decides what a refusal means)."""
@@ -65,7 +77,7 @@ class Physics:
             self.x = (x[0], x[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[8], 0.0, 0.0, 0.0)
             self.t_s += self.dt_s
             return
-        x = self._rk4(self.t_s, self.x, u, self.dt_s, self.disturbance)
+        x = self._rk4(self.t_s, self.x, u, self.dt_s, self._dist)
         self.t_s += self.dt_s
         if not math.isfinite(sum(x)):  # NaN and inf both propagate through the sum
             self.crash = Crash(self.t_s, "state became non-finite")

@@ -4,10 +4,14 @@
 step (250 Hz) the autopilot's mode logic and failsafes run and the inner loops compute a new
 command, held over the next four steps (zero-order hold). It can be stepped with no network.
 
-`VehicleServer` is the thin outer layer (PX4 SITL's two links, ARCHITECTURE.md):
-- link "api" binds api_bind_port (14580) and sends to api_remote_port (14540),
-  link "gcs" binds gcs_bind_port (18570) and sends to gcs_remote_port (14550); each link
-  replies to whoever last sent it a valid MAVLink frame. One pymavlink codec per link.
+`VehicleServer` is the thin outer layer, with the links of the personality's SITL:
+- PX4 (ARCHITECTURE.md): link "api" binds api_bind_port (14580) and sends to api_remote_port
+  (14540), link "gcs" binds gcs_bind_port (18570) and sends to gcs_remote_port (14550).
+- ArduPilot (ArduCopter SITL): link "api" is MAVLink over TCP, a server on tcp_port (5760;
+  one client at a time, a new connection replaces the old one), link "gcs" is UDP from
+  udp_bind_port (any free port) to udp_remote_port (14550).
+  Each UDP link replies to whoever last sent it a valid MAVLink frame. One pymavlink codec
+  per link.
 - real time (default) and --speed X: 4 ms of simulation per tick, ticks at absolute
   deadlines t0 + k * 4 ms / X; between ticks select.select waits on the sockets (sub-ms
   timeouts are honoured, PERF_NOTES.md), so an idle vehicle sleeps. A tick more than 0.25 s
@@ -135,6 +139,8 @@ class LinkStats:
 class UdpLink:
     """One bound UDP socket and one MAVLink 2 codec; replies to the last valid sender."""
 
+    kind = "udp"
+
     def __init__(self, name: str, bind: tuple[str, int], remote: tuple[str, int],
                  sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0):
         self.name = name
@@ -159,6 +165,9 @@ class UdpLink:
 
     def fileno(self) -> int:
         return self.sock.fileno()
+
+    def selectables(self) -> list:
+        return [self.sock]
 
     def send(self, msg) -> None:
         buf = msg.pack(self.mav)
@@ -198,6 +207,154 @@ class UdpLink:
         self.sock.close()
 
 
+class TcpLink:
+    """MAVLink over TCP as ArduPilot SITL serves it: a listening socket, one client at a time
+    (a new connection replaces the old one), one MAVLink 2 codec whose parser keeps partial
+    frames across reads. Output is dropped while no client is connected; a client that stops
+    reading is dropped once MAX_BACKLOG bytes are waiting."""
+
+    kind = "tcp"
+    MAX_BACKLOG = 1 << 22
+
+    def __init__(self, name: str, bind: tuple[str, int], sysid: int, compid: int,
+                 signing_key: bytes | None = None, link_id: int = 0):
+        self.name = name
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.listener.bind(bind)
+            self.listener.listen(4)
+        except OSError as e:
+            self.listener.close()
+            raise OSError(e.errno, f"{name} link cannot listen on TCP {bind[0]}:{bind[1]}: {e.strerror} "
+                                   f"(another vehicle or ArduPilot SITL running? use another --tcp-port)") from None
+        self.listener.setblocking(False)
+        self.port = self.listener.getsockname()[1]
+        self.client: socket.socket | None = None
+        self.peer = None
+        self._out = bytearray()
+        self._signing_key, self._link_id = signing_key, link_id
+        self._sysid, self._compid = sysid, compid
+        self.stats = LinkStats()
+        self.connections = 0
+        self._new_codec()
+
+    def _new_codec(self) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=self._sysid, srcComponent=self._compid)
+        self.mav.robust_parsing = True
+        self.signing = None
+        if self._signing_key is not None:
+            self.signing = SigningPolicy(self._signing_key)
+            self.signing.attach(self.mav, link_id=self._link_id, now_s=time.time())
+
+    def selectables(self) -> list:
+        return [self.listener] if self.client is None else [self.listener, self.client]
+
+    def _drop_client(self) -> None:
+        if self.client is not None:
+            try:
+                self.client.close()
+            except OSError:
+                pass
+        self.client, self.peer = None, None
+        self._out.clear()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                conn, addr = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            self._drop_client()
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # lockstep round trips
+            self.client, self.peer = conn, addr
+            self.connections += 1
+            self._new_codec()  # a new stream: no half frame of the old one
+
+    def send(self, msg) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        if self.client is None:
+            return  # nobody connected: as a serial port with nothing on it
+        if len(self._out) + len(buf) > self.MAX_BACKLOG:
+            self.stats.send_errors += 1
+            self._drop_client()
+            return
+        self._out += buf
+        self.stats.tx_msgs += 1
+        self._flush()
+
+    def _flush(self) -> None:
+        while self._out and self.client is not None:
+            try:
+                n = self.client.send(self._out)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                self.stats.send_errors += 1
+                self._drop_client()
+                return
+            del self._out[:n]
+
+    def receive(self) -> list:
+        self._accept()
+        out = []
+        while self.client is not None:
+            try:
+                data = self.client.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                self._drop_client()
+                break
+            if not data:  # the client closed
+                self._drop_client()
+                break
+            self.stats.rx_datagrams += 1
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    self.stats.bad_frames += 1
+                    continue
+                if self.signing is not None and not self.signing.accept(m, time.time()):
+                    self.stats.bad_signatures += 1
+                    continue
+                self.stats.rx_msgs += 1
+                out.append(m)
+        self._flush()
+        return out
+
+    def close(self) -> None:
+        self._drop_client()
+        self.listener.close()
+
+
+def make_links(cfg: SimConfig, signing_key: bytes | None) -> dict:
+    """The personality's links, bound (closed again if one of them cannot bind)."""
+    lk, ident = cfg.links, cfg.identity
+    ids = (ident.system_id, ident.component_id)
+    if cfg.autopilot == "ardupilot":
+        specs = (("api", lambda: TcpLink("api", (lk.bind_host, lk.tcp_port), *ids, signing_key, 0)),
+                 ("gcs", lambda: UdpLink("gcs", (lk.bind_host, lk.udp_bind_port),
+                                         (lk.remote_host, lk.udp_remote_port), *ids, signing_key, 1)))
+    else:
+        specs = (("api", lambda: UdpLink("api", (lk.bind_host, lk.api_bind_port),
+                                         (lk.remote_host, lk.api_remote_port), *ids, signing_key, 0)),
+                 ("gcs", lambda: UdpLink("gcs", (lk.bind_host, lk.gcs_bind_port),
+                                         (lk.remote_host, lk.gcs_remote_port), *ids, signing_key, 1)))
+    links = {}
+    try:
+        for name, make in specs:
+            links[name] = make()
+    except OSError:
+        for link in links.values():
+            link.close()
+        raise
+    return links
+
+
 class VehicleServer:
     """The vehicle on two UDP links. `run()` in the foreground, or `start()` a thread."""
 
@@ -213,20 +370,7 @@ class VehicleServer:
         self.on_status = on_status
         self.clock = clock
         self.vehicle = SimVehicle(cfg, time.time())
-        lk = cfg.links
-        ident = cfg.identity
-        self.links = {}
-        try:
-            self.links["api"] = UdpLink("api", (lk.bind_host, lk.api_bind_port),
-                                        (lk.remote_host, lk.api_remote_port),
-                                        ident.system_id, ident.component_id, signing_key, 0)
-            self.links["gcs"] = UdpLink("gcs", (lk.bind_host, lk.gcs_bind_port),
-                                        (lk.remote_host, lk.gcs_remote_port),
-                                        ident.system_id, ident.component_id, signing_key, 1)
-        except OSError:
-            for link in self.links.values():
-                link.close()
-            raise
+        self.links = make_links(cfg, signing_key)
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_r.setblocking(False)
         self._stop = threading.Event()
@@ -297,7 +441,6 @@ class VehicleServer:
         fallback = self.cfg.timing.lockstep_fallback_s
         spin = self.cfg.timing.spin_s
         status_every = self.cfg.timing.status_interval_s
-        socks = [self._wake_r] + list(self.links.values())
         t0 = self.t_wall0 = clock()
         end = t0 + duration_s if duration_s is not None else float("inf")
         next_deadline = t0
@@ -337,17 +480,25 @@ class VehicleServer:
                 next_status = now_w + status_every
             wake_at = min(next_deadline - spin if realtime else last_sp + fallback, next_status, end)
             timeout = max(0.0, wake_at - now_w)
+            owner = {self._wake_r: None}
+            for link in self.links.values():  # a TCP link's client comes and goes
+                for sock in link.selectables():
+                    owner[sock] = link
             try:
-                readable, _, _ = select.select(socks, [], [], timeout)
+                readable, _, _ = select.select(list(owner), [], [], timeout)
             except InterruptedError:
                 continue
-            for s in readable:
-                if s is self._wake_r:
+            ready = []
+            for sock in readable:
+                link = owner[sock]
+                if link is None:
                     try:
                         self._wake_r.recv(64)
                     except OSError:
                         pass
-                    continue
+                elif link not in ready:
+                    ready.append(link)
+            for s in ready:
                 for msg in s.receive():
                     with self._lock:
                         n_err = veh.handler_errors

@@ -6,7 +6,9 @@ disturbance (the glue does that, so sim_bridge never imports the scenario loader
 imports controllers).
 Every table is a frozen dataclass; unknown keys are rejected with file, line and key
 (quadlink.config). `PARAM_DEFS` is the one table of MAVLink parameters the vehicle serves:
-name, where its initial value comes from, range, whether PARAM_SET may change it, unit.
+name, where its initial value comes from, range, whether PARAM_SET may change it, unit;
+there is one table per autopilot personality (`PX4_PARAM_DEFS`, `ARDUPILOT_PARAM_DEFS`: each
+quantity under the name, and in the unit, that autopilot gives it).
 """
 from __future__ import annotations
 
@@ -32,17 +34,27 @@ CONTROL_RATE_HZ = 250.0  # inner loops, failsafe logic and real-time pacing tick
 PHYSICS_RATE_HZ = 1000.0
 
 
+AUTOPILOTS = ("px4", "ardupilot")
+
+
 @dataclass(frozen=True)
 class Links:
     bind_host: str = "127.0.0.1"     # PX4 binds 0.0.0.0; local by default, see docs/vehicle.md
     remote_host: str = "127.0.0.1"   # where each link sends until someone speaks to it
+    # PX4 personality: PX4 SITL's two UDP links
     api_bind_port: int = 14580
     api_remote_port: int = 14540
     gcs_bind_port: int = 18570
     gcs_remote_port: int = 14550
+    # ArduPilot personality: ArduCopter SITL's MAVLink over TCP (SERIAL0, a server) and a UDP
+    # link sending to a ground station (MAVProxy's / QGC's 14550)
+    tcp_port: int = 5760
+    udp_bind_port: int = 0
+    udp_remote_port: int = 14550
 
     def __post_init__(self) -> None:
-        for name in ("api_bind_port", "api_remote_port", "gcs_bind_port", "gcs_remote_port"):
+        for name in ("api_bind_port", "api_remote_port", "gcs_bind_port", "gcs_remote_port",
+                     "tcp_port", "udp_bind_port", "udp_remote_port"):
             v = getattr(self, name)
             if not (0 <= v < 65536):
                 raise ValueError(f"{name} must be a UDP port in [0, 65535] (0: any free port), not {v}")
@@ -127,6 +139,27 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class ArduPilotSettings:
+    """Initial values of the ArduCopter parameters the ArduPilot personality serves, in
+    ArduPilot's own units (ArduCopter 4.2+ defaults)."""
+
+    guid_options: int = 0               # GUID_OPTIONS bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust
+    guid_timeout_s: float = 3.0         # GUID_TIMEOUT: GUIDED setpoints older than this time out
+    wpnav_speed_up_cm_s: float = 250.0  # WPNAV_SPEED_UP: takeoff climb, thrust = 1 in climb-rate mode
+    wpnav_speed_dn_cm_s: float = 150.0  # WPNAV_SPEED_DN: thrust = 0 in climb-rate mode
+    wpnav_speed_cm_s: float = 500.0     # WPNAV_SPEED: horizontal speed of RTL and reposition lines
+    wpnav_accel_cm_s2: float = 250.0    # WPNAV_ACCEL
+    land_speed_cm_s: float = 50.0       # LAND_SPEED
+    rtl_alt_cm: float = 1500.0          # RTL_ALT
+    disarm_delay_s: float = 10.0        # DISARM_DELAY: auto-disarm on the ground (0: never)
+    angle_max_cdeg: float = 3000.0      # ANGLE_MAX: arming refused ("Leaning") above this tilt
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.guid_options < 256):
+            raise ValueError("guid_options must be a bitmask in [0, 255]")
+
+
+@dataclass(frozen=True)
 class Battery:
     cells: int = 4
     capacity_mah: float = 5000.0
@@ -142,6 +175,7 @@ class Battery:
 
 @dataclass(frozen=True)
 class SimConfig:
+    autopilot: str = "px4"  # the personality on MAVLink: "px4" or "ardupilot" (sim_bridge/personality.py)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     links: Links = field(default_factory=Links)
     identity: Identity = field(default_factory=Identity)
@@ -151,11 +185,16 @@ class SimConfig:
     flight: Flight = field(default_factory=Flight)
     limits: Limits = field(default_factory=Limits)
     battery: Battery = field(default_factory=Battery)
+    ardupilot: ArduPilotSettings = field(default_factory=ArduPilotSettings)
     gains: InnerGains = field(default_factory=InnerGains)
     rates: dict = field(default_factory=dict)  # link -> {message name: Hz}
     disturbance_table: object = None
     scenario_name: str = ""
     path: Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {', '.join(AUTOPILOTS)}, not {self.autopilot!r}")
 
     def disturbance(self):
         return disturbances.from_config(self.disturbance_table, f"{self.scenario_name or 'sim'}: [disturbance]")
@@ -163,11 +202,14 @@ class SimConfig:
     def with_ports(self, **ports) -> "SimConfig":
         return dataclasses.replace(self, links=dataclasses.replace(self.links, **ports))
 
+    def with_autopilot(self, autopilot: str) -> "SimConfig":
+        return dataclasses.replace(self, autopilot=autopilot)
+
 
 _TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
            "failsafe": Failsafe, "flight": Flight, "limits": Limits, "battery": Battery,
-           "gains": InnerGains}
-TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates"}
+           "ardupilot": ArduPilotSettings, "gains": InnerGains}
+TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates", "autopilot"}
 
 
 def load_sim_config(path: Path | str | None = None) -> SimConfig:
@@ -190,7 +232,10 @@ def load_sim_config(path: Path | str | None = None) -> SimConfig:
             raise ConfigError(f"{where(vpath, k)}: unknown table{suggest(k, ['vehicle'])}")
     kwargs["vehicle"] = build_dataclass(VehicleParams, vdata.get("vehicle", {}), vpath, "vehicle")
     kwargs["rates"] = _load_rates(data.get("rates", {}), path)
-    return SimConfig(path=path, **kwargs)
+    autopilot = data.get("autopilot", "px4")
+    if autopilot not in AUTOPILOTS:
+        raise ConfigError(f"{where(path, 'autopilot')}: unknown autopilot {autopilot!r}{suggest(str(autopilot), AUTOPILOTS)}")
+    return SimConfig(path=path, autopilot=autopilot, **kwargs)
 
 
 def _load_rates(table: dict, path) -> dict:
@@ -219,12 +264,13 @@ def _load_rates(table: dict, path) -> dict:
 @dataclass(frozen=True)
 class ParamDef:
     name: str
-    source: str          # "section.field" of SimConfig, or "derived"
+    source: str          # "section.field" of SimConfig, or "derived" (the hover thrust)
     lo: float
     hi: float
     writable: bool
     unit: str
     doc: str
+    integer: bool = False  # PARAM_SET must give a whole number (bitmasks)
 
 
 def _gain_defs():
@@ -235,7 +281,23 @@ def _gain_defs():
     return tuple(out)
 
 
-PARAM_DEFS: tuple[ParamDef, ...] = (
+# Served by both personalities: the simulated vehicle's truth and the simulation's own knobs.
+_QL_DEFS: tuple[ParamDef, ...] = (
+    ParamDef("QL_SP_RATE_MAX", "limits.rate_max_rad_s", 0.5, 50.0, True, "rad/s",
+             "body-rate setpoints above this are rejected"),
+    ParamDef("QL_LOCKSTEP_HZ", "timing.lockstep_hz", 1.0, 1000.0, True, "Hz",
+             "lockstep: each setpoint advances the simulation by 1/QL_LOCKSTEP_HZ (1000/N)"),
+)
+_TRUTH_DEFS: tuple[ParamDef, ...] = (
+    ParamDef("QL_MASS_KG", "vehicle.mass_kg", 0.0, math.inf, False, "kg", "vehicle mass"),
+    ParamDef("QL_ROT_MAX", "vehicle.rotor_speed_max_rad_s", 0.0, math.inf, False, "rad/s",
+             "maximum rotor speed w_max"),
+    ParamDef("QL_KP", "vehicle.kp_n_s2", 0.0, math.inf, False, "N s^2", "rotor thrust coefficient"),
+    ParamDef("QL_CD", "vehicle.cd_nm_s2", 0.0, math.inf, False, "N m s^2", "rotor drag coefficient"),
+    ParamDef("QL_ARM_M", "vehicle.arm_m", 0.0, math.inf, False, "m", "arm length l"),
+)
+
+PX4_PARAM_DEFS: tuple[ParamDef, ...] = (
     ParamDef("COM_OF_LOSS_T", "failsafe.offboard_loss_timeout_s", 0.1, 60.0, True, "s",
              "offboard setpoint timeout: no setpoint this long in OFFBOARD -> Hold"),
     ParamDef("QL_OF_LAND_T", "failsafe.offboard_loss_land_delay_s", 0.0, 3600.0, True, "s",
@@ -255,27 +317,49 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
              "return altitude above home"),
     ParamDef("MPC_ACC_HOR", "flight.goto_acc_m_s2", 0.5, 10.0, True, "m/s^2",
              "acceleration of AUTO-mode goto lines (reposition, RTL)"),
-    ParamDef("QL_SP_RATE_MAX", "limits.rate_max_rad_s", 0.5, 50.0, True, "rad/s",
-             "body-rate setpoints above this are rejected"),
-    ParamDef("QL_LOCKSTEP_HZ", "timing.lockstep_hz", 1.0, 1000.0, True, "Hz",
-             "lockstep: each setpoint advances the simulation by 1/QL_LOCKSTEP_HZ (1000/N)"),
+) + _QL_DEFS + (
     ParamDef("MPC_THR_HOVER", "derived", 0.0, 1.0, False, "",
              "hover thrust, normalized: m g / F_max"),
-    ParamDef("QL_MASS_KG", "vehicle.mass_kg", 0.0, math.inf, False, "kg", "vehicle mass"),
-    ParamDef("QL_ROT_MAX", "vehicle.rotor_speed_max_rad_s", 0.0, math.inf, False, "rad/s",
-             "maximum rotor speed w_max"),
-    ParamDef("QL_KP", "vehicle.kp_n_s2", 0.0, math.inf, False, "N s^2", "rotor thrust coefficient"),
-    ParamDef("QL_CD", "vehicle.cd_nm_s2", 0.0, math.inf, False, "N m s^2", "rotor drag coefficient"),
-    ParamDef("QL_ARM_M", "vehicle.arm_m", 0.0, math.inf, False, "m", "arm length l"),
-) + _gain_defs()
+) + _TRUTH_DEFS + _gain_defs()
 
+# ArduCopter names and units. The inner loops are PX4-style and keep their gains in sim.toml
+# [gains]: ArduPilot's ATC_*/PSC_* gains have other structures and units, so none is served.
+ARDUPILOT_PARAM_DEFS: tuple[ParamDef, ...] = (
+    ParamDef("GUID_OPTIONS", "ardupilot.guid_options", 0.0, 255.0, True, "",
+             "GUIDED options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust, else a climb rate",
+             integer=True),
+    ParamDef("GUID_TIMEOUT", "ardupilot.guid_timeout_s", 0.1, 5.0, True, "s",
+             "GUIDED: attitude/rate setpoints older than this level the vehicle with zero climb rate"),
+    ParamDef("MOT_THST_HOVER", "derived", 0.0, 1.0, False, "",
+             "hover thrust, normalized: m g / F_max (the truth, as if learned with MOT_HOVER_LEARN)"),
+    ParamDef("WPNAV_SPEED_UP", "ardupilot.wpnav_speed_up_cm_s", 10.0, 1000.0, True, "cm/s",
+             "climb speed of takeoff and goto lines; climb rate of SET_ATTITUDE_TARGET thrust = 1"),
+    ParamDef("WPNAV_SPEED_DN", "ardupilot.wpnav_speed_dn_cm_s", 10.0, 500.0, True, "cm/s",
+             "descent speed of goto lines; descent rate of SET_ATTITUDE_TARGET thrust = 0"),
+    ParamDef("WPNAV_SPEED", "ardupilot.wpnav_speed_cm_s", 20.0, 2000.0, True, "cm/s",
+             "horizontal speed of RTL and reposition lines"),
+    ParamDef("WPNAV_ACCEL", "ardupilot.wpnav_accel_cm_s2", 50.0, 500.0, True, "cm/s/s",
+             "acceleration of RTL and reposition lines"),
+    ParamDef("LAND_SPEED", "ardupilot.land_speed_cm_s", 30.0, 200.0, True, "cm/s",
+             "descent speed of LAND and of RTL's final descent"),
+    ParamDef("RTL_ALT", "ardupilot.rtl_alt_cm", 200.0, 300000.0, True, "cm",
+             "return altitude above home"),
+    ParamDef("DISARM_DELAY", "ardupilot.disarm_delay_s", 0.0, 127.0, True, "s",
+             "auto-disarm this long after landing or arming without taking off (0: never); LAND "
+             "disarms on touchdown"),
+    ParamDef("ANGLE_MAX", "ardupilot.angle_max_cdeg", 1000.0, 8000.0, True, "cdeg",
+             "arming refused above this tilt (\"Arm: Leaning\")"),
+) + _QL_DEFS + _TRUTH_DEFS
+
+PARAM_DEFS = PX4_PARAM_DEFS  # the default personality's table
 PARAM_BY_NAME = {d.name: d for d in PARAM_DEFS}
-assert all(len(n) <= 16 for n in PARAM_BY_NAME), "MAVLink param ids are at most 16 characters"
+assert all(len(d.name) <= 16 for d in PX4_PARAM_DEFS + ARDUPILOT_PARAM_DEFS), \
+    "MAVLink param ids are at most 16 characters"
 
 
-def initial_param_values(cfg: SimConfig) -> dict[str, float]:
+def initial_param_values(cfg: SimConfig, defs: tuple[ParamDef, ...] = PX4_PARAM_DEFS) -> dict[str, float]:
     out = {}
-    for d in PARAM_DEFS:
+    for d in defs:
         if d.source == "derived":
             v = cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
         else:

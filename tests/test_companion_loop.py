@@ -279,6 +279,7 @@ class UdpFakePX4:
         self.rx = mavlink2.MAVLink(None)
         self.stop = threading.Event()
         self.th = threading.Thread(target=self._run, daemon=True)
+        self.mute_until = 0.0  # monotonic time until which no telemetry is sent (a stall)
 
     def __enter__(self):
         self.th.start()
@@ -306,7 +307,9 @@ class UdpFakePX4:
                     self._send(self.v.handle(m, now))
             except socket.timeout:
                 pass
-            self._send(self.v.tick(time.monotonic() - t0))
+            out = self.v.tick(time.monotonic() - t0)
+            if time.monotonic() >= self.mute_until:
+                self._send(out)
 
 
 class ConstantController:
@@ -375,6 +378,25 @@ def test_vehicle_going_silent_is_a_lost_link_within_the_loss_timeout(tmp_path):
     assert res.outcome is Outcome.LINK_LOST and res.exit_code == 4
     assert "no telemetry from the vehicle" in res.reason
     assert detected - killed["t"] < 0.4 + 0.3
+
+
+def test_stale_telemetry_holds_the_last_setpoint_and_the_flight_goes_on(tmp_path):
+    with UdpFakePX4(params={"MPC_THR_HOVER": 0.25, "COM_OF_LOSS_T": 0.5, "MIS_TAKEOFF_ALT": 1.0}) as v:
+        cfg = fake_cfg(v.port, tmp_path, duration_s=1.5)
+
+        def notice(text, level):
+            if text.startswith("offboard: flying"):
+                def stall():
+                    time.sleep(0.4)
+                    v.mute_until = time.monotonic() + 0.15  # > stale (40 ms), < loss (0.5 s)
+                threading.Thread(target=stall, daemon=True).start()
+        cfg.notice = notice
+        res = fly(cfg)
+    assert res.outcome is Outcome.COMPLETED, res.reason
+    loop = res.metrics["flight"]["loop"]
+    assert 5 <= loop["stale_ticks"] <= 20  # ~ (150 - 40) ms at 100 Hz
+    # stale ticks send the last setpoint again and are not logged as control ticks
+    assert len(res.log["t"]) + loop["stale_ticks"] == pytest.approx(150, abs=10)
 
 
 def test_offboard_refusal_shows_the_autopilots_reason(tmp_path):

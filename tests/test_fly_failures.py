@@ -3,7 +3,6 @@ mid-flight, the companion killed mid-flight (the vehicle's own failsafe must hol
 Ctrl-C to a real `quadlink fly` process, and offboard refused by the autopilot."""
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import signal
@@ -17,7 +16,7 @@ import pytest
 from quadlink.mission import Outcome
 from quadlink.offboard import fly
 
-from test_fly_support import (ENV, REPO, fly_config, free_udp_port, sim_config_file, vehicle_process,
+from test_fly_support import (ENV, fly_config, free_udp_port, sim_config_file, vehicle_process,
                               vehicle_thread, wait_for)
 
 

@@ -12,7 +12,7 @@ from quadlink.offboard import fly
 
 from test_fly_support import fly_config, vehicle_process
 
-DURATION_S = 12.0
+DURATION_S = 8.0
 RESULTS: list[tuple] = []
 
 

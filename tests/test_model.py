@@ -80,6 +80,27 @@ def test_fast_rk4_equals_reference_rk4(x, u1, u2, u3, u4, wr):
     assert max(abs(i - j) for i, j in zip(a, b)) <= 1e-12 * (1 + max(abs(v) for v in a))
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(*[st.floats(-3, 3)] * 12), st.floats(0, 15), st.floats(-0.2, 0.2),
+       st.floats(-0.2, 0.2), st.floats(-0.02, 0.02), st.floats(0, 1000),
+       st.sampled_from(["abs", "print"]), st.sampled_from([1e-3, 2.5e-4, 0.02]))
+def test_unrolled_rk4_without_disturbance_equals_reference_rk4(x, u1, u2, u3, u4, wr, drag, h):
+    # make_rk4 writes the stages out when there is no disturbance: same model, same result
+    p = dataclasses.replace(P, angular_drag=drag)
+    u = (u1, u2, u3, u4, wr)
+    a = rk4_step(0.3, x, u, p, h)
+    b = make_rk4(p)(0.3, x, u, h)
+    assert max(abs(i - j) for i, j in zip(a, b)) <= 1e-12 * (1 + max(abs(v) for v in a))
+
+
+def test_physics_treats_no_disturbance_like_none():
+    a, b = Physics(P), Physics(P, disturbances.NoDisturbance())
+    for ph in (a, b):
+        ph.set_command(1.2 * W, 1e-3, -1e-3, 1e-4)
+        ph.run(0.5)
+    assert a.x == b.x
+
+
 def test_rk4_agrees_with_solve_ivp_at_tight_tolerance():
     dist = disturbances.from_config({"kind": "sines", "offset": {"x": 0.5, "y": -0.4},
                                      "terms": {"z": [[0.3, 0.9]], "phi": [[0.5, 1.3]],
