@@ -27,31 +27,71 @@ def sections():
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quick", action="store_true", help="CI-sized run (under 2 minutes)")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--only", nargs="*", default=None, metavar="SECTION",
                     help="run only these sections (function names, e.g. rk4_rows)")
-    args = ap.parse_args(argv)
+    ap.add_argument("--list", action="store_true", help="list the sections and exit")
+
+
+def machine_info() -> dict:
+    cpu = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        pass
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except AttributeError:
+        affinity = os.cpu_count()
+    import sysconfig
+    return {"python": platform.python_version(), "implementation": platform.python_implementation(),
+            "python_build": sysconfig.get_config_var("CONFIG_ARGS") or "",
+            "machine": platform.machine(), "cpu": cpu, "cpus": os.cpu_count(),
+            "cpus_usable": affinity, "platform": platform.platform(),
+            "load_avg_1min_at_start": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
+
+
+def run(args) -> int:
+    secs = sections()
+    if args.list:
+        print("\n".join(s.__name__ for s in secs))
+        return 0
+    if args.only:
+        unknown = sorted(set(args.only) - {s.__name__ for s in secs})
+        if unknown:
+            print(f"unknown section(s) {unknown}; valid: {', '.join(s.__name__ for s in secs)}",
+                  file=sys.stderr)
+            return 2
     rows = []
+    machine = machine_info()
     t0 = time.perf_counter()
-    for sec in sections():
+    for sec in secs:
         if args.only and sec.__name__ not in args.only:
             continue
         print(f"[bench] {sec.__name__} ...", file=sys.stderr, flush=True)
+        t_sec = time.perf_counter()
         rows += sec(args.quick)
-    machine = {"python": platform.python_version(), "machine": platform.machine(),
-               "cpus": os.cpu_count(), "platform": platform.platform(),
-               "quick": args.quick, "total_s": time.perf_counter() - t0}
+        print(f"[bench] {sec.__name__} done in {time.perf_counter() - t_sec:.1f} s",
+              file=sys.stderr, flush=True)
+    machine.update(quick=args.quick, total_s=time.perf_counter() - t0,
+                   command="python -m benchmarks" + (" --quick" if args.quick else ""))
     print(table(rows))
-    print(f"\nmachine: {machine['platform']}, {machine['cpus']} CPUs, Python {machine['python']}; "
-          f"total {machine['total_s']:.1f} s")
+    print(f"\nmachine: {machine['platform']}, {machine['cpu']}, {machine['cpus']} CPUs, "
+          f"{machine['implementation']} {machine['python']}; total {machine['total_s']:.1f} s")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"machine": machine, "rows": [r.to_json() for r in rows]}, f, indent=1)
     return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(ap)
+    return run(ap.parse_args(argv))
 
 
 if __name__ == "__main__":

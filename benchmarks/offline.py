@@ -74,7 +74,8 @@ def simulate_rows(quick: bool) -> list[Row]:
 
 
 def scaling_rows(quick: bool) -> list[Row]:
-    """Cost of a simulation against duration, control rate and physics rate (three points each)."""
+    """Cost of a simulation against duration, control rate and physics rate (three points
+    each), as wall seconds and microseconds per physics step."""
     import dataclasses
     from quadlink.scenarios import load_scenario
     from quadlink.simulate import simulate
@@ -87,19 +88,85 @@ def scaling_rows(quick: bool) -> list[Row]:
         simulate("absmc-ext", scn, duration_s=dur)
         return time.perf_counter() - t0
 
+    def row(label, scn, dur):
+        w = wall(scn, dur)
+        steps = round(dur * scn.timing.physics_rate_hz)
+        ticks = round(dur * scn.timing.control_rate_hz)
+        return Row(label, "s wall", w, 0.0, "", None, "",
+                   extra={"us_per_physics_step": 1e6 * w / steps, "us_per_control_tick": 1e6 * w / ticks,
+                          "x_real_time": dur / w})
+
     for dur in (short, 2 * short, 4 * short):
-        w = wall(base, dur)
-        rows.append(Row(f"scaling: duration {dur:.0f} s (1 kHz/1 kHz)", "s wall", w, 0.0, "", None, ""))
+        rows.append(row(f"scaling: duration {dur:.0f} s (1 kHz/1 kHz)", base, dur))
     for rate in (100.0, 250.0, 1000.0):
         scn = dataclasses.replace(base, timing=dataclasses.replace(base.timing, control_rate_hz=rate))
-        w = wall(scn, short)
-        rows.append(Row(f"scaling: control {rate:.0f} Hz, {short:.0f} s, 1 kHz physics", "s wall", w, 0.0, "", None, ""))
+        rows.append(row(f"scaling: control {rate:.0f} Hz, {short:.0f} s, 1 kHz physics", scn, short))
     for prate in (1000.0, 2000.0, 4000.0):
         scn = dataclasses.replace(base, timing=dataclasses.replace(base.timing, control_rate_hz=1000.0,
                                                                    physics_rate_hz=prate))
-        w = wall(scn, short)
-        rows.append(Row(f"scaling: physics {prate:.0f} Hz, {short:.0f} s, 1 kHz control", "s wall", w, 0.0, "", None, ""))
+        rows.append(row(f"scaling: physics {prate:.0f} Hz, {short:.0f} s, 1 kHz control", scn, short))
     return rows
 
 
-SECTIONS = (controller_rows, rk4_rows, simulate_rows, scaling_rows)
+def tick_rows(quick: bool) -> list[Row]:
+    """What one 1 kHz tick of the offline loop (absmc-ext, nominal) is made of: each piece
+    timed on its own, and the rest (loop, logging, arrays at the end) as the difference."""
+    from quadlink.scenarios import load_scenario
+    from quadlink.simulate import LOG_FIELDS, simulate, state_from_tuple
+    from quadlink.gains import build_controller
+    from sim_bridge.physics import Physics
+    STATE_LOG = LOG_FIELDS[1:13]
+    scn = load_scenario("nominal")
+    n = 2000 if quick else 20000
+    dur = 4.0 if quick else 20.0
+    weight = scn.true_vehicle.mass_kg * scn.true_vehicle.g_m_s2
+    ph = Physics(scn.true_vehicle, scn.disturbance(), 1e-3)
+    ph.set_command(1.05 * weight, 0.0, 0.0, 0.0)
+    ph.run(0.5)
+    flying = Physics(scn.true_vehicle, scn.disturbance(), 1e-3, x0=ph.x)  # in the air, at hover
+    flying.set_command(weight, 0.0, 0.0, 0.0)
+    ctrl = build_controller("absmc-ext", scn.model)
+    traj = scn.trajectory
+    x = ph.x
+    st, ref = state_from_tuple(x), traj.sample(0.5)
+    ctrl.update(st, ref, 1e-3)
+    # the controller on the inputs of a real flight (a fixed input is ~30 % cheaper: the
+    # same branches and values every call)
+    log = simulate("absmc-ext", scn, duration_s=2.0).log
+    flight = [(state_from_tuple([float(log[f][k]) for f in STATE_LOG]), traj.sample(float(log["t"][k])))
+              for k in range(len(log["t"]))]
+    ctrl_f = build_controller("absmc-ext", scn.model)
+    it = iter(())
+
+    def flight_update():
+        nonlocal it
+        try:
+            s_, r_ = next(it)
+        except StopIteration:
+            ctrl_f.reset()
+            it = iter(flight)
+            s_, r_ = next(it)
+        ctrl_f.update(s_, r_, 1e-3)
+
+    parts = [
+        ("trajectory sample", lambda: traj.sample(0.5)),
+        ("state record from the 12-tuple", lambda: state_from_tuple(x)),
+        ("controller update (absmc-ext), inputs of a 2 s flight", flight_update),
+        ("mixer + set_command", lambda: ph.set_command(4.9, 1e-3, -1e-3, 1e-4)),
+        ("physics step (RK4 + ground checks)", flying.step),
+    ]
+    costs = [(label, *per_call_us(fn, n)) for label, fn in parts]
+    if flying.crash is not None or flying.landed:
+        raise RuntimeError(f"tick_rows: the hovering physics did not stay in the air ({flying.crash})")
+    reps = 1 if quick else 3
+    med, spread, _ = repeat_s(lambda: simulate("absmc-ext", scn, duration_s=dur), reps)
+    tick = 1e6 * med / round(dur * 1000)
+    rest = tick - sum(c for _, c, _ in costs)
+    rows = [Row(f"tick: {label}", "us", c, sp, "whole tick (simulate / ticks)", tick, "",
+                extra={"share_of_tick": c / tick}) for label, c, sp in costs]
+    rows.append(Row("tick: rest (loop, logging, arrays, metrics)", "us", rest, 1e6 * spread / round(dur * 1000),
+                    "whole tick (simulate / ticks)", tick, "", extra={"share_of_tick": rest / tick}))
+    return rows
+
+
+SECTIONS = (controller_rows, rk4_rows, simulate_rows, scaling_rows, tick_rows)

@@ -36,9 +36,9 @@ grows for ever and its bound c1_max decides the boundary-layer gain c1_hat / eps
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import cos, isfinite, sin, tanh
+from math import atan, cos, isfinite, pi, sin, sqrt, tanh
 
-from .common import (SWITCHES, ControllerBase, ControllerStatus, clamp_dt, new_command,
+from .common import (DT_MAX_S, DT_MIN_S, SWITCHES, ControllerBase, ControllerStatus, new_command,
                      new_diagnostics, thrust_and_angles, wrap_pi)
 from .params import ModelParams
 from .types import Command, Reference, State
@@ -225,7 +225,10 @@ class ABSMC(ControllerBase):
         if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
                         + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
             return self._hold(state, reference)
-        dt = clamp_dt(dt)
+        if not dt >= DT_MIN_S:  # clamp_dt, written out (as are the common cases of
+            dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
+        elif dt > DT_MAX_S:
+            dt = DT_MAX_S
         ext = self._extended
 
         # advance the estimates over the last interval (forward Euler), then project
@@ -291,16 +294,31 @@ class ABSMC(ControllerBase):
             wy = tanh(sy * iey)
             wz = tanh(sz * iez)
         m, g, tmax, ttilt, ix, iy, iz, cg1, cg2, cg3, jr1, jr2 = self._k
-        u1, phi_r, th_r, sat = thrust_and_angles(
-            -ex - c0x * dex + axd - c1x * wx + rx * vx,
-            -ey - c0y * dey + ayd - c1y * wy + ry * vy,
-            -ez - c0z * dez + azd - c1z * wz + rz * vz, psid, m, g, tmax, ttilt)
+        v1 = -ex - c0x * dex + axd - c1x * wx + rx * vx
+        v2 = -ey - c0y * dey + ayd - c1y * wy + ry * vy
+        v3 = -ez - c0z * dez + azd - c1z * wz + rz * vz
+        w_min, a2_max = self._limits
+        w = v3 + g
+        h2 = v1 * v1 + v2 * v2
+        h_max = w * ttilt
+        a2 = h2 + w * w
+        if w < w_min or h2 > h_max * h_max or a2 > a2_max:
+            u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, m, g, tmax, ttilt)
+        else:  # no limit acts: thrust_and_angles' own arithmetic
+            sat = False
+            cp = cos(psid)
+            sp = sin(psid)
+            th_r = atan((v1 * cp + v2 * sp) / w)
+            phi_r = atan(cos(th_r) * (v1 * sp - v2 * cp) / w)
+            u1 = m * sqrt(a2)
         phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
 
         # attitude layer (eqs. 31, 38): u = I (nu - f), the drag part of f from rho
         ef = phi - phid
         et = th - thd
-        es = wrap_pi(psi - psid)
+        es = psi - psid
+        if not -pi <= es < pi:
+            es = wrap_pi(es)
         def_ = dphi - dphid
         det = dth - dthd
         des = dpsi - dpsid
@@ -339,7 +357,8 @@ class ABSMC(ControllerBase):
             self._filter.undo()  # finite but absurd inputs overflowed: change nothing
             return self._hold(state, reference, "command")
         u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
-        sat = sat or rotor_sat
+        if rotor_sat:
+            sat = True
 
         # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
         # while the vehicle cannot follow the command)
@@ -348,13 +367,13 @@ class ABSMC(ControllerBase):
             self._adapting = False
         else:
             self._adapting = True
-            rr = self._r
-            self._c1dot = (rr[0] * abs(sx), rr[1] * abs(sy), rr[2] * abs(sz),
-                           rr[3] * abs(sf_), rr[4] * abs(st_), rr[5] * abs(ss_))
+            r0, r1, r2, r3, r4, r5 = self._r
+            self._c1dot = (r0 * abs(sx), r1 * abs(sy), r2 * abs(sz),
+                           r3 * abs(sf_), r4 * abs(st_), r5 * abs(ss_))
             if ext:
-                gm = self._gam
-                self._rhodot = (-gm[0] * sx * vx, -gm[1] * sy * vy, -gm[2] * sz * vz,
-                                -gm[3] * sf_ * gf, -gm[4] * st_ * gt, -gm[5] * ss_ * gs)
+                g0, g1, g2, g3, g4, g5 = self._gam
+                self._rhodot = (-g0 * sx * vx, -g1 * sy * vy, -g2 * sz * vz,
+                                -g3 * sf_ * gf, -g4 * st_ * gt, -g5 * ss_ * gs)
         c1 = (c1x, c1y, c1z, c1f, c1t, c1s)
         if ext:
             rho = (rx, ry, rz, rf_, rt_, rs_)

@@ -19,9 +19,10 @@ the reference's psi_d. The reference's jerk is not used (the filter supplies the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import cos, isfinite, sin
+from math import atan, cos, isfinite, pi, sin, sqrt
 
-from .common import DIAG_OK, DIAG_SAT, ControllerBase, clamp_dt, new_command, thrust_and_angles, wrap_pi
+from .common import (DIAG_OK, DIAG_SAT, DT_MAX_S, DT_MIN_S, ControllerBase, new_command,
+                     thrust_and_angles, wrap_pi)
 from .params import ModelParams
 from .types import Command, Reference, State
 
@@ -84,7 +85,10 @@ class BSC(ControllerBase):
         if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
                         + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
             return self._hold(state, reference)
-        dt = clamp_dt(dt)
+        if not dt >= DT_MIN_S:  # clamp_dt, written out (as are the common cases of
+            dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
+        elif dt > DT_MAX_S:
+            dt = DT_MAX_S
 
         # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
         a0x, a0y, a0z, a1x, a1y, a1z, a0f, a0t, a0s, a1f, a1t, a1s = self._gk
@@ -96,17 +100,32 @@ class BSC(ControllerBase):
         dex = vx - vxd
         dey = vy - vyd
         dez = vz - vzd
-        u1, phi_r, th_r, sat = thrust_and_angles(
-            -ex - a0x * dex + axd - a1x * (dex + a0x * ex) + kfx * vx,
-            -ey - a0y * dey + ayd - a1y * (dey + a0y * ey) + kfy * vy,
-            -ez - a0z * dez + azd - a1z * (dez + a0z * ez) + kfz * vz, psid, m, g, tmax, ttilt)
+        v1 = -ex - a0x * dex + axd - a1x * (dex + a0x * ex) + kfx * vx
+        v2 = -ey - a0y * dey + ayd - a1y * (dey + a0y * ey) + kfy * vy
+        v3 = -ez - a0z * dez + azd - a1z * (dez + a0z * ez) + kfz * vz
+        w_min, a2_max = self._limits
+        w = v3 + g
+        h2 = v1 * v1 + v2 * v2
+        h_max = w * ttilt
+        a2 = h2 + w * w
+        if w < w_min or h2 > h_max * h_max or a2 > a2_max:
+            u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, m, g, tmax, ttilt)
+        else:  # no limit acts: thrust_and_angles' own arithmetic
+            sat = False
+            cp = cos(psid)
+            sp = sin(psid)
+            th_r = atan((v1 * cp + v2 * sp) / w)
+            phi_r = atan(cos(th_r) * (v1 * sp - v2 * cp) / w)
+            u1 = m * sqrt(a2)
         phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
 
         # attitude layer, eq. 23 with departure 5: u = I (nu - f)
         wr = self._wr
         ef = phi - phid
         et = th - thd
-        es = wrap_pi(psi - psid)
+        es = psi - psid
+        if not -pi <= es < pi:
+            es = wrap_pi(es)
         def_ = dphi - dphid
         det = dth - dthd
         des = dpsi - dpsid
@@ -133,7 +152,8 @@ class BSC(ControllerBase):
             self._filter.undo()  # finite but absurd inputs overflowed: change nothing
             return self._hold(state, reference, "command")
         u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
-        sat = sat or rotor_sat
+        if rotor_sat:
+            sat = True
         cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
         self._wr = wr_next
         self._last = cmd

@@ -340,33 +340,63 @@ DIAG_SAT = Diagnostics(saturated=True)
 _new = object.__new__
 _CMD_SET = tuple(Command.__dict__[f.name].__set__ for f in dataclasses.fields(Command))
 _DIAG_SET = tuple(Diagnostics.__dict__[f.name].__set__ for f in dataclasses.fields(Diagnostics))
-if len(_CMD_SET) != 5 or len(_DIAG_SET) != 5:
-    raise ImportError("controllers.types.Command or Diagnostics changed: update new_command / "
-                      "new_diagnostics in controllers/common.py")
+_STATE_SET = tuple(State.__dict__[f.name].__set__ for f in dataclasses.fields(State))
+_REF_SET = tuple(Reference.__dict__[f.name].__set__ for f in dataclasses.fields(Reference))
+if len(_CMD_SET) != 5 or len(_DIAG_SET) != 5 or len(_STATE_SET) != 4 or len(_REF_SET) != 7:
+    raise ImportError("controllers.types.Command, Diagnostics, State or Reference changed: update "
+                      "new_command / new_diagnostics / new_state / new_reference in controllers/common.py")
 
 
 def new_command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag,
-                _new=_new, _cls=Command, _s=_CMD_SET) -> Command:
+                _new=_new, _cls=Command, _s0=_CMD_SET[0], _s1=_CMD_SET[1], _s2=_CMD_SET[2],
+                _s3=_CMD_SET[3], _s4=_CMD_SET[4]) -> Command:
     """Command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag), faster."""
     c = _new(_cls)
-    _s[0](c, thrust_n)
-    _s[1](c, moment_b_nm)
-    _s[2](c, att_d_euler_rad)
-    _s[3](c, rate_d_b_rad_s)
-    _s[4](c, diag)
+    _s0(c, thrust_n)
+    _s1(c, moment_b_nm)
+    _s2(c, att_d_euler_rad)
+    _s3(c, rate_d_b_rad_s)
+    _s4(c, diag)
     return c
 
 
 def new_diagnostics(sliding, c1_hat, rho, saturated, held,
-                    _new=_new, _cls=Diagnostics, _s=_DIAG_SET) -> Diagnostics:
+                    _new=_new, _cls=Diagnostics, _s0=_DIAG_SET[0], _s1=_DIAG_SET[1],
+                    _s2=_DIAG_SET[2], _s3=_DIAG_SET[3], _s4=_DIAG_SET[4]) -> Diagnostics:
     """Diagnostics(sliding, c1_hat, rho, saturated, held), faster."""
     d = _new(_cls)
-    _s[0](d, sliding)
-    _s[1](d, c1_hat)
-    _s[2](d, rho)
-    _s[3](d, saturated)
-    _s[4](d, held)
+    _s0(d, sliding)
+    _s1(d, c1_hat)
+    _s2(d, rho)
+    _s3(d, saturated)
+    _s4(d, held)
     return d
+
+
+def new_state(pos_w_m, vel_w_m_s, euler_rad, euler_rate_rad_s, _new=_new, _cls=State,
+              _s0=_STATE_SET[0], _s1=_STATE_SET[1], _s2=_STATE_SET[2], _s3=_STATE_SET[3]) -> State:
+    """State(pos_w_m, vel_w_m_s, euler_rad, euler_rate_rad_s), faster (simulation loops)."""
+    s = _new(_cls)
+    _s0(s, pos_w_m)
+    _s1(s, vel_w_m_s)
+    _s2(s, euler_rad)
+    _s3(s, euler_rate_rad_s)
+    return s
+
+
+def new_reference(pos_w_m, vel_w_m_s, acc_w_m_s2, jerk_w_m_s3, yaw_rad, yaw_rate_rad_s,
+                  yaw_acc_rad_s2, _new=_new, _cls=Reference, _s=_REF_SET) -> Reference:
+    """Reference(...) with every field given, faster (trajectories sampled at 1 kHz)."""
+    r = _new(_cls)
+    s0, s1, s2, s3, s4, s5, s6 = _s
+    s0(r, pos_w_m)
+    s1(r, vel_w_m_s)
+    s2(r, acc_w_m_s2)
+    s3(r, jerk_w_m_s3)
+    s4(r, yaw_rad)
+    s5(r, yaw_rate_rad_s)
+    s6(r, yaw_acc_rad_s2)
+    return r
 
 
 class ControllerBase:
@@ -403,6 +433,9 @@ class ControllerBase:
         # everything the update path needs from the model, unpacked in one go
         self._k = (self._m, self._g, self._thrust_max, self._tan_tilt, self._ix, self._iy,
                    self._iz, self._cg1, self._cg2, self._cg3, self._jr1, self._jr2)
+        # limits of thrust_and_angles, for the controllers' test "does any limit act?"
+        a_max = self._thrust_max / self._m
+        self._limits = (LIFT_MIN_FRACTION * self._g, a_max * a_max)
         self._kfm = m.drag_over_mass()
         self._kai = m.drag_over_inertia()
         self._rotors = RotorModel(m)

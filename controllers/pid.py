@@ -20,10 +20,10 @@ Gains are in physical units: velocity and rate P are bandwidths [1/s], I in [1/s
 from __future__ import annotations
 
 from dataclasses import dataclass
-from math import cos, exp, isfinite, pi, sin, sqrt
+from math import atan, cos, exp, isfinite, pi, sin, sqrt
 
-from .common import (DIAG_OK, DIAG_SAT, ControllerBase, ControllerStatus, clamp_dt, new_command,
-                     thrust_and_angles, wrap_pi)
+from .common import (DIAG_OK, DIAG_SAT, DT_MAX_S, DT_MIN_S, ControllerBase, ControllerStatus,
+                     new_command, thrust_and_angles, wrap_pi)
 from .params import ModelParams
 from .types import Command, Reference, State
 
@@ -120,7 +120,10 @@ class PID(ControllerBase):
         if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
                         + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
             return self._hold(state, reference)
-        dt = clamp_dt(dt)
+        if not dt >= DT_MIN_S:  # clamp_dt, written out (as are the common cases of
+            dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
+        elif dt > DT_MAX_S:
+            dt = DT_MAX_S
         g = self.gains
 
         # measured body rates omega = W(eta) eta_dot
@@ -172,15 +175,30 @@ class PID(ControllerBase):
         asx = axd + kvx * evx + vix - kdx * dvx
         asy = ayd + kvy * evy + viy - kdy * dvy
         asz = azd + kvz * evz + viz - kdz * dvz
-        u1, phi_r, th_r, sat = thrust_and_angles(asx, asy, asz, psid, self._m, self._g,
-                                                 self._thrust_max, self._tan_tilt)
+        m, g_, tmax, ttilt = self._k[:4]
+        w_min, a2_max = self._limits
+        w = asz + g_
+        h2 = asx * asx + asy * asy
+        h_max = w * ttilt
+        a2 = h2 + w * w
+        if w < w_min or h2 > h_max * h_max or a2 > a2_max:
+            u1, phi_r, th_r, sat = thrust_and_angles(asx, asy, asz, psid, m, g_, tmax, ttilt)
+        else:  # no limit acts: thrust_and_angles' own arithmetic
+            sat = False
+            cp = cos(psid)
+            sp = sin(psid)
+            th_r = atan((asx * cp + asy * sp) / w)
+            phi_r = atan(cos(th_r) * (asx * sp - asy * cp) / w)
+            u1 = m * sqrt(a2)
         phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
 
         # attitude P -> body-rate setpoint
         kaf, kat, kas = g.att_p_1_s
         ef = phid - phi
         et = thd - th
-        es = wrap_pi(psid - psi)
+        es = psid - psi
+        if not -pi <= es < pi:
+            es = wrap_pi(es)
         rf = dphid + kaf * ef
         rt = dthd + kat * et
         rs = dpsid + kas * es
@@ -211,7 +229,8 @@ class PID(ControllerBase):
             self._filter.undo()
             return self._hold(state, reference, "command")
         u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
-        sat = sat or rotor_sat
+        if rotor_sat:
+            sat = True
         if not sat:  # anti-windup: integrate only on commands the vehicle can follow
             ivx, ivy, ivz = g.vel_i_1_s2
             lim = g.vel_int_max_m_s2

@@ -94,7 +94,8 @@ def run(args) -> int:
         if rows:
             print(table(rows))
         print(f"\noutcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}")
-        print(loop_line(res.loop))
+        if res.loop.get("ticks"):
+            print(loop_line(res.loop))
         if len(rows) == 2:
             print("(offline: the same controller at the same rate with no network; its disturbance "
                   "clock starts at the helix, the vehicle's at power-on, so the two differ a little)")

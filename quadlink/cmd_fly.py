@@ -209,7 +209,8 @@ def report(res, cfg, args, out=None) -> None:
     if res.metrics is not None:
         print(table([res.metrics]), file=out)
     print(f"outcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}", file=out)
-    print(loop_line(res.loop), file=out)
+    if res.loop.get("ticks"):
+        print(loop_line(res.loop), file=out)
     if cfg.log_dir is not None:
         print(f"log: {cfg.log_dir}/ (flight.csv, flight.tlog, metrics.json, events.log)", file=out)
     if getattr(res, "figures", None):

@@ -603,15 +603,15 @@ class Mission:
     def _abort(self, now: float, outcome: Outcome, reason: str) -> None:
         if self.abort_outcome is None:
             self.abort_outcome, self.abort_reason = outcome, reason
+        if self.phase is P.PREFLIGHT:
+            self._finish(now, "abort", outcome, reason)
+            return
         level = "warn" if outcome is Outcome.INTERRUPTED else "error"
         self._emit(Notice(reason, level))
         if self.phase is P.TRACKING:
             self._emit(StopTrajectory(now))
         # (ARMING goes to DISARMING even if no heartbeat says armed yet: the arm command may
         # have been accepted on the way.)
-        if self.phase is P.PREFLIGHT:
-            self._finish(now, "abort", outcome, reason)
-            return
         if (self.phase, "abort") in TRANSITIONS and self.phase not in (P.LANDING, P.DISARMING, P.HOLD_REQUEST):
             self._go(now, "abort")
 

@@ -722,6 +722,9 @@ class Flight:
         period = 1.0 / self.cfg.rate_hz
         sched = Scheduler(period, self.now() + period)
         self.sched = sched
+        # The bundled vehicle gets neutral setpoints in every phase: if it runs lockstep after
+        # all (--no-lockstep), they keep its clock running at our rate, i.e. in real time.
+        always = ms.param("QL_LOCKSTEP_HZ") is not None
         while not ms.done:
             wait_until(sched.deadline, self.now, link.wait, self._drain)
             now = self.now()
@@ -733,7 +736,7 @@ class Flight:
             self._execute(ms.tick(now))
             if ms.done:
                 break
-            self._control_tick(now, late, send_always=False)
+            self._control_tick(now, late, send_always=always)
             self._status(now)
 
     def _run_lockstep(self) -> None:
@@ -945,7 +948,7 @@ class Flight:
         met = compute_metrics(log["t"], log["err_m"], moments, log["thrust_n"],
                               steady_from_s=cfg.steady_from_s, crashed=False)
         d = self.last_cmd.diag if self.last_cmd is not None else None
-        truth = None
+        truth = {}  # unknown: a real vehicle's drag is what the estimates are for
         if cfg.scenario is not None:
             from .simulate import true_drag_targets
             truth = true_drag_targets(cfg.scenario)

@@ -7,12 +7,16 @@ until the next tick, exactly as the MAVLink vehicle does.
 from __future__ import annotations
 
 import collections
+import gc
 import math
 import time
 from dataclasses import dataclass
+from itertools import chain
+from operator import attrgetter
 
 import numpy as np
 
+from controllers.common import new_state
 from controllers.types import NonFiniteInput, State
 from sim_bridge.noise import MeasurementNoise
 from sim_bridge.physics import Physics
@@ -47,30 +51,39 @@ def true_drag_targets(scn: Scenario) -> dict:
 
 
 def state_from_tuple(x) -> State:
-    return State((x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8]), (x[9], x[10], x[11]))
+    return new_state((x[0], x[1], x[2]), (x[3], x[4], x[5]), (x[6], x[7], x[8]), (x[9], x[10], x[11]))
+
+
+def _rows(seq, width: int) -> np.ndarray:
+    """An (n, width) float array from n equal-length tuples, without np.array's per-row
+    inspection (build_log cost as much per tick as a fifth of the loop)."""
+    seq = list(seq)
+    flat = np.fromiter(chain.from_iterable(seq), dtype=float, count=len(seq) * width)
+    return flat.reshape(len(seq), width)
 
 
 def build_log(ts, xs, refs, cmds) -> dict:
     """Arrays keyed by LOG_FIELDS from per-tick times, true states, references and commands."""
     n = len(ts)
     cols = {"t": np.array(ts, dtype=float)}
-    x = np.array(xs, dtype=float).reshape(n, 12)
+    x = _rows(xs, 12)
     for i, name in enumerate(LOG_FIELDS[1:13]):
         cols[name] = x[:, i]
-    rp = np.array([r.pos_w_m for r in refs], dtype=float).reshape(n, 3)
+    rp = _rows(map(attrgetter("pos_w_m"), refs), 3)
     cols["x_ref"], cols["y_ref"], cols["z_ref"] = rp[:, 0], rp[:, 1], rp[:, 2]
-    cols["yaw_ref"] = np.array([r.yaw_rad for r in refs], dtype=float)
+    cols["yaw_ref"] = np.fromiter(map(attrgetter("yaw_rad"), refs), dtype=float, count=n)
     cols["err_m"] = np.sqrt(np.sum((x[:, :3] - rp) ** 2, axis=1))
-    cols["thrust_n"] = np.array([c.thrust_n for c in cmds], dtype=float)
-    for group, names in ((lambda c: c.moment_b_nm, ("mx_nm", "my_nm", "mz_nm")),
-                         (lambda c: c.att_d_euler_rad, ("phi_d", "theta_d", "psi_d")),
-                         (lambda c: c.rate_d_b_rad_s, ("p_d", "q_d", "r_d")),
-                         (lambda c: c.diag.c1_hat or NAN6, tuple(f for f in LOG_FIELDS if f.startswith("c1_"))),
-                         (lambda c: c.diag.rho or NAN6, tuple(f for f in LOG_FIELDS if f.startswith("rho_")))):
-        a = np.array([group(c) for c in cmds], dtype=float).reshape(n, len(names))
+    cols["thrust_n"] = np.fromiter(map(attrgetter("thrust_n"), cmds), dtype=float, count=n)
+    diags = list(map(attrgetter("diag"), cmds))
+    for seq, names in ((map(attrgetter("moment_b_nm"), cmds), ("mx_nm", "my_nm", "mz_nm")),
+                       (map(attrgetter("att_d_euler_rad"), cmds), ("phi_d", "theta_d", "psi_d")),
+                       (map(attrgetter("rate_d_b_rad_s"), cmds), ("p_d", "q_d", "r_d")),
+                       ((d.c1_hat or NAN6 for d in diags), tuple(f for f in LOG_FIELDS if f.startswith("c1_"))),
+                       ((d.rho or NAN6 for d in diags), tuple(f for f in LOG_FIELDS if f.startswith("rho_")))):
+        a = _rows(seq, len(names))
         for i, name in enumerate(names):
             cols[name] = a[:, i]
-    cols["saturated"] = np.array([1.0 if c.diag.saturated else 0.0 for c in cmds], dtype=float)
+    cols["saturated"] = np.fromiter((1.0 if d.saturated else 0.0 for d in diags), dtype=float, count=n)
     return {name: cols[name] for name in LOG_FIELDS}
 
 
@@ -90,36 +103,52 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     phys = Physics(scn.true_vehicle, scn.disturbance(), dt_phys)
     noise = MeasurementNoise(scn.noise)
     noisy = not scn.noise.is_zero
+    delayed = delay_steps > 0
     past = collections.deque(maxlen=delay_steps + 1)
-    traj = scn.trajectory
     n_steps = round(duration / dt_phys)
     ts, xs, refs, cmds = [], [], [], []
     cmd = None
     next_progress = 1.0
-    for k in range(n_steps):
-        past.append(phys.x)
-        if k % every == 0:
-            t = phys.t_s
-            meas = noise.apply(past[0]) if noisy else past[0]
-            ref = traj.sample(t)
-            try:
-                cmd = ctrl.update(state_from_tuple(meas), ref, dt_ctrl)
-            except NonFiniteInput:
+    # bound methods hoisted out of the loop: at 1 kHz the lookups were a few % of a tick
+    sample, update = scn.trajectory.sample, ctrl.update
+    set_command, step = phys.set_command, phys.step
+    ts_append, xs_append, refs_append, cmds_append = ts.append, xs.append, refs.append, cmds.append
+    # The loop makes no reference cycles, only many small records kept for the log: the
+    # cyclic collector found nothing to free and cost 10-15 % of a tick walking them.
+    gc_was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for k in range(n_steps):
+            x = phys.x
+            if delayed:
+                past.append(x)
+            if k % every == 0:
+                t = phys.t_s
+                if delayed:
+                    x = past[0]
+                meas = noise.apply(x) if noisy else x
+                ref = sample(t)
+                try:
+                    cmd = update(state_from_tuple(meas), ref, dt_ctrl)
+                except NonFiniteInput:
+                    break
+                m = cmd.moment_b_nm
+                set_command(cmd.thrust_n, m[0], m[1], m[2])
+                # keep references only; arrays are built once at the end (per-tick tuple
+                # building cost as much as the controller)
+                ts_append(t)
+                xs_append(phys.x)
+                refs_append(ref)
+                cmds_append(cmd)
+                if progress is not None and t >= next_progress:
+                    progress(t)
+                    next_progress += 1.0
+            step()
+            if phys.crash is not None:
                 break
-            m = cmd.moment_b_nm
-            phys.set_command(cmd.thrust_n, m[0], m[1], m[2])
-            # keep references only; arrays are built once at the end (per-tick tuple
-            # building cost as much as the controller)
-            ts.append(t)
-            xs.append(phys.x)
-            refs.append(ref)
-            cmds.append(cmd)
-            if progress is not None and t >= next_progress:
-                progress(t)
-                next_progress += 1.0
-        phys.step()
-        if phys.crash is not None:
-            break
+    finally:
+        if gc_was_enabled:
+            gc.enable()
     log = build_log(ts, xs, refs, cmds)
     met = compute_metrics(log["t"], log["err_m"],
                           np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]]),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from controllers.common import new_reference
 from controllers.types import Reference
 
 from .config import ConfigError, suggest, where
@@ -36,12 +37,13 @@ class Helix:
     def sample(self, t: float) -> Reference:
         r, w = self.radius_m, self.omega_rad_s
         c, s = math.cos(w * t), math.sin(w * t)
-        return Reference(
+        # new_reference: Reference(...) without the frozen __init__ (sampled at 1 kHz)
+        return new_reference(
             (r * c, r * s, self.z0_m + self.climb_m_s * t),
             (-r * w * s, r * w * c, self.climb_m_s),
             (-r * w * w * c, -r * w * w * s, 0.0),
             (r * w ** 3 * s, -r * w ** 3 * c, 0.0),
-            self.yaw_rad)
+            self.yaw_rad, 0.0, 0.0)
 
 
 @dataclass(frozen=True)

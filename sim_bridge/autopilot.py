@@ -788,7 +788,8 @@ class Autopilot:
                 raise SetpointRejected(f"type_mask {mask}: rates-only setpoint must give all three rates")
             r = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
             _check_vec("body rate", r, lim, "rad/s")
-            return inner.RateDemand(frames.frd_to_flu(r), *self.pers.thrust_meaning(t, self.params))
+            thrust, climb = self.pers.thrust_meaning(t, self.params)
+            return inner.RateDemand(frames.frd_to_flu(r), thrust, climb, self._boost(thrust))
         q = tuple(m.q)
         if not all(math.isfinite(c) for c in q):
             raise SetpointRejected("non-finite attitude quaternion")
@@ -801,7 +802,10 @@ class Autopilot:
             _check_vec("yaw rate", (m.body_yaw_rate,), lim, "rad/s")
             yaw_ff = frames.ned_to_nwu((0.0, 0.0, m.body_yaw_rate))[2]
         thrust, climb = self.pers.thrust_meaning(t, self.params)
-        return inner.AttitudeDemand(frames.quat_ned_to_nwu(q), thrust, yaw_ff, climb)
+        return inner.AttitudeDemand(frames.quat_ned_to_nwu(q), thrust, yaw_ff, climb, self._boost(thrust))
+
+    def _boost(self, thrust: float) -> bool:
+        return math.isfinite(thrust) and self.pers.thrust_angle_boost(self.params)
 
     def _parse_position_target(self, m):
         if m.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:

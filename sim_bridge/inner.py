@@ -117,6 +117,7 @@ class RateDemand:
     rate_flu_rad_s: Vec3
     thrust_norm: float                # NaN when climb_up_m_s gives the vertical demand
     climb_up_m_s: float = NAN         # finite: hold this climb rate (the loops choose the thrust)
+    angle_boost: bool = False         # divide thrust_norm by cos(tilt) (ArduCopter ATC_ANGLE_BOOST)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +126,7 @@ class AttitudeDemand:
     thrust_norm: float                # NaN when climb_up_m_s gives the vertical demand
     yaw_rate_ff_rad_s: float = 0.0    # about world up (NWU), i.e. -(NED yaw rate)
     climb_up_m_s: float = NAN
+    angle_boost: bool = False         # divide thrust_norm by cos(target tilt) (ATC_ANGLE_BOOST)
 
 
 @dataclass(frozen=True, slots=True)
@@ -426,6 +428,14 @@ class PositionControl:
         return (thr[0], thr[1], thr[2])
 
 
+def _angle_boosted(thrust: float, x, cos_tilt_target: float) -> float:
+    """ArduCopter's angle boost (AC_AttitudeControl_Multi::get_throttle_boosted): throttle /
+    cos(tilt of the attitude target), faded out when the vehicle itself is near inverted."""
+    cos_tilt = math.cos(x[6]) * math.cos(x[7])
+    inverted_factor = _clamp(10.0 * cos_tilt, 0.0, 1.0)
+    return min(1.0, thrust * inverted_factor / _clamp(cos_tilt_target, 0.1, 1.0))
+
+
 def _limit_tilt(bz: Vec3, max_angle: float) -> Vec3:
     dot = _clamp(bz[2], -1.0, 1.0)
     angle = min(math.acos(dot), max_angle)
@@ -517,11 +527,15 @@ class InnerLoops:
             rate_sp, thrust, q_sp, att_tracked = demand.rate_flu_rad_s, demand.thrust_norm, q, False
             if math.isfinite(climb):
                 thrust = self._climb_thrust(x, climb, dt)
+            elif demand.angle_boost:
+                thrust = _angle_boosted(thrust, x, q_dcm_z(q)[2])
         else:
             if isinstance(demand, AttitudeDemand):
                 q_sp, thrust, yff = demand.q_nwu, demand.thrust_norm, demand.yaw_rate_ff_rad_s
                 if math.isfinite(climb):
                     thrust = self._climb_thrust(x, climb, dt)
+                elif demand.angle_boost:
+                    thrust = _angle_boosted(thrust, x, q_dcm_z(q_sp)[2])
             else:
                 thr = self.pos.update((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot, demand, dt)
                 thrust = math.sqrt(thr[0] ** 2 + thr[1] ** 2 + thr[2] ** 2)

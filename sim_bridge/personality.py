@@ -228,6 +228,10 @@ class Personality:
         one is NaN."""
         return thrust, NAN
 
+    def thrust_angle_boost(self, params: dict) -> bool:
+        """Whether a normalized thrust setpoint is divided by cos(tilt) before the motors."""
+        return False
+
     def auto_disarm_after_s(self, mode: Mode, took_off: bool, params: dict) -> float | None:
         """Seconds on the ground (armed) before auto-disarm, or None: never."""
         raise NotImplementedError
@@ -409,6 +413,11 @@ class ArduPilotPersonality(Personality):
         else:
             climb = 0.0
         return NAN, climb
+
+    def thrust_angle_boost(self, params: dict) -> bool:
+        """ArduCopter sends GUIDED's thrust through set_throttle_out(thrust, apply_angle_boost=
+        true): divided by cos(target tilt) unless ATC_ANGLE_BOOST = 0."""
+        return params["ATC_ANGLE_BOOST"] >= 0.5
 
     def auto_disarm_after_s(self, mode, took_off, params):
         if mode in self.landing_modes:

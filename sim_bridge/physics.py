@@ -32,6 +32,7 @@ class Physics:
         self.p = params
         self._rk4 = make_rk4(params)
         self._cos_flip = math.cos(params.flip_tilt_rad)
+        self._weight = params.mass_kg * params.g_m_s2
         self.disturbance = disturbance
         self.dt_s = dt_s
         self.t_s = t0_s
@@ -58,9 +59,10 @@ class Physics:
     def set_command(self, thrust_n: float, mx: float, my: float, mz: float) -> None:
         """Hold (u1, u2, u3, u4) in NWU/FLU from now on. Non-finite values are refused:
         the previous command stays (the caller decides what a refusal means)."""
-        for v in (thrust_n, mx, my, mz):
-            if not math.isfinite(v):
-                raise ValueError(f"non-finite actuator command {(thrust_n, mx, my, mz)!r}")
+        if not math.isfinite(thrust_n + mx + my + mz):  # one test for the common case
+            for v in (thrust_n, mx, my, mz):
+                if not math.isfinite(v):
+                    raise ValueError(f"non-finite actuator command {(thrust_n, mx, my, mz)!r}")
         self._cmd = (thrust_n, mx, my, mz)
         self.applied, self.saturated = mix(thrust_n, mx, my, mz, self.p)
 
@@ -70,8 +72,7 @@ class Physics:
             return
         p = self.p
         u = self.applied
-        weight = p.mass_kg * p.g_m_s2
-        if self.landed and u[0] <= weight:
+        if self.landed and u[0] <= self._weight:
             # Resting on the ground: the legs take the weight, the vehicle stays level.
             x = self.x
             self.x = (x[0], x[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[8], 0.0, 0.0, 0.0)

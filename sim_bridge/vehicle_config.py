@@ -153,6 +153,7 @@ class ArduPilotSettings:
     rtl_alt_cm: float = 1500.0          # RTL_ALT
     disarm_delay_s: float = 10.0        # DISARM_DELAY: auto-disarm on the ground (0: never)
     angle_max_cdeg: float = 3000.0      # ANGLE_MAX: arming refused ("Leaning") above this tilt
+    atc_angle_boost: int = 1            # ATC_ANGLE_BOOST: GUIDED thrust (GUID_OPTIONS 8) divided by cos(tilt)
 
     def __post_init__(self) -> None:
         if not (0 <= self.guid_options < 256):
@@ -330,6 +331,9 @@ ARDUPILOT_PARAM_DEFS: tuple[ParamDef, ...] = (
              integer=True),
     ParamDef("GUID_TIMEOUT", "ardupilot.guid_timeout_s", 0.1, 5.0, True, "s",
              "GUIDED: attitude/rate setpoints older than this level the vehicle with zero climb rate"),
+    ParamDef("ATC_ANGLE_BOOST", "ardupilot.atc_angle_boost", 0.0, 1.0, True, "",
+             "1: thrust (also GUID_OPTIONS 8 thrust) is divided by cos(tilt of the attitude target)",
+             integer=True),
     ParamDef("MOT_THST_HOVER", "derived", 0.0, 1.0, False, "",
              "hover thrust, normalized: m g / F_max (the truth, as if learned with MOT_HOVER_LEARN)"),
     ParamDef("WPNAV_SPEED_UP", "ardupilot.wpnav_speed_up_cm_s", 10.0, 1000.0, True, "cm/s",

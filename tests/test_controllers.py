@@ -17,8 +17,8 @@ import pytest
 import controllers
 from controllers import NAMES, REGISTRY, make_controller
 from controllers.common import (DT_MAX_S, DT_MIN_S, CommandFilter, RotorModel, clamp_dt,
-                                new_command, new_diagnostics, project, switch,
-                                thrust_and_angles)
+                                new_command, new_diagnostics, new_reference, new_state,
+                                project, switch, thrust_and_angles)
 from controllers.params import ModelParams
 from controllers.types import Command, Diagnostics, NonFiniteInput, Reference, State
 from quadlink.config import ConfigError, build_dataclass, load_toml
@@ -465,6 +465,12 @@ def test_fast_constructors_build_the_same_frozen_objects():
     assert c == Command(1.0, (0.1, 0.2, 0.3), (0.0, 0.1, 0.2), (1.0, 2.0, 3.0), d)
     with pytest.raises(dataclasses.FrozenInstanceError):
         c.thrust_n = 2.0
+    st = new_state((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.01, 0.02, 0.03), (0.4, 0.5, 0.6))
+    assert st == State((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.01, 0.02, 0.03), (0.4, 0.5, 0.6))
+    r = new_reference((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.0, 0.1, 0.0), (0.0, 0.0, 0.1), 0.5, 0.1, 0.01)
+    assert r == Reference((1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.0, 0.1, 0.0), (0.0, 0.0, 0.1), 0.5, 0.1, 0.01)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.yaw_rad = 2.0
 
 
 # ---------------------------------------------------------------------------------------------

@@ -397,10 +397,32 @@ def test_thrust_as_thrust_with_guid_options_8():
     assert veh.physics.x[5] > 3.0
 
 
+def test_guided_thrust_gets_arducopters_angle_boost_unless_atc_angle_boost_0():
+    """mode_guided.cpp: set_throttle_out(thrust, apply_angle_boost=true): a tilted attitude
+    setpoint with thrust = hover / cos(tilt) climbs unless ATC_ANGLE_BOOST = 0."""
+    from quadlink.frames import euler_to_quat, quat_nwu_to_ned
+    roll = math.radians(20.0)
+    q = quat_nwu_to_ned(euler_to_quat((roll, 0.0, 0.0)))
+    vz = {}
+    for boost in (1, 0):
+        veh = _sim(guid_options=8, atc_angle_boost=boost)
+        _take_off(veh, 3.0)
+        _stream(veh, attitude(q, thrust=HOVER / math.cos(roll)), 1.0)
+        vz[boost] = veh.physics.x[5]
+        d = veh.ap._offboard_demand
+        assert d.angle_boost is bool(boost) and d.thrust_norm == pytest.approx(HOVER / math.cos(roll))
+    assert abs(vz[0]) < 0.15  # the thrust the companion meant
+    assert vz[1] > 0.3  # boosted twice: 1/cos(20 deg) = +6 % thrust, climbing
+    b = Bench()
+    _guided_in_air(b)
+    b.send(rates(thrust=0.6))
+    assert b.ap._offboard_demand.angle_boost is False  # a climb rate has its own vertical loop
+
+
 def test_after_guid_timeout_the_vehicle_levels_and_holds_its_altitude():
     """ArduCopter keeps the last setpoint for GUID_TIMEOUT, then levels with zero climb rate
     (and drifts: there is no position hold in its angle control)."""
-    veh = _sim(guid_options=8)
+    veh = _sim(guid_options=8, atc_angle_boost=0)
     _take_off(veh, 5.0)
     from quadlink.frames import euler_to_quat, quat_nwu_to_ned
     roll = math.radians(10.0)
