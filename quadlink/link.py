@@ -322,6 +322,13 @@ class Link:
                 return out
             self.stats.rx_bytes += len(data)
             msgs = self.mav.parse_buffer(data)
+            if isinstance(self.transport, UdpTransport) and self.mav.buf_len():
+                # A datagram carries whole frames: a truncated one must not swallow the start
+                # of the next datagram.
+                self.mav.buf, self.mav.buf_index = bytearray(), 0
+                self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+                self.mav.have_prefix_error = False
+                self.stats.bad_frames += 1
             if not msgs:
                 continue
             for m in msgs:

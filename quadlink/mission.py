@@ -130,7 +130,7 @@ class PX4Profile:
 
     def takeoff(self, target, alt_m: float):
         nan = math.nan
-        return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, -1.0, 0.0, 0.0, nan, nan, nan, nan)
+        return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, nan, nan, nan, nan)
 
     def land(self, target):
         nan = math.nan

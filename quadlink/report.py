@@ -23,7 +23,7 @@ UNITS = (f"{'':<10} {'':<23} {'':<6} {'[mm]':>10} {'[mm]':>10} {'[mm]':>9} {'[N 
 
 
 def row(m: dict) -> str:
-    truth = m.get("true_drag_over_inertia", {}).get("position")
+    truth = (m.get("true_drag_over_inertia") or {}).get("position")
     est = _est(m.get("estimates"), "rho")
     if est != "-" and truth:
         est += f" ({truth[0]:.3g})"

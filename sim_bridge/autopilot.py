@@ -175,6 +175,7 @@ class AutopilotStats:
     commands_unsupported: int = 0
     ignored_messages: int = 0
     statustexts: int = 0
+    not_for_us: int = 0          # commands, setpoints, param writes addressed to another system
 
 
 class Autopilot:
@@ -299,9 +300,11 @@ class Autopilot:
                                                        msg.get_srcComponent()), link)
 
     def _for_us(self, target_system: int, target_component: int | None = None) -> bool:
-        if target_system not in (0, self.sysid):
+        if target_system not in (0, self.sysid) or not (
+                target_component is None or target_component in (0, self.compid)):
+            self.stats.not_for_us += 1
             return False
-        return target_component is None or target_component in (0, self.compid)
+        return True
 
     # ------------------------------------------------------------------ inputs
 
@@ -590,8 +593,12 @@ class Autopilot:
                 self._ack(msg, link, cmd, FAILED, f"Takeoff failed: {why}")
                 return
             up = alt
-        elif math.isfinite(alt):
+        elif not math.isnan(alt):  # NaN: MIS_TAKEOFF_ALT; infinite or beyond pos_max_m: refused
             up = alt - home
+            if not (math.isfinite(up) and up <= self.cfg.limits.pos_max_m):
+                self._ack(msg, link, cmd, DENIED, f"Takeoff denied: altitude {alt:g} m AMSL is absurd "
+                          f"(at most {self.cfg.limits.pos_max_m:g} m above home)")
+                return
             if up < 0.5:
                 self._ack(msg, link, cmd, DENIED, f"Takeoff denied: altitude {alt:.1f} m AMSL is "
                           f"less than 0.5 m above home ({home:.1f} m AMSL)")

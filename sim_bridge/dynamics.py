@@ -67,11 +67,11 @@ def make_rk4(p: VehicleParams):
     """A fast RK4 stepper for fixed parameters: step(t, x, u, h, disturbance) -> x_next.
 
     Same arithmetic as `rk4_step` (tested to agree to rounding), with the parameters folded
-    into constants. Without a disturbance the four stages are written out in full: calls,
-    tuple building and indexing were a third of the step (11.7 -> 7.9 us, benchmarks/), and
-    `q * abs(q)` is a conditional, not a builtin call. The constants are default arguments so
-    that they are fast locals, not closure cells. With a disturbance, `acc` keeps one copy
-    of the model.
+    into constants. Without a disturbance the four stages are written out in full, in the
+    same order of operations as `acc` (bit-identical results): calls, tuple building and
+    indexing were a third of the step (11.7 -> 8.1 us, benchmarks/), `q * abs(q)` is a
+    conditional, not a builtin call, and the constants are default arguments, so fast locals
+    rather than closure cells. With a disturbance, `acc` keeps one copy of the model.
     """
     m = p.mass_kg
     g = p.g_m_s2
@@ -149,8 +149,6 @@ def make_rk4(p: VehicleParams):
         b2 = u2 / ix
         b3 = u3 / iy
         b4 = u4 / iz
-        jw1 = j1 * wr
-        jw2 = j2 * wr
         hh = 0.5 * h
         cf = cos(f1)
         sf = sin(f1)
@@ -158,13 +156,12 @@ def make_rk4(p: VehicleParams):
         st = sin(t1)
         cp = cos(s1)
         sp = sin(s1)
-        stcf = st * cf
-        ax1 = a * (cp * stcf + sp * sf) - kfx * vx1
-        ay1 = a * (sp * stcf - cp * sf) - kfy * vy1
+        ax1 = a * (cp * st * cf + sp * sf) - kfx * vx1
+        ay1 = a * (sp * st * cf - cp * sf) - kfy * vy1
         az1 = a * (ct * cf) - g - kfz * vz1
-        af1 = (c1 * ds1 - jw1) * dt1 - ka1 * df1 * (df1 if df1 > 0.0 else -df1) + b2
-        at1 = (c2 * ds1 + jw2) * df1 - ka2 * dt1 * (dt1 if dt1 > 0.0 else -dt1) + b3
-        as1 = c3 * df1 * dt1 - ka3 * ds1 * (ds1 if ds1 > 0.0 else -ds1) + b4
+        af1 = c1 * dt1 * ds1 - j1 * dt1 * wr - ka1 * (df1 * (df1 if df1 > 0.0 else -df1)) + b2
+        at1 = c2 * df1 * ds1 + j2 * df1 * wr - ka2 * (dt1 * (dt1 if dt1 > 0.0 else -dt1)) + b3
+        as1 = c3 * df1 * dt1 - ka3 * (ds1 * (ds1 if ds1 > 0.0 else -ds1)) + b4
         vx2 = vx1 + hh * ax1
         vy2 = vy1 + hh * ay1
         vz2 = vz1 + hh * az1
@@ -180,13 +177,12 @@ def make_rk4(p: VehicleParams):
         st = sin(t2)
         cp = cos(s2)
         sp = sin(s2)
-        stcf = st * cf
-        ax2 = a * (cp * stcf + sp * sf) - kfx * vx2
-        ay2 = a * (sp * stcf - cp * sf) - kfy * vy2
+        ax2 = a * (cp * st * cf + sp * sf) - kfx * vx2
+        ay2 = a * (sp * st * cf - cp * sf) - kfy * vy2
         az2 = a * (ct * cf) - g - kfz * vz2
-        af2 = (c1 * ds2 - jw1) * dt2 - ka1 * df2 * (df2 if df2 > 0.0 else -df2) + b2
-        at2 = (c2 * ds2 + jw2) * df2 - ka2 * dt2 * (dt2 if dt2 > 0.0 else -dt2) + b3
-        as2 = c3 * df2 * dt2 - ka3 * ds2 * (ds2 if ds2 > 0.0 else -ds2) + b4
+        af2 = c1 * dt2 * ds2 - j1 * dt2 * wr - ka1 * (df2 * (df2 if df2 > 0.0 else -df2)) + b2
+        at2 = c2 * df2 * ds2 + j2 * df2 * wr - ka2 * (dt2 * (dt2 if dt2 > 0.0 else -dt2)) + b3
+        as2 = c3 * df2 * dt2 - ka3 * (ds2 * (ds2 if ds2 > 0.0 else -ds2)) + b4
         vx3 = vx1 + hh * ax2
         vy3 = vy1 + hh * ay2
         vz3 = vz1 + hh * az2
@@ -202,13 +198,12 @@ def make_rk4(p: VehicleParams):
         st = sin(t3)
         cp = cos(s3)
         sp = sin(s3)
-        stcf = st * cf
-        ax3 = a * (cp * stcf + sp * sf) - kfx * vx3
-        ay3 = a * (sp * stcf - cp * sf) - kfy * vy3
+        ax3 = a * (cp * st * cf + sp * sf) - kfx * vx3
+        ay3 = a * (sp * st * cf - cp * sf) - kfy * vy3
         az3 = a * (ct * cf) - g - kfz * vz3
-        af3 = (c1 * ds3 - jw1) * dt3 - ka1 * df3 * (df3 if df3 > 0.0 else -df3) + b2
-        at3 = (c2 * ds3 + jw2) * df3 - ka2 * dt3 * (dt3 if dt3 > 0.0 else -dt3) + b3
-        as3 = c3 * df3 * dt3 - ka3 * ds3 * (ds3 if ds3 > 0.0 else -ds3) + b4
+        af3 = c1 * dt3 * ds3 - j1 * dt3 * wr - ka1 * (df3 * (df3 if df3 > 0.0 else -df3)) + b2
+        at3 = c2 * df3 * ds3 + j2 * df3 * wr - ka2 * (dt3 * (dt3 if dt3 > 0.0 else -dt3)) + b3
+        as3 = c3 * df3 * dt3 - ka3 * (ds3 * (ds3 if ds3 > 0.0 else -ds3)) + b4
         vx4 = vx1 + h * ax3
         vy4 = vy1 + h * ay3
         vz4 = vz1 + h * az3
@@ -224,25 +219,24 @@ def make_rk4(p: VehicleParams):
         st = sin(t4)
         cp = cos(s4)
         sp = sin(s4)
-        stcf = st * cf
-        ax4 = a * (cp * stcf + sp * sf) - kfx * vx4
-        ay4 = a * (sp * stcf - cp * sf) - kfy * vy4
+        ax4 = a * (cp * st * cf + sp * sf) - kfx * vx4
+        ay4 = a * (sp * st * cf - cp * sf) - kfy * vy4
         az4 = a * (ct * cf) - g - kfz * vz4
-        af4 = (c1 * ds4 - jw1) * dt4 - ka1 * df4 * (df4 if df4 > 0.0 else -df4) + b2
-        at4 = (c2 * ds4 + jw2) * df4 - ka2 * dt4 * (dt4 if dt4 > 0.0 else -dt4) + b3
-        as4 = c3 * df4 * dt4 - ka3 * ds4 * (ds4 if ds4 > 0.0 else -ds4) + b4
+        af4 = c1 * dt4 * ds4 - j1 * dt4 * wr - ka1 * (df4 * (df4 if df4 > 0.0 else -df4)) + b2
+        at4 = c2 * df4 * ds4 + j2 * df4 * wr - ka2 * (dt4 * (dt4 if dt4 > 0.0 else -dt4)) + b3
+        as4 = c3 * df4 * dt4 - ka3 * (ds4 * (ds4 if ds4 > 0.0 else -ds4)) + b4
         h6 = h / 6.0
-        return (x0 + h6 * (vx1 + 2.0 * (vx2 + vx3) + vx4),
-                y0 + h6 * (vy1 + 2.0 * (vy2 + vy3) + vy4),
-                z0 + h6 * (vz1 + 2.0 * (vz2 + vz3) + vz4),
-                vx1 + h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4),
-                vy1 + h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4),
-                vz1 + h6 * (az1 + 2.0 * (az2 + az3) + az4),
-                f1 + h6 * (df1 + 2.0 * (df2 + df3) + df4),
-                t1 + h6 * (dt1 + 2.0 * (dt2 + dt3) + dt4),
-                s1 + h6 * (ds1 + 2.0 * (ds2 + ds3) + ds4),
-                df1 + h6 * (af1 + 2.0 * (af2 + af3) + af4),
-                dt1 + h6 * (at1 + 2.0 * (at2 + at3) + at4),
-                ds1 + h6 * (as1 + 2.0 * (as2 + as3) + as4))
+        return (x0 + h6 * (vx1 + 2.0 * vx2 + 2.0 * vx3 + vx4),
+                y0 + h6 * (vy1 + 2.0 * vy2 + 2.0 * vy3 + vy4),
+                z0 + h6 * (vz1 + 2.0 * vz2 + 2.0 * vz3 + vz4),
+                vx1 + h6 * (ax1 + 2.0 * ax2 + 2.0 * ax3 + ax4),
+                vy1 + h6 * (ay1 + 2.0 * ay2 + 2.0 * ay3 + ay4),
+                vz1 + h6 * (az1 + 2.0 * az2 + 2.0 * az3 + az4),
+                f1 + h6 * (df1 + 2.0 * df2 + 2.0 * df3 + df4),
+                t1 + h6 * (dt1 + 2.0 * dt2 + 2.0 * dt3 + dt4),
+                s1 + h6 * (ds1 + 2.0 * ds2 + 2.0 * ds3 + ds4),
+                df1 + h6 * (af1 + 2.0 * af2 + 2.0 * af3 + af4),
+                dt1 + h6 * (at1 + 2.0 * at2 + 2.0 * at3 + at4),
+                ds1 + h6 * (as1 + 2.0 * as2 + 2.0 * as3 + as4))
 
     return step

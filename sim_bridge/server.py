@@ -41,7 +41,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from quadlink.signing import SigningPolicy  # noqa: E402
+from quadlink.signing import ACCEPT_ALLOWLISTED, SigningPolicy  # noqa: E402
 
 from .autopilot import SETPOINT_MSG_TYPES, SEV_CRITICAL, Autopilot, VehicleState  # noqa: E402
 from .inner import InnerLoops  # noqa: E402
@@ -136,6 +136,19 @@ class LinkStats:
     send_errors: int = 0
 
 
+def discard_partial_frame(mav) -> bool:
+    """A UDP datagram carries whole frames: drop what is left of a truncated one, so that it
+    cannot swallow the start of the next datagram (one truncated datagram used to cost the
+    next two valid ones). True if something was dropped."""
+    if mav.buf_len() == 0:
+        return False
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+    return True
+
+
 class UdpLink:
     """One bound UDP socket and one MAVLink 2 codec; replies to the last valid sender."""
 
@@ -194,11 +207,21 @@ class UdpLink:
                 if m.get_type() == "BAD_DATA":
                     self.stats.bad_frames += 1
                     continue
-                if self.signing is not None and not self.signing.accept(m, time.time()):
-                    self.stats.bad_signatures += 1
-                    continue
+                if self.signing is not None:
+                    verdict = self.signing.accept(m, time.time())
+                    if not verdict:
+                        self.stats.bad_signatures += 1
+                        continue
+                    if verdict.reason == ACCEPT_ALLOWLISTED:
+                        # Unauthenticated (an unsigned HEARTBEAT): believed, but it must not
+                        # redirect the link's replies to whoever sent it (link hijack).
+                        out.append(m)
+                        self.stats.rx_msgs += 1
+                        continue
                 valid += 1
                 out.append(m)
+            if discard_partial_frame(self.mav):
+                self.stats.bad_frames += 1
             if valid:
                 self.stats.rx_msgs += valid
                 self.peer = addr

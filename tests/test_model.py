@@ -89,8 +89,11 @@ def test_unrolled_rk4_without_disturbance_equals_reference_rk4(x, u1, u2, u3, u4
     p = dataclasses.replace(P, angular_drag=drag)
     u = (u1, u2, u3, u4, wr)
     a = rk4_step(0.3, x, u, p, h)
-    b = make_rk4(p)(0.3, x, u, h)
+    step = make_rk4(p)
+    b = step(0.3, x, u, h)
     assert max(abs(i - j) for i, j in zip(a, b)) <= 1e-12 * (1 + max(abs(v) for v in a))
+    # bit for bit the general path with a zero disturbance (same order of operations)
+    assert b == step(0.3, x, u, h, disturbances.NoDisturbance())
 
 
 def test_physics_treats_no_disturbance_like_none():
