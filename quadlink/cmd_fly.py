@@ -76,6 +76,9 @@ def add_parser(sub):
     p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly in real time even if the vehicle offers lockstep")
+    p.add_argument("--max-error", type=float, default=5.0, metavar="M",
+                   help="abort to hold and land (exit 7) when the tracking error exceeds this "
+                        "(default 5 m, where a flight counts as diverged)")
     p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
     p.set_defaults(func=run)
     return p
@@ -125,7 +128,8 @@ def build_config(args, *, notice=None, status=None):
                          takeoff_alt_m=args.takeoff_alt, hold_s=args.hold, log_dir=log_dir,
                          connect_timeout_s=args.connect_timeout, signing_key=signing_key,
                          switch=args.switch, gains_path=args.gains,
-                         use_lockstep=not args.no_lockstep, notice=notice, status=status)
+                         use_lockstep=not args.no_lockstep, notice=notice, status=status,
+                         max_error_m=args.max_error)
     except ValueError as e:
         raise ConfigError(str(e)) from None
 

@@ -332,7 +332,7 @@ class Link:
             if not msgs:
                 continue
             for m in msgs:
-                if m.get_type() == "BAD_DATA":
+                if m.get_type() == "BAD_DATA" or isinstance(m, mavlink2.MAVLink_unknown):  # unknown id: CRC uncheckable
                     self.stats.bad_frames += 1
                     continue
                 if self.policy is not None and not self.policy.accept(m, time.time()):

@@ -340,8 +340,13 @@ class FlyConfig:
     notice: object | None = None  # callable(text, level)
     handle_signals: bool = True
     mission_overrides: dict = field(default_factory=dict)
+    # Divergence guard: a tracking error above this in offboard aborts to hold and land (exit 7).
+    # The default is metrics.DIVERGED_ERROR_M, where a flight counts as diverged; inf: off.
+    max_error_m: float = 5.0
 
     def __post_init__(self):
+        if not (self.max_error_m > 0):
+            raise ValueError(f"--max-error must be a positive number of metres, not {self.max_error_m!r}")
         if self.setpoint not in SETPOINT_LEVELS:
             raise ValueError(f"unknown setpoint level {self.setpoint!r}; valid: {', '.join(SETPOINT_LEVELS)}")
         if not (RATE_MIN_HZ <= self.rate_hz <= RATE_MAX_HZ):
@@ -421,6 +426,7 @@ class Flight:
         self.last_update_t = None
         self.nonfinite_run = 0
         self.nonfinite_total = 0
+        self._diverged = False  # the divergence guard fired (once)
         self.stale_ticks = 0
         self.lockstep_resends = 0
         self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None)
@@ -849,6 +855,10 @@ class Flight:
             self._execute(ms.fault(now, "the controller kept producing non-finite commands: aborting to hold and land"))
         if state is not None and cmd is not None and self.ref._frozen is None:
             self._log(now, state, ref, cmd, values, age, late, stale, held)
+            if self._last_err > self.cfg.max_error_m and not self._diverged:
+                self._diverged = True
+                self._execute(ms.fault(now, f"diverging: tracking error {self._last_err:.2f} m exceeds "
+                                            f"--max-error {self.cfg.max_error_m:g} m: aborting to hold and land"))
         self.last_state = state or self.last_state
         return msg
 

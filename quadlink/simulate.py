@@ -88,8 +88,15 @@ def build_log(ts, xs, refs, cmds) -> dict:
 
 
 def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = None,
-             switch: str | None = None, gains_path=None, progress=None, controller=None) -> SimResult:
-    """Run one flight. `progress(t_s)` is called about once per simulated second."""
+             switch: str | None = None, gains_path=None, progress=None, controller=None,
+             control_rate_hz: float | None = None, x0=None, trajectory=None,
+             disturbance_t0_s: float = 0.0) -> SimResult:
+    """Run one flight. `progress(t_s)` is called about once per simulated second.
+
+    The keyword overrides replay a MAVLink flight offline, like for like: `x0` the vehicle's
+    12-state when offboard began (default: at rest on the ground at the origin), `trajectory`
+    the anchored reference it flew, `disturbance_t0_s` where the vehicle's disturbance clock
+    stood then, `control_rate_hz` the flight's setpoint rate."""
     tm = scn.timing
     duration = tm.duration_s if duration_s is None else float(duration_s)
     if not (duration > 0 and math.isfinite(duration)):
@@ -97,10 +104,15 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     ctrl = controller or build_controller(controller_name, scn.model, switch=switch, path=gains_path)
     wall0 = time.perf_counter()
     dt_phys = 1.0 / tm.physics_rate_hz
-    every = max(1, round(tm.physics_rate_hz / tm.control_rate_hz))
+    rate = tm.control_rate_hz if control_rate_hz is None else float(control_rate_hz)
+    every = max(1, round(tm.physics_rate_hz / rate))
     dt_ctrl = every * dt_phys
     delay_steps = round(tm.control_delay_s / dt_phys)
-    phys = Physics(scn.true_vehicle, scn.disturbance(), dt_phys)
+    dist = scn.disturbance()
+    if disturbance_t0_s:
+        base_dist = dist
+        dist = lambda t: base_dist(t + disturbance_t0_s)  # noqa: E731
+    phys = Physics(scn.true_vehicle, dist, dt_phys, x0=x0)
     noise = MeasurementNoise(scn.noise)
     noisy = not scn.noise.is_zero
     delayed = delay_steps > 0
@@ -110,7 +122,8 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     cmd = None
     next_progress = 1.0
     # bound methods hoisted out of the loop: at 1 kHz the lookups were a few % of a tick
-    sample, update = scn.trajectory.sample, ctrl.update
+    traj = scn.trajectory if trajectory is None else trajectory
+    sample, update = traj.sample, ctrl.update
     set_command, step = phys.set_command, phys.step
     ts_append, xs_append, refs_append, cmds_append = ts.append, xs.append, refs.append, cmds.append
     # The loop makes no reference cycles, only many small records kept for the log: the

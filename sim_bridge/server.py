@@ -204,7 +204,7 @@ class UdpLink:
             self.stats.rx_datagrams += 1
             valid = 0
             for m in self.mav.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA":
+                if m.get_type() == "BAD_DATA" or isinstance(m, mavlink.MAVLink_unknown):  # unknown id: its CRC cannot be checked
                     self.stats.bad_frames += 1
                     continue
                 if self.signing is not None:
@@ -338,7 +338,7 @@ class TcpLink:
                 break
             self.stats.rx_datagrams += 1
             for m in self.mav.parse_buffer(data) or []:
-                if m.get_type() == "BAD_DATA":
+                if m.get_type() == "BAD_DATA" or isinstance(m, mavlink.MAVLink_unknown):  # unknown id: its CRC cannot be checked
                     self.stats.bad_frames += 1
                     continue
                 if self.signing is not None and not self.signing.accept(m, time.time()):

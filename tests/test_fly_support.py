@@ -99,16 +99,6 @@ def fly_config(port: int, log_dir: Path, *, controller="absmc-ext", scenario="no
     return FlyConfig(**base)
 
 
-def shifted_disturbance(table, t0_s: float):
-    """A `sines` disturbance table as seen from time t0_s: d'(t) = d(t + t0_s)."""
-    if table is None or table.get("kind", "none") == "none":
-        return table
-    assert table["kind"] == "sines", table["kind"]
-    terms = {axis: [[a, w, (p[0] if p else 0.0) + w * t0_s] for a, w, *p in lst]
-             for axis, lst in table.get("terms", {}).items()}
-    return {**table, "terms": terms}
-
-
 def offline_reference(controller: str, scenario: str, *, rate_hz: float, duration_s: float,
                       disturbance_t0_s: float = 0.0) -> dict:
     """quadlink.simulate at the flight's control rate, optionally with the disturbance clock
@@ -116,11 +106,11 @@ def offline_reference(controller: str, scenario: str, *, rate_hz: float, duratio
     its own simulated time, which includes takeoff)."""
     from quadlink.simulate import simulate
     scn = load_scenario(scenario)
-    timing = dataclasses.replace(scn.timing, control_rate_hz=rate_hz, duration_s=duration_s,
+    timing = dataclasses.replace(scn.timing, duration_s=duration_s,
                                  steady_from_s=min(scn.timing.steady_from_s, duration_s / 2))
-    scn = dataclasses.replace(scn, timing=timing,
-                              disturbance_table=shifted_disturbance(scn.disturbance_table, disturbance_t0_s))
-    return simulate(controller, scn, controller=controllers.make_controller(controller, scn.model)).metrics
+    scn = dataclasses.replace(scn, timing=timing)
+    return simulate(controller, scn, controller=controllers.make_controller(controller, scn.model),
+                    control_rate_hz=rate_hz, disturbance_t0_s=disturbance_t0_s).metrics
 
 
 def wait_for(pred, timeout_s: float, what: str, poll_s: float = 0.02):
@@ -136,42 +126,22 @@ STATE_COLUMNS = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phi_do
 
 
 def offline_matched(controller: str, scenario: str, log: dict, *, rate_hz: float, duration_s: float) -> dict:
-    """The offline closed loop started where the MAVLink flight started: the same physics
-    (sim_bridge.physics, 1 kHz) and controller as quadlink.simulate, but from the vehicle's
-    state when offboard began (hovering at the anchor, not at rest on the ground), against the
-    same anchored reference, with the disturbance clock where the vehicle's was. quadlink.simulate
-    has no initial-state option; for the adaptive controllers the ground start's large initial
-    transient leaves different adaptive gains at t = 10 s, which changes the steady error by
-    20-50 %, so this is the like-for-like reference for a torque flight."""
-    import math
-
-    from quadlink.metrics import compute_metrics
-    from quadlink.simulate import state_from_tuple
+    """quadlink.simulate started where the MAVLink flight started: from the vehicle's state when
+    offboard began (hovering at the anchor, not at rest on the ground), against the same
+    anchored reference, with the disturbance clock where the vehicle's was. For the adaptive
+    controllers the ground start's large initial transient leaves different adaptive gains at
+    t = 10 s, which changes the steady error by 20-50 %, so this is the like-for-like reference
+    for a torque flight."""
+    from quadlink.simulate import simulate
     from quadlink.trajectories import anchored
-    from sim_bridge import disturbances
-    from sim_bridge.physics import Physics
 
     scn = load_scenario(scenario)
+    timing = dataclasses.replace(scn.timing, duration_s=duration_s,
+                                 steady_from_s=min(scn.timing.steady_from_s, duration_s / 2))
+    scn = dataclasses.replace(scn, timing=timing)
     x0 = tuple(float(log[k][0]) for k in STATE_COLUMNS)
-    t_vehicle0 = float(log["t_vehicle_s"][0])
-    dist = disturbances.from_config(shifted_disturbance(scn.disturbance_table, t_vehicle0))
     ref0 = (float(log["x_ref"][0]), float(log["y_ref"][0]), float(log["z_ref"][0]))
     traj = anchored(scn.trajectory, ref0, float(log["yaw_ref"][0]))
-    ctrl = controllers.make_controller(controller, scn.model)
-    ph = Physics(scn.true_vehicle, dist, 1e-3, x0=x0)
-    ph.landed = False
-    every = round(1000.0 / rate_hz)
-    ts, es, ms, th = [], [], [], []
-    for k in range(round(duration_s * 1000.0)):
-        if k % every == 0:
-            t = ph.t_s
-            ref = traj.sample(t)
-            c = ctrl.update(state_from_tuple(ph.x), ref, every * 1e-3)
-            ph.set_command(c.thrust_n, *c.moment_b_nm)
-            ts.append(t)
-            es.append(math.dist(ph.x[:3], ref.pos_w_m))
-            ms.append(c.moment_b_nm)
-            th.append(c.thrust_n)
-        ph.step()
-    return compute_metrics(ts, es, ms, th, steady_from_s=min(scn.timing.steady_from_s, duration_s / 2),
-                           crashed=ph.crash is not None)
+    return simulate(controller, scn, controller=controllers.make_controller(controller, scn.model),
+                    control_rate_hz=rate_hz, x0=x0, trajectory=traj,
+                    disturbance_t0_s=float(log["t_vehicle_s"][0])).metrics
