@@ -126,6 +126,11 @@ class SimVehicle:
         return self.ap.drain()
 
 
+# UDP datagrams the vehicle sends: whole MAVLink frames up to this size (Ethernet MTU 1500
+# less IP/UDP headers and headroom), so nothing is fragmented on a real network.
+DATAGRAM_MAX = 1200
+
+
 @dataclass
 class LinkStats:
     rx_datagrams: int = 0
@@ -190,6 +195,29 @@ class UdpLink:
             self.stats.tx_msgs += 1
         except OSError:
             self.stats.send_errors += 1  # full buffer, unreachable: a lost datagram, as on any UDP link
+
+    def send_batch(self, msgs) -> None:
+        """`send` each, but whole frames packed together into datagrams of at most
+        DATAGRAM_MAX bytes, as PX4's mavlink module does: each datagram wakes the peer, and
+        on these VMs a wake-up across cores costs ~100 us of the sender's sendto."""
+        batch, size = [], 0
+        for msg in msgs:
+            buf = msg.pack(self.mav)
+            self.mav.seq = (self.mav.seq + 1) % 256
+            if batch and size + len(buf) > DATAGRAM_MAX:
+                self._send_datagram(batch)
+                batch, size = [], 0
+            batch.append(buf)
+            size += len(buf)
+        if batch:
+            self._send_datagram(batch)
+
+    def _send_datagram(self, frames) -> None:
+        try:
+            self.sock.sendto(b"".join(frames), self.peer)
+            self.stats.tx_msgs += len(frames)
+        except OSError:
+            self.stats.send_errors += 1
 
     def receive(self) -> list:
         out = []
@@ -540,12 +568,22 @@ class VehicleServer:
                     pass
 
     def _flush(self) -> None:
+        # one batch per link (UDP: one datagram per batch, see UdpLink.send_batch), in order
+        per_link = {name: [] for name in self.links}
         for link_name, msg in self.vehicle.drain():
             if link_name is None:
-                for link in self.links.values():
-                    link.send(msg)
+                for out in per_link.values():
+                    out.append(msg)
             else:
-                self.links[link_name].send(msg)
+                per_link[link_name].append(msg)
+        for name, out in per_link.items():
+            if out:
+                link = self.links[name]
+                if link.kind == "udp":
+                    link.send_batch(out)
+                else:
+                    for msg in out:
+                        link.send(msg)
 
     # ------------------------------------------------------------------ reporting
 

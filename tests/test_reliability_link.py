@@ -1,0 +1,223 @@
+"""Faults on the link (quadlink.relay) and controller integrity (issue 5, points 2 and 5).
+
+Loss and delay are flown in real time: in lockstep a lost setpoint is a lost simulation step
+and a delay costs no simulated time, so neither would mean what it means on a real link.
+Outages are real time too, because both failsafes (the vehicle's COM_OF_LOSS_T and the
+companion's telemetry-loss timeout) run on the wall clock.
+
+Figures (printed with -s) go to docs/reliability.md.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import socket
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+import controllers
+from quadlink.mission import Outcome
+from quadlink.offboard import fly
+from quadlink.relay import FaultSpec, Relay, RelayConfig
+
+from test_fly_support import fly_config, sim_config_file, vehicle_process, vehicle_thread, wait_for
+
+SCENARIO = "disturbed_unknown_drag"
+PX4_OFFBOARD = 6 << 16
+
+
+def assert_estimates_in_bounds(res, ctrl):
+    """Every logged adaptive estimate inside its projection bounds (absmc / absmc-ext)."""
+    g = ctrl.gains
+    cmax = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
+    log = res.log
+    for k, axis in enumerate(("x", "y", "z", "phi", "theta", "psi")):
+        c1 = log[f"c1_{axis}"]
+        assert all(0.0 <= v <= cmax[k] + 1e-9 for v in c1), (axis, min(c1), max(c1), cmax[k])
+        if hasattr(g, "rho_max_pos_1_s"):
+            lo, hi = ((g.rho_min_pos_1_s, g.rho_max_pos_1_s) if k < 3 else (g.rho_min_att_1_rad, g.rho_max_att_1_rad))
+            rho = log[f"rho_{axis}"]
+            assert all(lo - 1e-9 <= v <= hi + 1e-9 for v in rho), (axis, min(rho), max(rho), lo, hi)
+
+
+def relayed_flight(tmp_path, name, faults: FaultSpec | None, *, duration_s=12.0, seed=5):
+    with vehicle_process(SCENARIO, lockstep=False) as (proc, port):
+        cfg_relay = RelayConfig.symmetric(("127.0.0.1", 0), ("127.0.0.1", port),
+                                          faults or FaultSpec(), seed=seed)
+        with Relay(cfg_relay) as relay:
+            cfg = fly_config(relay.listen_address[1], tmp_path / name, scenario=SCENARIO,
+                             duration_s=duration_s, use_lockstep=False)
+            res = fly(cfg)
+            stats = relay.stats()
+    return res, cfg, stats
+
+
+@pytest.mark.slow
+def test_lossy_delayed_link_still_tracks(tmp_path):
+    clean, cfg0, _ = relayed_flight(tmp_path, "clean", None)
+    lossy, cfg1, stats = relayed_flight(tmp_path, "lossy", FaultSpec(loss=0.2, delay_ms=20.0, jitter_ms=10.0))
+    assert clean.outcome is Outcome.COMPLETED, clean.reason
+    assert lossy.outcome is Outcome.COMPLETED, lossy.reason
+    r0, r1 = clean.metrics["steady_rms_error_m"], lossy.metrics["steady_rms_error_m"]
+    print(f"\nreal time, {SCENARIO}, absmc-ext rates 100 Hz, 12 s (steady t >= 6 s): "
+          f"clean {1e3 * r0:.1f} mm, 20 % loss + 20 +- 10 ms {1e3 * r1:.1f} mm; relay "
+          f"to_vehicle dropped {stats.to_vehicle.dropped}/{stats.to_vehicle.received}, "
+          f"to_companion dropped {stats.to_companion.dropped}/{stats.to_companion.received}; "
+          f"stale ticks {lossy.loop.get('stale_ticks')}")
+    assert 0.15 < stats.to_vehicle.dropped / stats.to_vehicle.received < 0.25
+    assert r1 < 0.1 and r1 < 2.5 * r0 + 0.01, (r0, r1)
+    for res, cfg in ((clean, cfg0), (lossy, cfg1)):
+        assert_estimates_in_bounds(res, cfg.controller_obj)
+
+
+class ShiftedClock:
+    """A monotonic clock the test can jump forward, to open a relay outage window at the
+    moment the flight is tracking (the windows count from the relay's start)."""
+
+    def __init__(self):
+        self.shift = 0.0
+
+    def __call__(self):
+        return time.monotonic() + self.shift
+
+
+OUTAGE_AT = 1000.0
+
+
+def flight_with_outage(tmp_path, server, outage_s, **kw):
+    clock = ShiftedClock()
+    faults = FaultSpec(outages_s=((OUTAGE_AT, OUTAGE_AT + outage_s),))
+    relay = Relay(RelayConfig.symmetric(("127.0.0.1", 0), ("127.0.0.1", server.ports["api"]), faults, seed=1),
+                  clock=clock)
+    opened = {}
+
+    def notice(text, level):
+        if text.startswith("offboard: flying") and not opened:
+            def later():
+                time.sleep(1.0)
+                clock.shift = OUTAGE_AT - (time.monotonic() - relay._t0) + 1e-3
+                opened["t"] = time.monotonic()
+            threading.Thread(target=later, daemon=True).start()
+
+    relay.start()
+    try:
+        res = fly(fly_config(relay.listen_address[1], tmp_path, duration_s=kw.pop("duration_s", 4.0),
+                             use_lockstep=False, notice=notice, **kw))
+    finally:
+        stats = relay.stop()
+    return res, stats, opened
+
+
+@pytest.mark.slow
+def test_short_outage_is_ridden_through(tmp_path):
+    with vehicle_thread("nominal", lockstep=False) as server:
+        res, stats, opened = flight_with_outage(tmp_path, server, 0.6)
+        ap = server.vehicle.ap
+        assert not ap.failsafe
+    assert "t" in opened
+    assert stats.to_vehicle.dropped_outage > 20 and stats.to_companion.dropped_outage > 20
+    assert res.outcome is Outcome.COMPLETED, res.reason
+    print(f"\n0.6 s outage (COM_OF_LOSS_T 1 s): completed, steady RMS "
+          f"{1e3 * res.metrics['steady_rms_error_m']:.1f} mm, dropped {stats.to_vehicle.dropped_outage} "
+          f"setpoints / {stats.to_companion.dropped_outage} telemetry")
+
+
+@pytest.mark.slow
+def test_long_outage_holds_then_lands_and_needs_an_explicit_offboard_entry(tmp_path):
+    conf = sim_config_file(tmp_path, offboard_loss_land_delay_s=3.0)  # QL_OF_LAND_T
+    with vehicle_thread("nominal", lockstep=False, config=conf) as server:
+        ap = server.vehicle.ap
+        res, stats, opened = flight_with_outage(tmp_path / "log", server, 2.5, duration_s=10.0)
+        t_abort = time.monotonic()
+        # the companion gave up (exit 4); the vehicle's own failsafe has it: Hold
+        assert res.outcome is Outcome.LINK_LOST and res.exit_code == 4, res.reason
+        wait_for(lambda: ap.failsafe and ap.mode.value == "AUTO.LOITER", 2.0, "the offboard-loss Hold")
+        assert ap.armed and not server.vehicle.state.landed
+        # the link is back (the outage has ended): setpoints alone must not re-enter offboard
+        wait_for(lambda: time.monotonic() - opened["t"] > 2.6, 5.0, "the end of the outage")
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        codec = mavlink2.MAVLink(None, srcSystem=245, srcComponent=191)
+        dest = ("127.0.0.1", server.ports["api"])
+        sp = mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0,
+                                                          ap.params["MPC_THR_HOVER"])
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            s.sendto(sp.pack(codec), dest)
+            time.sleep(0.02)
+        assert ap.mode.value == "AUTO.LOITER", ap.mode
+        # an explicit DO_SET_MODE OFFBOARD with the stream fresh does take control again
+        s.sendto(mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(codec), dest)
+        s.sendto(sp.pack(codec), dest)
+        wait_for(lambda: ap.mode.value == "OFFBOARD", 1.0, "offboard on explicit request")
+        # hand it back and let the failsafe chain be seen to the end: Hold -> LAND -> disarmed
+        s.close()
+        wait_for(lambda: ap.mode.value == "AUTO.LAND", 8.0, "the failsafe landing")
+        wait_for(lambda: server.vehicle.state.landed and not ap.armed, 15.0, "landed and disarmed")
+    print(f"\n2.5 s outage: companion exit {res.exit_code} ({res.reason}); vehicle Hold -> LAND -> "
+          f"disarmed; setpoints alone did not re-enter offboard, DO_SET_MODE did "
+          f"({time.monotonic() - t_abort:.1f} s after the abort)")
+
+
+# --------------------------------------------------------------------------- divergence
+
+
+class DriftingReference:
+    """absmc-ext flying a reference that drifts away from the true one at 1 m/s: the tracking
+    error (against the true reference) grows without bound."""
+
+    def __init__(self, model):
+        self.inner = controllers.make_controller("absmc-ext", model)
+        self.t = 0.0
+        self.gains = self.inner.gains
+
+    def update(self, state, ref, dt):
+        self.t += dt
+        p = ref.pos_w_m
+        ref = dataclasses.replace(ref, pos_w_m=(p[0] + 1.0 * self.t, p[1], p[2]),
+                                  vel_w_m_s=(ref.vel_w_m_s[0] + 1.0, *ref.vel_w_m_s[1:]))
+        return self.inner.update(state, ref, dt)
+
+    def reset(self):
+        self.t = 0.0
+        self.inner.reset()
+
+    @property
+    def status(self):
+        return self.inner.status
+
+
+def test_diverging_flight_is_aborted_to_hold_and_land(tmp_path):
+    from quadlink.scenarios import load_scenario
+    with vehicle_thread("nominal", lockstep=True) as server:
+        ctrl = DriftingReference(load_scenario("nominal").model)
+        res = fly(fly_config(server.ports["api"], tmp_path, duration_s=20.0, controller_obj=ctrl,
+                             max_error_m=1.0))
+        ap = server.vehicle.ap
+        landed = server.vehicle.state.landed and not ap.armed
+    assert res.outcome is Outcome.ABORTED and res.exit_code == 7, res.reason
+    assert "diverging" in res.reason and "--max-error 1 m" in res.reason
+    assert landed
+    t_abort = res.log["t"][-1]
+    assert t_abort < 4.0, t_abort        # 1 m of drift at 1 m/s, plus the controller's lag
+    assert_estimates_in_bounds(res, ctrl)
+
+
+def test_max_error_must_be_positive():
+    with pytest.raises(ValueError, match="--max-error"):
+        fly_config(1, None, max_error_m=0.0)
+    with pytest.raises(ValueError, match="--max-error"):
+        fly_config(1, None, max_error_m=math.nan)
+
+
+@pytest.mark.parametrize("scenario", ["nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise"])
+def test_adaptive_estimates_stay_inside_their_projection_bounds_offline(scenario):
+    from quadlink.scenarios import load_scenario
+    from quadlink.simulate import simulate
+    scn = load_scenario(scenario)
+    for name in ("absmc", "absmc-ext"):
+        ctrl = controllers.make_controller(name, scn.model)
+        out = simulate(name, scn, controller=ctrl)
+        assert_estimates_in_bounds(out, ctrl)
