@@ -430,9 +430,8 @@ def telemetry_rows(quick: bool) -> list[Row]:
 def memory_rows(quick: bool) -> list[Row]:
     """Resident memory of the companion (`python -m quadlink fly`, 250 Hz real time) and of
     the vehicle, early in the flight and at its end: a leak shows as growth."""
-    early_s, total_s = (3.0, 10.0) if quick else (60.0, 600.0)
+    early_s, total_s = (6.0, 14.0) if quick else (60.0, 600.0)
     with vehicle(lockstep=False) as (vproc, port):
-        dead_log = None
         cmd = [sys.executable, "-m", "quadlink", "fly", "--connect", f"udpout:127.0.0.1:{port}",
                "--scenario", "nominal", "--rate", "250", "--duration", f"{total_s + 30:g}",
                "--no-lockstep", "--quiet", "--takeoff-alt", "1.5", "--hold", "0.5"]
@@ -457,7 +456,6 @@ def memory_rows(quick: bool) -> list[Row]:
                     comp.kill()
                     comp.wait()
             comp.stderr.close()
-        del dead_log
     (c0, v0), (c1, v1) = samples
     tag = f"after {total_s / 60:g} min at 250 Hz" if total_s >= 60 else f"after {total_s:g} s at 250 Hz"
     ref = f"RSS after {early_s / 60:g} min" if early_s >= 60 else f"RSS after {early_s:g} s"

@@ -1,5 +1,6 @@
-"""`quadlink fly`: take control of an autopilot in offboard mode, fly a reference trajectory with
-one of the controllers, and hand the vehicle back (hold, land, disarm) whatever happens.
+"""`quadlink fly`: take control of an autopilot in offboard mode (PX4 OFFBOARD, ArduPilot GUIDED),
+fly a reference trajectory with one of the controllers, and hand the vehicle back (hold, land,
+disarm) whatever happens. The autopilot is identified from its heartbeat (docs/autopilots.md).
 
 The work is in quadlink.offboard (`fly(FlyConfig)`), quadlink.mission and quadlink.link; this
 module only turns arguments into a FlyConfig and the result into output and an exit status.
@@ -16,10 +17,14 @@ from .mission import EXIT_CODES, EXIT_CONNECT_FAILED
 
 EPILOG = """\
 setpoint levels:
-  rates     SET_ATTITUDE_TARGET body rates + normalized thrust (PX4, ArduPilot later, bundled vehicle)
+  rates     SET_ATTITUDE_TARGET body rates + normalized thrust (PX4, ArduPilot, bundled vehicle)
   attitude  SET_ATTITUDE_TARGET quaternion + normalized thrust
   torque    SET_ACTUATOR_CONTROL_TARGET moments + thrust: the paper's full attitude laws run in
-            the companion. The bundled vehicle only (quadlink sim / quadlink demo).
+            the companion. The bundled vehicle as PX4 only (quadlink sim / quadlink demo).
+
+ArduPilot (ArduCopter 4.2+): GUIDED is the offboard mode. ArduCopter reads SET_ATTITUDE_TARGET's
+thrust as a climb rate unless GUID_OPTIONS has bit 3 (8): the flight stops before arming and
+says so (exit 2) unless --allow-param-write lets it set the bit and read it back.
 
 exit status:
 """ + "\n".join(f"  {code:<4} {text}" for code, text in sorted(EXIT_CODES.items())) + """
@@ -29,21 +34,25 @@ examples:
   quadlink fly --scenario disturbed_unknown_drag  # absmc-ext on the helix, rate setpoints
   quadlink fly --controller bsc --setpoint torque --rate 250 --plot
   quadlink fly --connect udpout:192.168.1.20:14580 --trajectory circle --duration 20
+  quadlink sim --autopilot ardupilot &            # the bundled vehicle as ArduCopter (SITL ports)
+  quadlink fly --connect tcp:127.0.0.1:5760 --allow-param-write
 """
 
 
 def add_parser(sub):
     p = sub.add_parser(
         "fly", help="fly a controller against an autopilot over MAVLink (offboard)",
-        description="Connect to an autopilot (PX4, or the bundled vehicle of `quadlink sim`), arm, "
-                    "take off, switch to offboard and fly a reference trajectory with one of the "
+        description="Connect to an autopilot (PX4, ArduPilot's ArduCopter, or the bundled vehicle of "
+                    "`quadlink sim`), arm, take off, switch to offboard (ArduPilot: GUIDED) and fly "
+                    "a reference trajectory with one of the "
                     "controllers, streaming setpoints at a fixed rate; then hold, land and disarm. "
                     "Ctrl-C at any point hands the vehicle to hold and lands it (Ctrl-C again "
                     "leaves at once). Against a lockstep vehicle the flight runs in simulated time.",
         epilog=EPILOG, formatter_class=_Formatter)
     p.add_argument("--connect", default="udpin:0.0.0.0:14540", metavar="URL",
                    help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE,BAUD "
-                        "(default udpin:0.0.0.0:14540, where PX4 SITL and `quadlink sim` send)")
+                        "(default udpin:0.0.0.0:14540, where PX4 SITL and `quadlink sim` send; "
+                        "ArduPilot SITL: tcp:127.0.0.1:5760 or udpin:0.0.0.0:14550)")
     p.add_argument("--controller", default="absmc-ext", help="bsc, absmc, absmc-ext or pid (default absmc-ext)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--trajectory", default=None,
@@ -79,6 +88,10 @@ def add_parser(sub):
     p.add_argument("--max-error", type=float, default=5.0, metavar="M",
                    help="abort to hold and land (exit 7) when the tracking error exceeds this "
                         "(default 5 m, where a flight counts as diverged)")
+    p.add_argument("--allow-param-write", action="store_true",
+                   help="let the companion set the autopilot parameters the flight needs and read "
+                        "them back before arming (ArduPilot: GUID_OPTIONS bit 3, thrust as thrust); "
+                        "without it the flight stops naming the parameter to set")
     p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
     p.set_defaults(func=run)
     return p
@@ -128,7 +141,8 @@ def build_config(args, *, notice=None, status=None):
                          takeoff_alt_m=args.takeoff_alt, hold_s=args.hold, log_dir=log_dir,
                          connect_timeout_s=args.connect_timeout, signing_key=signing_key,
                          switch=args.switch, gains_path=args.gains,
-                         use_lockstep=not args.no_lockstep, notice=notice, status=status,
+                         use_lockstep=not args.no_lockstep, allow_param_write=args.allow_param_write,
+                         notice=notice, status=status,
                          max_error_m=args.max_error)
     except ValueError as e:
         raise ConfigError(str(e)) from None

@@ -452,7 +452,8 @@ def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float
                     f"Is the autopilot running and configured to send there (PX4 SITL sends its "
                     f"offboard link to 14540)? To reach a vehicle that waits to be spoken to, use "
                     f"udpout:HOST:PORT.")
-        return f"no data from {ep} {within}: is the autopilot running and is this its MAVLink port?"
+        return (f"no data from {ep} {within}: is the autopilot running and is this its MAVLink port? "
+                f"(a vehicle that signs does not answer unsigned frames: --signing-key)")
     if st.rx_msgs == 0:
         return (f"received {st.rx_bytes} bytes on {ep} {within} but no valid MAVLink 2 frame "
                 f"({st.bad_frames} bad): wrong baud rate, wrong protocol, or not a MAVLink port?")

@@ -21,8 +21,13 @@ The protocol contracts it follows (PX4; MAVSDK documents the same): setpoints mu
 streaming before offboard is requested (PRIMING), and the trajectory is anchored at the
 vehicle's position and heading at the instant offboard is confirmed.
 
-Everything autopilot-specific (mode numbers, how to take off, parameter names, what thrust
-means) sits behind `AutopilotProfile`, so an ArduPilot profile can be added beside `PX4`.
+Everything autopilot-specific (mode numbers, the mode to arm in, how to take off, parameter
+names, what thrust means, whether setpoints must stream before the offboard mode) sits in an
+autopilot profile: `PX4Profile` and `ArduPilotProfile` (ArduCopter 4.2+: GUIDED is the offboard
+mode; SET_ATTITUDE_TARGET's thrust is a climb rate unless GUID_OPTIONS bit 3 is set, which
+preflight checks and, with `allow_param_write`, sets and reads back; otherwise the flight
+stops before arming with Outcome.NOT_CONFIGURED, naming the parameter). `profile_for` picks one
+from the heartbeat.
 """
 from __future__ import annotations
 
@@ -42,6 +47,8 @@ class Outcome(enum.Enum):
     """How a flight ended, and the process exit status that says so."""
 
     COMPLETED = (0, "completed: flew the trajectory, held, landed and disarmed")
+    NOT_CONFIGURED = (2, "usage or configuration error (for the autopilot: the parameter to set is "
+                         "named): nothing was flown")
     LINK_LOST = (4, "aborted: telemetry lost; the autopilot's own failsafe has the vehicle")
     REFUSED = (5, "refused by the autopilot")
     TOOK_OVER = (6, "the autopilot left offboard by itself (failsafe or pilot): it has the vehicle")
@@ -136,18 +143,170 @@ class PX4Profile:
         nan = math.nan
         return command_long(target, mavlink2.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, nan, nan, nan, nan)
 
+    # What differs from ArduPilot (see ArduPilotProfile)
+    config_params: tuple = ()  # read in preflight besides the hover-thrust and loss parameters
+    # PX4 refuses OFFBOARD without a setpoint stream and leaves it (failsafe) when the stream
+    # stops: stream before the request and until Hold is confirmed.
+    offboard_needs_stream: bool = True
+    torque_setpoints: bool = True  # SET_ACTUATOR_CONTROL_TARGET (the bundled vehicle; PX4 < 1.14)
+
+    def arm_mode(self, target):
+        """The mode request to make before arming, or None (PX4 arms in Hold and takes off from it)."""
+        return None
+
+    def is_arm_mode(self, hb) -> bool:
+        return True
+
+    def thrust_fix(self, params: dict):
+        """What must change before SET_ATTITUDE_TARGET's thrust means normalized thrust:
+        None (nothing), or a ParamFix. PX4's thrust is always thrust."""
+        return None
+
+    def thrust_angle_boost(self, params: dict) -> bool:
+        """Whether the autopilot divides the thrust by cos(tilt) before the motors."""
+        return False
+
+    def clock_setpoint(self, target):
+        """A message that advances a lockstep vehicle's clock without being a setpoint the
+        autopilot acts on, or None: PX4 takes neutral setpoints in any mode and tracks them in
+        OFFBOARD only, so the neutral setpoint does."""
+        return None
+
 
 PX4 = PX4Profile()
 
 
-def profile_for(autopilot: int):
-    """The profile for a heartbeat's MAV_AUTOPILOT value. The bundled vehicle says PX4."""
+@dataclass(frozen=True, slots=True)
+class ParamFix:
+    """A parameter the flight needs changed: `wanted` instead of `current` (None: not served)."""
+
+    name: str
+    current: float | None
+    wanted: float | None  # None: nothing the companion could write would fix it
+    message: str
+
+
+@dataclass(frozen=True)
+class ArduPilotProfile:
+    """ArduCopter 4.2+: custom_mode = the Copter mode number (ArduCopter/mode.h). GUIDED (4) is
+    the offboard mode (GUIDED_NOGPS, 20, counts too), entered before arming because ArduCopter
+    takes off only armed in GUIDED (NAV_TAKEOFF, param7 = metres above home); no setpoint
+    stream is needed to enter it. SET_ATTITUDE_TARGET's thrust is a climb rate (0.5 holds the
+    altitude) unless GUID_OPTIONS bit 3 (8) is set, and then it is divided by cos(tilt) unless
+    ATC_ANGLE_BOOST = 0 (GCS_Mavlink.cpp handle_message_set_attitude_target, mode_guided.cpp
+    angle_control_run). Setpoints older than GUID_TIMEOUT level the vehicle with zero climb
+    rate. Hold is LOITER (5), land is LAND (9): it disarms on touchdown."""
+
+    name: str = "ArduPilot"
+    hover_thrust_param: str = "MOT_THST_HOVER"
+    offboard_loss_param: str = "GUID_TIMEOUT"
+    thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
+                             "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
+    config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
+    offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT
+    torque_setpoints: bool = False
+
+    MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+                  6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+                  15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
+                  20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG",
+                  25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
+    GUIDED, LOITER, LAND, GUIDED_NOGPS = 4, 5, 9, 20
+    THRUST_AS_THRUST = 8  # GUID_OPTIONS bit 3
+    # Copters: ArduPlane, Rover and Sub number their modes differently.
+    COPTER_TYPES = frozenset({mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_TYPE_HEXAROTOR,
+                              mavlink2.MAV_TYPE_OCTOROTOR, mavlink2.MAV_TYPE_TRICOPTER,
+                              mavlink2.MAV_TYPE_COAXIAL, mavlink2.MAV_TYPE_HELICOPTER,
+                              mavlink2.MAV_TYPE_DODECAROTOR, mavlink2.MAV_TYPE_DECAROTOR})
+
+    def mode_name(self, hb) -> str:
+        return self.MODE_NAMES.get(hb.custom_mode, f"MODE{hb.custom_mode}")
+
+    def is_offboard(self, hb) -> bool:
+        return hb.custom_mode in (self.GUIDED, self.GUIDED_NOGPS)
+
+    def is_hold(self, hb) -> bool:
+        return hb.custom_mode == self.LOITER
+
+    def is_takeoff(self, hb) -> bool:
+        # GUIDED's takeoff is not a mode of its own: the heartbeat cannot tell, the landed
+        # state (EXTENDED_SYS_STATE: TAKEOFF, then IN_AIR) can.
+        return hb.custom_mode == self.GUIDED
+
+    def _set_mode(self, target, number: int):
+        return command_long(target, mavlink2.MAV_CMD_DO_SET_MODE,
+                            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+
+    def set_offboard(self, target):
+        return self._set_mode(target, self.GUIDED)
+
+    def set_hold(self, target):
+        return self._set_mode(target, self.LOITER)
+
+    def arm_mode(self, target):
+        return self._set_mode(target, self.GUIDED)
+
+    def is_arm_mode(self, hb) -> bool:
+        return hb.custom_mode == self.GUIDED
+
+    def arm(self, target, arm: bool):
+        return command_long(target, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def takeoff_setup(self, target, alt_m: float) -> list:
+        return []
+
+    def takeoff(self, target, alt_m: float):
+        return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_m)
+
+    def land(self, target):
+        return command_long(target, mavlink2.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def thrust_fix(self, params: dict):
+        opts = params.get("GUID_OPTIONS")
+        if opts is None:
+            return ParamFix("GUID_OPTIONS", None, None,
+                            "the autopilot does not serve GUID_OPTIONS: this ArduPilot cannot take "
+                            "SET_ATTITUDE_TARGET thrust as thrust (ArduCopter 4.1 or newer can, with "
+                            "GUID_OPTIONS bit 3); not flying thrust as a climb rate")
+        value = int(round(opts))
+        if value & self.THRUST_AS_THRUST:
+            return None
+        wanted = value | self.THRUST_AS_THRUST
+        return ParamFix("GUID_OPTIONS", float(value), float(wanted),
+                        f"ArduPilot treats SET_ATTITUDE_TARGET thrust as a climb rate: set GUID_OPTIONS "
+                        f"bit 3 (value 8), e.g. param set GUID_OPTIONS {wanted}, or rerun with "
+                        f"--allow-param-write")
+
+    def thrust_angle_boost(self, params: dict) -> bool:
+        boost = params.get("ATC_ANGLE_BOOST")
+        return True if boost is None else boost >= 0.5  # ArduCopter's default is 1
+
+    def clock_setpoint(self, target):
+        # ArduPilot has no SET_ACTUATOR_CONTROL_TARGET input: it ignores it. (A neutral
+        # SET_ATTITUDE_TARGET would end GUIDED's takeoff, or take over its hold.)
+        return mavlink2.MAVLink_set_actuator_control_target_message(
+            0, 0, target.sysid, target.compid, [0.0] * 8)
+
+
+ARDUPILOT = ArduPilotProfile()
+
+
+def profile_for(autopilot: int, vehicle_type: int | None = None):
+    """The profile for a heartbeat's MAV_AUTOPILOT value (and MAV_TYPE: ArduPilot flies
+    copters only here). The bundled vehicle says PX4 or ArduPilot as it was started."""
     if autopilot == mavlink2.MAV_AUTOPILOT_PX4:
         return PX4
+    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if vehicle_type is not None and vehicle_type not in ArduPilotProfile.COPTER_TYPES:
+            e = mavlink2.enums["MAV_TYPE"].get(vehicle_type)
+            raise UnsupportedAutopilot(
+                f"ArduPilot vehicle type {e.name if e else vehicle_type} is not supported: only "
+                f"ArduCopter (a multicopter) is, whose mode numbers the ArduPilot profile knows")
+        return ARDUPILOT
     name = mavlink2.enums["MAV_AUTOPILOT"].get(autopilot)
     raise UnsupportedAutopilot(
-        f"autopilot {name.name if name else autopilot} is not supported yet (PX4 is; ArduPilot "
-        f"needs its own profile: GUIDED mode numbers, its arming and its thrust semantics)")
+        f"autopilot {name.name if name else autopilot} is not supported (PX4 and ArduPilot "
+        f"(ArduCopter) are)")
 
 
 class UnsupportedAutopilot(RuntimeError):
@@ -421,6 +580,9 @@ class MissionConfig:
     # When True, preflight also waits for `Mission.loop_ready()`: the loop sets itself up
     # (thrust scale, lockstep probe) from the parameters before anything is armed.
     wait_for_loop: bool = False
+    # May the companion change the autopilot's parameters the flight depends on (ArduPilot:
+    # GUID_OPTIONS bit 3)? Each write is read back before anything is armed.
+    allow_param_write: bool = False
 
     def __post_init__(self):
         for name in ("takeoff_alt_m", "duration_s", "rate_hz"):
@@ -470,6 +632,9 @@ class Mission:
         self._cmd_unanswered: set[int] = set()  # ... of those, the ones never acknowledged
         self._last_unanswered = False
         self._lockstep_pending = False
+        self._fix: ParamFix | None = None  # a parameter write in progress (allow_param_write)
+        self._fix_stage = ""  # "set": waiting for the echo, "verify": for the read-back
+        self._arm_mode_pending = False
         self._setpoints_sent = 0
         self._first_setpoint_t = None
         self._tracked = False
@@ -493,7 +658,7 @@ class Mission:
             return SetpointMode.NEUTRAL
         if ph is P.TRACKING:
             return SetpointMode.TRACK
-        if ph is P.HOLD_REQUEST and self._offboard_now():
+        if ph is P.HOLD_REQUEST and self._offboard_now() and self.profile.offboard_needs_stream:
             return SetpointMode.TRACK if self._tracked else SetpointMode.NEUTRAL
         return SetpointMode.NONE
 
@@ -630,7 +795,9 @@ class Mission:
                               f"telemetry may come slower than the control rate", "warn"))
             return
         if msg.result not in (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS):
-            texts = self.tel.texts_since(now - 1.0)
+            # the autopilot's reason: its recent warnings, less the answers to optional reads
+            texts = [t for t in self.tel.texts_since(now - 1.0)
+                     if not any(f"'{name}'" in t for name in OPTIONAL_PARAMS)]
             why = f"{command_name(msg.command)} {result_name(msg.result)}"
             if texts:
                 why += ": " + "; ".join(texts)
@@ -641,6 +808,10 @@ class Mission:
     def _on_param(self, msg, now: float) -> None:
         name = _param_id(msg)
         self.params[name] = ParamValue(float(msg.param_value), "autopilot")
+        fix = self._fix
+        if fix is not None and name == fix.name:
+            self._on_fix_value(float(msg.param_value), now)
+            return
         if self._lockstep_pending and name == "QL_LOCKSTEP_HZ":
             # The echo of our PARAM_SET; an unchanged value is a refusal: keep retrying it
             # (a late answer to an earlier read looks the same) until the attempts run out.
@@ -650,6 +821,43 @@ class Mission:
                 self._param_pending.pop(name, None)
             return
         self._param_pending.pop(name, None)
+
+    def _on_fix_value(self, value: float, now: float) -> None:
+        """The echo of our PARAM_SET, then the answer to the read-back. An unchanged echo is
+        kept waiting for (a late answer to an earlier read looks the same) until the
+        attempts run out."""
+        fix = self._fix
+        if abs(value - fix.wanted) > 1e-3:
+            return
+        if self._fix_stage == "set":
+            self._fix_stage = "verify"
+            msg = param_request(self.vehicle, fix.name)
+            self._param_pending[fix.name] = _Pending(fix.name, msg, now)
+            self._emit(Send(msg))
+            return
+        self._param_pending.pop(fix.name, None)
+        self._fix = None
+        cur = "not set" if fix.current is None else f"{fix.current:g}"
+        self._emit(Notice(f"{fix.name} set to {fix.wanted:g} (was {cur}) and read back: "
+                          f"{self.profile.name} now takes SET_ATTITUDE_TARGET thrust as thrust"))
+
+    def _thrust_setup(self, now: float) -> bool:
+        """Preflight, once the parameters are in: does the autopilot read thrust as thrust?
+        False if the flight must stop (it has been finished)."""
+        fix = self.profile.thrust_fix({k: v.value for k, v in self.params.items() if v.source == "autopilot"})
+        if fix is None:
+            return True
+        if fix.wanted is None or not self.cfg.allow_param_write:
+            self._finish(now, "abort", Outcome.NOT_CONFIGURED, fix.message)
+            return False
+        self._fix, self._fix_stage = fix, "set"
+        self._param_missing.discard(fix.name)
+        msg = param_set(self.vehicle, fix.name, fix.wanted)
+        self._param_pending[fix.name] = _Pending(fix.name, msg, now)
+        self._emit(Notice(f"{fix.name} is {fix.current:g}: setting it to {fix.wanted:g} (--allow-param-write) "
+                          f"so that SET_ATTITUDE_TARGET thrust is thrust, not a climb rate"))
+        self._emit(Send(msg))
+        return True
 
     def _resend(self, now: float) -> None:
         c = self._cmd
@@ -706,7 +914,13 @@ class Mission:
         v, pr, cfg = self.vehicle, self.profile, self.cfg
         ph = self.phase
         if ph is P.ARMING:
-            if not self.tel.armed:
+            hb = self.tel.heartbeat
+            mode_msg = pr.arm_mode(v)
+            if mode_msg is not None and not self.tel.armed and not (hb is not None and pr.is_arm_mode(hb)):
+                # ArduPilot: GUIDED first (it takes off only armed in GUIDED)
+                self._arm_mode_pending = True
+                self._request(now, mavlink2.MAV_CMD_DO_SET_MODE, mode_msg)
+            elif not self.tel.armed:
                 self._request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, pr.arm(v, True))
         elif ph is P.TAKEOFF:
             for m in pr.takeoff_setup(v, cfg.takeoff_alt_m):
@@ -737,7 +951,8 @@ class Mission:
                            (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
                            (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)):
             self._emit(Send(message_interval(v, msg_id, hz)))
-        names = (self.profile.hover_thrust_param, self.profile.offboard_loss_param, *cfg.extra_params)
+        names = (self.profile.hover_thrust_param, self.profile.offboard_loss_param,
+                 *self.profile.config_params, *cfg.extra_params)
         for name in names:
             if name in self.params:
                 continue
@@ -760,6 +975,8 @@ class Mission:
             problems.append("parameters not read yet: " + ", ".join(sorted(self._param_pending)))
         if self._lockstep_pending:
             problems.append(f"lockstep rate QL_LOCKSTEP_HZ={cfg.rate_hz:g} not confirmed")
+        if self._fix is not None:
+            problems.append(f"{self._fix.name}={self._fix.wanted:g} not confirmed yet")
         if not self._loop_ready:
             problems.append("the setpoint loop is not set up")
         if now - t.attitude_t > cfg.telemetry_fresh_s:
@@ -815,6 +1032,17 @@ class Mission:
                 self._params_resolved = True
                 self._resolve_params()
                 self._lockstep_setup(now)
+                if not self._thrust_setup(now):
+                    return self._drain()
+            if self._fix is not None and self._fix.name in self._param_missing:
+                fix, stage = self._fix, self._fix_stage
+                got = self.param(fix.name)
+                now_is = f"it reports {got:g}" if got is not None else "no answer"
+                self._finish(now, "abort", Outcome.REFUSED,
+                             f"{fix.name}={fix.wanted:g} was not {'accepted' if stage == 'set' else 'read back'} "
+                             f"({now_is}): set it on the autopilot (param set {fix.name} {fix.wanted:g}); "
+                             f"not flying thrust as a climb rate")
+                return self._drain()
             if self._lockstep_pending and "QL_LOCKSTEP_HZ" in self._param_missing:
                 self._lockstep_pending = False
                 if self.lockstep:
@@ -831,6 +1059,15 @@ class Mission:
             elif age > cfg.preflight_timeout_s:
                 self._finish(now, "abort", Outcome.ABORTED,
                              f"preflight checks failed after {cfg.preflight_timeout_s:g} s: " + "; ".join(problems))
+
+        elif ph is P.ARMING and self._arm_mode_pending:
+            ok, why = self._command_result(mavlink2.MAV_CMD_DO_SET_MODE)
+            fresh_hb = self.tel.heartbeat_count > self._phase_hb_count
+            if ok or (fresh_hb and self.profile.is_arm_mode(t.heartbeat)):
+                self._arm_mode_pending = False
+                self._request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self.profile.arm(self.vehicle, True))
+            elif ok is False:
+                self._finish(now, "give_up", self._refusal(), f"the mode change before arming was {self._refused_word()}: {why}")
 
         elif ph is P.ARMING:
             ok, why = self._command_result(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
@@ -856,7 +1093,9 @@ class Mission:
                             f"takeoff did not reach {0.9 * cfg.takeoff_alt_m:.2f} m within {cfg.takeoff_timeout_s:g} s (at {t.alt_m:.2f} m)")
 
         elif ph is P.PRIMING:
-            if (self._first_setpoint_t is not None and self._setpoints_sent >= cfg.priming_min
+            if not self.profile.offboard_needs_stream:
+                self._go(now, "primed")  # ArduPilot's GUIDED takes setpoints at once
+            elif (self._first_setpoint_t is not None and self._setpoints_sent >= cfg.priming_min
                     and now - max(self._first_setpoint_t, self.phase_t) >= cfg.priming_s):
                 self._go(now, "primed")
             elif age > cfg.priming_s + 5.0:

@@ -10,13 +10,15 @@ Each tick:
 Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
   rates     SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): FRD body rates from the
             attitude layer's virtual rate, normalized thrust T = F / F_max,
-            F_max = m g / MPC_THR_HOVER.
+            F_max = m g / hover thrust (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER; ArduPilot
+            only once GUID_OPTIONS bit 3 makes thrust thrust, and times cos(tilt) when
+            ATC_ANGLE_BOOST would divide it by that).
   attitude  SET_ATTITUDE_TARGET, type_mask 7 (ignore body rates): the FRD->NED quaternion of the
             desired attitude and the same T.
   torque    SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] = FRD moments divided by
             (kp l w_max^2, kp l w_max^2, 2 cd w_max^2), controls[3] = T: the paper's full
-            attitude laws in the companion. The bundled vehicle only (PX4 ignores group-0
-            actuator controls in offboard since v1.13).
+            attitude laws in the companion. The bundled vehicle as PX4 only (PX4 ignores
+            group-0 actuator controls in offboard since v1.13; ArduPilot has no such input).
 
 Clocks. Real time: the companion's clock is time.monotonic; ticks sit on absolute deadlines
 t0 + k T (sleep to ~0.3 ms before, then spin: PERF_NOTES.md), a late tick does not shift later
@@ -138,7 +140,7 @@ class SetpointEncoder:
     """controllers.types.Command -> one MAVLink setpoint message, checking every float."""
 
     def __init__(self, level: str, target: Target, thrust: ThrustScale,
-                 torque: TorqueScale | None = None, clock_ms=None):
+                 torque: TorqueScale | None = None, clock_ms=None, cancel_angle_boost: bool = False):
         if level not in SETPOINT_LEVELS:
             raise ValueError(f"unknown setpoint level {level!r}; valid: {', '.join(SETPOINT_LEVELS)}")
         if level == "torque" and torque is None:
@@ -149,11 +151,18 @@ class SetpointEncoder:
         self.thrust = thrust
         self.torque = torque
         self._clock_ms = clock_ms or (lambda: 0)
+        # ArduCopter divides GUIDED thrust by cos(tilt of its attitude target) (ATC_ANGLE_BOOST):
+        # multiplying by the same cosine sends the collective the controller meant.
+        self.cancel_angle_boost = cancel_angle_boost
 
-    def encode(self, cmd: Command):
-        """Returns (message, values sent) or raises NonFiniteSetpoint."""
+    def encode(self, cmd: Command, euler_now_rad=None):
+        """Returns (message, values sent) or raises NonFiniteSetpoint. `euler_now_rad`: the
+        vehicle's attitude (NWU), the tilt an autopilot's angle boost sees under rate setpoints."""
         T = cmd.thrust_n / self.thrust.thrust_max_n
         _check((cmd.thrust_n, T), self.level + " thrust")
+        if self.cancel_angle_boost:
+            e = cmd.att_d_euler_rad if self.level == "attitude" or euler_now_rad is None else euler_now_rad
+            T *= max(0.1, math.cos(e[0]) * math.cos(e[1]))
         T = 0.0 if T < 0.0 else 1.0 if T > 1.0 else T
         ts = self.target
         if self.level == "rates":
@@ -332,6 +341,7 @@ class FlyConfig:
     switch: str | None = None
     gains_path: Path | None = None
     use_lockstep: bool = True
+    allow_param_write: bool = False  # ArduPilot: set GUID_OPTIONS bit 3 (read back) instead of stopping
     controller_obj: object | None = None  # a ready controller (tests' stand-ins)
     hover_thrust_fallback: float | None = None  # None: m g / F_max of the model
     offboard_loss_fallback_s: float = 1.0
@@ -420,6 +430,7 @@ class Flight:
         self.ref: ReferenceClock | None = None
         self.state_builder = StateBuilder()
         self.encoder: SetpointEncoder | None = None
+        self._clock_msg = None
         self.last_safe = None  # (message, values)
         self.last_cmd: Command | None = None
         self.last_state: State | None = None
@@ -500,16 +511,20 @@ class Flight:
         if cfg.signing_key is not None:
             self.say("MAVLink 2 signing: outgoing frames signed, unsigned incoming frames ignored "
                      "(HEARTBEAT and RADIO_STATUS excepted)")
-        profile = profile_for(ident.autopilot)
+        profile = profile_for(ident.autopilot, ident.vehicle_type)
         self.say(f"autopilot: {ident.autopilot_name} {ident.type_name} (system {ident.sysid}, "
                  f"component {ident.compid}) via {link.endpoint}; profile {profile.name}")
+        if cfg.setpoint == "torque" and not profile.torque_setpoints:
+            from .config import ConfigError
+            raise ConfigError(f"--setpoint torque: {profile.name} has no SET_ACTUATOR_CONTROL_TARGET "
+                              f"input; use --setpoint rates or attitude")
         hover_fb = cfg.hover_thrust_fallback
         if hover_fb is None:
             m = cfg.model
             hover_fb = m.mass_kg * m.g_m_s2 / m.thrust_max_n
         mc = MissionConfig(takeoff_alt_m=cfg.takeoff_alt_m, duration_s=cfg.duration_s,
                            hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
-                           wait_for_loop=True,
+                           wait_for_loop=True, allow_param_write=cfg.allow_param_write,
                            hover_thrust=hover_fb, offboard_loss_s=cfg.offboard_loss_fallback_s,
                            **cfg.mission_overrides)
         self.mission = Mission(profile, mc, Target(ident.sysid, ident.compid))
@@ -583,7 +598,18 @@ class Flight:
                          "only the bundled vehicle takes SET_ACTUATOR_CONTROL_TARGET torques", "warn")
             self.say(f"torque normalisation from {src}: ({torque.roll_nm:.4g}, {torque.pitch_nm:.4g}, "
                      f"{torque.yaw_nm:.4g}) N m")
-        self.encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, self.thrust, torque, clock_ms=self._ms)
+        params = {k: v.value for k, v in ms.params.items() if v.source == "autopilot"}
+        boost = cfg.setpoint != "torque" and pr.thrust_angle_boost(params)
+        if boost:
+            served = ms.param("ATC_ANGLE_BOOST") is not None
+            self.say(f"ATC_ANGLE_BOOST = {'1' if served else 'not served (ArduCopter default 1)'}: "
+                     f"{pr.name} divides the thrust by cos(tilt); the companion multiplies it by "
+                     f"cos(tilt) so that the collective is the controller's")
+        self.encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, self.thrust, torque, clock_ms=self._ms,
+                                       cancel_angle_boost=boost)
+        # What keeps a lockstep vehicle's clock running while no setpoint may reach the
+        # autopilot (ArduPilot: one would end GUIDED's takeoff); PX4: the neutral setpoint.
+        self._clock_msg = pr.clock_setpoint(ms.vehicle)
         self.stale_s = max(cfg.stale_periods / cfg.rate_hz, 0.025)
 
     def _fly(self) -> None:
@@ -649,7 +675,7 @@ class Flight:
         tel, link = self.mission.tel, self.link
         # A first setpoint takes a lockstep vehicle out of its real-time fallback; whatever
         # it had in flight from a real-time tick arrives meanwhile and is not counted.
-        link.send(self.encoder.neutral(tel.yaw_nwu() if tel.attitude is not None else 0.0))
+        link.send(self._idle_setpoint())
         until = time.monotonic() + 0.03
         while time.monotonic() < until:
             link.wait(until - time.monotonic())
@@ -658,7 +684,7 @@ class Flight:
         wall0 = None
         for _ in range(n):
             prev = tel.attitude
-            link.send(self.encoder.neutral(tel.yaw_nwu() if prev is not None else 0.0))
+            link.send(self._idle_setpoint())
             until = time.monotonic() + 0.1
             while not _newer(tel.attitude, prev) and time.monotonic() < until:
                 link.wait(until - time.monotonic())
@@ -796,6 +822,13 @@ class Flight:
                 self.telemetry_wall = time.monotonic()
             self._execute(self.mission.handle(m, self.now() + 1.0 / self.cfg.rate_hz))
 
+    def _idle_setpoint(self):
+        """What is sent when no setpoint is due but a lockstep vehicle's clock must run."""
+        if self._clock_msg is not None:
+            return self._clock_msg
+        tel = self.mission.tel
+        return self.encoder.neutral(tel.yaw_nwu() if tel.attitude is not None else 0.0)
+
     def _control_tick(self, now: float, late: float, send_always: bool):
         """Build State, run the controller, send the setpoint. Returns the message sent."""
         ms, tel, enc = self.mission, self.mission.tel, self.encoder
@@ -803,7 +836,7 @@ class Flight:
         if mode is SetpointMode.NONE:
             if not send_always:
                 return None
-            msg = enc.neutral(tel.yaw_nwu() if tel.attitude is not None else 0.0)
+            msg = self._idle_setpoint()
             self.link.send(msg)
             return msg
         if mode is SetpointMode.NEUTRAL or self.ref is None:
@@ -833,7 +866,7 @@ class Flight:
         sent = None
         if cmd is not None:
             try:
-                sent = enc.encode(cmd)
+                sent = enc.encode(cmd, state.euler_rad)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1
                 if self.nonfinite_run == 0:

@@ -82,7 +82,12 @@ class IllegalTransition(RuntimeError):
 
 
 class SetpointRejected(ValueError):
-    """A setpoint that is non-finite, out of range or of an unsupported kind."""
+    """A setpoint that is non-finite, out of range or of an unsupported kind. `once`: say so in
+    a STATUSTEXT the first time only (a message the personality does not take at all)."""
+
+    def __init__(self, text: str, once: bool = False):
+        super().__init__(text)
+        self.once = once
 
 
 @dataclass(frozen=True, slots=True)
@@ -226,6 +231,7 @@ class Autopilot:
         self._takeoff_alt_up = NAN   # NWU z of the takeoff target
         self._reject_text_t = -math.inf
         self._reject_suppressed = 0
+        self._said_once: set[str] = set()
         self._guided_tracking = False  # ArduPilot GUIDED: a setpoint took over from the hold
         self._guided_timed_out = False
         self._level_yaw = NAN
@@ -750,6 +756,11 @@ class Autopilot:
             demand = parse(msg)
         except SetpointRejected as e:
             self.stats.setpoints_rejected += 1
+            if e.once:
+                if str(e) not in self._said_once:
+                    self._said_once.add(str(e))
+                    self.statustext(SEV_INFO, f"Setpoint rejected: {e} (said once)")
+                return
             if now - self._reject_text_t >= REJECT_TEXT_INTERVAL_S:
                 more = f" (+{self._reject_suppressed} more)" if self._reject_suppressed else ""
                 self.statustext(SEV_WARNING, f"Setpoint rejected: {e}{more}; "
@@ -774,8 +785,8 @@ class Autopilot:
         if pers.accepts_setpoint(kind, self.mode):
             return
         modes = sorted({pers.mode_name(m) for m in pers.setpoint_modes[kind]})
-        if not modes:
-            raise SetpointRejected(f"{kind} is not an input of {pers.title}")
+        if not modes:  # ArduPilot ignores it silently; in lockstep it still advances the clock
+            raise SetpointRejected(f"{kind} is not an input of {pers.title}", once=True)
         raise SetpointRejected(f"{kind} ignored in {self.mode_name}: {pers.title} accepts it in "
                                f"{' and '.join(modes)} only")
 

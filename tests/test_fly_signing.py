@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 from quadlink.mission import Outcome
 from quadlink.offboard import fly
 from quadlink.signing import load_key
@@ -32,10 +34,13 @@ def test_signed_flight_completes(tmp_path):
 
 
 def test_unsigned_companion_is_told_why_nothing_answers(tmp_path):
+    # With signing on, the vehicle does not move its replies to an address that sent only
+    # unsigned frames (an unsigned HEARTBEAT is allow-listed but must not hijack the link:
+    # test_reliability_signing.py), so an unsigned companion hears nothing at all.
+    from quadlink.link import ConnectError
     key_file = tmp_path / "key.hex"
     key_file.write_text(os.urandom(32).hex() + "\n")
     with signing_vehicle(key_file) as server:
-        res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0,
-                             mission_overrides={"command_attempts": 2}))
-    assert res.outcome is Outcome.ABORTED and "no answer" in res.reason
-    assert any("signs its messages" in text and "--signing-key" in text for _, _, text in res.events)
+        with pytest.raises(ConnectError, match="--signing-key"):
+            fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0, connect_timeout_s=1.0,
+                           mission_overrides={"command_attempts": 2}))
