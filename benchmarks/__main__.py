@@ -11,6 +11,7 @@ import os
 import platform
 import sys
 import time
+import traceback
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -65,25 +66,40 @@ def run(args) -> int:
             print(f"unknown section(s) {unknown}; valid: {', '.join(s.__name__ for s in secs)}",
                   file=sys.stderr)
             return 2
-    rows = []
+    rows, crashed = [], []
     machine = machine_info()
+    machine.update(quick=args.quick, command="python -m benchmarks" + (" --quick" if args.quick else ""))
     t0 = time.perf_counter()
+
+    def write_json():
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"machine": machine, "rows": [r.to_json() for r in rows],
+                           "crashed_sections": crashed}, f, indent=1)
+
     for sec in secs:
         if args.only and sec.__name__ not in args.only:
             continue
         print(f"[bench] {sec.__name__} ...", file=sys.stderr, flush=True)
         t_sec = time.perf_counter()
-        rows += sec(args.quick)
+        try:
+            rows += sec(args.quick)
+        except Exception:  # a crash fails the run, but not before the other sections ran
+            crashed.append(sec.__name__)
+            traceback.print_exc()
+            print(f"[bench] {sec.__name__} CRASHED", file=sys.stderr, flush=True)
+            continue
+        finally:
+            machine["total_s"] = time.perf_counter() - t0
+            write_json()  # after every section: a long run keeps what it measured
         print(f"[bench] {sec.__name__} done in {time.perf_counter() - t_sec:.1f} s",
               file=sys.stderr, flush=True)
-    machine.update(quick=args.quick, total_s=time.perf_counter() - t0,
-                   command="python -m benchmarks" + (" --quick" if args.quick else ""))
     print(table(rows))
     print(f"\nmachine: {machine['platform']}, {machine['cpu']}, {machine['cpus']} CPUs, "
           f"{machine['implementation']} {machine['python']}; total {machine['total_s']:.1f} s")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"machine": machine, "rows": [r.to_json() for r in rows]}, f, indent=1)
+    if crashed:
+        print(f"crashed sections: {', '.join(crashed)}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -18,7 +18,7 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    from .config import ConfigError, suggest
+    from .config import ConfigError, check_output_dir, suggest
     from .gains import controller_names
     from .report import table
     from .scenarios import load_scenario, scenario_names
@@ -28,10 +28,15 @@ def run(args) -> int:
     ctrls = list(controller_names())
     if args.controllers:
         ctrls = [c.strip() for c in args.controllers.split(",") if c.strip()]
+        if not ctrls:
+            raise ConfigError(f"--controllers {args.controllers!r} names no controller; "
+                              f"valid: {', '.join(controller_names())}")
         for c in ctrls:
             if c not in controller_names():
                 raise ConfigError(f"unknown controller {c!r}{suggest(c, controller_names())}")
     scns = [load_scenario(n) for n in names]  # validate everything before flying anything
+    if args.plot_dir:
+        check_output_dir(args.plot_dir, "--plot-dir")
     results = []
     total = len(scns) * len(ctrls)
     for scn in scns:

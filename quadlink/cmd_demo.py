@@ -48,6 +48,7 @@ def run(args) -> int:
     from .cmd_fly import Console, loop_line
     from .cmd_plot import plot_dir
     from .cmd_sim import make_server
+    from .config import ConfigError, check_output_dir
     from .gains import load_gains
     from .offboard import FlyConfig, fly
     from .report import table
@@ -55,8 +56,17 @@ def run(args) -> int:
 
     scn = load_scenario(args.scenario)
     load_gains(args.controller)  # a bad name fails here, before anything starts
-    out = Path(args.out)
+    out = check_output_dir(args.out, "--out")
     con = Console()
+    try:  # every flight setting is checked before the vehicle binds a port
+        cfg = FlyConfig(trajectory=scn.trajectory, trajectory_name=f"the {scn.name} helix",
+                        model=scn.model, scenario=scn, url="udpout:127.0.0.1:0",
+                        controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate,
+                        duration_s=scn.timing.duration_s, steady_from_s=scn.timing.steady_from_s,
+                        takeoff_alt_m=2.0, hold_s=1.0, log_dir=out, notice=con.notice,
+                        status=con.status)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     wall0 = time.perf_counter()
     dead = _dead_port()
     server = make_server(None, scn.name, lockstep=True, api_bind_port=0, gcs_bind_port=0,
@@ -65,12 +75,7 @@ def run(args) -> int:
     con.notice(f"bundled vehicle running (lockstep, scenario {scn.name}) on 127.0.0.1:"
                f"{server.ports['api']} (API) and :{server.ports['gcs']} (GCS)")
     try:
-        cfg = FlyConfig(trajectory=scn.trajectory, trajectory_name=f"the {scn.name} helix",
-                        model=scn.model, scenario=scn, url=f"udpout:127.0.0.1:{server.ports['api']}",
-                        controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate,
-                        duration_s=scn.timing.duration_s, steady_from_s=scn.timing.steady_from_s,
-                        takeoff_alt_m=2.0, hold_s=1.0, log_dir=out, notice=con.notice,
-                        status=con.status)
+        cfg = dataclasses.replace(cfg, url=f"udpout:127.0.0.1:{server.ports['api']}")
         res = fly(cfg)
     finally:
         con.done()

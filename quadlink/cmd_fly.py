@@ -103,10 +103,10 @@ class _Formatter(__import__("argparse").RawDescriptionHelpFormatter):
 
 def build_config(args, *, notice=None, status=None):
     """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
-    from .config import ConfigError
+    from .config import ConfigError, check_output_dir, suggest
     from .offboard import FlyConfig
     from .scenarios import load_scenario, load_vehicle, model_from_vehicle
-    from .trajectories import make_trajectory
+    from .trajectories import TRAJECTORIES, make_trajectory
     from .gains import load_gains
     from .link import BadUrl, parse_url
     try:
@@ -123,6 +123,8 @@ def build_config(args, *, notice=None, status=None):
         steady_from = scn.timing.steady_from_s
     else:
         name = args.trajectory or "helix"
+        if name not in TRAJECTORIES:
+            raise ConfigError(f"--trajectory: unknown trajectory {name!r}{suggest(name, TRAJECTORIES)}")
         traj, traj_name = make_trajectory(name), name
         model = model_from_vehicle(load_vehicle())
         duration, steady_from = 30.0, 10.0
@@ -133,6 +135,7 @@ def build_config(args, *, notice=None, status=None):
         from .signing import load_key
         signing_key = load_key(args.signing_key)
     log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
+    check_output_dir(log_dir, "--log")  # the log opens before connecting: fail here, with exit 2
     try:
         return FlyConfig(trajectory=traj, trajectory_name=traj_name, model=model, url=args.connect,
                          controller=args.controller, scenario=scn, setpoint=args.setpoint,

@@ -14,6 +14,7 @@ are bound (port 0 = any free port): "quadlink sim: ready api=PORT gcs=PORT ..." 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -109,10 +110,11 @@ def make_server(config: str | None = None, scenario: str | None = None, *, autop
         try:
             cfg = cfg.with_ports(**ports)
         except (TypeError, ValueError) as e:
-            raise ConfigError(f"bad port option: {e}") from None
+            flags = [f"--{_option_of(k)}" for k in ports if str(e).startswith(k)]
+            raise ConfigError(f"{flags[0] if flags else 'bad port option'}: {e}") from None
     key = load_key(signing_key_file) if signing_key_file else None  # ConfigError says why not
-    if not (speed > 0.0):
-        raise ConfigError(f"--speed must be > 0, not {speed}")
+    if not (speed > 0.0 and math.isfinite(speed)):
+        raise ConfigError(f"--speed must be a finite number > 0 (times real time), not {speed}")
     try:
         return VehicleServer(cfg, speed=speed, lockstep=lockstep, signing_key=key, on_status=on_status)
     except OSError as e:
@@ -144,6 +146,8 @@ def apply_scenario(cfg, name: str):
 def run(args) -> int:
     ports = {dst: getattr(args, src) for src, dst in PORT_OPTIONS if getattr(args, src, None) is not None}
     quiet = args.quiet
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration must be a positive finite number of seconds, not {args.duration}")
 
     def status(line: str) -> None:
         if not quiet:

@@ -28,10 +28,16 @@ def run(args) -> int:
     from .scenarios import load_scenario
     from .simulate import LOG_FIELDS, simulate
     from .report import table
+    import math
+    from .config import ConfigError, check_output_dir
+    from .gains import load_gains
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration must be a positive finite number of seconds, not {args.duration}")
     scn = load_scenario(args.scenario)
-    if args.duration is not None and not (args.duration > 0):
-        from .config import ConfigError
-        raise ConfigError(f"--duration must be a positive number of seconds, not {args.duration}")
+    load_gains(args.controller, args.gains, switch=args.switch)  # before any simulated step
+    for flag, out in (("--log", args.log), ("--plot", args.plot)):
+        if out:
+            check_output_dir(Path(out).parent, flag)  # not after a long simulation
     quiet = args.json
 
     def progress(t):

@@ -9,6 +9,7 @@ import dataclasses
 import difflib
 import math
 import re
+import tempfile
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,26 @@ def suggest(name: str, valid) -> str:
     return f"{hint}; valid: {', '.join(valid)}"
 
 
+def check_output_dir(path: Path | str, flag: str) -> Path:
+    """Fail before anything starts, not mid-flight, if `path` cannot be (or become) a writable
+    directory. Creates nothing."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{flag} {p}: exists and is not a directory; give a directory")
+    q = p
+    while not q.exists() and q != q.parent:
+        q = q.parent
+    if not q.is_dir():
+        raise ConfigError(f"{flag} {p}: cannot create it, {q} is not a directory")
+    try:  # os.access says yes to root even on /proc or a read-only mount: try a scratch file
+        with tempfile.TemporaryFile(dir=q):
+            pass
+    except OSError as e:
+        raise ConfigError(f"{flag} {p}: cannot create or write into {q} ({e.strerror}); "
+                          f"give a writable directory") from None
+    return p
+
+
 def load_toml(path: Path | str) -> dict:
     path = Path(path)
     try:
@@ -70,6 +91,12 @@ def load_toml(path: Path | str) -> dict:
             return tomllib.load(f)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a TOML file") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML (not UTF-8 text: {e.reason})") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
 
@@ -93,7 +120,10 @@ def build_dataclass(cls, table: dict, path: Path | str | None, prefix: str, *,
             return dataclasses.replace(base, **kwargs)
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"{where(path, prefix)}: {e}") from None
+        # a __post_init__ check names its field: point at that key's line when the file has it
+        named = [k for k in kwargs if re.search(rf"\b{re.escape(k)}\b", str(e))]
+        at = f"{prefix}.{named[0]}" if named and prefix else (named[0] if named else prefix)
+        raise ConfigError(f"{where(path, at)}: {e}") from None
 
 
 def _coerce(value, current, path, dotted):

@@ -26,6 +26,8 @@ def load_gains(name: str, path: Path | str | None = None, *, switch: str | None 
     for k in data:
         if k not in controllers.REGISTRY:
             raise ConfigError(f"{where(path, k)}: unknown controller table{suggest(k, controllers.REGISTRY)}")
+    for other, table in data.items():  # the whole file, not only the table flown: no half-read config
+        build_dataclass(controllers.REGISTRY[other][1], table, path, other)
     _, gains_cls = controllers.REGISTRY[name]
     gains = build_dataclass(gains_cls, data.get(name, {}), path, name)
     if switch is not None:

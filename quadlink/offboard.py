@@ -54,6 +54,7 @@ from .flightlog import (CSV_NAME, EVENTS_NAME, METRICS_NAME, TLOG_NAME, FlightCs
 from .link import DEFAULT_URL, Link, companion_heartbeat, connect
 from .mission import (Finished, Mission, MissionConfig, Notice, Outcome, Send, SetpointMode,
                       StartTrajectory, StopTrajectory, Target, command_long, profile_for)
+from .predict import ClockOffset, PredictConfig, RoundTrip, predict_state
 from .trajectories import anchored
 
 SETPOINT_LEVELS = ("rates", "attitude", "torque")
@@ -151,6 +152,10 @@ class SetpointEncoder:
         self.thrust = thrust
         self.torque = torque
         self._clock_ms = clock_ms or (lambda: 0)
+        # The autopilot's body-rate limit (QL_SP_RATE_MAX, PX4 MC_*RATE_MAX): a documented
+        # limit on the controller's output, not on received input. Counted (rate_saturations).
+        self.rate_limit_rad_s = math.inf
+        self.rate_saturations = 0
         # ArduCopter divides GUIDED thrust by cos(tilt of its attitude target) (ATC_ANGLE_BOOST):
         # multiplying by the same cosine sends the collective the controller meant.
         self.cancel_angle_boost = cancel_angle_boost
@@ -168,6 +173,10 @@ class SetpointEncoder:
         if self.level == "rates":
             _check(cmd.rate_d_b_rad_s, "rates")
             p, q, r = frames.flu_to_frd(cmd.rate_d_b_rad_s)
+            lim = self.rate_limit_rad_s
+            if abs(p) > lim or abs(q) > lim or abs(r) > lim:
+                self.rate_saturations += 1
+                p, q, r = (max(-lim, min(lim, v)) for v in (p, q, r))
             msg = mavlink2.MAVLink_set_attitude_target_message(
                 self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0],
                 p, q, r, T)
@@ -346,6 +355,10 @@ class FlyConfig:
     hover_thrust_fallback: float | None = None  # None: m g / F_max of the model
     offboard_loss_fallback_s: float = 1.0
     stale_periods: float = 4.0
+    # Latency compensation (quadlink.predict; docs/companion.md): real time only.
+    predict: PredictConfig = field(default_factory=PredictConfig)
+    # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
+    rate_limit_fallback_rad_s: float = math.radians(220.0)
     status: object | None = None  # callable(dict) ~4 times a second of wall time
     notice: object | None = None  # callable(text, level)
     handle_signals: bool = True
@@ -365,6 +378,11 @@ class FlyConfig:
             raise ValueError(f"--duration must be a positive number of seconds, not {self.duration_s!r}")
         if not (0.3 <= self.takeoff_alt_m <= 50.0):
             raise ValueError(f"--takeoff-alt must be in [0.3, 50] m, not {self.takeoff_alt_m!r}")
+        if not (0.0 <= self.hold_s < math.inf):
+            raise ValueError(f"--hold must be a finite number of seconds >= 0, not {self.hold_s!r}")
+        if not (0.0 < self.connect_timeout_s < math.inf):
+            raise ValueError(f"--connect-timeout must be a finite number of seconds > 0, "
+                             f"not {self.connect_timeout_s!r}")
 
 
 @dataclass
@@ -449,6 +467,11 @@ class Flight:
         self.link: Link | None = None
         self.mission: Mission | None = None
         self.telemetry_wall = None  # wall time of the newest ATTITUDE or LOCAL_POSITION_NED
+        self.clock_offset = ClockOffset(cfg.predict.window_s)
+        self.round_trip = RoundTrip(cfg.predict.rtt_window_s)
+        self._next_timesync = -math.inf
+        self.out_of_order = 0  # telemetry older (time_boot_ms) than the one held: not used
+        self.horizons: list[float] = []  # prediction horizons used [s]
 
     # -------------------------------------------------------------- clocks
 
@@ -540,7 +563,17 @@ class Flight:
     def _on_message(self, msg) -> None:
         kind = msg.get_type()
         if kind in ("ATTITUDE", "LOCAL_POSITION_NED") and msg.get_srcSystem() == self.mission.vehicle.sysid:
+            tel = self.mission.tel
+            held = tel.attitude if kind == "ATTITUDE" else tel.position
+            # A jittery link reorders: an older sample must not replace a newer one (a jump
+            # back of more than 1 s is a vehicle reboot and is taken).
+            if held is not None and 0 < held.time_boot_ms - msg.time_boot_ms < 1000:
+                self.out_of_order += 1
+                return
             self.telemetry_wall = time.monotonic()
+            self.clock_offset.add(self.now(), msg.time_boot_ms / 1000.0)
+        elif kind == "TIMESYNC" and msg.tc1 != 0 and not self.lockstep:
+            self.round_trip.add(self.now(), self.now() - msg.ts1 * 1e-9)
         self._execute(self.mission.handle(msg, self.now()))
 
     def _drain(self) -> None:
@@ -607,6 +640,13 @@ class Flight:
                      f"cos(tilt) so that the collective is the controller's")
         self.encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, self.thrust, torque, clock_ms=self._ms,
                                        cancel_angle_boost=boost)
+        lim = ms.param("QL_SP_RATE_MAX")
+        lim_src = "QL_SP_RATE_MAX"
+        if lim is None or not lim > 0:
+            lim, lim_src = cfg.rate_limit_fallback_rad_s, "config default (PX4 MC_ROLLRATE_MAX)"
+        self.encoder.rate_limit_rad_s = lim
+        if cfg.setpoint == "rates":
+            self.say(f"body-rate setpoints limited to +-{lim:g} rad/s ({lim_src})")
         # What keeps a lockstep vehicle's clock running while no setpoint may reach the
         # autopilot (ArduPilot: one would end GUIDED's takeoff); PX4: the neutral setpoint.
         self._clock_msg = pr.clock_setpoint(ms.vehicle)
@@ -727,6 +767,14 @@ class Flight:
             self.link.send(companion_heartbeat())
             self._next_hb = now + 1.0
 
+    def _timesync(self) -> None:
+        """A TIMESYNC request now and then: the round trip for latency compensation."""
+        hz = self.cfg.predict.timesync_hz
+        now = self.now()
+        if self.cfg.predict.enabled and hz > 0 and now >= self._next_timesync:
+            self.link.send(mavlink2.MAVLink_timesync_message(0, int(now * 1e9)))
+            self._next_timesync = now + 1.0 / hz
+
     def _check_link_preflight(self) -> None:
         hb_t = self.mission.tel.heartbeat_t
         if self.now() - hb_t > 3.0 and hb_t > -math.inf:
@@ -765,6 +813,7 @@ class Flight:
             if not self._check_link():
                 break
             self._heartbeat()
+            self._timesync()
             self._execute(ms.tick(now))
             if ms.done:
                 break
@@ -856,9 +905,10 @@ class Flight:
             self.stale_ticks += 1
         else:
             state = self.state_builder.build(tel.attitude, tel.position)
+            state_c = self._predicted(state, now)
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
             try:
-                cmd = self.ctrl.update(state, ref, dt)
+                cmd = self.ctrl.update(state_c, ref, dt)
                 self.last_update_t = now
             except NonFiniteInput as e:
                 cmd = None
@@ -866,7 +916,7 @@ class Flight:
         sent = None
         if cmd is not None:
             try:
-                sent = enc.encode(cmd, state.euler_rad)
+                sent = enc.encode(cmd, state_c.euler_rad)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1
                 if self.nonfinite_run == 0:
@@ -894,6 +944,30 @@ class Flight:
                                             f"--max-error {self.cfg.max_error_m:g} m: aborting to hold and land"))
         self.last_state = state or self.last_state
         return msg
+
+    def _predicted(self, state: State, now: float) -> State:
+        """The state when this tick's setpoint acts (quadlink.predict); real time only."""
+        pc = self.cfg.predict
+        cmd = self.last_cmd
+        if not pc.enabled or self.lockstep or cmd is None or not self.clock_offset.ready:
+            return state
+        tel, co = self.mission.tel, self.clock_offset
+        trip = co.uplink_excess_s + self.round_trip.fastest_s + pc.extra_s
+        h_att = co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip
+        h_pos = co.age(tel.position.time_boot_ms / 1000.0, now) + trip
+        h_att = min(h_att, pc.max_horizon_s)
+        h_pos = min(h_pos, pc.max_horizon_s)
+        self.horizons.append(h_att)
+        a = tel.attitude
+        rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
+        lim = self.encoder.rate_limit_rad_s
+        rate_c = tuple(max(-lim, min(lim, v)) for v in cmd.rate_d_b_rad_s)
+        if self.cfg.setpoint != "rates":
+            rate_c = rate  # no commanded rate: hold the measured one
+        m = self.cfg.model
+        att = predict_state(state, rate, rate_c, cmd.thrust_n, h_att, m, pc.rate_tau_s, pc.step_s)
+        pos = predict_state(state, rate, rate_c, cmd.thrust_n, h_pos, m, pc.rate_tau_s, pc.step_s)
+        return State(pos.pos_w_m, pos.vel_w_m_s, att.euler_rad, att.euler_rate_rad_s)
 
     def _log(self, now, st: State, ref: Reference, cmd: Command, values, age, late, stale, held):
         tau = self.ref.tau(now)
@@ -974,6 +1048,13 @@ class Flight:
         st.update({"lockstep": self.lockstep, "stale_ticks": self.stale_ticks,
                    "nonfinite_setpoints_held": self.nonfinite_total,
                    "lockstep_resends": self.lockstep_resends,
+                   "rate_saturations": self.encoder.rate_saturations if self.encoder else 0,
+                   "telemetry_out_of_order": self.out_of_order,
+                   "predict_horizon_p50_ms": (1e3 * sorted(self.horizons)[len(self.horizons) // 2]
+                                              if self.horizons else None),
+                   "predict_horizon_max_ms": 1e3 * max(self.horizons) if self.horizons else None,
+                   "timesync_rtt_min_ms": (1e3 * self.round_trip.fastest_s if self.round_trip.count
+                                           else None),
                    "rate_hz": self.cfg.rate_hz})
         if self.lockstep and self._lock_base is not None:
             wall = time.monotonic() - self._mono0 - self._lock_base

@@ -87,6 +87,8 @@ def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = No
     for k in meta:
         if k not in SCENARIO_KEYS:
             raise ConfigError(f"{where(path, 'scenario.' + k)}: unknown key{suggest(k, SCENARIO_KEYS)}")
+        if not isinstance(meta[k], str):
+            raise ConfigError(f"{where(path, 'scenario.' + k)}: expected a string, got {meta[k]!r}")
     nominal = load_vehicle(vehicle_path)
     timing = build_dataclass(Timing, data.get("timing", {}), path, "timing")
     if not (0 < timing.steady_from_s < timing.duration_s):
@@ -101,7 +103,7 @@ def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = No
     noise = build_dataclass(NoiseSpec, data.get("noise", {}), path, "noise")
     dist_table = data.get("disturbance")
     try:
-        disturbances.from_config(dist_table, f"{path}: [disturbance]")
+        disturbances.from_config(dist_table, where(path, "disturbance"))
     except ValueError as e:
         raise ConfigError(str(e)) from None
     return Scenario(name=meta.get("name", path.stem), description=meta.get("description", ""),

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, fields
 from controllers.common import new_reference
 from controllers.types import Reference
 
-from .config import ConfigError, suggest, where
+from .config import ConfigError, _coerce, suggest, where
 
 
 @dataclass(frozen=True)
@@ -158,6 +158,20 @@ TRAJECTORIES = {"hover": Hover, "step": SmoothStep, "circle": Circle, "helix": H
                 "figure8": FigureEight}
 
 
+def _value(v, default, path, dotted):
+    """A TOML value checked against the field's default: finite numbers, [x, y, z] points."""
+    if isinstance(default, tuple) and default and isinstance(default[0], tuple):
+        ok = isinstance(v, list) and len(v) >= 1 and all(
+            isinstance(p, list) and len(p) == 3 and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in p)
+            for p in v)
+        if not ok:
+            raise ConfigError(f"{where(path, dotted)}: expected a list of [x, y, z] points "
+                              f"(finite numbers, m), got {v!r}")
+        return tuple(tuple(float(c) for c in p) for p in v)
+    return _coerce(v, default, path, dotted)
+
+
 def make_trajectory(table: dict | str, path=None, prefix: str = "trajectory"):
     """From a name or a TOML table {kind = "helix", radius_m = 1.0, ...}."""
     if isinstance(table, str):
@@ -173,9 +187,7 @@ def make_trajectory(table: dict | str, path=None, prefix: str = "trajectory"):
             continue
         if k not in names:
             raise ConfigError(f"{where(path, prefix + '.' + k)}: unknown key for trajectory {kind!r}{suggest(k, names)}")
-        if isinstance(v, list):
-            v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
-        kwargs[k] = v
+        kwargs[k] = _value(v, names[k].default, path, f"{prefix}.{k}")
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:

@@ -89,15 +89,23 @@ class Sum:
 KINDS = ("none", "constant", "sines", "step_gust", "random")
 
 
+def _num(v, key: str, where: str, *, allow_inf: bool = False) -> float:
+    """A finite number (TOML int or float), or a ValueError naming the key."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v) or (
+            math.isinf(v) and not allow_inf):
+        raise ValueError(f"{where}: {key!r} must be a finite number, got {v!r}")
+    return float(v)
+
+
 def _vec6(table: dict, key: str, where: str) -> tuple:
     v = table.get(key, {})
     if isinstance(v, dict):
         unknown = set(v) - set(AXES)
         if unknown:
             raise ValueError(f"{where}: unknown axis {sorted(unknown)} in {key!r}; valid axes: {', '.join(AXES)}")
-        return tuple(float(v.get(a, 0.0)) for a in AXES)
+        return tuple(_num(v.get(a, 0.0), f"{key}.{a}", where) for a in AXES)
     if isinstance(v, (list, tuple)) and len(v) == 6:
-        return tuple(float(x) for x in v)
+        return tuple(_num(x, key, where) for x in v)
     raise ValueError(f"{where}: {key!r} must be a table of axes ({', '.join(AXES)}) or a list of 6 numbers")
 
 
@@ -107,6 +115,8 @@ def from_config(table: dict | None, where: str = "disturbance"):
         return NoDisturbance()
     if isinstance(table, list):
         return Sum(from_config(t, f"{where}[{i}]") for i, t in enumerate(table))
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: must be a table with kind = {' | '.join(KINDS)} (or a list of them)")
     kind = table.get("kind", "none")
     allowed = {"none": {"kind"},
                "constant": {"kind", "value"},
@@ -123,11 +133,14 @@ def from_config(table: dict | None, where: str = "disturbance"):
     if kind == "constant":
         return Constant(_vec6(table, "value", where))
     if kind == "step_gust":
-        return StepGust(_vec6(table, "value", where), float(table.get("t_start_s", 0.0)),
-                        float(table.get("t_end_s", math.inf)))
+        return StepGust(_vec6(table, "value", where), _num(table.get("t_start_s", 0.0), "t_start_s", where),
+                        _num(table.get("t_end_s", math.inf), "t_end_s", where, allow_inf=True))
     if kind == "random":
-        return BandLimitedRandom(_vec6(table, "rms", where), float(table.get("bandwidth_hz", 1.0)),
-                                 int(table.get("seed", 0)))
+        seed = table.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise ValueError(f"{where}: 'seed' must be an integer, got {seed!r}")
+        return BandLimitedRandom(_vec6(table, "rms", where),
+                                 _num(table.get("bandwidth_hz", 1.0), "bandwidth_hz", where), seed)
     terms_t = table.get("terms", {})
     unknown = set(terms_t) - set(AXES)
     if unknown:
@@ -139,8 +152,8 @@ def from_config(table: dict | None, where: str = "disturbance"):
         for term in lst:
             if not (isinstance(term, (list, tuple)) and len(term) in (2, 3)):
                 raise ValueError(f"{where}: terms.{a} entries must be [amp, omega_rad_s] or [amp, omega_rad_s, phase_rad]")
-            amp, w = float(term[0]), float(term[1])
-            ph = float(term[2]) if len(term) == 3 else 0.0
+            amp, w = _num(term[0], f"terms.{a}", where), _num(term[1], f"terms.{a}", where)
+            ph = _num(term[2], f"terms.{a}", where) if len(term) == 3 else 0.0
             axis_terms.append((amp, w, ph))
         terms.append(tuple(axis_terms))
     return SineSum(_vec6(table, "offset", where), tuple(terms))

@@ -13,6 +13,12 @@ class NoiseSpec:
     rate_rad_s: float = 0.0
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        for name in ("pos_m", "vel_m_s", "angle_rad", "rate_rad_s"):
+            v = getattr(self, name)
+            if not (v >= 0.0 and v < float("inf")):
+                raise ValueError(f"noise {name} is a standard deviation: must be >= 0 and finite, not {v!r}")
+
     @property
     def is_zero(self) -> bool:
         return not (self.pos_m or self.vel_m_s or self.angle_rad or self.rate_rad_s)

@@ -39,6 +39,11 @@ class VehicleParams:
             v = getattr(self, name)
             if not (v > 0.0 and v < float("inf")):
                 raise ValueError(f"vehicle parameter {name} must be a positive finite number, not {v!r}")
+        for name in ("jr_kg_m2", "kfx_n_s_m", "kfy_n_s_m", "kfz_n_s_m", "kax_nm_s2", "kay_nm_s2",
+                     "kaz_nm_s2", "crash_speed_m_s", "crash_tilt_rad", "flip_tilt_rad"):
+            v = getattr(self, name)
+            if not (v >= 0.0 and v < float("inf")):  # a negative drag would feed energy in
+                raise ValueError(f"vehicle parameter {name} must be a finite number >= 0, not {v!r}")
 
     @property
     def thrust_max_n(self) -> float:

@@ -56,8 +56,11 @@ class Links:
         for name in ("api_bind_port", "api_remote_port", "gcs_bind_port", "gcs_remote_port",
                      "tcp_port", "udp_bind_port", "udp_remote_port"):
             v = getattr(self, name)
-            if not (0 <= v < 65536):
-                raise ValueError(f"{name} must be a UDP port in [0, 65535] (0: any free port), not {v}")
+            if name.endswith("remote_port"):  # a destination: port 0 cannot be sent to
+                if not (1 <= v < 65536):
+                    raise ValueError(f"{name} must be a port in [1, 65535], not {v}")
+            elif not (0 <= v < 65536):
+                raise ValueError(f"{name} must be a port in [0, 65535] (0: any free port), not {v}")
 
 
 @dataclass(frozen=True)
@@ -66,8 +69,9 @@ class Identity:
     component_id: int = 1
 
     def __post_init__(self) -> None:
-        if not (1 <= self.system_id <= 255 and 1 <= self.component_id <= 255):
-            raise ValueError("system_id and component_id must be in [1, 255]")
+        for name in ("system_id", "component_id"):
+            if not (1 <= getattr(self, name) <= 255):
+                raise ValueError(f"{name} must be in [1, 255], not {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -89,7 +93,10 @@ class Timing:
     spin_s: float = 0.0                # busy-wait before each real-time deadline (0: sleep only)
 
     def __post_init__(self) -> None:
-        check_lockstep_hz(self.lockstep_hz)
+        try:
+            check_lockstep_hz(self.lockstep_hz)
+        except ValueError as e:
+            raise ValueError(f"lockstep_hz: {e}") from None
         if not (0.05 <= self.lockstep_fallback_s <= 60.0):
             raise ValueError("lockstep_fallback_s must be in [0.05, 60] s")
         if not (0.0 <= self.spin_s <= 0.002):
@@ -227,6 +234,9 @@ def load_sim_config(path: Path | str | None = None) -> SimConfig:
     if not isinstance(vfile, str):
         raise ConfigError(f"{where(path, 'vehicle_file')}: expected a file name")
     vpath = (path.parent / vfile).resolve()
+    if not vpath.is_file():
+        raise ConfigError(f"{where(path, 'vehicle_file')}: {vpath} not found (vehicle_file is "
+                          f"relative to {path.parent.resolve()}; the bundled one is {CONFIG_DIR / 'vehicle.toml'})")
     vdata = load_toml(vpath)
     for k in vdata:
         if k != "vehicle":
@@ -236,7 +246,37 @@ def load_sim_config(path: Path | str | None = None) -> SimConfig:
     autopilot = data.get("autopilot", "px4")
     if autopilot not in AUTOPILOTS:
         raise ConfigError(f"{where(path, 'autopilot')}: unknown autopilot {autopilot!r}{suggest(str(autopilot), AUTOPILOTS)}")
-    return SimConfig(path=path, autopilot=autopilot, **kwargs)
+    cfg = SimConfig(path=path, autopilot=autopilot, **kwargs)
+    _check_ranges(cfg, path)
+    return cfg
+
+
+# Settings with no MAVLink parameter whose only meaningful values are > 0.
+_POSITIVE = ("timing.status_interval_s", "failsafe.offboard_entry_fresh_s", "flight.takeoff_accept_m",
+             "limits.pos_max_m", "limits.vel_max_m_s", "limits.acc_max_m_s2", "limits.quat_norm_tol",
+             "battery.capacity_mah", "battery.cell_full_v", "battery.cell_empty_v",
+             "battery.full_thrust_current_a")
+
+
+def _check_ranges(cfg: SimConfig, path) -> None:
+    """Every setting served as a parameter lies in its parameter's range (what PARAM_SET would
+    accept), so the file cannot start the vehicle with a value it would refuse at run time."""
+    for d in PX4_PARAM_DEFS + ARDUPILOT_PARAM_DEFS:
+        section, _, name = d.source.partition(".")
+        if d.source == "derived" or section in ("vehicle", "gains"):  # checked by their dataclasses
+            continue
+        v = getattr(getattr(cfg, section), name)
+        if not (d.lo <= v <= d.hi):
+            raise ConfigError(f"{where(path, d.source)}: {v!r} is outside [{d.lo:g}, {d.hi:g}] {d.unit} "
+                              f"(the vehicle's parameter {d.name}: {d.doc})")
+    for dotted in _POSITIVE:
+        section, name = dotted.split(".")
+        v = getattr(getattr(cfg, section), name)
+        if not (v > 0):
+            raise ConfigError(f"{where(path, dotted)}: must be > 0, not {v!r}")
+    if cfg.battery.cell_empty_v >= cfg.battery.cell_full_v:
+        raise ConfigError(f"{where(path, 'battery.cell_empty_v')}: must be below cell_full_v "
+                          f"({cfg.battery.cell_full_v:g} V)")
 
 
 def _load_rates(table: dict, path) -> dict:

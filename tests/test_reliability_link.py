@@ -82,17 +82,28 @@ def test_lossy_link_still_tracks(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="known: absmc-ext rate setpoints have no delay compensation; with 20 ms "
-                          "+- 10 ms each way (+ 20 % loss) the loop goes unstable and the vehicle "
-                          "flips (docs/reliability.md)", strict=False)
 def test_lossy_delayed_link_still_tracks(tmp_path):
+    """The requirement: 20 % loss and 20 ms +- 10 ms each way, absmc-ext still tracks. Without
+    latency compensation (FlyConfig.predict.enabled = False) this flight oscillates at ~2.3 Hz
+    and diverges (docs/reliability.md); with it, it completes within 2x clean + 10 mm."""
     clean, _ = clean_flight(tmp_path)
     res, cfg, stats = relayed_flight(tmp_path, "delayed", FaultSpec(loss=0.2, delay_ms=20.0, jitter_ms=10.0))
+    loop = res.loop
+    r0 = clean.metrics["steady_rms_error_m"]
     print(f"\n20 % loss + 20 +- 10 ms: {res.outcome.name} ({res.reason[:160]}); steady RMS "
-          f"{res.metrics and 1e3 * res.metrics['steady_rms_error_m']} mm vs clean "
-          f"{1e3 * clean.metrics['steady_rms_error_m']:.1f} mm")
+          f"{res.metrics and 1e3 * res.metrics['steady_rms_error_m']} mm vs clean {1e3 * r0:.1f} mm; "
+          f"prediction horizon p50 {loop.get('predict_horizon_p50_ms')} ms (TIMESYNC fastest round "
+          f"trip {loop.get('timesync_rtt_min_ms')} ms), rate setpoints limited "
+          f"{loop.get('rate_saturations')}, out-of-order telemetry {loop.get('telemetry_out_of_order')}; "
+          f"relay to_vehicle dropped {stats.to_vehicle.dropped}/{stats.to_vehicle.received}")
     assert res.outcome is Outcome.COMPLETED, res.reason
-    assert res.metrics["steady_rms_error_m"] < 2.5 * clean.metrics["steady_rms_error_m"] + 0.01
+    assert 0.15 < stats.to_vehicle.dropped / stats.to_vehicle.received < 0.25
+    r1 = res.metrics["steady_rms_error_m"]
+    assert r1 < 0.1 and r1 < 2.0 * r0 + 0.01, (r0, r1)
+    # the compensation was at work: ~20 ms each way plus the telemetry's own age
+    assert 0.025 < loop["predict_horizon_p50_ms"] / 1e3 < 0.09, loop["predict_horizon_p50_ms"]
+    assert loop["telemetry_out_of_order"] > 0   # the jitter reorders; those samples are not used
+    assert_estimates_in_bounds(res, cfg.controller_obj)
 
 
 class ShiftedClock:

@@ -1,0 +1,153 @@
+"""Latency compensation: the telemetry's age, and the state predicted to when a setpoint acts.
+
+On a slow link (ARCHITECTURE.md "Reliability": up to 20 ms +- 10 ms each way) the attitude
+layer's loop (rate setpoint eta_dot_d - c0 e, c0 = 15 1/s) closes through both link
+directions: ~40-60 ms of dead time costs ~35-50 deg of phase at 15 rad/s and, with 20 % loss,
+the flight oscillates at ~2.3 Hz and flips (docs/reliability.md). The fix is a predictor:
+
+  * `ClockOffset` tracks offset = arrival time (companion clock) - time_boot_ms over a sliding
+    window. Its minimum is the clock offset plus the fastest one-way trip; a sample's excess
+    over that minimum is how much longer than the fastest trip it took. `age(t_vehicle, now)`
+    is then the telemetry's age beyond the fastest trip, and the window's median excess is the
+    typical one-way excess: the estimate of how much longer than its fastest trip the setpoint
+    will take (a symmetric link is assumed for the excess).
+  * `RoundTrip` keeps the fastest TIMESYNC round trip over a longer window: the two fastest
+    one-way trips together (plus the vehicle's reply latency), which the offsets cannot see.
+    Horizon = age beyond the fastest downlink trip + typical uplink excess + fastest round
+    trip, i.e. the sample's full age plus the setpoint's trip, without assuming the fastest
+    trips are symmetric.
+  * `predict_state` steps the paper's rigid-body model (controllers' ModelParams, never the
+    simulator's code) over the horizon: body rates relax to the last commanded rates with the
+    autopilot's rate-loop time constant, Euler angles follow through W(eta), velocity follows
+    the last commanded collective along the body z axis minus gravity and the model's linear
+    drag, position follows velocity. Euler steps of at most 5 ms.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+from controllers.params import ModelParams
+from controllers.types import State
+
+from . import frames
+
+
+@dataclass(frozen=True)
+class PredictConfig:
+    enabled: bool = True
+    window_s: float = 2.0          # clock-offset window [s]
+    max_horizon_s: float = 0.1     # never predict further than this [s]
+    rate_tau_s: float = 0.02       # the autopilot's rate loop as a first-order lag [s]
+    step_s: float = 0.005          # largest integration step [s]
+    extra_s: float = 0.0           # added to every horizon (a known fixed latency) [s]
+    timesync_hz: float = 10.0      # TIMESYNC requests for the round trip (0: none) [Hz]
+    rtt_window_s: float = 10.0     # fastest-round-trip window [s]
+
+
+class RoundTrip:
+    """Fastest TIMESYNC round trip [s] over a sliding window (0 until the first reply)."""
+
+    def __init__(self, window_s: float = 10.0):
+        self.window_s = window_s
+        self._s: deque = deque(maxlen=1024)   # (time, rtt)
+        self.count = 0
+
+    def add(self, now_s: float, rtt_s: float) -> None:
+        if not (0.0 <= rtt_s < 1.0):
+            return
+        self._s.append((now_s, rtt_s))
+        self.count += 1
+        while self._s and self._s[0][0] < now_s - self.window_s:
+            self._s.popleft()
+
+    @property
+    def fastest_s(self) -> float:
+        return min(r for _, r in self._s) if self._s else 0.0
+
+
+class ClockOffset:
+    """Sliding-window statistics of (arrival - time_boot) [s], one sample per telemetry message."""
+
+    def __init__(self, window_s: float = 2.0, maxlen: int = 4096):
+        self.window_s = window_s
+        self._s: deque = deque(maxlen=maxlen)   # (arrival, offset)
+        self._min = None
+        self._median_excess = 0.0
+        self._dirty = True
+
+    def add(self, arrival_s: float, t_vehicle_s: float) -> None:
+        s = self._s
+        if s and abs(arrival_s - t_vehicle_s - s[-1][1]) > 1.0:
+            s.clear()  # the vehicle's clock jumped by more than 1 s (a reboot): start over
+        s.append((arrival_s, arrival_s - t_vehicle_s))
+        while s and s[0][0] < arrival_s - self.window_s:
+            s.popleft()
+        self._dirty = True
+
+    def _update(self) -> None:
+        if self._dirty and self._s:
+            offs = sorted(o for _, o in self._s)
+            self._min = offs[0]
+            self._median_excess = offs[len(offs) // 2] - offs[0]
+            self._dirty = False
+
+    @property
+    def ready(self) -> bool:
+        return len(self._s) >= 10
+
+    def age(self, t_vehicle_s: float, now_s: float) -> float:
+        """Time since the sample was taken, beyond the fastest one-way trip [s] (>= 0)."""
+        self._update()
+        if self._min is None:
+            return 0.0
+        return max(0.0, now_s - (t_vehicle_s + self._min))
+
+    @property
+    def uplink_excess_s(self) -> float:
+        """Typical one-way excess over the fastest trip: the setpoint's expected extra trip [s]."""
+        self._update()
+        return self._median_excess
+
+
+def _body_z_nwu(phi: float, theta: float, psi: float):
+    sf, cf, st, ct, ss, cs = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
+    return (cs * st * cf + ss * sf, ss * st * cf - cs * sf, ct * cf)
+
+
+def predict_state(state: State, body_rate_flu, cmd_rate_flu, thrust_n: float, horizon_s: float,
+                  model: ModelParams, rate_tau_s: float = 0.02, step_s: float = 0.005) -> State:
+    """`state` (NWU, Euler rates) `horizon_s` later under the last command (rates FLU, thrust N)."""
+    if horizon_s <= 0.0:
+        return state
+    n = max(1, int(math.ceil(horizon_s / step_s)))
+    h = horizon_s / n
+    x, y, z = state.pos_w_m
+    vx, vy, vz = state.vel_w_m_s
+    phi, th, psi = state.euler_rad
+    p, q, r = body_rate_flu
+    pc, qc, rc = cmd_rate_flu
+    m = model.mass_kg
+    a = thrust_n / m
+    kx, ky, kz = model.kfx_n_s_m / m, model.kfy_n_s_m / m, model.kfz_n_s_m / m
+    g = model.g_m_s2
+    k = 1.0 - math.exp(-h / rate_tau_s) if rate_tau_s > 0.0 else 1.0
+    for _ in range(n):
+        bx, by, bz = _body_z_nwu(phi, th, psi)
+        ax, ay, az = a * bx - kx * vx, a * by - ky * vy, a * bz - g - kz * vz
+        x += h * vx + 0.5 * h * h * ax
+        y += h * vy + 0.5 * h * h * ay
+        z += h * vz + 0.5 * h * h * az
+        vx += h * ax
+        vy += h * ay
+        vz += h * az
+        # rates relax toward the command over the step; angles integrate the step's mean rate
+        p1, q1, r1 = p + k * (pc - p), q + k * (qc - q), r + k * (rc - r)
+        dphi, dth, dpsi = frames.body_rates_to_euler_rates((phi, th, psi), (0.5 * (p + p1), 0.5 * (q + q1), 0.5 * (r + r1)))
+        phi += h * dphi
+        th += h * dth
+        psi += h * dpsi
+        p, q, r = p1, q1, r1
+    er = frames.body_rates_to_euler_rates((phi, th, psi), (p, q, r))
+    return State((x, y, z), (vx, vy, vz), (phi, th, psi), tuple(er))
