@@ -3,9 +3,13 @@
 Each tick:
   1. the newest ATTITUDE (FRD body rates) and LOCAL_POSITION_NED become a `State` in NWU with
      Euler-angle rates (`state_from_telemetry`, through quadlink.frames only);
+     in real time that state is predicted forward to when the setpoint will act (telemetry
+     age from time_boot_ms, the setpoint's trip from TIMESYNC: quadlink.predict); the log
+     keeps the measured state;
   2. the controller runs on it against the anchored reference;
   3. its command becomes one setpoint message (`SetpointEncoder`): every float is checked and
      a non-finite one never leaves the process (the last safe setpoint is sent instead).
+     Body rates are limited to the autopilot's QL_SP_RATE_MAX (counted: rate_saturations).
 
 Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
   rates     SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): FRD body rates from the
