@@ -62,29 +62,43 @@ class TlogWriter:
 
 
 class FlightCsv:
-    """Rows are buffered in memory (a 60 s flight at 500 Hz is 30 000 rows) and also written
-    through to disk, so a crash of the companion still leaves the CSV up to that point."""
+    """The per-tick flight log. With a file, rows go straight to disk and nothing is kept in
+    memory (a companion flies for as long as the battery lasts: at 250 Hz, keeping rows cost
+    ~0.5 MB/s); `arrays()` reads the file back at the end. Without one (tests, embedding),
+    rows are kept in memory."""
 
     def __init__(self, path: Path | str | None):
-        self.rows: list[tuple] = []
+        self.path = Path(path) if path is not None else None
+        self._rows: list[tuple] | None = None
+        self._n = 0
         self._f = None
-        if path is not None:
-            p = Path(path)
-            p.parent.mkdir(parents=True, exist_ok=True)
-            self._f = p.open("w", newline="")
+        if self.path is None:
+            self._rows = []
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = self.path.open("w", newline="")
             self._w = csv.writer(self._f)
             self._w.writerow(FIELDS)
+
+    def __len__(self) -> int:
+        return self._n
 
     def append(self, row: tuple) -> None:
         if len(row) != len(FIELDS):
             raise ValueError(f"flight log row has {len(row)} values, expected {len(FIELDS)}")
-        self.rows.append(row)
-        if self._f is not None:
+        self._n += 1
+        if self._rows is not None:
+            self._rows.append(row)
+        else:
             self._w.writerow(row)  # repr of each float: exact, and formatted in C
 
     def arrays(self) -> dict:
-        arr = np.array(self.rows, dtype=float).reshape(-1, len(FIELDS))
-        return {name: arr[:, i] for i, name in enumerate(FIELDS)}
+        if self._rows is not None:
+            arr = np.array(self._rows, dtype=float).reshape(-1, len(FIELDS))
+            return {name: arr[:, i] for i, name in enumerate(FIELDS)}
+        if self._f is not None and not self._f.closed:
+            self._f.flush()
+        return read_csv(self.path)
 
     def close(self) -> None:
         if self._f is not None and not self._f.closed:

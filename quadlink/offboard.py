@@ -1023,7 +1023,7 @@ class Flight:
                      f"(wrong --signing-key, or the autopilot does not sign?)", "warn")
         outcome = fin.outcome if fin else Outcome.ABORTED
         reason = fin.reason if fin else "the mission did not finish"
-        log = self.csv.arrays() if self.csv.rows else None
+        log = self.csv.arrays() if len(self.csv) else None
         loop = self._loop_stats()
         metrics = self._metrics(log, outcome, reason, loop)
         if self.cfg.log_dir is not None:
