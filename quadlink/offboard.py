@@ -38,6 +38,8 @@ land, and the flight ends with Outcome.LINK_LOST.
 """
 from __future__ import annotations
 
+from array import array
+
 import gc
 import math
 import signal
@@ -272,8 +274,9 @@ class Scheduler:
         self.k = 0
         self.ticks = 0
         self.misses = 0
-        self.lateness: list[float] = []
-        self.tick_times: list[float] = []
+        # array('d'): 8 bytes a tick instead of a float object and a pointer (~32 bytes)
+        self.lateness = array("d")
+        self.tick_times = array("d")
 
     @property
     def deadline(self) -> float:
@@ -475,7 +478,7 @@ class Flight:
         self.round_trip = RoundTrip(cfg.predict.rtt_window_s)
         self._next_timesync = -math.inf
         self.out_of_order = 0  # telemetry older (time_boot_ms) than the one held: not used
-        self.horizons: list[float] = []  # prediction horizons used [s]
+        self.horizons = array("d")  # prediction horizons used [s]
 
     # -------------------------------------------------------------- clocks
 
@@ -831,7 +834,7 @@ class Flight:
         self._lock_steps = 0
         self.lockstep = True
         self._drain()  # telemetry paced in real time before the switch is old now
-        wall_ticks = []
+        wall_ticks = array("d")
         # A setpoint or its telemetry lost on the way (rare on loopback): send it again. If it
         # was the telemetry that was lost, the vehicle steps twice for one step of ours; the
         # count is reported (lockstep_resends) and the tests require zero.
