@@ -145,3 +145,17 @@ def offline_matched(controller: str, scenario: str, log: dict, *, rate_hz: float
     return simulate(controller, scn, controller=controllers.make_controller(controller, scn.model),
                     control_rate_hz=rate_hz, x0=x0, trajectory=traj,
                     disturbance_t0_s=float(log["t_vehicle_s"][0])).metrics
+
+
+def assert_estimates_in_bounds(res, ctrl):
+    """Every logged adaptive estimate inside its projection bounds (absmc / absmc-ext)."""
+    g = ctrl.gains
+    cmax = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
+    log = res.log
+    for k, axis in enumerate(("x", "y", "z", "phi", "theta", "psi")):
+        c1 = log[f"c1_{axis}"]
+        assert all(0.0 <= v <= cmax[k] + 1e-9 for v in c1), (axis, min(c1), max(c1), cmax[k])
+        if hasattr(g, "rho_max_pos_1_s"):
+            lo, hi = ((g.rho_min_pos_1_s, g.rho_max_pos_1_s) if k < 3 else (g.rho_min_att_1_rad, g.rho_max_att_1_rad))
+            rho = log[f"rho_{axis}"]
+            assert all(lo - 1e-9 <= v <= hi + 1e-9 for v in rho), (axis, min(rho), max(rho), lo, hi)

@@ -21,7 +21,7 @@ import pytest
 from quadlink.mission import Outcome
 from quadlink.offboard import fly
 
-from test_fly_support import ENV, REPO, fly_config, vehicle_process
+from test_fly_support import ENV, REPO, assert_estimates_in_bounds, fly_config, vehicle_process
 
 FLOOD_S = float(os.environ.get("QUADLINK_FLOOD_S", "12"))
 RATE = 10_000
@@ -96,8 +96,10 @@ def flight(tmp_path, name, flood: bool):
             def sample(text, level):
                 if text.startswith("offboard: flying"):
                     rss.append(rss_kb(proc.pid))
-            res = fly(fly_config(port, tmp_path / name, scenario=SCENARIO, duration_s=FLOOD_S,
-                                 use_lockstep=False, notice=sample))
+            cfg = fly_config(port, tmp_path / name, scenario=SCENARIO, duration_s=FLOOD_S,
+                             use_lockstep=False, notice=sample)
+            res = fly(cfg)
+            assert_estimates_in_bounds(res, cfg.controller_obj)
             rss.append(rss_kb(proc.pid))
         finally:
             if flooder is not None:

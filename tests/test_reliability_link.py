@@ -23,24 +23,11 @@ from quadlink.mission import Outcome
 from quadlink.offboard import fly
 from quadlink.relay import FaultSpec, Relay, RelayConfig
 
-from test_fly_support import fly_config, sim_config_file, vehicle_process, vehicle_thread, wait_for
+from test_fly_support import (assert_estimates_in_bounds, fly_config, sim_config_file, vehicle_process,
+                              vehicle_thread, wait_for)
 
 SCENARIO = "disturbed_unknown_drag"
 PX4_OFFBOARD = 6 << 16
-
-
-def assert_estimates_in_bounds(res, ctrl):
-    """Every logged adaptive estimate inside its projection bounds (absmc / absmc-ext)."""
-    g = ctrl.gains
-    cmax = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
-    log = res.log
-    for k, axis in enumerate(("x", "y", "z", "phi", "theta", "psi")):
-        c1 = log[f"c1_{axis}"]
-        assert all(0.0 <= v <= cmax[k] + 1e-9 for v in c1), (axis, min(c1), max(c1), cmax[k])
-        if hasattr(g, "rho_max_pos_1_s"):
-            lo, hi = ((g.rho_min_pos_1_s, g.rho_max_pos_1_s) if k < 3 else (g.rho_min_att_1_rad, g.rho_max_att_1_rad))
-            rho = log[f"rho_{axis}"]
-            assert all(lo - 1e-9 <= v <= hi + 1e-9 for v in rho), (axis, min(rho), max(rho), lo, hi)
 
 
 def relayed_flight(tmp_path, name, faults: FaultSpec | None, *, duration_s=12.0, seed=5):
@@ -137,10 +124,13 @@ def flight_with_outage(tmp_path, server, outage_s, **kw):
 
     relay.start()
     try:
-        res = fly(fly_config(relay.listen_address[1], tmp_path, duration_s=kw.pop("duration_s", 4.0),
-                             use_lockstep=False, notice=notice, **kw))
+        cfg = fly_config(relay.listen_address[1], tmp_path, duration_s=kw.pop("duration_s", 4.0),
+                         use_lockstep=False, notice=notice, **kw)
+        res = fly(cfg)
     finally:
         stats = relay.stop()
+    if res.log is not None:
+        assert_estimates_in_bounds(res, cfg.controller_obj)
     return res, stats, opened
 
 
