@@ -6,12 +6,12 @@ import dataclasses
 from pathlib import Path
 
 import controllers
+from controllers.common import SWITCHES
 from controllers.params import ModelParams
 
 from .config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
 
 GAINS_FILE = CONFIG_DIR / "controllers.toml"
-SWITCHES = ("tanh", "sign")
 
 
 def controller_names() -> tuple[str, ...]:
