@@ -121,6 +121,10 @@ def hostile_command(draw):
     kind = draw(st.sampled_from(("long", "int", "param")))
     p = floats_all_bad(draw, 7)
     cmd = draw(st.sampled_from((400, 176, 22, 20, 192, 246, 511, 512)))
+    if cmd == 22 and p[6] != p[6]:
+        # NAV_TAKEOFF with param7 = NaN is a valid request (PX4: "take off to MIS_TAKEOFF_ALT"),
+        # not a hostile one: an infinite altitude is the absurd case
+        p = (*p[:6], math.inf)
     if kind == "long":
         return mavlink2.MAVLink_command_long_message(1, 1, cmd, 0, *p)
     if kind == "int":
