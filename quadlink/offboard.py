@@ -25,7 +25,7 @@ Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
             group-0 actuator controls in offboard since v1.13; ArduPilot has no such input).
 
 Clocks. Real time: the companion's clock is time.monotonic; ticks sit on absolute deadlines
-t0 + k T (sleep to ~0.3 ms before, then spin: PERF_NOTES.md), a late tick does not shift later
+t0 + k T (sleep to shortly before, then spin: SpinTuner, PERF_NOTES.md), a late tick does not shift later
 ones, and missed deadlines are skipped, not bunched. Lockstep (the vehicle serves QL_LOCKSTEP=1):
 each setpoint advances the vehicle's physics by exactly 1/rate, so the companion's clock is the
 vehicle's simulated time (a step count) and it waits for the telemetry after each setpoint
@@ -38,14 +38,14 @@ land, and the flight ends with Outcome.LINK_LOST.
 """
 from __future__ import annotations
 
-from array import array
-
 import gc
 import math
 import signal
-import statistics
+import sys
 import threading
 import time
+from collections import deque
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,6 +61,7 @@ from .link import DEFAULT_URL, Link, companion_heartbeat, connect
 from .mission import (Finished, Mission, MissionConfig, Notice, Outcome, Send, SetpointMode,
                       StartTrajectory, StopTrajectory, Target, command_long, profile_for)
 from .predict import ClockOffset, PredictConfig, RoundTrip, predict_state
+from .stats import Distribution, Intervals
 from .trajectories import anchored
 
 SETPOINT_LEVELS = ("rates", "attitude", "torque")
@@ -259,6 +260,38 @@ class ReferenceClock:
 # --------------------------------------------------------------------------- scheduler
 
 
+class LoopTiming:
+    """A loop's timing in constant memory (quadlink.stats): tick rate and jitter, lateness
+    distribution, and the last RECENT lateness values for the live status line."""
+
+    RECENT = 256
+
+    def __init__(self):
+        self.intervals = Intervals()
+        self.late = Distribution()
+        self.recent = deque(maxlen=self.RECENT)
+
+    def add(self, now: float, late: float) -> None:
+        self.intervals.add(now)
+        self.late.add(late)
+        self.recent.append(late)
+
+    def __len__(self) -> int:
+        return self.intervals.n
+
+    def stats(self, period_s: float, misses: int) -> dict:
+        n, iv, la = self.intervals.n, self.intervals, self.late
+        jitter = iv.jitter_s
+        out = {"ticks": n, "period_ms": 1e3 * period_s, "deadline_misses": misses,
+               "achieved_hz": iv.rate_hz, "lateness_p50_ms": None, "lateness_p99_ms": None,
+               "lateness_max_ms": None, "jitter_ms": None if jitter is None else 1e3 * jitter}
+        if n:
+            out["lateness_p50_ms"] = 1e3 * la.quantile(0.5)
+            out["lateness_p99_ms"] = 1e3 * la.quantile(0.99)
+            out["lateness_max_ms"] = 1e3 * la.max
+        return out
+
+
 class Scheduler:
     """Absolute deadlines t0 + k T (drift-free). Pure: the caller passes the time.
 
@@ -274,9 +307,7 @@ class Scheduler:
         self.k = 0
         self.ticks = 0
         self.misses = 0
-        # array('d'): 8 bytes a tick instead of a float object and a pointer (~32 bytes)
-        self.lateness = array("d")
-        self.tick_times = array("d")
+        self.timing = LoopTiming()
 
     @property
     def deadline(self) -> float:
@@ -284,8 +315,7 @@ class Scheduler:
 
     def tick(self, now: float) -> float:
         late = now - self.deadline
-        self.lateness.append(late)
-        self.tick_times.append(now)
+        self.timing.add(now, late)
         self.ticks += 1
         k_next = self.k + 1
         # The first deadline strictly after now; every one jumped over was missed.
@@ -297,37 +327,83 @@ class Scheduler:
         return late
 
     def stats(self) -> dict:
-        return loop_stats(self.tick_times, self.lateness, self.period, self.misses)
+        return self.timing.stats(self.period, self.misses)
 
 
-def loop_stats(tick_times, lateness, period_s, misses) -> dict:
-    n = len(tick_times)
-    out = {"ticks": n, "period_ms": 1e3 * period_s, "deadline_misses": misses,
-           "achieved_hz": None, "lateness_p50_ms": None, "lateness_p99_ms": None,
-           "lateness_max_ms": None, "jitter_ms": None}
-    if n >= 2:
-        span = tick_times[-1] - tick_times[0]
-        out["achieved_hz"] = (n - 1) / span if span > 0 else None
-        intervals = [b - a for a, b in zip(tick_times, tick_times[1:])]
-        out["jitter_ms"] = 1e3 * statistics.pstdev(intervals)
-    if n:
-        s = sorted(lateness)
-        out["lateness_p50_ms"] = 1e3 * s[n // 2]
-        out["lateness_p99_ms"] = 1e3 * s[min(n - 1, int(0.99 * n))]
-        out["lateness_max_ms"] = 1e3 * s[-1]
-    return out
+class SpinTuner:
+    """How long before a deadline to stop sleeping and spin: the wake-up overshoot of this
+    machine's timed waits, learnt from the loop's own waits. Spinning costs CPU for every
+    microsecond of it (a fixed 0.3 ms was 7.5 % of a core at 250 Hz); too short a spin makes
+    ticks late by the overshoot (~70 us here with Linux's default 50 us timer slack, ~10-50 us
+    with 1 us). spin_s = the 99th percentile of the last WINDOW overshoots + MARGIN_S, within
+    [MIN_S, MAX_S]; INITIAL_S until WINDOW // 4 waits have been seen."""
+
+    INITIAL_S = 3e-4
+    MIN_S = 2e-5
+    MAX_S = 1e-3
+    MARGIN_S = 2e-5
+    WINDOW = 256
+
+    def __init__(self):
+        self.spin_s = self.INITIAL_S
+        self._over = deque(maxlen=self.WINDOW)
+        self._since = 0
+
+    def add(self, overshoot_s: float) -> None:
+        self._over.append(overshoot_s)
+        self._since += 1
+        if self._since >= 32 and len(self._over) >= self.WINDOW // 4:
+            self._since = 0
+            s = sorted(self._over)
+            spin = s[int(0.99 * (len(s) - 1))] + self.MARGIN_S
+            self.spin_s = min(self.MAX_S, max(self.MIN_S, spin))
 
 
-def wait_until(deadline: float, clock, wait, on_wake=None, spin_s: float = 3e-4) -> None:
+@contextmanager
+def fine_timer_slack(slack_ns: int = 1000):
+    """Linux lets a timed wait end up to the thread's timer slack (default 50 us) late, to
+    batch wake-ups; a real-time loop wants its wake-ups on time (measured: select's overshoot
+    p50 ~70 us -> ~10-50 us with 1 us), so the loop's thread asks for `slack_ns` and gives the
+    old value back after. Elsewhere (no prctl) it does nothing."""
+    prctl = _prctl()
+    old = None
+    if prctl is not None:
+        old = prctl(30, 0, 0, 0, 0)  # PR_GET_TIMERSLACK
+        if old < 0 or prctl(29, slack_ns, 0, 0, 0) != 0:  # PR_SET_TIMERSLACK
+            old = None
+    try:
+        yield
+    finally:
+        if old is not None:
+            prctl(29, old, 0, 0, 0)
+
+
+def _prctl():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+def wait_until(deadline: float, clock, wait, on_wake=None, spin_s: float = 3e-4, tuner: SpinTuner | None = None) -> None:
     """Block until `deadline` on `clock`: `wait(timeout)` (a select on the link, which returns
-    early when data arrives; `on_wake()` then handles it) until `spin_s` before the deadline,
-    then spin, still handling arrivals (PERF_NOTES.md: sleep-then-spin halves p99 lateness)."""
+    early, true, when data arrives; `on_wake()` then handles it) until `spin_s` (or the
+    tuner's figure) before the deadline, then spin, still handling arrivals (PERF_NOTES.md:
+    sleep-then-spin halves p99 lateness). A wait that timed out tells the tuner how late it
+    woke."""
     while True:
-        rem = deadline - clock()
+        now = clock()
+        rem = deadline - now
         if rem <= 0.0:
             return
-        if rem > spin_s:
-            wait(rem - spin_s)
+        spin = tuner.spin_s if tuner is not None else spin_s
+        if rem > spin:
+            woke = wait(rem - spin)
+            if tuner is not None and not woke:
+                tuner.add(clock() - (deadline - spin))
         if on_wake is not None:
             on_wake()
 
@@ -478,7 +554,7 @@ class Flight:
         self.round_trip = RoundTrip(cfg.predict.rtt_window_s)
         self._next_timesync = -math.inf
         self.out_of_order = 0  # telemetry older (time_boot_ms) than the one held: not used
-        self.horizons = array("d")  # prediction horizons used [s]
+        self.horizons = Distribution()  # prediction horizons used [s]
 
     # -------------------------------------------------------------- clocks
 
@@ -812,20 +888,29 @@ class Flight:
         # The bundled vehicle gets neutral setpoints in every phase: if it runs lockstep after
         # all (--no-lockstep), they keep its clock running at our rate, i.e. in real time.
         always = ms.param("QL_LOCKSTEP_HZ") is not None
-        while not ms.done:
-            wait_until(sched.deadline, self.now, link.wait, self._drain)
-            now = self.now()
-            late = sched.tick(now)
-            self._check_interrupts()
-            if not self._check_link():
-                break
-            self._heartbeat()
-            self._timesync()
-            self._execute(ms.tick(now))
-            if ms.done:
-                break
-            self._control_tick(now, late, send_always=always)
-            self._status(now)
+        self.spin = tuner = SpinTuner()
+        with fine_timer_slack():
+            while not ms.done:
+                wait_until(sched.deadline, self.now, link.wait, self._drain, tuner=tuner)
+                if self._realtime_tick(sched, always):
+                    break
+
+    def _realtime_tick(self, sched: Scheduler, always: bool) -> bool:
+        """One tick on its deadline; true when the flight is over."""
+        ms = self.mission
+        now = self.now()
+        late = sched.tick(now)
+        self._check_interrupts()
+        if not self._check_link():
+            return True
+        self._heartbeat()
+        self._timesync()
+        self._execute(ms.tick(now))
+        if ms.done:
+            return True
+        self._control_tick(now, late, send_always=always)
+        self._status(now)
+        return False
 
     def _run_lockstep(self) -> None:
         ms, link, tel = self.mission, self.link, self.mission.tel
@@ -834,7 +919,7 @@ class Flight:
         self._lock_steps = 0
         self.lockstep = True
         self._drain()  # telemetry paced in real time before the switch is old now
-        wall_ticks = array("d")
+        wall_ticks = LoopTiming()
         # A setpoint or its telemetry lost on the way (rare on loopback): send it again. If it
         # was the telemetry that was lost, the vehicle steps twice for one step of ours; the
         # count is reported (lockstep_resends) and the tests require zero.
@@ -847,7 +932,7 @@ class Flight:
             if ms.done:
                 break
             t_wall = time.perf_counter()
-            wall_ticks.append(t_wall)
+            wall_ticks.add(t_wall, 0.0)
             att0, pos0 = tel.attitude, tel.position
             msg = self._control_tick(now, 0.0, send_always=True)
             # Wait for the telemetry of the next step: a new ATTITUDE and LOCAL_POSITION_NED.
@@ -964,7 +1049,7 @@ class Flight:
         h_pos = co.age(tel.position.time_boot_ms / 1000.0, now) + trip
         h_att = min(h_att, pc.max_horizon_s)
         h_pos = min(h_pos, pc.max_horizon_s)
-        self.horizons.append(h_att)
+        self.horizons.add(h_att)
         a = tel.attitude
         rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
         lim = self.encoder.rate_limit_rad_s
@@ -1009,7 +1094,7 @@ class Flight:
                 "stale_ticks": self.stale_ticks}
         if not self.lockstep and getattr(self, "sched", None) is not None:
             s = self.sched
-            recent = s.lateness[-200:]
+            recent = s.timing.recent
             info["late_p99_ms"] = 1e3 * sorted(recent)[int(0.99 * (len(recent) - 1))] if recent else None
             info["misses"] = s.misses
         elif self.lockstep:
@@ -1044,12 +1129,10 @@ class Flight:
         if getattr(self, "sched", None) is not None:
             st = self.sched.stats()
         elif getattr(self, "wall_ticks", None):
-            wt = self.wall_ticks
-            st = loop_stats(wt, [0.0] * len(wt), 1.0 / self.cfg.rate_hz, 0)
+            st = self.wall_ticks.stats(1.0 / self.cfg.rate_hz, 0)
             st["lateness_p50_ms"] = st["lateness_p99_ms"] = st["lateness_max_ms"] = None
             st["wall_steps_hz"] = st.pop("achieved_hz")
             st["achieved_hz"] = None
-            st["period_ms"] = 1e3 / self.cfg.rate_hz
         else:
             st = {"ticks": 0}
         st.update({"lockstep": self.lockstep, "stale_ticks": self.stale_ticks,
@@ -1057,9 +1140,8 @@ class Flight:
                    "lockstep_resends": self.lockstep_resends,
                    "rate_saturations": self.encoder.rate_saturations if self.encoder else 0,
                    "telemetry_out_of_order": self.out_of_order,
-                   "predict_horizon_p50_ms": (1e3 * sorted(self.horizons)[len(self.horizons) // 2]
-                                              if self.horizons else None),
-                   "predict_horizon_max_ms": 1e3 * max(self.horizons) if self.horizons else None,
+                   "predict_horizon_p50_ms": (1e3 * self.horizons.quantile(0.5) if self.horizons else None),
+                   "predict_horizon_max_ms": 1e3 * self.horizons.max if self.horizons else None,
                    "timesync_rtt_min_ms": (1e3 * self.round_trip.fastest_s if self.round_trip.count
                                            else None),
                    "rate_hz": self.cfg.rate_hz})

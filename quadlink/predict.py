@@ -32,6 +32,7 @@ from controllers.params import ModelParams
 from controllers.types import State
 
 from . import frames
+from .stats import SlidingMin
 
 
 @dataclass(frozen=True)
@@ -51,47 +52,51 @@ class RoundTrip:
 
     def __init__(self, window_s: float = 10.0):
         self.window_s = window_s
-        self._s: deque = deque(maxlen=1024)   # (time, rtt)
+        self._min = SlidingMin(window_s)
         self.count = 0
 
     def add(self, now_s: float, rtt_s: float) -> None:
         if not (0.0 <= rtt_s < 1.0):
             return
-        self._s.append((now_s, rtt_s))
+        self._min.add(now_s, rtt_s)
         self.count += 1
-        while self._s and self._s[0][0] < now_s - self.window_s:
-            self._s.popleft()
 
     @property
     def fastest_s(self) -> float:
-        return min(r for _, r in self._s) if self._s else 0.0
+        v = self._min.value
+        return 0.0 if v is None else v
 
 
 class ClockOffset:
-    """Sliding-window statistics of (arrival - time_boot) [s], one sample per telemetry message."""
+    """Sliding-window statistics of (arrival - time_boot) [s], one sample per telemetry message.
 
-    def __init__(self, window_s: float = 2.0, maxlen: int = 4096):
+    Read every tick: the minimum is kept incrementally (SlidingMin); the median excess, a
+    slow statistic of ~1000 samples, is re-sorted at most every `median_every_s` (sorting
+    every tick cost ~4 % of a core at 250 Hz)."""
+
+    def __init__(self, window_s: float = 2.0, maxlen: int = 4096, median_every_s: float = 0.1):
         self.window_s = window_s
         self._s: deque = deque(maxlen=maxlen)   # (arrival, offset)
-        self._min = None
+        self._lo = SlidingMin(window_s)
         self._median_excess = 0.0
-        self._dirty = True
+        self._median_every_s = median_every_s
+        self._median_at = -math.inf             # arrival time of the last median
 
     def add(self, arrival_s: float, t_vehicle_s: float) -> None:
         s = self._s
-        if s and abs(arrival_s - t_vehicle_s - s[-1][1]) > 1.0:
+        off = arrival_s - t_vehicle_s
+        if s and abs(off - s[-1][1]) > 1.0:
             s.clear()  # the vehicle's clock jumped by more than 1 s (a reboot): start over
-        s.append((arrival_s, arrival_s - t_vehicle_s))
+            self._lo.clear()
+            self._median_at = -math.inf
+        s.append((arrival_s, off))
         while s and s[0][0] < arrival_s - self.window_s:
             s.popleft()
-        self._dirty = True
-
-    def _update(self) -> None:
-        if self._dirty and self._s:
-            offs = sorted(o for _, o in self._s)
-            self._min = offs[0]
-            self._median_excess = offs[len(offs) // 2] - offs[0]
-            self._dirty = False
+        self._lo.add(arrival_s, off)
+        if arrival_s - self._median_at >= self._median_every_s:
+            offs = sorted(o for _, o in s)
+            self._median_excess = offs[len(offs) // 2] - self._lo.value
+            self._median_at = arrival_s
 
     @property
     def ready(self) -> bool:
@@ -99,15 +104,14 @@ class ClockOffset:
 
     def age(self, t_vehicle_s: float, now_s: float) -> float:
         """Time since the sample was taken, beyond the fastest one-way trip [s] (>= 0)."""
-        self._update()
-        if self._min is None:
+        lo = self._lo.value
+        if lo is None:
             return 0.0
-        return max(0.0, now_s - (t_vehicle_s + self._min))
+        return max(0.0, now_s - (t_vehicle_s + lo))
 
     @property
     def uplink_excess_s(self) -> float:
         """Typical one-way excess over the fastest trip: the setpoint's expected extra trip [s]."""
-        self._update()
         return self._median_excess
 
 

@@ -10,8 +10,13 @@ command, held over the next four steps (zero-order hold). It can be stepped with
 - ArduPilot (ArduCopter SITL): link "api" is MAVLink over TCP, a server on tcp_port (5760;
   one client at a time, a new connection replaces the old one), link "gcs" is UDP from
   udp_bind_port (any free port) to udp_remote_port (14550).
-  Each UDP link replies to whoever last sent it a valid MAVLink frame. One pymavlink codec
-  per link.
+  The "api" UDP link replies to whoever last sent it a valid MAVLink frame (one peer, the
+  companion). The "gcs" UDP link (both personalities) is multi-peer, as a GCS-facing link
+  behind mavlink-router / MAVProxy outputs: every datagram goes to every peer heard within
+  `UdpLink.PEER_TIMEOUT_S` (5 s; the most recently heard is never dropped, the default
+  remote is the only peer until someone speaks, at most `UdpLink.MAX_PEERS` = 8, the least
+  recently heard evicted). With signing, only authenticated frames make or refresh a peer.
+  One pymavlink codec per link.
 - real time (default) and --speed X: 4 ms of simulation per tick, ticks at absolute
   deadlines t0 + k * 4 ms / X; between ticks select.select waits on the sockets (sub-ms
   timeouts are honoured, PERF_NOTES.md), so an idle vehicle sleeps. A tick more than 0.25 s
@@ -28,7 +33,6 @@ command, held over the next four steps (zero-order hold). It can be stepped with
 """
 from __future__ import annotations
 
-import collections
 import os
 import select
 import socket
@@ -42,6 +46,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from quadlink.signing import ACCEPT_ALLOWLISTED, SigningPolicy  # noqa: E402
+from quadlink.stats import Distribution  # noqa: E402
 
 from .autopilot import SETPOINT_MSG_TYPES, SEV_CRITICAL, Autopilot, VehicleState  # noqa: E402
 from .inner import InnerLoops  # noqa: E402
@@ -139,6 +144,11 @@ class LinkStats:
     bad_frames: int = 0
     bad_signatures: int = 0
     send_errors: int = 0
+    # multi-peer UDP link ("gcs"): peers added, dropped after PEER_TIMEOUT_S of silence,
+    # and dropped because the table was full
+    peers_added: int = 0
+    peers_expired: int = 0
+    peers_evicted: int = 0
 
 
 def discard_partial_frame(mav) -> bool:
@@ -155,12 +165,25 @@ def discard_partial_frame(mav) -> bool:
 
 
 class UdpLink:
-    """One bound UDP socket and one MAVLink 2 codec; replies to the last valid sender."""
+    """One bound UDP socket and one MAVLink 2 codec; replies to the last valid sender, or, with
+    `multi_peer`, to every peer heard within `peer_timeout_s`.
+
+    Multi-peer: `peers` maps address -> wall time (time.monotonic) it last sent a valid,
+    authenticated frame, least recently heard first. Each datagram is sent once to each peer.
+    A peer silent for `peer_timeout_s` is dropped, except the most recently heard (`peer`),
+    so one client behaves as on a single-peer link; before anyone speaks the default remote is
+    the only destination. At most `max_peers`: a new one evicts the least recently heard."""
 
     kind = "udp"
+    PEER_TIMEOUT_S = 5.0   # ground stations heartbeat at 1 Hz
+    MAX_PEERS = 8
 
     def __init__(self, name: str, bind: tuple[str, int], remote: tuple[str, int],
-                 sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0):
+                 sysid: int, compid: int, signing_key: bytes | None = None, link_id: int = 0,
+                 *, multi_peer: bool = False, peer_timeout_s: float = PEER_TIMEOUT_S,
+                 max_peers: int = MAX_PEERS):
+        if not (peer_timeout_s > 0.0 and max_peers >= 1):
+            raise ValueError(f"peer_timeout_s must be > 0 and max_peers >= 1, not {peer_timeout_s!r}, {max_peers!r}")
         self.name = name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -172,7 +195,13 @@ class UdpLink:
                                    f"(another vehicle or PX4 SITL running? use other ports)") from None
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
-        self.peer = remote
+        self.peer = remote  # the most recently heard peer (the default remote until then)
+        self.multi_peer = multi_peer
+        self.peer_timeout_s = peer_timeout_s
+        self.max_peers = max_peers
+        self.peers: dict = {}  # multi-peer: address -> time.monotonic() last heard, oldest first
+        self._fanout = None    # tuple of destinations while more than one peer is live, else None
+        self._prune_at = float("inf")
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.stats = LinkStats()
@@ -180,6 +209,35 @@ class UdpLink:
         if signing_key is not None:
             self.signing = SigningPolicy(signing_key)
             self.signing.attach(self.mav, link_id=link_id, now_s=time.time())
+
+    # ------------------------------------------------ peers (multi-peer only)
+
+    def _heard(self, addr, now: float) -> None:
+        peers = self.peers
+        if addr in peers:
+            del peers[addr]  # re-inserted last: the dict stays ordered least recently heard first
+        else:
+            self.stats.peers_added += 1
+            if len(peers) >= self.max_peers:
+                del peers[next(iter(peers))]
+                self.stats.peers_evicted += 1
+        peers[addr] = now
+        self.peer = addr
+        self._prune(now)
+
+    def _prune(self, now: float) -> None:
+        """Drop the peers silent for peer_timeout_s (never the most recent); recompute the
+        destinations."""
+        cutoff = now - self.peer_timeout_s
+        peers = self.peers
+        for addr in [a for a, t in peers.items() if t < cutoff and a != self.peer]:
+            del peers[addr]
+            self.stats.peers_expired += 1
+        if len(peers) > 1:
+            self._fanout = tuple(peers)
+            self._prune_at = min(peers.values()) + self.peer_timeout_s
+        else:
+            self._fanout, self._prune_at = None, float("inf")
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -190,11 +248,7 @@ class UdpLink:
     def send(self, msg) -> None:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
-        try:
-            self.sock.sendto(buf, self.peer)
-            self.stats.tx_msgs += 1
-        except OSError:
-            self.stats.send_errors += 1  # full buffer, unreachable: a lost datagram, as on any UDP link
+        self._send_datagram((buf,))
 
     def send_batch(self, msgs) -> None:
         """`send` each, but whole frames packed together into datagrams of at most
@@ -213,11 +267,28 @@ class UdpLink:
             self._send_datagram(batch)
 
     def _send_datagram(self, frames) -> None:
-        try:
-            self.sock.sendto(b"".join(frames), self.peer)
-            self.stats.tx_msgs += len(frames)
-        except OSError:
-            self.stats.send_errors += 1
+        """tx_msgs counts frames per destination; a failed sendto is one send error (full
+        buffer, unreachable: a lost datagram, as on any UDP link)."""
+        data = b"".join(frames)
+        fanout = self._fanout  # None: one destination (always on a single-peer link)
+        if fanout is not None:
+            now = time.monotonic()
+            if now >= self._prune_at:  # a peer may have gone silent: expire it first
+                self._prune(now)
+                fanout = self._fanout
+        if fanout is None:
+            try:
+                self.sock.sendto(data, self.peer)
+                self.stats.tx_msgs += len(frames)
+            except OSError:
+                self.stats.send_errors += 1
+            return
+        for dest in fanout:
+            try:
+                self.sock.sendto(data, dest)
+                self.stats.tx_msgs += len(frames)
+            except OSError:
+                self.stats.send_errors += 1
 
     def receive(self) -> list:
         out = []
@@ -252,7 +323,10 @@ class UdpLink:
                 self.stats.bad_frames += 1
             if valid:
                 self.stats.rx_msgs += valid
-                self.peer = addr
+                if self.multi_peer:
+                    self._heard(addr, time.monotonic())
+                else:
+                    self.peer = addr
 
     def close(self) -> None:
         self.sock.close()
@@ -389,12 +463,14 @@ def make_links(cfg: SimConfig, signing_key: bytes | None) -> dict:
     if cfg.autopilot == "ardupilot":
         specs = (("api", lambda: TcpLink("api", (lk.bind_host, lk.tcp_port), *ids, signing_key, 0)),
                  ("gcs", lambda: UdpLink("gcs", (lk.bind_host, lk.udp_bind_port),
-                                         (lk.remote_host, lk.udp_remote_port), *ids, signing_key, 1)))
+                                         (lk.remote_host, lk.udp_remote_port), *ids, signing_key, 1,
+                                         multi_peer=True)))
     else:
         specs = (("api", lambda: UdpLink("api", (lk.bind_host, lk.api_bind_port),
                                          (lk.remote_host, lk.api_remote_port), *ids, signing_key, 0)),
                  ("gcs", lambda: UdpLink("gcs", (lk.bind_host, lk.gcs_bind_port),
-                                         (lk.remote_host, lk.gcs_remote_port), *ids, signing_key, 1)))
+                                         (lk.remote_host, lk.gcs_remote_port), *ids, signing_key, 1,
+                                         multi_peer=True)))
     links = {}
     try:
         for name, make in specs:
@@ -428,7 +504,7 @@ class VehicleServer:
         self._thread = None
         self._lock = threading.Lock()
         # measurements
-        self.lateness_s = collections.deque(maxlen=20000)
+        self.lateness_s = Distribution()  # constant memory over any run (quadlink.stats)
         self.ticks = 0
         self.resyncs = 0
         self.lockstep_steps = 0
@@ -518,7 +594,7 @@ class VehicleServer:
                 self.ticks += 1
                 if self.lockstep:
                     self.fallback_ticks += 1
-                self.lateness_s.append(now_w - next_deadline)
+                self.lateness_s.add(now_w - next_deadline)
                 next_deadline += tick_wall
                 now_w = clock()
                 if now_w - next_deadline > RESYNC_LATE_S:
@@ -588,12 +664,12 @@ class VehicleServer:
     # ------------------------------------------------------------------ reporting
 
     def pacing(self) -> dict:
-        """Lateness of real-time ticks against their absolute deadlines [s]."""
-        lat = sorted(self.lateness_s)
-        if not lat:
+        """Lateness of real-time ticks against their absolute deadlines [s] (quantiles to 2 %)."""
+        lat = self.lateness_s
+        if not len(lat):
             return {"ticks": self.ticks, "p50_s": 0.0, "p99_s": 0.0, "max_s": 0.0, "resyncs": self.resyncs}
-        return {"ticks": self.ticks, "p50_s": lat[len(lat) // 2], "p99_s": lat[int(0.99 * (len(lat) - 1))],
-                "max_s": lat[-1], "resyncs": self.resyncs}
+        return {"ticks": self.ticks, "p50_s": lat.quantile(0.5), "p99_s": lat.quantile(0.99),
+                "max_s": lat.max, "resyncs": self.resyncs}
 
     def _status_line(self, now_w: float, mark) -> str:
         w0, s0 = mark
@@ -604,5 +680,7 @@ class VehicleServer:
         sig = ""
         if api.bad_signatures or gcs.bad_signatures:
             sig = f" badsig={api.bad_signatures + gcs.bad_signatures}"
+        n_peers = len(getattr(self.links["gcs"], "peers", ()))
+        peers = f" peers={n_peers}" if n_peers > 1 else ""
         return (f"{self.vehicle.ap.status_line()} x{rtf:.2f} "
-                f"api rx/tx={api.rx_msgs}/{api.tx_msgs} gcs rx/tx={gcs.rx_msgs}/{gcs.tx_msgs}{extra}{sig}")
+                f"api rx/tx={api.rx_msgs}/{api.tx_msgs} gcs rx/tx={gcs.rx_msgs}/{gcs.tx_msgs}{peers}{extra}{sig}")

@@ -73,6 +73,7 @@ def vehicle_process(scenario: str | None = "nominal", *, lockstep: bool = True, 
         line = proc.stdout.readline()
         m = re.search(r"ready api=(\d+)", line)
         assert m, f"vehicle did not start: {line!r} {proc.stderr.read() if proc.poll() is not None else ''}"
+        proc.ready_line = line  # the other ports: "... gcs=PORT ..."
         yield proc, int(m.group(1))
     finally:
         if proc.poll() is None:

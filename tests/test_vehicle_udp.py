@@ -523,6 +523,7 @@ def test_message_interval_request_message_and_unsupported(vehicle):
 
 
 def test_two_clients_keep_their_rates_and_real_time_pacing(vehicle):
+    """One client on each link (api, gcs); two on the gcs link: test_two_gcs_clients_..."""
     srv, api, gcs = vehicle(lockstep=False)
     for c in (api, gcs):
         c.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
@@ -559,6 +560,180 @@ def test_two_clients_keep_their_rates_and_real_time_pacing(vehicle):
           f"max {p['max_s'] * 1e3:.2f} ms resyncs {p['resyncs']}")
     # a shared 2-core machine puts single ticks 4-8 ms late now and then (PERF_NOTES.md)
     assert p["p50_s"] < 0.001 and p["p99_s"] < 0.010 and p["resyncs"] == 0
+
+
+def test_two_gcs_clients_both_get_the_gcs_streams(vehicle):
+    """The gcs link is multi-peer (sim_bridge.server.UdpLink): two ground stations on it both
+    get every stream at its rate; on a single-peer link the second would take it from the first."""
+    srv, api, gcs = vehicle(lockstep=False)
+    gcs2 = Client(sysid=246, compid=190)
+    gcs2.dst = gcs.dst
+    try:
+        for c in (gcs, gcs2):
+            c.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
+        for c in (gcs, gcs2):
+            c.wait_type("HEARTBEAT", 3.0)
+        assert gcs.command(511, mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e6 / 50.0).result == mavlink.MAV_RESULT_ACCEPTED
+        # the ack goes to both, as a router forwards it
+        gcs2.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 511, 2.0, "the other GCS's ack")
+        for c in (gcs, gcs2, api):
+            c.pump(0.05)  # what queued up before the window
+        n0 = {id(c): dict(c.counts) for c in (gcs, gcs2, api)}
+        t0 = next_hb = time.monotonic()
+        while time.monotonic() - t0 < 3.0:
+            if time.monotonic() >= next_hb:  # ground stations heartbeat at 1 Hz
+                for c in (gcs, gcs2):
+                    c.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
+                next_hb += 1.0
+            r, _, _ = select.select([gcs.sock, gcs2.sock, api.sock], [], [], 0.05)
+            for c in (gcs, gcs2, api):
+                if c.sock in r:
+                    c.pump(0.0)
+        dt = time.monotonic() - t0
+
+        def rate(c, t):
+            return (c.counts.get(t, 0) - n0[id(c)].get(t, 0)) / dt
+
+        got = {"gcs ATTITUDE": (rate(gcs, "ATTITUDE"), 50.0), "gcs2 ATTITUDE": (rate(gcs2, "ATTITUDE"), 50.0),
+               "gcs HEARTBEAT": (rate(gcs, "HEARTBEAT"), 1.0), "gcs2 HEARTBEAT": (rate(gcs2, "HEARTBEAT"), 1.0),
+               "api ATTITUDE": (rate(api, "ATTITUDE"), srv.cfg.rates["api"]["ATTITUDE"])}
+        print("two GCS clients, achieved vs requested Hz:", {k: (round(a, 1), r) for k, (a, r) in got.items()})
+        for name, (a, want) in got.items():
+            tol = 0.1 if want > 1.0 else 0.34  # heartbeats: 2..4 in the 3 s window
+            assert a == pytest.approx(want, rel=tol), (name, a, want)
+        link = srv.links["gcs"]
+        assert set(link.peers) == {("127.0.0.1", gcs.port), ("127.0.0.1", gcs2.port)}
+        assert (link.stats.peers_added, link.stats.peers_expired, link.stats.peers_evicted) == (2, 0, 0)
+        assert srv.links["api"].peer == ("127.0.0.1", api.port) and not srv.links["api"].peers
+        assert " peers=2 " in srv._status_line(time.monotonic(), (srv.t_wall0, 0.0)) + " "
+    finally:
+        gcs2.close()
+
+
+def _multi_peer_link(remote_port, **kw):
+    from sim_bridge.server import UdpLink
+    return UdpLink("gcs", ("127.0.0.1", 0), ("127.0.0.1", remote_port), 1, 1, multi_peer=True, **kw)
+
+
+def _speak(link, *clients, expect=None):
+    """Each client sends the link a HEARTBEAT; the link reads every datagram (bounded wait) and
+    delivers `expect` of them (default: all)."""
+    for c in clients:
+        c.dst = ("127.0.0.1", link.port)
+        c.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
+    got, end = 0, time.monotonic() + 2.0
+    n_end = link.stats.rx_datagrams + len(clients)
+    while link.stats.rx_datagrams < n_end and time.monotonic() < end:
+        select.select([link.sock], [], [], 0.05)
+        got += len(link.receive())
+    assert got == (len(clients) if expect is None else expect), (got, expect)
+
+
+def _reached(link, clients):
+    """The link sends one frame; which of the clients get it (loopback: at once, or never)."""
+    link.send(mavlink.MAVLink_system_time_message(0, 0))
+    out = set()
+    for i, c in enumerate(clients):
+        r, _, _ = select.select([c.sock], [], [], 0.2 if i == 0 else 0.02)
+        if r and any(m.get_type() == "SYSTEM_TIME" for m in c.pump(0.0)):
+            out.add(c)
+    return out
+
+
+def test_gcs_peers_expire_after_silence_but_the_latest_is_kept():
+    default, a, b, c = (Client(sysid=240 + i) for i in range(4))
+    link = _multi_peer_link(default.port, peer_timeout_s=0.3)
+    every = (default, a, b, c)
+    try:
+        assert _reached(link, every) == {default}  # nobody has spoken: the default remote only
+        _speak(link, a, b, c)
+        assert _reached(link, every) == {a, b, c}
+        end = time.monotonic() + 0.7  # a and b keep talking, c falls silent
+        while time.monotonic() < end:
+            _speak(link, a, b)
+            time.sleep(0.05)
+        assert _reached(link, every) == {a, b}
+        assert link.stats.peers_expired == 1
+        time.sleep(0.5)  # everyone silent: b spoke last and stays
+        assert _reached(link, every) == {b}
+        assert list(link.peers) == [("127.0.0.1", b.port)] and link.peer == ("127.0.0.1", b.port)
+        assert (link.stats.peers_added, link.stats.peers_expired, link.stats.peers_evicted) == (3, 2, 0)
+        time.sleep(0.5)
+        assert _reached(link, every) == {b}  # ... for ever: one client behaves as on a single-peer link
+        _speak(link, c)  # a returning peer is added again; b, silent for longer than the timeout,
+        assert _reached(link, every) == {c}  # is no longer the most recent and goes
+        assert (link.stats.peers_added, link.stats.peers_expired) == (4, 3)
+        _speak(link, b)
+        assert _reached(link, every) == {b, c} and link.stats.peers_added == 5
+    finally:
+        link.close()
+        for cl in every:
+            cl.close()
+
+
+def test_a_ninth_gcs_peer_evicts_the_least_recently_heard():
+    clients = [Client(sysid=200 + i) for i in range(10)]
+    spoofers = [Client(sysid=100 + i) for i in range(40)]
+    link = _multi_peer_link(clients[0].port)
+    try:
+        _speak(link, *clients[:9])
+        assert len(link.peers) == 8 and ("127.0.0.1", clients[0].port) not in link.peers
+        assert (link.stats.peers_added, link.stats.peers_evicted) == (9, 1)
+        assert _reached(link, clients) == set(clients[1:9])
+        _speak(link, clients[1])  # heard again: now the most recent, clients[2] the oldest
+        _speak(link, clients[9])
+        assert _reached(link, clients) == {clients[1], *clients[3:10]}
+        assert link.stats.peers_evicted == 2
+        _speak(link, *spoofers)  # valid frames from many addresses: the table stays at 8
+        assert len(link.peers) == 8 and link.stats.peers_evicted == 42
+        assert set(link.peers) == {("127.0.0.1", s.port) for s in spoofers[-8:]}
+    finally:
+        link.close()
+        for c in clients + spoofers:
+            c.close()
+
+
+def test_unsigned_heartbeat_does_not_add_a_gcs_peer():
+    key = bytes(range(1, 33))
+    default, signed, unsigned = Client(), Client(signing_key=key), Client()
+    wrong = Client(signing_key=bytes(range(2, 34)))
+    from sim_bridge.server import UdpLink
+    link = UdpLink("gcs", ("127.0.0.1", 0), ("127.0.0.1", default.port), 1, 1, key, 1, multi_peer=True)
+    every = (default, signed, unsigned, wrong)
+    try:
+        _speak(link, unsigned)  # believed (allow-listed) ...
+        assert not link.peers and link.stats.peers_added == 0
+        assert _reached(link, every) == {default}  # ... but it does not make a peer
+        _speak(link, signed)
+        _speak(link, unsigned)
+        _speak(link, wrong)  # a wrongly signed HEARTBEAT is allow-listed too (as the C library)
+        wrong.send(mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        wait_for = time.monotonic() + 2.0
+        while link.stats.bad_signatures == 0 and time.monotonic() < wait_for:
+            select.select([link.sock], [], [], 0.05)
+            assert link.receive() == []  # a wrongly signed command: dropped
+        assert link.stats.bad_signatures == 1
+        assert list(link.peers) == [("127.0.0.1", signed.port)] and link.stats.peers_added == 1
+        assert _reached(link, every) == {signed}
+    finally:
+        link.close()
+        for c in every:
+            c.close()
+
+
+def test_gcs_link_is_multi_peer_and_api_single_peer_in_both_personalities():
+    from sim_bridge.server import make_links
+    from sim_bridge.vehicle_config import load_sim_config
+    cfg = load_sim_config().with_ports(api_bind_port=0, gcs_bind_port=0, tcp_port=0, udp_bind_port=0)
+    for autopilot in ("px4", "ardupilot"):
+        links = make_links(cfg.with_autopilot(autopilot), None)
+        try:
+            assert links["gcs"].kind == "udp" and links["gcs"].multi_peer, autopilot
+            assert links["gcs"].peer_timeout_s == 5.0 and links["gcs"].max_peers == 8
+            assert not getattr(links["api"], "multi_peer", False), autopilot
+        finally:
+            for link in links.values():
+                link.close()
 
 
 # --------------------------------------------------------------------------- child process
