@@ -165,9 +165,10 @@ class ABSMC(ControllerBase):
         self._r = g.r_pos_1_s2 + g.r_att_1_s2
         self._cmax = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
         self._sign_att = g.switch == "sign"
+        self._ext = self._extended  # an instance attribute: loads faster than the class's
         self._sign_pos = self._sign_att and g.sign_in_position
         if self._extended:
-            self._gam = g.gamma_pos_1_m2 + g.gamma_att_s2_rad4
+            self._ngam = tuple(-v for v in g.gamma_pos_1_m2 + g.gamma_att_s2_rad4)  # -gamma
             self._rbounds = (g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad,
                              g.rho_max_att_1_rad)
         if hasattr(self, "_c1"):  # a swap, not the construction: project what we have
@@ -190,7 +191,6 @@ class ABSMC(ControllerBase):
         self._c1dot = (0.0,) * 6
         self._rho = self._initial_rho()
         self._rhodot = (0.0,) * 6
-        self._s = (0.0,) * 6
         self._adapting = False
 
     @property
@@ -229,7 +229,7 @@ class ABSMC(ControllerBase):
             dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
         elif dt > DT_MAX_S:
             dt = DT_MAX_S
-        ext = self._extended
+        ext = self._ext
 
         # advance the estimates over the last interval (forward Euler), then project
         c1x, c1y, c1z, c1f, c1t, c1s = self._c1
@@ -311,7 +311,28 @@ class ABSMC(ControllerBase):
             th_r = atan((v1 * cp + v2 * sp) / w)
             phi_r = atan(cos(th_r) * (v1 * sp - v2 * cp) / w)
             u1 = m * sqrt(a2)
-        phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
+        # command filter on (phi_d, theta_d): CommandFilter.update written out; its new state
+        # is stored only once the command is known to be finite (no undo needed)
+        fs = self._fs
+        if fs is None:  # first sample: at rest on its input
+            phid, dphid, ddphid, thd, dthd, ddthd = phi_r, 0.0, 0.0, th_r, 0.0, 0.0
+        else:
+            fdt, ewt, wdt, wn, nwn = self._fk
+            if dt != fdt:
+                ewt, wdt = self._filter_constants(dt)
+            xp, vp, xt, vt = fs
+            e0 = xp - phi_r
+            b = vp + wn * e0
+            e1 = (e0 + b * dt) * ewt
+            dphid = (vp - wdt * b) * ewt
+            e0 = xt - th_r
+            b = vt + wn * e0
+            e2 = (e0 + b * dt) * ewt
+            dthd = (vt - wdt * b) * ewt
+            phid = phi_r + e1
+            thd = th_r + e2
+            ddphid = nwn * (wn * e1 + 2.0 * dphid)
+            ddthd = nwn * (wn * e2 + 2.0 * dthd)
 
         # attitude layer (eqs. 31, 38): u = I (nu - f), the drag part of f from rho
         ef = phi - phid
@@ -354,11 +375,41 @@ class ABSMC(ControllerBase):
         r = csf * cst * ps - snf * pt
 
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
-            self._filter.undo()  # finite but absurd inputs overflowed: change nothing
-            return self._hold(state, reference, "command")
-        u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
-        if rotor_sat:
+            return self._hold(state, reference, "command")  # finite but absurd inputs overflowed
+
+        # yaw gives way first, then omega_r for the next update: RotorModel.shape written out
+        ikp, ikl, icd, top, top4 = self._rk
+        a = u1 * ikp
+        b = u2 * ikl
+        c = u3 * ikl
+        d = u4 * icd
+        ab2 = 2.0 * (b if b > 0.0 else -b)
+        ac2 = 2.0 * (c if c > 0.0 else -c)
+        lo = a + ac2 - top4
+        lo2 = ab2 - a
+        if lo2 > lo:
+            lo = lo2
+        hi = a - ac2
+        hi2 = top4 - a - ab2
+        if hi2 < hi:
+            hi = hi2
+        if not lo <= d <= hi:
             sat = True
+            d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
+            u4 = d / icd
+        s24 = 0.5 * (a + d)
+        s13 = 0.5 * (a - d)
+        w1 = 0.5 * (s13 - c)
+        w2 = 0.5 * (s24 - b)
+        w3 = 0.5 * (s13 + c)
+        w4 = 0.5 * (s24 + b)
+        if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
+                or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
+            sat = True  # a rotor out of range: clipped as the vehicle's mixer does
+            w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
+            w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
+            w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
+            w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
 
         # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
         # while the vehicle cannot follow the command)
@@ -371,9 +422,9 @@ class ABSMC(ControllerBase):
             self._c1dot = (r0 * abs(sx), r1 * abs(sy), r2 * abs(sz),
                            r3 * abs(sf_), r4 * abs(st_), r5 * abs(ss_))
             if ext:
-                g0, g1, g2, g3, g4, g5 = self._gam
-                self._rhodot = (-g0 * sx * vx, -g1 * sy * vy, -g2 * sz * vz,
-                                -g3 * sf_ * gf, -g4 * st_ * gt, -g5 * ss_ * gs)
+                g0, g1, g2, g3, g4, g5 = self._ngam  # -gamma: drho/dt = -gamma S w
+                self._rhodot = (g0 * sx * vx, g1 * sy * vy, g2 * sz * vz,
+                                g3 * sf_ * gf, g4 * st_ * gt, g5 * ss_ * gs)
         c1 = (c1x, c1y, c1z, c1f, c1t, c1s)
         if ext:
             rho = (rx, ry, rz, rf_, rt_, rs_)
@@ -383,8 +434,8 @@ class ABSMC(ControllerBase):
         cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r),
                           new_diagnostics(s6, c1, rho, sat, False))
         self._c1 = c1
-        self._s = s6
-        self._wr = wr_next
+        self._fs = (phid, dphid, thd, dthd)
+        self._wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
         self._last = cmd
         self._sat = sat
         self._held = False

@@ -128,6 +128,9 @@ class CommandFilter:
     Note the second derivative has a direct feed-through from the input (x'' = wn^2 (r - x)
     - ...): an input that jumps every tick (sign switching in the position layer) reaches the
     moments at wn^2 times the jump.
+
+    The controllers write `update` out in their own update methods (state in
+    `ControllerBase._fs`); tests/test_controllers.py checks they give what this class gives.
     """
 
     __slots__ = ("wn", "_s", "_prev", "_dt", "_ewt")
@@ -197,7 +200,10 @@ class RotorModel:
     hover), and the vehicle clips each rotor on its own, so a large yaw demand would take
     thrust and roll/pitch with it. Like PX4's mixer, `shape` therefore gives up yaw first: u4
     is cut to the range that keeps every rotor within [0, w_max^2] for the commanded thrust
-    and roll/pitch moments."""
+    and roll/pitch moments.
+
+    The controllers write `shape` out in their own update methods; tests/test_controllers.py
+    checks they give what this class gives."""
 
     __slots__ = ("inv_kp", "inv_kl", "inv_cd", "w2_max")
 
@@ -333,69 +339,80 @@ def nonfinite_fields(state: State, reference: Reference) -> list[str]:
 DIAG_OK = Diagnostics()
 DIAG_SAT = Diagnostics(saturated=True)
 
-# Fast constructors for the frozen result records. A frozen dataclass __init__ sets each field
-# through object.__setattr__ (about 1.6 us for a Command here); writing the slots through their
-# descriptors gives the identical, still frozen, object in half the time. A test checks that
-# both ways build equal objects, so a change to types.py cannot silently break these.
-_new = object.__new__
-_CMD_SET = tuple(Command.__dict__[f.name].__set__ for f in dataclasses.fields(Command))
-_DIAG_SET = tuple(Diagnostics.__dict__[f.name].__set__ for f in dataclasses.fields(Diagnostics))
-_STATE_SET = tuple(State.__dict__[f.name].__set__ for f in dataclasses.fields(State))
-_REF_SET = tuple(Reference.__dict__[f.name].__set__ for f in dataclasses.fields(Reference))
-if len(_CMD_SET) != 5 or len(_DIAG_SET) != 5 or len(_STATE_SET) != 4 or len(_REF_SET) != 7:
+# Fast constructors for the frozen records. A frozen dataclass __init__ sets each field through
+# object.__setattr__ (about 1.6 us for a Command here), and writing the slots through their
+# descriptors still costs ~0.95 us (object.__new__ and each descriptor call build argument
+# tuples). Instead each record has a mutable twin with the same slots: it is created and filled
+# by plain attribute stores, then given the record's class. CPython allows that `__class__`
+# assignment only between classes of the same layout (it raises TypeError otherwise), and the
+# result is the identical, still frozen, object in half the time (0.47 us a Command).
+# A test checks that both ways build equal objects.
+
+
+def _twin(cls):
+    return type(f"_{cls.__name__}Slots", (), {"__slots__": cls.__slots__, "__module__": __name__})
+
+
+_CommandSlots, _DiagSlots, _StateSlots, _RefSlots = map(_twin, (Command, Diagnostics, State, Reference))
+if (Command.__slots__ != ("thrust_n", "moment_b_nm", "att_d_euler_rad", "rate_d_b_rad_s", "diag")
+        or Diagnostics.__slots__ != ("sliding", "c1_hat", "rho", "saturated", "held")
+        or State.__slots__ != ("pos_w_m", "vel_w_m_s", "euler_rad", "euler_rate_rad_s")
+        or Reference.__slots__ != ("pos_w_m", "vel_w_m_s", "acc_w_m_s2", "jerk_w_m_s3", "yaw_rad",
+                                   "yaw_rate_rad_s", "yaw_acc_rad_s2")):
     raise ImportError("controllers.types.Command, Diagnostics, State or Reference changed: update "
                       "new_command / new_diagnostics / new_state / new_reference in controllers/common.py")
 
 
 def new_command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag,
-                _new=_new, _cls=Command, _s0=_CMD_SET[0], _s1=_CMD_SET[1], _s2=_CMD_SET[2],
-                _s3=_CMD_SET[3], _s4=_CMD_SET[4]) -> Command:
+                _twin=_CommandSlots, _cls=Command) -> Command:
     """Command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag), faster."""
-    c = _new(_cls)
-    _s0(c, thrust_n)
-    _s1(c, moment_b_nm)
-    _s2(c, att_d_euler_rad)
-    _s3(c, rate_d_b_rad_s)
-    _s4(c, diag)
+    c = _twin()
+    c.thrust_n = thrust_n
+    c.moment_b_nm = moment_b_nm
+    c.att_d_euler_rad = att_d_euler_rad
+    c.rate_d_b_rad_s = rate_d_b_rad_s
+    c.diag = diag
+    c.__class__ = _cls
     return c
 
 
 def new_diagnostics(sliding, c1_hat, rho, saturated, held,
-                    _new=_new, _cls=Diagnostics, _s0=_DIAG_SET[0], _s1=_DIAG_SET[1],
-                    _s2=_DIAG_SET[2], _s3=_DIAG_SET[3], _s4=_DIAG_SET[4]) -> Diagnostics:
+                    _twin=_DiagSlots, _cls=Diagnostics) -> Diagnostics:
     """Diagnostics(sliding, c1_hat, rho, saturated, held), faster."""
-    d = _new(_cls)
-    _s0(d, sliding)
-    _s1(d, c1_hat)
-    _s2(d, rho)
-    _s3(d, saturated)
-    _s4(d, held)
+    d = _twin()
+    d.sliding = sliding
+    d.c1_hat = c1_hat
+    d.rho = rho
+    d.saturated = saturated
+    d.held = held
+    d.__class__ = _cls
     return d
 
 
-def new_state(pos_w_m, vel_w_m_s, euler_rad, euler_rate_rad_s, _new=_new, _cls=State,
-              _s0=_STATE_SET[0], _s1=_STATE_SET[1], _s2=_STATE_SET[2], _s3=_STATE_SET[3]) -> State:
+def new_state(pos_w_m, vel_w_m_s, euler_rad, euler_rate_rad_s,
+              _twin=_StateSlots, _cls=State) -> State:
     """State(pos_w_m, vel_w_m_s, euler_rad, euler_rate_rad_s), faster (simulation loops)."""
-    s = _new(_cls)
-    _s0(s, pos_w_m)
-    _s1(s, vel_w_m_s)
-    _s2(s, euler_rad)
-    _s3(s, euler_rate_rad_s)
+    s = _twin()
+    s.pos_w_m = pos_w_m
+    s.vel_w_m_s = vel_w_m_s
+    s.euler_rad = euler_rad
+    s.euler_rate_rad_s = euler_rate_rad_s
+    s.__class__ = _cls
     return s
 
 
 def new_reference(pos_w_m, vel_w_m_s, acc_w_m_s2, jerk_w_m_s3, yaw_rad, yaw_rate_rad_s,
-                  yaw_acc_rad_s2, _new=_new, _cls=Reference, _s=_REF_SET) -> Reference:
+                  yaw_acc_rad_s2, _twin=_RefSlots, _cls=Reference) -> Reference:
     """Reference(...) with every field given, faster (trajectories sampled at 1 kHz)."""
-    r = _new(_cls)
-    s0, s1, s2, s3, s4, s5, s6 = _s
-    s0(r, pos_w_m)
-    s1(r, vel_w_m_s)
-    s2(r, acc_w_m_s2)
-    s3(r, jerk_w_m_s3)
-    s4(r, yaw_rad)
-    s5(r, yaw_rate_rad_s)
-    s6(r, yaw_acc_rad_s2)
+    r = _twin()
+    r.pos_w_m = pos_w_m
+    r.vel_w_m_s = vel_w_m_s
+    r.acc_w_m_s2 = acc_w_m_s2
+    r.jerk_w_m_s3 = jerk_w_m_s3
+    r.yaw_rad = yaw_rad
+    r.yaw_rate_rad_s = yaw_rate_rad_s
+    r.yaw_acc_rad_s2 = yaw_acc_rad_s2
+    r.__class__ = _cls
     return r
 
 
@@ -438,8 +455,14 @@ class ControllerBase:
         self._limits = (LIFT_MIN_FRACTION * self._g, a_max * a_max)
         self._kfm = m.drag_over_mass()
         self._kai = m.drag_over_inertia()
-        self._rotors = RotorModel(m)
-        self._filter = CommandFilter(gains.filter_wn_rad_s)
+        # The update methods write out the command filter's step (CommandFilter.update) and
+        # the rotor model's yaw priority (RotorModel.shape): as calls they cost ~0.6 us of a
+        # 9-13 us update. tests/test_controllers_reference.py pins them to these two classes.
+        r = RotorModel(m)
+        self._rk = (r.inv_kp, r.inv_kl, r.inv_cd, r.w2_max, 4.0 * r.w2_max)
+        wn = CommandFilter(gains.filter_wn_rad_s).wn  # (which checks wn)
+        self._fk = (-1.0, 0.0, 0.0, wn, -wn)  # dt, exp(-wn dt), wn dt, wn, -wn: _filter_constants
+        self._fs = None  # filter state (phi, phi_dot, theta, theta_dot); None before the first sample
         self._last: Command | None = None
         self._wr = 0.0
         self._updates = 0
@@ -450,7 +473,7 @@ class ControllerBase:
     def reset(self) -> None:
         """Back to the just-constructed state: filter at rest, estimates and integrators at
         their initial values, no last output (so a NaN input raises again)."""
-        self._filter.reset()
+        self._fs = None
         self._last = None
         self._wr = 0.0
         self._updates = 0
@@ -461,6 +484,13 @@ class ControllerBase:
 
     def _reset_law(self) -> None:  # estimates / integrators of the concrete law
         pass
+
+    def _filter_constants(self, dt: float):
+        """The command filter's per-dt constants (exp(-wn dt), wn dt), cached in self._fk."""
+        wn = self._fk[3]
+        ewt, wdt = exp(-wn * dt), wn * dt
+        self._fk = (dt, ewt, wdt, wn, -wn)
+        return ewt, wdt
 
     def _hold(self, state: State, reference: Reference, why: str = "input") -> Command:
         last = self._last
@@ -477,7 +507,7 @@ class ControllerBase:
         return last
 
     def _status_common(self) -> dict:
-        xp, vp, xt, vt = self._filter.state
+        xp, vp, xt, vt = self._fs or (0.0, 0.0, 0.0, 0.0)
         return dict(name=self.name, updates=self._updates, dt_s=self._dt, saturated=self._sat,
                     held=self._held, omega_r_est_rad_s=self._wr,
                     filter_euler_rad=(xp, xt), filter_rate_rad_s=(vp, vt))

@@ -69,10 +69,6 @@ class PidGains:
                 raise ValueError(f"{n} must be a positive finite number, not {v!r}")
 
 
-def _clip(v: float, lim: float) -> float:
-    return -lim if v < -lim else lim if v > lim else v
-
-
 class PID(ControllerBase):
     """Cascaded P / PID / P / PID controller in PX4's structure (see module docstring)."""
 
@@ -91,9 +87,15 @@ class PID(ControllerBase):
         is fixed at construction."""
         if not isinstance(gains, PidGains):
             raise TypeError(f"PID needs PidGains, not {type(gains).__name__}")
-        self.gains = gains
-        self._lpf_dt = -1.0
-        self._alpha = 0.0
+        self.gains = g = gains
+        # the gains as the update path uses them, unpacked in one go (negated limits included)
+        zmax, xymax = g.vel_max_z_m_s, g.vel_max_xy_m_s
+        self._pv = g.pos_p_1_s + g.vel_p_1_s + g.vel_d + (zmax, -zmax, xymax, xymax * xymax)
+        self._pa = g.att_p_1_s + g.rate_max_rad_s + tuple(-v for v in g.rate_max_rad_s) + \
+            g.rate_p_1_s + g.rate_d + g.rate_ff
+        vlim, rlim = g.vel_int_max_m_s2, g.rate_int_max_rad_s2
+        self._pi = g.vel_i_1_s2 + (vlim, -vlim) + g.rate_i_1_s2 + (rlim, -rlim)
+        self._lpf = (-1.0, 0.0, 0.0, -2.0 * pi * g.d_lpf_hz)  # dt, alpha, (1 - alpha) / dt, -2 pi f
 
     def _reset_law(self) -> None:
         self._vi = (0.0, 0.0, 0.0)  # velocity integrators [m/s^2]
@@ -124,7 +126,6 @@ class PID(ControllerBase):
             dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
         elif dt > DT_MAX_S:
             dt = DT_MAX_S
-        g = self.gains
 
         # measured body rates omega = W(eta) eta_dot
         sf, cf = sin(phi), cos(phi)
@@ -134,15 +135,15 @@ class PID(ControllerBase):
         wrr = -sf * dth + cf * ct * dpsi
 
         # low-passed measured derivatives for the D terms
-        if dt != self._lpf_dt:
-            self._lpf_dt = dt
-            self._alpha = exp(-2.0 * pi * g.d_lpf_hz * dt)
+        lpf_dt, a, b, w2pi = self._lpf
+        if dt != lpf_dt:
+            a = exp(w2pi * dt)
+            b = (1.0 - a) / dt
+            self._lpf = (dt, a, b, w2pi)
         prev = self._prev
         if prev is None:
             dvx = dvy = dvz = dwp = dwq = dwr = 0.0
         else:
-            a = self._alpha
-            b = (1.0 - a) / dt
             ox, oy, oz, op, oq, orr = prev
             fx, fy, fz, fp_, fq_, fr_ = self._dv
             dvx = a * fx + b * (vx - ox)
@@ -153,29 +154,24 @@ class PID(ControllerBase):
             dwr = a * fr_ + b * (wrr - orr)
 
         # position P -> velocity setpoint (PX4: feed-forward plus P, then limited)
-        kpx, kpy, kpz = g.pos_p_1_s
+        kpx, kpy, kpz, kvx, kvy, kvz, kdx, kdy, kdz, zmax, nzmax, xymax, xymax2 = self._pv
         vsx = vxd + kpx * (xd - x)
         vsy = vyd + kpy * (yd - y)
         vsz = vzd + kpz * (zd - z)
-        lim = g.vel_max_z_m_s
-        vsz = -lim if vsz < -lim else lim if vsz > lim else vsz
-        lim = g.vel_max_xy_m_s
+        vsz = nzmax if vsz < nzmax else zmax if vsz > zmax else vsz
         h2 = vsx * vsx + vsy * vsy
-        if h2 > lim * lim:
-            k = lim / sqrt(h2)
+        if h2 > xymax2:
+            k = xymax / sqrt(h2)
             vsx *= k
             vsy *= k
 
         # velocity PID with acceleration feed-forward
-        vi = self._vi
-        kvx, kvy, kvz = g.vel_p_1_s
-        kdx, kdy, kdz = g.vel_d
         evx, evy, evz = vsx - vx, vsy - vy, vsz - vz
-        vix, viy, viz = vi
+        vix, viy, viz = self._vi
         asx = axd + kvx * evx + vix - kdx * dvx
         asy = ayd + kvy * evy + viy - kdy * dvy
         asz = azd + kvz * evz + viz - kdz * dvz
-        m, g_, tmax, ttilt = self._k[:4]
+        m, g_, tmax, ttilt, ix, iy, iz, _, _, _, _, _ = self._k  # (no drift terms in PID)
         w_min, a2_max = self._limits
         w = asz + g_
         h2 = asx * asx + asy * asy
@@ -190,10 +186,31 @@ class PID(ControllerBase):
             th_r = atan((asx * cp + asy * sp) / w)
             phi_r = atan(cos(th_r) * (asx * sp - asy * cp) / w)
             u1 = m * sqrt(a2)
-        phid, dphid, ddphid, thd, dthd, ddthd = self._filter.update(phi_r, th_r, dt)
+        # command filter on (phi_d, theta_d): CommandFilter.update written out; its new state
+        # is stored only once the command is known to be finite (no undo needed)
+        fs = self._fs
+        if fs is None:  # first sample: at rest on its input
+            phid, dphid, ddphid, thd, dthd, ddthd = phi_r, 0.0, 0.0, th_r, 0.0, 0.0
+        else:
+            fdt, ewt, wdt, wn, nwn = self._fk
+            if dt != fdt:
+                ewt, wdt = self._filter_constants(dt)
+            xp, vp, xt, vt = fs
+            e0 = xp - phi_r
+            b = vp + wn * e0
+            e1 = (e0 + b * dt) * ewt
+            dphid = (vp - wdt * b) * ewt
+            e0 = xt - th_r
+            b = vt + wn * e0
+            e2 = (e0 + b * dt) * ewt
+            dthd = (vt - wdt * b) * ewt
+            phid = phi_r + e1
+            thd = th_r + e2
+            ddphid = nwn * (wn * e1 + 2.0 * dphid)
+            ddthd = nwn * (wn * e2 + 2.0 * dthd)
 
         # attitude P -> body-rate setpoint
-        kaf, kat, kas = g.att_p_1_s
+        kaf, kat, kas, lp, lq, lr, nlp, nlq, nlr, kp_, kq_, kr_, dp_, dq_, dr_, ffp, ffq, ffr = self._pa
         ef = phid - phi
         et = thd - th
         es = psid - psi
@@ -202,48 +219,79 @@ class PID(ControllerBase):
         rf = dphid + kaf * ef
         rt = dthd + kat * et
         rs = dpsid + kas * es
-        lp, lq, lr = g.rate_max_rad_s
         p = rf - st * rs
-        p = -lp if p < -lp else lp if p > lp else p
+        p = nlp if p < nlp else lp if p > lp else p
         q = cf * rt + sf * ct * rs
-        q = -lq if q < -lq else lq if q > lq else q
+        q = nlq if q < nlq else lq if q > lq else q
         r = cf * ct * rs - sf * rt
-        r = -lr if r < -lr else lr if r > lr else r
+        r = nlr if r < nlr else lr if r > lr else r
         # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
         fp = ddphid - st * ddpsid
         fq = cf * ddthd + sf * ct * ddpsid
         fr = -sf * ddthd + cf * ct * ddpsid
 
         # rate PID + feed-forward -> moments
-        ri = self._ri
-        kp_, kq_, kr_ = g.rate_p_1_s
-        dp_, dq_, dr_ = g.rate_d
-        ffp, ffq, ffr = g.rate_ff
-        rip, riq, rir = ri
+        rip, riq, rir = self._ri
         ep, eq, er = p - wp, q - wq, r - wrr
-        u2 = self._ix * (kp_ * ep + rip - dp_ * dwp + ffp * fp)
-        u3 = self._iy * (kq_ * eq + riq - dq_ * dwq + ffq * fq)
-        u4 = self._iz * (kr_ * er + rir - dr_ * dwr + ffr * fr)
+        u2 = ix * (kp_ * ep + rip - dp_ * dwp + ffp * fp)
+        u3 = iy * (kq_ * eq + riq - dq_ * dwq + ffq * fq)
+        u4 = iz * (kr_ * er + rir - dr_ * dwr + ffr * fr)
 
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
-            self._filter.undo()
-            return self._hold(state, reference, "command")
-        u4, wr_next, rotor_sat = self._rotors.shape(u1, u2, u3, u4)  # yaw gives way first
-        if rotor_sat:
+            return self._hold(state, reference, "command")  # finite but absurd inputs overflowed
+
+        # yaw gives way first, then omega_r for the next update: RotorModel.shape written out
+        ikp, ikl, icd, top, top4 = self._rk
+        a = u1 * ikp
+        b = u2 * ikl
+        c = u3 * ikl
+        d = u4 * icd
+        ab2 = 2.0 * (b if b > 0.0 else -b)
+        ac2 = 2.0 * (c if c > 0.0 else -c)
+        lo = a + ac2 - top4
+        lo2 = ab2 - a
+        if lo2 > lo:
+            lo = lo2
+        hi = a - ac2
+        hi2 = top4 - a - ab2
+        if hi2 < hi:
+            hi = hi2
+        if not lo <= d <= hi:
             sat = True
+            d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
+            u4 = d / icd
+        s24 = 0.5 * (a + d)
+        s13 = 0.5 * (a - d)
+        w1 = 0.5 * (s13 - c)
+        w2 = 0.5 * (s24 - b)
+        w3 = 0.5 * (s13 + c)
+        w4 = 0.5 * (s24 + b)
+        if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
+                or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
+            sat = True  # a rotor out of range: clipped as the vehicle's mixer does
+            w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
+            w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
+            w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
+            w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
         if not sat:  # anti-windup: integrate only on commands the vehicle can follow
-            ivx, ivy, ivz = g.vel_i_1_s2
-            lim = g.vel_int_max_m_s2
-            self._vi = (_clip(vix + ivx * evx * dt, lim), _clip(viy + ivy * evy * dt, lim),
-                        _clip(viz + ivz * evz * dt, lim))
-            irp, irq, irr = g.rate_i_1_s2
-            lim = g.rate_int_max_rad_s2
-            self._ri = (_clip(rip + irp * ep * dt, lim), _clip(riq + irq * eq * dt, lim),
-                        _clip(rir + irr * er * dt, lim))
+            ivx, ivy, ivz, vlim, nvlim, irp, irq, irr, rlim, nrlim = self._pi
+            vix += ivx * evx * dt
+            viy += ivy * evy * dt
+            viz += ivz * evz * dt
+            self._vi = (nvlim if vix < nvlim else vlim if vix > vlim else vix,
+                        nvlim if viy < nvlim else vlim if viy > vlim else viy,
+                        nvlim if viz < nvlim else vlim if viz > vlim else viz)
+            rip += irp * ep * dt
+            riq += irq * eq * dt
+            rir += irr * er * dt
+            self._ri = (nrlim if rip < nrlim else rlim if rip > rlim else rip,
+                        nrlim if riq < nrlim else rlim if riq > rlim else riq,
+                        nrlim if rir < nrlim else rlim if rir > rlim else rir)
         self._dv = (dvx, dvy, dvz, dwp, dwq, dwr)
         self._prev = (vx, vy, vz, wp, wq, wrr)
         cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
-        self._wr = wr_next
+        self._fs = (phid, dphid, thd, dthd)
+        self._wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
         self._last = cmd
         self._sat = sat
         self._held = False
