@@ -410,6 +410,9 @@ class ABSMC(ControllerBase):
             w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
             w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
             w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
+        wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
+        if not isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
+            return self._hold(state, reference, "command")
 
         # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
         # while the vehicle cannot follow the command)
@@ -435,7 +438,7 @@ class ABSMC(ControllerBase):
                           new_diagnostics(s6, c1, rho, sat, False))
         self._c1 = c1
         self._fs = (phid, dphid, thd, dthd)
-        self._wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
+        self._wr = wr
         self._last = cmd
         self._sat = sat
         self._held = False

@@ -273,6 +273,9 @@ class PID(ControllerBase):
             w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
             w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
             w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
+        wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
+        if not isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
+            return self._hold(state, reference, "command")
         if not sat:  # anti-windup: integrate only on commands the vehicle can follow
             ivx, ivy, ivz, vlim, nvlim, irp, irq, irr, rlim, nrlim = self._pi
             vix += ivx * evx * dt
@@ -291,7 +294,7 @@ class PID(ControllerBase):
         self._prev = (vx, vy, vz, wp, wq, wrr)
         cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
         self._fs = (phid, dphid, thd, dthd)
-        self._wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
+        self._wr = wr
         self._last = cmd
         self._sat = sat
         self._held = False

@@ -157,3 +157,35 @@ def test_every_controller_returns_to_hover_from_many_start_states(dp, dv, eul, r
     x0 = (dp[0], dp[1], 1.0 + dp[2], *dv, *eul, *rates)
     for name in NAMES:
         assert _hover_flight(name, x0) < 0.05, name
+
+
+huge = st.floats(-1e300, 1e300, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=150, deadline=None)
+@given(seq=st.lists(st.tuples(st.builds(State, *[st.tuples(huge, huge, huge)] * 4),
+                              st.builds(Reference, *[st.tuples(huge, huge, huge)] * 4, huge, huge, huge)),
+                    min_size=1, max_size=6))
+def test_finite_but_absurd_inputs_never_give_a_non_finite_command(seq):
+    """Overflow inside a law (e.g. a 1e154 rad/s roll rate squared in the rotor model) holds
+    the last command, or refuses when there is none: never a NaN or an infinity out."""
+    sane = (State((0.0, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3), Reference((0.0, 0.0, 1.0)))
+    for name in NAMES:
+        ctrl = make_controller(name, MODEL)
+        first = ctrl.update(*sane, 0.01)
+        for s, r in seq:
+            cmd = ctrl.update(s, r, 0.01)
+            vals = (cmd.thrust_n, *cmd.moment_b_nm, *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s)
+            assert all(math.isfinite(v) for v in vals), (name, s, r, cmd)
+        assert math.isfinite(first.thrust_n)
+
+
+def test_a_huge_roll_rate_holds_instead_of_a_nan_yaw_moment():
+    for name in NAMES:
+        ctrl = make_controller(name, MODEL)
+        ok = ctrl.update(State((0.0, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3), Reference((0.0, 0.0, 1.0)), 0.01)
+        cmd = ctrl.update(State((0.0, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (1e154, 0.0, 0.0)), Reference((0.0, 0.0, 1.0)), 0.01)
+        vals = (cmd.thrust_n, *cmd.moment_b_nm, *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s)
+        assert all(math.isfinite(v) for v in vals), (name, cmd)
+        if name != "pid":  # the backstepping laws square the rate (drag, rotor model): overflow
+            assert cmd.diag.held and cmd.moment_b_nm == ok.moment_b_nm, (name, cmd)

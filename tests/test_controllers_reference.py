@@ -75,7 +75,11 @@ class _Plain:
         if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
             self.filter.undo()
             return None
-        u4, self.wr, rotor_sat = self.rotors.shape(u1, u2, u3, u4)
+        u4, wr, rotor_sat = self.rotors.shape(u1, u2, u3, u4)
+        if not isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
+            self.filter.undo()
+            return None
+        self.wr = wr
         self.n_limit += sat  # eqs. 10/20 limited thrust or tilt
         self.n_rotor += rotor_sat  # yaw cut, or a rotor out of range
         return u4, sat or rotor_sat
