@@ -231,6 +231,91 @@ def lockstep_rows(quick: bool) -> list[Row]:
     return rows
 
 
+def _vehicle_step_costs(n_steps: int) -> dict:
+    """The bundled vehicle's own CPU per lockstep step (10 ms: 10 physics steps, 2.5 inner-loop
+    ticks), in this process and without sockets: decode-free `handle` of a rate setpoint,
+    `advance`, and the step's telemetry (encode included). Flown in offboard at hover."""
+    from pymavlink.dialects.v20 import common as mavlink2
+    from sim_bridge.server import LOCKSTEP_FORCED, SimVehicle
+    from sim_bridge.vehicle_config import load_sim_config
+
+    tx = mavlink2.MAVLink(None, srcSystem=245, srcComponent=191)
+    rx = mavlink2.MAVLink(None)
+
+    def wire(msg):
+        return rx.parse_buffer(msg.pack(tx))[0]
+
+    def rates(thrust):
+        return wire(mavlink2.MAVLink_set_attitude_target_message(
+            0, 1, 1, mavlink2.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust))
+
+    veh = SimVehicle(load_sim_config())
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    veh.handle(rates(0.5), "api")
+    veh.handle(wire(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)), "api")
+    veh.handle(wire(mavlink2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)), "api")
+    climb, hover = rates(0.75), rates(0.5)
+    for k in range(150):  # climb away from the ground, then hover
+        veh.handle(climb if k < 60 else hover, "api")
+        veh.advance(10)
+        veh.telemetry("api", LOCKSTEP_FORCED)
+        veh.drain()
+    if veh.physics.landed:
+        raise RuntimeError("the vehicle did not take off for the step-cost measurement")
+    pc = time.perf_counter
+    t_handle = t_adv = t_tel = 0.0
+    for _ in range(n_steps):
+        t0 = pc()
+        veh.handle(hover, "api")
+        t1 = pc()
+        veh.advance(10)
+        t2 = pc()
+        veh.telemetry("api", LOCKSTEP_FORCED)
+        for _, m in veh.drain():
+            m.pack(mav)
+        t3 = pc()
+        t_handle += t1 - t0
+        t_adv += t2 - t1
+        t_tel += t3 - t2
+    t4 = pc()
+    for _ in range(n_steps * 10):
+        veh.physics.step()
+    t_phys = pc() - t4
+    k = 1e6 / n_steps
+    return {"handle_us": k * t_handle, "advance_us": k * t_adv, "telemetry_us": k * t_tel,
+            "physics_us": k * t_phys}
+
+
+def lockstep_budget_rows(quick: bool) -> list[Row]:
+    """Where a lockstep step's time goes: the vehicle's own CPU per 10 ms step (in process),
+    the echo round trip and the whole step (pinned), and what is left for the companion.
+    The 40 x goal is 250 us a step; a row shows each share of it."""
+    from quadlink.offboard import fly
+    n = 300 if quick else 2000
+    cpu = _pin_cpu()
+    with _affinity(cpu):
+        runs = [_vehicle_step_costs(n) for _ in range(1 if quick else 3)]
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    vehicle_us = med["handle_us"] + med["advance_us"] + med["telemetry_us"]
+    with vehicle(lockstep=True, cpu=cpu) as (_, port), _affinity(cpu):
+        res = fly(_fly_config(port, rate_hz=100.0, duration_s=5.0 if quick else 20.0, lockstep=True))
+    step_us = 1e4 / res.loop["realtime_factor"]
+    echo = echo_ceiling(1000 if quick else 5000, cpu)
+    echo_us = statistics.mean(echo["rtt_us"])
+    rest_us = step_us - echo_us - vehicle_us
+    budget = "a 40 x step: 250 us"
+    return [
+        Row("lockstep step: vehicle handle + advance + telemetry (in process)", "us", vehicle_us, 0.0,
+            budget, 250.0, "", None, {k: round(v, 1) for k, v in med.items()}),
+        Row("lockstep step: of which 10 physics steps", "us", med["physics_us"], 0.0,
+            budget, 250.0, "", None),
+        Row("lockstep step: pymavlink echo round trip (pinned)", "us", echo_us, 0.0, budget, 250.0, "", None),
+        Row("lockstep step: whole step of a flight (pinned)", "us", step_us, 0.0, budget, 250.0, "", None),
+        Row("lockstep step: rest (companion + extra telemetry codec)", "us", rest_us, 0.0, budget, 250.0, "",
+            None),
+    ]
+
+
 def realtime_rows(quick: bool) -> list[Row]:
     """The companion's real-time loop (absmc-ext, rate setpoints) at 100, 250 and 500 Hz against
     a real-time vehicle: lateness of each tick against its absolute deadline, missed
@@ -472,4 +557,4 @@ def relay_rows(quick: bool) -> list[Row]:
     return relay.relay_rows(quick)
 
 
-SECTIONS = (lockstep_rows, realtime_rows, latency_rows, telemetry_rows, memory_rows, relay_rows)
+SECTIONS = (lockstep_rows, lockstep_budget_rows, realtime_rows, latency_rows, telemetry_rows, memory_rows, relay_rows)

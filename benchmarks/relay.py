@@ -91,14 +91,16 @@ def run_case(n, rate_hz, relay_args=None, size=64):
     cpu_us = None
     if relay is not None:
         cpu_us = 1e6 * (_cpu_s(relay.pid) - cpu0) / n
-        relay.send_signal(signal.SIGINT)
+        # SIGTERM stops it as Ctrl-C does (summary, exit 0), and is never ignored: a benchmark
+        # started in the background (`cmd &`) hands its children SIGINT ignored.
+        relay.send_signal(signal.SIGTERM)
         try:
             relay.communicate(timeout=30)
         except subprocess.TimeoutExpired:
             # a shutdown this slow is worth seeing, but it is not the figure measured here
             relay.kill()
             relay.communicate()
-            print("[bench] relay took > 30 s to stop after SIGINT; killed", file=sys.stderr)
+            print("[bench] relay took > 30 s to stop after SIGTERM; killed", file=sys.stderr)
     lat_us = sorted(x / 1000.0 for x in lat_ns)
     rate = (len(lat_ns) - 1) / ((last - first) / 1e9) if len(lat_ns) > 1 else 0.0
     return {"delivered": len(lat_ns) / n, "latency_us": lat_us, "rx_rate": rate, "relay_cpu_us": cpu_us}
