@@ -321,7 +321,7 @@ def realtime_rows(quick: bool) -> list[Row]:
     a real-time vehicle: lateness of each tick against its absolute deadline, missed
     deadlines, and the companion process's CPU over the flight (takeoff included)."""
     from quadlink.offboard import fly
-    dur = 10.0 if quick else 60.0
+    dur = 6.0 if quick else 60.0  # --quick: the whole run stays under 2 minutes
     rows = []
     for rate in (100.0, 250.0, 500.0):
         with vehicle(lockstep=False) as (_, port):
