@@ -30,7 +30,7 @@ from quadlink.mission import PX4, Mission, MissionConfig, Phase, Target
 from test_fly_support import free_udp_port
 
 EXAMPLES = int(os.environ.get("QUADLINK_FUZZ_EXAMPLES", "150"))
-FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize=False,
+FUZZ = settings(max_examples=EXAMPLES, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 BAD_FLOATS = (math.nan, math.inf, -math.inf, 1e30, -1e30, 3.4e38, -3.4e38, 1e10, -1e10)
