@@ -23,10 +23,12 @@ class Distribution:
     """Non-negative durations [s] (negative ones count as 0): quantiles to 2 %."""
 
     LO_S = 1e-7
+    HI_S = 1e2
     RATIO = 1.02
-    N_BINS = int(math.ceil(math.log(1e2 / 1e-7) / math.log(1.02))) + 1  # bin 0: [0, LO_S)
+    _SCALE = 1.0 / math.log(RATIO)
+    N_BINS = int(math.ceil(math.log(HI_S / LO_S) * _SCALE)) + 1  # bin 0: [0, LO_S)
 
-    __slots__ = ("counts", "n", "min", "max", "total", "_scale")
+    __slots__ = ("counts", "n", "min", "max", "total")
 
     def __init__(self):
         self.counts = array("q", bytes(8 * (self.N_BINS + 1)))  # last bin: >= 100 s
@@ -34,7 +36,6 @@ class Distribution:
         self.min = math.inf
         self.max = -math.inf
         self.total = 0.0
-        self._scale = 1.0 / math.log(self.RATIO)
 
     def add(self, v: float) -> None:
         if not v == v:  # NaN: nothing to count
@@ -47,10 +48,10 @@ class Distribution:
             self.max = v
         if v < self.LO_S:
             i = 0
+        elif v >= self.HI_S:  # also infinity, which has no log bin
+            i = self.N_BINS
         else:
-            i = 1 + int(math.log(v / self.LO_S) * self._scale)
-            if i > self.N_BINS:
-                i = self.N_BINS
+            i = min(self.N_BINS, 1 + int(math.log(v / self.LO_S) * self._SCALE))
         self.counts[i] += 1
 
     def __len__(self) -> int:

@@ -134,3 +134,11 @@ def test_wait_until_feeds_timed_out_waits_to_the_tuner_on_a_fake_clock():
     wait_until(0.01, clock, wait, None, tuner=tuner)
     assert len(seen) == 1 and seen[0] == pytest.approx(4e-5 + 1e-6)
     assert clock_t[0] >= 0.01
+
+
+def test_distribution_takes_huge_and_infinite_values_in_its_top_bin():
+    d = Distribution()
+    for v in (1e-3, 1e3, float("inf")):
+        d.add(v)
+    assert len(d) == 3 and d.max == float("inf") and d.quantile(1.0) == float("inf")
+    assert d.counts[Distribution.N_BINS] == 2
