@@ -919,7 +919,7 @@ class Flight:
         self._lock_steps = 0
         self.lockstep = True
         self._drain()  # telemetry paced in real time before the switch is old now
-        wall_ticks = LoopTiming()
+        wall_ticks = Intervals()  # wall-clock step rate and jitter; lockstep has no lateness
         # A setpoint or its telemetry lost on the way (rare on loopback): send it again. If it
         # was the telemetry that was lost, the vehicle steps twice for one step of ours; the
         # count is reported (lockstep_resends) and the tests require zero.
@@ -932,7 +932,7 @@ class Flight:
             if ms.done:
                 break
             t_wall = time.perf_counter()
-            wall_ticks.add(t_wall, 0.0)
+            wall_ticks.add(t_wall)
             att0, pos0 = tel.attitude, tel.position
             msg = self._control_tick(now, 0.0, send_always=True)
             # Wait for the telemetry of the next step: a new ATTITUDE and LOCAL_POSITION_NED.
@@ -1128,11 +1128,13 @@ class Flight:
     def _loop_stats(self) -> dict:
         if getattr(self, "sched", None) is not None:
             st = self.sched.stats()
-        elif getattr(self, "wall_ticks", None):
-            st = self.wall_ticks.stats(1.0 / self.cfg.rate_hz, 0)
-            st["lateness_p50_ms"] = st["lateness_p99_ms"] = st["lateness_max_ms"] = None
-            st["wall_steps_hz"] = st.pop("achieved_hz")
-            st["achieved_hz"] = None
+        elif getattr(self, "wall_ticks", None) is not None and self.wall_ticks.n:
+            iv = self.wall_ticks
+            jitter = iv.jitter_s
+            st = {"ticks": iv.n, "period_ms": 1e3 / self.cfg.rate_hz, "deadline_misses": 0,
+                  "achieved_hz": None, "lateness_p50_ms": None, "lateness_p99_ms": None,
+                  "lateness_max_ms": None, "jitter_ms": None if jitter is None else 1e3 * jitter,
+                  "wall_steps_hz": iv.rate_hz}
         else:
             st = {"ticks": 0}
         st.update({"lockstep": self.lockstep, "stale_ticks": self.stale_ticks,
