@@ -2,9 +2,9 @@
 
     python -m benchmarks --only lockstep_rows realtime_rows latency_rows telemetry_rows memory_rows
 
-The vehicle always runs as its own process (`python -m quadlink.cmd_sim`, as a user runs it),
+The vehicle always runs as its own process (`python -m quadlink.cli.sim`, as a user runs it),
 so the companion's CPU and memory are its own. The companion side runs in this process
-(`quadlink.offboard.fly`) or, for the memory figure, as `python -m quadlink fly`. Times across
+(`quadlink.companion.offboard.fly`) or, for the memory figure, as `python -m quadlink fly`. Times across
 processes use CLOCK_MONOTONIC, which every process on the machine shares. Each section has the
 `SECTIONS` signature of benchmarks/__main__.py; none fails on a slow machine.
 
@@ -69,9 +69,9 @@ def _affinity(cpu):
 
 @contextmanager
 def vehicle(*, lockstep: bool, speed: float = 1.0, scenario: str | None = "nominal", cpu=None):
-    """`python -m quadlink.cmd_sim` on free loopback ports; yields (Popen, api_port)."""
+    """`python -m quadlink.cli.sim` on free loopback ports; yields (Popen, api_port)."""
     dead = _free_udp_port()
-    cmd = [sys.executable, "-m", "quadlink.cmd_sim", "--api-port", "0", "--gcs-port", "0",
+    cmd = [sys.executable, "-m", "quadlink.cli.sim", "--api-port", "0", "--gcs-port", "0",
            "--api-remote-port", str(dead), "--gcs-remote-port", str(dead), "--quiet"]
     cmd += ["--lockstep"] if lockstep else ["--speed", f"{speed:g}"]
     if scenario:
@@ -100,8 +100,8 @@ def vehicle(*, lockstep: bool, speed: float = 1.0, scenario: str | None = "nomin
 def _fly_config(port: int, *, rate_hz: float, duration_s: float, lockstep: bool, controller="absmc-ext",
                 scenario="nominal", **kw):
     import controllers
-    from quadlink.offboard import FlyConfig
-    from quadlink.scenarios import load_scenario
+    from quadlink.companion.offboard import FlyConfig
+    from quadlink.offline.scenarios import load_scenario
     scn = load_scenario(scenario)
     base = dict(trajectory=scn.trajectory, trajectory_name=scn.name, model=scn.model, scenario=scn,
                 url=f"udpout:127.0.0.1:{port}", controller=controller, setpoint="rates",
@@ -205,7 +205,7 @@ def lockstep_rows(quick: bool) -> list[Row]:
     """Lockstep flight over UDP, 100 Hz control / 1 kHz physics, absmc-ext rate setpoints on the
     helix, vehicle in its own process; against the echo ceiling (one round trip per 10 ms of
     simulated time), both unpinned and with both processes pinned to one core."""
-    from quadlink.offboard import fly
+    from quadlink.companion.offboard import fly
     reps = 1 if quick else 3
     dur = 5.0 if quick else 20.0
     n_echo = 1000 if quick else 5000
@@ -290,7 +290,7 @@ def lockstep_budget_rows(quick: bool) -> list[Row]:
     """Where a lockstep step's time goes: the vehicle's own CPU per 10 ms step (in process),
     the echo round trip and the whole step (pinned), and what is left for the companion.
     The 40 x goal is 250 us a step; a row shows each share of it."""
-    from quadlink.offboard import fly
+    from quadlink.companion.offboard import fly
     n = 300 if quick else 2000
     cpu = _pin_cpu()
     with _affinity(cpu):
@@ -320,7 +320,7 @@ def realtime_rows(quick: bool) -> list[Row]:
     """The companion's real-time loop (absmc-ext, rate setpoints) at 100, 250 and 500 Hz against
     a real-time vehicle: lateness of each tick against its absolute deadline, missed
     deadlines, and the companion process's CPU over the flight (takeoff included)."""
-    from quadlink.offboard import fly
+    from quadlink.companion.offboard import fly
     dur = 6.0 if quick else 60.0  # --quick: the whole run stays under 2 minutes
     rows = []
     for rate in (100.0, 250.0, 500.0):
@@ -353,7 +353,7 @@ def _latency_vehicle(port_q, res_q, run_s):
     """The bundled vehicle (real time), with each setpoint's hand-over to the autopilot
     stamped: a SET_ATTITUDE_TARGET's time_boot_ms carries the sender's sequence number."""
     os.environ["MAVLINK20"] = "1"
-    from quadlink.cmd_sim import make_server
+    from quadlink.cli.sim import make_server
     dead = _free_udp_port()
     server = make_server(None, "nominal", lockstep=False, api_bind_port=0, gcs_bind_port=0,
                          api_remote_port=dead, gcs_remote_port=dead)
@@ -391,7 +391,7 @@ def latency_rows(quick: bool) -> list[Row]:
     hands it to its autopilot (both stamped with CLOCK_MONOTONIC), at 250 Hz, real time;
     against a raw UDP round trip between two processes."""
     from pymavlink.dialects.v20 import common as mavlink2
-    from quadlink.link import Link, open_transport, parse_url
+    from quadlink.mavlink.link import Link, open_transport, parse_url
     n = 500 if quick else 5000
     ctx = get_context("spawn")
     # reference: bare UDP round trip
@@ -450,7 +450,7 @@ def _telemetry_probe(port: int, window_s: float, rates: dict) -> dict:
     """Ask for `rates` {message: Hz} on the API link, then count what arrives in `window_s` of
     wall time, and how far the vehicle's clock (time_boot_ms) moved."""
     from pymavlink.dialects.v20 import common as mavlink2
-    from quadlink.link import Link, companion_heartbeat, open_transport, parse_url
+    from quadlink.mavlink.link import Link, companion_heartbeat, open_transport, parse_url
     link = Link(open_transport(parse_url(f"udpout:127.0.0.1:{port}")))
     link.send(companion_heartbeat())
     ids = {"ATTITUDE": mavlink2.MAVLINK_MSG_ID_ATTITUDE,

@@ -9,14 +9,14 @@ from .core import Row, per_call_us, repeat_s
 
 def _hover_state_ref():
     from controllers.types import Reference, State
-    from quadlink.trajectories import Helix
+    from quadlink.base.trajectories import Helix
     s = State((1.0, 0.01, 1.0), (0.0, 0.5, 0.1), (0.01, -0.02, 0.0), (0.0, 0.0, 0.0))
     return s, Helix().sample(0.0), Reference
 
 
 def controller_rows(quick: bool) -> list[Row]:
-    from quadlink.gains import build_controller, controller_names
-    from quadlink.scenarios import load_scenario
+    from quadlink.base.gains import build_controller, controller_names
+    from quadlink.offline.scenarios import load_scenario
     scn = load_scenario("nominal")
     state, ref, _ = _hover_state_ref()
     n = 2000 if quick else 20000
@@ -52,8 +52,8 @@ def rk4_rows(quick: bool) -> list[Row]:
 
 def simulate_rows(quick: bool) -> list[Row]:
     from scipy.integrate import solve_ivp
-    from quadlink.scenarios import load_scenario
-    from quadlink.simulate import simulate
+    from quadlink.offline.scenarios import load_scenario
+    from quadlink.offline.simulate import simulate
     from sim_bridge.dynamics import derivative
     scn = load_scenario("nominal")
     dur = 10.0 if quick else 30.0
@@ -77,8 +77,8 @@ def scaling_rows(quick: bool) -> list[Row]:
     """Cost of a simulation against duration, control rate and physics rate (three points
     each), as wall seconds and microseconds per physics step."""
     import dataclasses
-    from quadlink.scenarios import load_scenario
-    from quadlink.simulate import simulate
+    from quadlink.offline.scenarios import load_scenario
+    from quadlink.offline.simulate import simulate
     base = load_scenario("nominal")
     short = 2.0 if quick else 10.0
     rows = []
@@ -111,9 +111,9 @@ def scaling_rows(quick: bool) -> list[Row]:
 def tick_rows(quick: bool) -> list[Row]:
     """What one 1 kHz tick of the offline loop (absmc-ext, nominal) is made of: each piece
     timed on its own, and the rest (loop, logging, arrays at the end) as the difference."""
-    from quadlink.scenarios import load_scenario
-    from quadlink.simulate import LOG_FIELDS, simulate, state_from_tuple
-    from quadlink.gains import build_controller
+    from quadlink.offline.scenarios import load_scenario
+    from quadlink.offline.simulate import LOG_FIELDS, simulate, state_from_tuple
+    from quadlink.base.gains import build_controller
     from sim_bridge.physics import Physics
     STATE_LOG = LOG_FIELDS[1:13]
     scn = load_scenario("nominal")

@@ -294,7 +294,7 @@ class RotorModel:
 def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> Vec3:
     """omega_B = W(eta) eta_dot, W = [[1, 0, -s_th], [0, c_phi, s_phi c_th], [0, -s_phi, c_phi c_th]]
     (SPEC "Frames and state"). Written here because controllers never import quadlink; the
-    property tests check it against quadlink.frames."""
+    property tests check it against quadlink.base.frames."""
     sf, cf = sin(phi), cos(phi)
     st, ct = sin(theta), cos(theta)
     return (dphi - st * dpsi, cf * dtheta + sf * ct * dpsi, -sf * dtheta + cf * ct * dpsi)

@@ -27,7 +27,7 @@ PX4's); firing an event that is not in it raises IllegalTransition, and every re
 would do so is refused first with a COMMAND_ACK and a STATUSTEXT.
 
 Frames: MAVLink is NED/FRD; the state and the demands are NWU/FLU (the model's frames).
-Every conversion goes through quadlink.frames.
+Every conversion goes through quadlink.base.frames.
 """
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from quadlink import frames  # noqa: E402
+from quadlink.base import frames  # noqa: E402
 
 from . import inner  # noqa: E402
 from .personality import PX4, REQUEST_EVENT, Event, Mode, ModeRefusal, Personality, personality  # noqa: E402,F401

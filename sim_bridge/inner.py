@@ -15,7 +15,7 @@ Structure and laws follow PX4's multicopter libraries (v1.14):
   NaN in a setpoint axis means "not controlled at this level" exactly as in PX4.
 
 Everything here works in the model's frames (SPEC.md): world NWU, body FLU, quaternions
-(w, x, y, z) rotating FLU into NWU. Callers convert MAVLink NED/FRD through quadlink.frames.
+(w, x, y, z) rotating FLU into NWU. Callers convert MAVLink NED/FRD through quadlink.base.frames.
 
 Normalized torque uses the torque normalisers of ARCHITECTURE.md (kp l w_max^2 for roll and
 pitch, 2 cd w_max^2 for yaw), so gains keep PX4's units and the SET_ACTUATOR_CONTROL_TARGET
@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from quadlink import frames
+from quadlink.base import frames
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

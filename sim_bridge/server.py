@@ -27,9 +27,9 @@ command, held over the next four steps (zero-order hold). It can be stepped with
   LOCAL_POSITION_NED on the link the setpoint came from, all stamped with simulation time.
   After `lockstep_fallback_s` (1 s) of wall time without a setpoint it paces in real time
   until the next setpoint, so failsafes still fire.
-- MAVLink 2 signing (optional, quadlink.signing): outgoing frames signed; incoming frames
+- MAVLink 2 signing (optional, quadlink.mavlink.signing): outgoing frames signed; incoming frames
   that are unsigned, badly signed, replayed or too old are dropped and counted
-  (quadlink.signing.SigningPolicy: HEARTBEAT and RADIO_STATUS may come unsigned).
+  (quadlink.mavlink.signing.SigningPolicy: HEARTBEAT and RADIO_STATUS may come unsigned).
 """
 from __future__ import annotations
 
@@ -45,8 +45,8 @@ from dataclasses import dataclass
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from quadlink.signing import ACCEPT_ALLOWLISTED, SigningPolicy  # noqa: E402
-from quadlink.stats import Distribution  # noqa: E402
+from quadlink.mavlink.signing import ACCEPT_ALLOWLISTED, SigningPolicy  # noqa: E402
+from quadlink.base.stats import Distribution  # noqa: E402
 
 from .autopilot import SETPOINT_MSG_TYPES, SEV_CRITICAL, Autopilot, VehicleState  # noqa: E402
 from .inner import InnerLoops  # noqa: E402
@@ -504,7 +504,7 @@ class VehicleServer:
         self._thread = None
         self._lock = threading.Lock()
         # measurements
-        self.lateness_s = Distribution()  # constant memory over any run (quadlink.stats)
+        self.lateness_s = Distribution()  # constant memory over any run (quadlink.base.stats)
         self.ticks = 0
         self.resyncs = 0
         self.lockstep_steps = 0

@@ -1,11 +1,11 @@
 """Vehicle-side settings of the bundled MAVLink vehicle (configs/sim.toml) and its parameters.
 
 The physical truth comes from configs/vehicle.toml (`vehicle_file` in sim.toml, relative to
-sim.toml); quadlink.cmd_sim.apply_scenario replaces it with a scenario's true vehicle and
+sim.toml); quadlink.cli.sim.apply_scenario replaces it with a scenario's true vehicle and
 disturbance (the glue does that, so sim_bridge never imports the scenario loader, which
 imports controllers).
 Every table is a frozen dataclass; unknown keys are rejected with file, line and key
-(quadlink.config). `PARAM_DEFS` is the one table of MAVLink parameters the vehicle serves:
+(quadlink.base.config). `PARAM_DEFS` is the one table of MAVLink parameters the vehicle serves:
 name, where its initial value comes from, range, whether PARAM_SET may change it, unit;
 there is one table per autopilot personality (`PX4_PARAM_DEFS`, `ARDUPILOT_PARAM_DEFS`: each
 quantity under the name, and in the unit, that autopilot gives it).
@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from quadlink.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
 
 from . import disturbances
 from .inner import InnerGains

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from quadlink.scenarios import load_scenario
-from quadlink.simulate import simulate
+from quadlink.offline.scenarios import load_scenario
+from quadlink.offline.simulate import simulate
 
 PAPER = ("bsc", "absmc", "absmc-ext")
 

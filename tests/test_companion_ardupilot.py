@@ -15,9 +15,9 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.mission import (ARDUPILOT, PX4, Finished, Mission, MissionConfig, Notice, Outcome,
+from quadlink.companion.mission import (ARDUPILOT, PX4, Finished, Mission, MissionConfig, Notice, Outcome,
                               Phase, Send, SetpointMode, Target, UnsupportedAutopilot, profile_for)
-from quadlink.offboard import SetpointEncoder, ThrustScale
+from quadlink.companion.offboard import SetpointEncoder, ThrustScale
 from sim_bridge.server import SimVehicle
 from sim_bridge.vehicle_config import load_sim_config
 

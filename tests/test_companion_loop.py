@@ -18,13 +18,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from controllers.params import ModelParams
 from controllers.types import Command, Diagnostics, Reference
-from quadlink import frames
-from quadlink.flightlog import FIELDS, SIM_FIELDS, TLOG_NAME, CSV_NAME, read_csv
-from quadlink.link import BadUrl, ConnectError, connect, parse_url
-from quadlink.mission import Outcome, Target
-from quadlink.offboard import (FlyConfig, NonFiniteSetpoint, Scheduler, SetpointEncoder,
+from quadlink.base import frames
+from quadlink.companion.flightlog import FIELDS, SIM_FIELDS, TLOG_NAME, CSV_NAME, read_csv
+from quadlink.mavlink.link import BadUrl, ConnectError, connect, parse_url
+from quadlink.companion.mission import Outcome, Target
+from quadlink.companion.offboard import (FlyConfig, NonFiniteSetpoint, Scheduler, SetpointEncoder,
                                StateBuilder, ThrustScale, TorqueScale, fly, wait_until)
-from quadlink.trajectories import Helix
+from quadlink.base.trajectories import Helix
 
 from test_companion_mission import FakePX4
 
@@ -165,7 +165,7 @@ def test_yaw_is_unwrapped_across_pi():
 
 
 def test_flight_csv_starts_with_the_offline_log_fields():
-    from quadlink.simulate import LOG_FIELDS
+    from quadlink.offline.simulate import LOG_FIELDS
     assert SIM_FIELDS == LOG_FIELDS and FIELDS[:len(LOG_FIELDS)] == LOG_FIELDS
 
 

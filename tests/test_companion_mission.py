@@ -11,7 +11,7 @@ import random
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.mission import (EXIT_CODES, PX4, TRANSITIONS, Finished, IllegalTransition, Mission,
+from quadlink.companion.mission import (EXIT_CODES, PX4, TRANSITIONS, Finished, IllegalTransition, Mission,
                               MissionConfig, Notice, Outcome, Phase, Send, SetpointMode,
                               StartTrajectory, StopTrajectory, Target)
 
@@ -431,7 +431,7 @@ def test_preflight_waits_for_the_loop_to_be_set_up_when_asked():
 
 
 def test_chunked_statustext_is_reassembled():
-    from quadlink.mission import Telemetry
+    from quadlink.companion.mission import Telemetry
     tel = Telemetry(Target(1, 1))
     codec, rx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1), mavlink2.MAVLink(None)
     text = "Switching to OFFBOARD denied: no setpoints (stream one at > 2 Hz first)"

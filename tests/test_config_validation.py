@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-from quadlink.cli import main
-from quadlink.config import ConfigError, build_dataclass
-from quadlink.scenarios import load_scenario, load_vehicle
-from quadlink.trajectories import make_trajectory
+from quadlink.cli.main import main
+from quadlink.base.config import ConfigError, build_dataclass
+from quadlink.offline.scenarios import load_scenario, load_vehicle
+from quadlink.base.trajectories import make_trajectory
 from sim_bridge.disturbances import from_config
 from sim_bridge.noise import NoiseSpec
 from sim_bridge.vehicle_config import CONFIG_DIR, load_sim_config
@@ -242,7 +242,7 @@ def test_subprocess_exits_2_quickly(line, words, bad_files):
 
 
 def test_sim_child_module_exits_2_on_a_bad_config(bad_files):
-    r = subprocess.run([sys.executable, "-m", "quadlink.cmd_sim", "--config",
+    r = subprocess.run([sys.executable, "-m", "quadlink.cli.sim", "--config",
                         str(bad_files / "sim_range.toml")], capture_output=True, text=True, timeout=15)
     assert r.returncode == 2 and "flight.takeoff_alt_m" in r.stderr, r.stderr
     assert "ready" not in r.stdout

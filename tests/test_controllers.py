@@ -3,7 +3,7 @@ claims of the paper on the project's scenarios (SPEC.md "The paper's claims, as 
 
 The closed loop here is a small private harness (sim_bridge.physics at 1 kHz, control at
 1 kHz, take-off from the ground at the origin under the helix), so these tests do not depend on
-quadlink.simulate. Flights are cached per configuration: each runs once per session.
+quadlink.offline.simulate. Flights are cached per configuration: each runs once per session.
 """
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ from controllers.common import (DT_MAX_S, DT_MIN_S, CommandFilter, RotorModel, c
                                 project, switch, thrust_and_angles)
 from controllers.params import ModelParams
 from controllers.types import Command, Diagnostics, NonFiniteInput, Reference, State
-from quadlink.config import ConfigError, build_dataclass, load_toml
-from quadlink.trajectories import Helix
+from quadlink.base.config import ConfigError, build_dataclass, load_toml
+from quadlink.base.trajectories import Helix
 from sim_bridge.disturbances import SineSum
 from sim_bridge.params import VehicleParams
 from sim_bridge.physics import Physics
@@ -264,7 +264,7 @@ def _manual_inputs():
 
 
 def _applied_acc(cmd: Command):
-    from quadlink.frames import rotation_matrix
+    from quadlink.base.frames import rotation_matrix
     r = rotation_matrix(cmd.att_d_euler_rad)
     return tuple(cmd.thrust_n / MODEL.mass_kg * r[i][2] - (MODEL.g_m_s2 if i == 2 else 0.0)
                  for i in range(3))

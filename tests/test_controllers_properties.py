@@ -13,7 +13,7 @@ from controllers.common import (CommandFilter, RotorModel, body_rates, switch,
                                 thrust_and_angles, wrap_pi)
 from controllers.params import ModelParams
 from controllers.types import Reference, State
-from quadlink.frames import euler_rates_to_body_rates, rotation_matrix
+from quadlink.base.frames import euler_rates_to_body_rates, rotation_matrix
 from sim_bridge.dynamics import rk4_step
 from sim_bridge.mixer import mix, rotor_speeds_sq
 from sim_bridge.params import VehicleParams

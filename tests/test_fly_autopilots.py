@@ -19,9 +19,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.cmd_sim import make_server
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
+from quadlink.cli.sim import make_server
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
 
 from test_fly_support import fly_config, free_udp_port, sim_config_file
 
@@ -85,7 +85,7 @@ def test_nominal_helix_flies_alike_on_px4_and_ardupilot(tmp_path):
 
 
 def test_cli_stops_before_arming_when_arducopter_reads_thrust_as_a_climb_rate(tmp_path, capsys):
-    from quadlink.cli import main
+    from quadlink.cli.main import main
     srv, port = start_vehicle("ardupilot")
     try:
         rc = main(["fly", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "nominal",

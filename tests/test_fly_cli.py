@@ -11,7 +11,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.link import connect
+from quadlink.mavlink.link import connect
 
 from test_fly_failures import quadlink_cmd
 from test_fly_support import ENV, vehicle_thread

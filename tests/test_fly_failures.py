@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
 
 from test_fly_support import (ENV, fly_config, free_udp_port, sim_config_file, vehicle_process,
                               vehicle_thread, wait_for)

@@ -6,7 +6,7 @@ Torque setpoints run the paper's full attitude laws in the companion, so a torqu
 reproduce the offline closed loop within 20 % in steady RMS. Like for like means the offline
 run at the same control rate (100 Hz), with the disturbance clock the vehicle had when offboard
 began (its disturbance runs on its own simulated time, which includes the takeoff), started
-from the flight's initial state (hovering at the anchor: `offline_matched`). quadlink.simulate
+from the flight's initial state (hovering at the anchor: `offline_matched`). quadlink.offline.simulate
 itself (ground start, unshifted disturbance) is printed beside it: for the adaptive
 controllers its ground-start transient leaves different adaptive gains at t = 10 s. Rate flights go through the
 vehicle's PX4-style rate loop: their steady RMS is reported; the goal is absmc-ext <= 5 cm on
@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import pytest
 
-from quadlink.flightlog import CSV_NAME, read_csv
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
+from quadlink.companion.flightlog import CSV_NAME, read_csv
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
 
 from test_fly_support import fly_config, offline_matched, offline_reference, vehicle_thread
 
@@ -49,7 +49,7 @@ def report():
         print(f"{r['controller']:<10} {r['scenario']:<23} {r['setpoint']:<8} {1e3 * r['steady']:9.3f} "
               f"{1e3 * r['matched']:9.3f} {1e3 * r['offline']:9.3f} {r['rtf']:6.1f}")
     print("matched: the offline loop at 100 Hz from the flight's initial state with the vehicle's "
-          "disturbance clock; simulate: quadlink.simulate at 100 Hz (ground start)")
+          "disturbance clock; simulate: quadlink.offline.simulate at 100 Hz (ground start)")
 
 
 @pytest.mark.slow

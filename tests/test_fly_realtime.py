@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import pytest
 
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
 
 from test_fly_support import fly_config, vehicle_process
 

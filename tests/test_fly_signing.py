@@ -6,15 +6,15 @@ import os
 
 import pytest
 
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
-from quadlink.signing import load_key
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
+from quadlink.mavlink.signing import load_key
 
 from test_fly_support import fly_config, free_udp_port
 
 
 def signing_vehicle(key_file):
-    from quadlink.cmd_sim import make_server
+    from quadlink.cli.sim import make_server
     dead = free_udp_port()
     return make_server(None, "nominal", lockstep=True, signing_key_file=str(key_file),
                        api_bind_port=0, gcs_bind_port=0, api_remote_port=dead, gcs_remote_port=dead)
@@ -37,7 +37,7 @@ def test_unsigned_companion_is_told_why_nothing_answers(tmp_path):
     # With signing on, the vehicle does not move its replies to an address that sent only
     # unsigned frames (an unsigned HEARTBEAT is allow-listed but must not hijack the link:
     # test_reliability_signing.py), so an unsigned companion hears nothing at all.
-    from quadlink.link import ConnectError
+    from quadlink.mavlink.link import ConnectError
     key_file = tmp_path / "key.hex"
     key_file.write_text(os.urandom(32).hex() + "\n")
     with signing_vehicle(key_file) as server:

@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 
 import controllers
-from quadlink.offboard import FlyConfig
-from quadlink.scenarios import load_scenario
+from quadlink.companion.offboard import FlyConfig
+from quadlink.offline.scenarios import load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -44,7 +44,7 @@ def sim_config_file(tmp_path: Path, **failsafe) -> Path:
 @contextlib.contextmanager
 def vehicle_thread(scenario: str | None = "nominal", *, lockstep: bool = True, config=None):
     """The bundled vehicle in this process (it can be inspected: server.vehicle.ap ...)."""
-    from quadlink.cmd_sim import make_server
+    from quadlink.cli.sim import make_server
     dead = free_udp_port()
     server = make_server(str(config) if config else None, scenario, lockstep=lockstep,
                          api_bind_port=0, gcs_bind_port=0, api_remote_port=dead, gcs_remote_port=dead)
@@ -57,9 +57,9 @@ def vehicle_thread(scenario: str | None = "nominal", *, lockstep: bool = True, c
 
 @contextlib.contextmanager
 def vehicle_process(scenario: str | None = "nominal", *, lockstep: bool = True, config=None):
-    """`python -m quadlink.cmd_sim` as a child process; yields (Popen, api_port)."""
+    """`python -m quadlink.cli.sim` as a child process; yields (Popen, api_port)."""
     dead = free_udp_port()
-    cmd = [sys.executable, "-m", "quadlink.cmd_sim", "--api-port", "0", "--gcs-port", "0",
+    cmd = [sys.executable, "-m", "quadlink.cli.sim", "--api-port", "0", "--gcs-port", "0",
            "--api-remote-port", str(dead), "--gcs-remote-port", str(dead), "--quiet"]
     if lockstep:
         cmd.append("--lockstep")
@@ -102,10 +102,10 @@ def fly_config(port: int, log_dir: Path, *, controller="absmc-ext", scenario="no
 
 def offline_reference(controller: str, scenario: str, *, rate_hz: float, duration_s: float,
                       disturbance_t0_s: float = 0.0) -> dict:
-    """quadlink.simulate at the flight's control rate, optionally with the disturbance clock
+    """quadlink.offline.simulate at the flight's control rate, optionally with the disturbance clock
     shifted to where the vehicle's was when offboard began (the vehicle's disturbance runs on
     its own simulated time, which includes takeoff)."""
-    from quadlink.simulate import simulate
+    from quadlink.offline.simulate import simulate
     scn = load_scenario(scenario)
     timing = dataclasses.replace(scn.timing, duration_s=duration_s,
                                  steady_from_s=min(scn.timing.steady_from_s, duration_s / 2))
@@ -127,14 +127,14 @@ STATE_COLUMNS = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phi_do
 
 
 def offline_matched(controller: str, scenario: str, log: dict, *, rate_hz: float, duration_s: float) -> dict:
-    """quadlink.simulate started where the MAVLink flight started: from the vehicle's state when
+    """quadlink.offline.simulate started where the MAVLink flight started: from the vehicle's state when
     offboard began (hovering at the anchor, not at rest on the ground), against the same
     anchored reference, with the disturbance clock where the vehicle's was. For the adaptive
     controllers the ground start's large initial transient leaves different adaptive gains at
     t = 10 s, which changes the steady error by 20-50 %, so this is the like-for-like reference
     for a torque flight."""
-    from quadlink.simulate import simulate
-    from quadlink.trajectories import anchored
+    from quadlink.offline.simulate import simulate
+    from quadlink.base.trajectories import anchored
 
     scn = load_scenario(scenario)
     timing = dataclasses.replace(scn.timing, duration_s=duration_s,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from quadlink import frames
+from quadlink.base import frames
 
 ang = st.floats(-math.pi + 1e-6, math.pi - 1e-6)
 pitch = st.floats(-1.4, 1.4)

@@ -1,4 +1,4 @@
-"""quadlink.predict: latency compensation (the state predicted to when a setpoint acts)."""
+"""quadlink.companion.predict: latency compensation (the state predicted to when a setpoint acts)."""
 from __future__ import annotations
 
 import math
@@ -8,10 +8,10 @@ import pytest
 
 from controllers.params import ModelParams
 from controllers.types import Command, Diagnostics, State
-from quadlink import frames
-from quadlink.mission import Target
-from quadlink.offboard import SetpointEncoder, ThrustScale
-from quadlink.predict import ClockOffset, RoundTrip, predict_state
+from quadlink.base import frames
+from quadlink.companion.mission import Target
+from quadlink.companion.offboard import SetpointEncoder, ThrustScale
+from quadlink.companion.predict import ClockOffset, RoundTrip, predict_state
 
 M = ModelParams()
 HOVER = M.mass_kg * M.g_m_s2

@@ -17,8 +17,8 @@ import time
 
 import pytest
 
-from quadlink.config import ConfigError
-from quadlink.relay import (FaultPipeline, FaultSpec, Relay, RelayConfig, RelayError,
+from quadlink.base.config import ConfigError
+from quadlink.mavlink.relay import (FaultPipeline, FaultSpec, Relay, RelayConfig, RelayError,
                             TO_COMPANION, TO_VEHICLE, parse_hostport, parse_outage)
 
 LOOPBACK = "127.0.0.1"
@@ -501,7 +501,7 @@ def test_cli_json_and_duration(ends):
 
 def run_cli(capsys, *args):
     """`quadlink relay ARGS` in-process: (exit status, stderr)."""
-    from quadlink.cli import main
+    from quadlink.cli.main import main
     try:
         status = main(["relay", *args])
     except SystemExit as e:             # argparse usage errors

@@ -18,8 +18,8 @@ import time
 
 import pytest
 
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
 
 from test_fly_support import ENV, REPO, assert_estimates_in_bounds, fly_config, vehicle_process
 

@@ -2,8 +2,8 @@
 
 Vehicle: real UDP datagrams into the bundled vehicle's API link (`UdpLink.receive`, then
 `SimVehicle.handle`, exactly what `VehicleServer.run` does with them). Companion: datagrams
-through `quadlink.link.Link.receive` (fed from an in-memory transport) into
-`quadlink.mission.Mission.handle`. Either side must not raise, must not stall, and must not
+through `quadlink.mavlink.link.Link.receive` (fed from an in-memory transport) into
+`quadlink.companion.mission.Mission.handle`. Either side must not raise, must not stall, and must not
 change state (armed, mode, parameters, the applied setpoint, the mission's phase); every
 rejection must show in a counter.
 
@@ -24,8 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.link import Link, UdpTransport
-from quadlink.mission import PX4, Mission, MissionConfig, Phase, Target
+from quadlink.mavlink.link import Link, UdpTransport
+from quadlink.companion.mission import PX4, Mission, MissionConfig, Phase, Target
 
 from test_fly_support import free_udp_port
 
@@ -165,7 +165,7 @@ datagram = st.one_of(
 
 @pytest.fixture(scope="module")
 def vehicle():
-    from quadlink.cmd_sim import make_server
+    from quadlink.cli.sim import make_server
     dead = free_udp_port()
     server = make_server(None, "nominal", lockstep=False, api_bind_port=0, gcs_bind_port=0,
                          api_remote_port=dead, gcs_remote_port=dead)   # not started: we drive it
@@ -282,7 +282,7 @@ class QueueTransport(UdpTransport):
     """In-memory datagrams for `Link.receive` (a UdpTransport without a socket)."""
 
     def __init__(self):
-        from quadlink.link import Endpoint
+        from quadlink.mavlink.link import Endpoint
         self.endpoint = Endpoint("udpout", "127.0.0.1", 14580)
         self.inbox: list[bytes] = []
         self.sent: list[bytes] = []

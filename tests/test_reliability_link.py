@@ -1,4 +1,4 @@
-"""Faults on the link (quadlink.relay) and controller integrity (issue 5, points 2 and 5).
+"""Faults on the link (quadlink.mavlink.relay) and controller integrity (issue 5, points 2 and 5).
 
 Loss and delay are flown in real time: in lockstep a lost setpoint is a lost simulation step
 and a delay costs no simulated time, so neither would mean what it means on a real link.
@@ -19,9 +19,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 import controllers
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
-from quadlink.relay import FaultSpec, Relay, RelayConfig
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
+from quadlink.mavlink.relay import FaultSpec, Relay, RelayConfig
 
 from test_fly_support import (assert_estimates_in_bounds, fly_config, sim_config_file, vehicle_process,
                               vehicle_thread, wait_for)
@@ -213,7 +213,7 @@ class DriftingReference:
 
 
 def test_diverging_flight_is_aborted_to_hold_and_land(tmp_path):
-    from quadlink.scenarios import load_scenario
+    from quadlink.offline.scenarios import load_scenario
     with vehicle_thread("nominal", lockstep=True) as server:
         ctrl = DriftingReference(load_scenario("nominal").model)
         res = fly(fly_config(server.ports["api"], tmp_path, duration_s=20.0, controller_obj=ctrl,
@@ -237,8 +237,8 @@ def test_max_error_must_be_positive():
 
 @pytest.mark.parametrize("scenario", ["nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise"])
 def test_adaptive_estimates_stay_inside_their_projection_bounds_offline(scenario):
-    from quadlink.scenarios import load_scenario
-    from quadlink.simulate import simulate
+    from quadlink.offline.scenarios import load_scenario
+    from quadlink.offline.simulate import simulate
     scn = load_scenario(scenario)
     for name in ("absmc", "absmc-ext"):
         ctrl = controllers.make_controller(name, scn.model)

@@ -12,9 +12,9 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.mission import Outcome
-from quadlink.offboard import fly
-from quadlink.signing import enable_signing, load_key
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import fly
+from quadlink.mavlink.signing import enable_signing, load_key
 
 from test_fly_support import fly_config, free_udp_port
 
@@ -22,7 +22,7 @@ PX4_OFFBOARD = 6 << 16
 
 
 def make_vehicle(key_file, *, lockstep=True):
-    from quadlink.cmd_sim import make_server
+    from quadlink.cli.sim import make_server
     dead = free_udp_port()
     return make_server(None, "nominal", lockstep=lockstep, signing_key_file=str(key_file),
                        api_bind_port=0, gcs_bind_port=0, api_remote_port=dead, gcs_remote_port=dead)
@@ -182,7 +182,8 @@ def test_unsigned_heartbeat_does_not_redirect_the_link(tmp_path):
 def test_signing_key_is_wired_on_sim_fly_and_relay_command_lines(tmp_path):
     import argparse
 
-    from quadlink import cmd_fly, cmd_sim
+    from quadlink.cli import fly as cmd_fly
+    from quadlink.cli import sim as cmd_sim
     # (the relay forwards bytes and takes no key: cmd_relay's docstring; a signed flight through
     # it is in test_reliability_link.py)
     for mod in (cmd_sim, cmd_fly):

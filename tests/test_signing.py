@@ -8,9 +8,9 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink import signing as sg
-from quadlink.config import ConfigError
-from quadlink.signing import SigningPolicy
+from quadlink.mavlink import signing as sg
+from quadlink.base.config import ConfigError
+from quadlink.mavlink.signing import SigningPolicy
 
 NOW_S = 1_750_000_000.0                 # a fixed "now" (2025) for the policy's clock
 KEY = sg.passphrase_to_key("quadlink test key")
@@ -91,7 +91,7 @@ def test_missing_key_file_points_at_keygen(tmp_path):
 @pytest.fixture
 def run_cli(capsys):
     """`quadlink ARGS` in-process: (exit status, stdout, stderr)."""
-    import quadlink.cli as cli
+    import quadlink.cli.main as cli
 
     def run(*args):
         try:
@@ -373,7 +373,7 @@ def test_stats_are_frozen():
 
 def test_signed_link_over_udp_through_a_duplicating_relay():
     """The relay is transparent to signing: its duplicates arrive as replays and are refused."""
-    from quadlink.relay import FaultSpec, Relay, RelayConfig, TO_VEHICLE
+    from quadlink.mavlink.relay import FaultSpec, Relay, RelayConfig, TO_VEHICLE
     now = time.time()
     companion_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     vehicle_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

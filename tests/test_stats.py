@@ -1,4 +1,4 @@
-"""Constant-memory loop statistics (quadlink.stats) and the spin tuner of the real-time loop."""
+"""Constant-memory loop statistics (quadlink.base.stats) and the spin tuner of the real-time loop."""
 from __future__ import annotations
 
 import random
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from quadlink.offboard import Scheduler, SpinTuner, wait_until
-from quadlink.stats import Distribution, Intervals, SlidingMin
+from quadlink.companion.offboard import Scheduler, SpinTuner, wait_until
+from quadlink.base.stats import Distribution, Intervals, SlidingMin
 
 
 def exact_rank(values, q):

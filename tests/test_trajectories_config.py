@@ -3,9 +3,9 @@ import math
 
 import pytest
 
-from quadlink.config import ConfigError
-from quadlink.scenarios import load_scenario, load_vehicle, scenario_names
-from quadlink.trajectories import TRAJECTORIES, anchored, make_trajectory
+from quadlink.base.config import ConfigError
+from quadlink.offline.scenarios import load_scenario, load_vehicle, scenario_names
+from quadlink.base.trajectories import TRAJECTORIES, anchored, make_trajectory
 
 
 def _num_diff(f, t, h=1e-5):

@@ -298,7 +298,7 @@ def test_guid_timeout_levels_the_vehicle_with_zero_climb_rate_and_stays_guided()
     d, out = b.tick_until(t_sp + timeout + 0.01)
     assert b.ap.mode is Mode.GUIDED and b.ap.armed  # no mode change, no failsafe
     assert isinstance(d, inner.AttitudeDemand) and d.climb_up_m_s == 0.0 and math.isnan(d.thrust_norm)
-    from quadlink.frames import quat_to_euler
+    from quadlink.base.frames import quat_to_euler
     assert quat_to_euler(d.q_nwu) == pytest.approx((0.0, 0.0, 1.2))  # level, keeping the yaw
     assert any("GUID_TIMEOUT" in t and "levelling, holding altitude" in t for t in texts(out)), texts(out)
     b.send(rates(thrust=0.4))  # a new setpoint resumes tracking
@@ -400,7 +400,7 @@ def test_thrust_as_thrust_with_guid_options_8():
 def test_guided_thrust_gets_arducopters_angle_boost_unless_atc_angle_boost_0():
     """mode_guided.cpp: set_throttle_out(thrust, apply_angle_boost=true): a tilted attitude
     setpoint with thrust = hover / cos(tilt) climbs unless ATC_ANGLE_BOOST = 0."""
-    from quadlink.frames import euler_to_quat, quat_nwu_to_ned
+    from quadlink.base.frames import euler_to_quat, quat_nwu_to_ned
     roll = math.radians(20.0)
     q = quat_nwu_to_ned(euler_to_quat((roll, 0.0, 0.0)))
     vz = {}
@@ -424,7 +424,7 @@ def test_after_guid_timeout_the_vehicle_levels_and_holds_its_altitude():
     (and drifts: there is no position hold in its angle control)."""
     veh = _sim(guid_options=8, atc_angle_boost=0)
     _take_off(veh, 5.0)
-    from quadlink.frames import euler_to_quat, quat_nwu_to_ned
+    from quadlink.base.frames import euler_to_quat, quat_nwu_to_ned
     roll = math.radians(10.0)
     q = quat_nwu_to_ned(euler_to_quat((-roll, 0.0, 0.0)))  # FRD roll right = NWU roll -10 deg
     _stream(veh, attitude(q, thrust=HOVER / math.cos(roll)), 0.5)
@@ -486,7 +486,7 @@ def ardupilot():
 
     def make(lockstep=True, speed=1.0, **kw):
         udp = Client()
-        from quadlink.cmd_sim import make_server
+        from quadlink.cli.sim import make_server
         srv = make_server(autopilot="ardupilot", lockstep=lockstep, speed=speed, tcp_port=0,
                           udp_bind_port=0, udp_remote_port=udp.port, **kw)
         udp.dst = ("127.0.0.1", srv.ports["gcs"])
@@ -570,8 +570,8 @@ def test_pymavlink_tcp_connects_like_to_ardupilot_sitl_and_flies(ardupilot):
 
 
 def test_a_new_tcp_client_replaces_the_old_and_cli_ports_belong_to_the_personality(ardupilot):
-    from quadlink.cmd_sim import make_server
-    from quadlink.config import ConfigError
+    from quadlink.cli.sim import make_server
+    from quadlink.base.config import ConfigError
     srv, _ = ardupilot(lockstep=False)
     port = srv.ports["api"]
     codec = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
@@ -599,8 +599,8 @@ def test_a_new_tcp_client_replaces_the_old_and_cli_ports_belong_to_the_personali
 
 
 def test_cli_sim_runs_as_ardupilot_and_config_key_is_validated(capsys, tmp_path):
-    from quadlink.cli import main
-    from quadlink.config import ConfigError
+    from quadlink.cli.main import main
+    from quadlink.base.config import ConfigError
     rc = main(["sim", "--autopilot", "ardupilot", "--duration", "0.3", "--tcp-port", "0",
                "--udp-port", "0", "--udp-remote-port", "9", "--speed", "2", "--quiet"])
     out = capsys.readouterr().out

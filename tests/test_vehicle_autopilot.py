@@ -416,7 +416,7 @@ def test_sim_vehicle_takes_off_holds_and_lands_without_network():
 
 
 def test_scenario_sets_the_true_vehicle_and_disturbance_and_hold_rejects_it():
-    from quadlink.cmd_sim import apply_scenario
+    from quadlink.cli.sim import apply_scenario
     base = load_sim_config()
     cfg = apply_scenario(base, "disturbed_unknown_drag")
     assert cfg.scenario_name == "disturbed_unknown_drag"
@@ -436,8 +436,8 @@ def test_scenario_sets_the_true_vehicle_and_disturbance_and_hold_rejects_it():
 
 
 def test_unknown_scenario_is_a_config_error():
-    from quadlink.config import ConfigError
-    from quadlink.cmd_sim import apply_scenario
+    from quadlink.base.config import ConfigError
+    from quadlink.cli.sim import apply_scenario
     with pytest.raises(ConfigError, match="unknown scenario 'nominl'.*did you mean 'nominal'"):
         apply_scenario(load_sim_config(), "nominl")
 
@@ -501,7 +501,7 @@ def test_rtl_climbs_returns_home_and_lands():
 
 
 def test_config_typos_name_file_line_and_key(tmp_path):
-    from quadlink.config import ConfigError
+    from quadlink.base.config import ConfigError
     vehicle = load_sim_config().path.parent / "vehicle.toml"
     bad = tmp_path / "sim.toml"
     bad.write_text(f'vehicle_file = "{vehicle}"\n[failsafe]\noffboard_los_timeout_s = 2.0\n')

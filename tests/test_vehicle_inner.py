@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from quadlink import frames
+from quadlink.base import frames
 from sim_bridge import inner
 from sim_bridge.params import VehicleParams
 from sim_bridge.physics import Physics

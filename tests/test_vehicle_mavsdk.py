@@ -17,7 +17,7 @@ from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import AttitudeRate, Offboard  # noqa: E402
 from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
 
-from quadlink.cmd_sim import make_server  # noqa: E402
+from quadlink.cli.sim import make_server  # noqa: E402
 
 SPEED = 2.0
 

@@ -21,7 +21,7 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from quadlink.cmd_sim import make_server  # noqa: E402
+from quadlink.cli.sim import make_server  # noqa: E402
 from sim_bridge.autopilot import px4_custom_mode  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
@@ -253,7 +253,7 @@ def test_connect_identity_and_telemetry_units(vehicle):
     assert alt.altitude_amsl == pytest.approx(home.alt_m + 2.5, abs=0.05)
     # quaternion (w, x, y, z), FRD -> NED: same attitude as ATTITUDE's Euler angles
     aq = api.last["ATTITUDE_QUATERNION"]
-    from quadlink.frames import quat_to_euler
+    from quadlink.base.frames import quat_to_euler
     e = quat_to_euler((aq.q1, aq.q2, aq.q3, aq.q4))
     assert e == pytest.approx((att.roll, att.pitch, att.yaw), abs=0.01)
     assert aq.q1 == pytest.approx(math.cos(math.pi / 4), abs=0.02) and aq.q4 == pytest.approx(math.sin(math.pi / 4), abs=0.02)
@@ -321,7 +321,7 @@ def test_offboard_rate_setpoints_act_like_the_physics_says(vehicle):
     assert 0.3 < (att.yaw - y0) % (2 * math.pi) < 0.6
     # attitude quaternion (w, x, y, z): 10 deg roll right, keeping the heading
     yaw = att.yaw
-    from quadlink.frames import euler_to_quat
+    from quadlink.base.frames import euler_to_quat
     q = euler_to_quat((math.radians(10.0), 0.0, yaw))
     api.step(attitude(q, HOVER / math.cos(math.radians(10.0))), 150)
     att = api.last["ATTITUDE"]
@@ -740,7 +740,7 @@ def test_gcs_link_is_multi_peer_and_api_single_peer_in_both_personalities():
 
 def test_child_process_starts_serves_and_stops_cleanly_on_sigint():
     client = Client()
-    cmd = [sys.executable, "-m", "quadlink.cmd_sim", "--lockstep", "--api-port", "0", "--gcs-port", "0",
+    cmd = [sys.executable, "-m", "quadlink.cli.sim", "--lockstep", "--api-port", "0", "--gcs-port", "0",
            "--api-remote-port", str(client.port), "--gcs-remote-port", str(client.port), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
@@ -811,7 +811,7 @@ def test_lockstep_throughput_in_flight(vehicle):
 
 
 def test_quadlink_cli_sim_subcommand_runs_and_reports(capsys):
-    from quadlink.cli import main
+    from quadlink.cli.main import main
     rc = main(["sim", "--duration", "0.5", "--api-port", "0", "--gcs-port", "0",
                "--api-remote-port", "9", "--gcs-remote-port", "9", "--speed", "4"])
     out = capsys.readouterr().out

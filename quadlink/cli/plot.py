@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .flightlog import CSV_NAME, METRICS_NAME, read_csv
+from quadlink.companion.flightlog import CSV_NAME, METRICS_NAME, read_csv
 
 
 def add_parser(sub):
@@ -24,7 +24,7 @@ def add_parser(sub):
 
 
 def _load(path: Path):
-    from .config import ConfigError
+    from quadlink.base.config import ConfigError
     csv_path = path / CSV_NAME if path.is_dir() else path
     if not csv_path.exists():
         raise ConfigError(f"{path}: no {CSV_NAME} here (is it a `quadlink fly` log directory?)")
@@ -49,7 +49,7 @@ def _load(path: Path):
 
 def plot_dir(*paths, out=None, title=None) -> list[Path]:
     """Draw the figure set for one or more logs; returns the files written."""
-    from .plots import figure_set
+    from quadlink.offline.plots import figure_set
     paths = [Path(p) for p in paths]
     logs, metas = {}, []
     for p in paths:

@@ -292,10 +292,10 @@ class Link:
         return self.transport.endpoint
 
     def set_signing_key(self, secret_key: bytes, link_id: int = 0) -> None:
-        """MAVLink 2 signing (quadlink.signing): outgoing frames are signed; incoming frames
+        """MAVLink 2 signing (quadlink.mavlink.signing): outgoing frames are signed; incoming frames
         are believed only if correctly signed (or a HEARTBEAT / RADIO_STATUS, the usual
         allow-list). Rejections are counted in `signing_rejected`."""
-        from .signing import SigningPolicy
+        from quadlink.mavlink.signing import SigningPolicy
         self.policy = SigningPolicy(secret_key)
         self.policy.attach(self.mav, link_id=link_id)
 

@@ -1,6 +1,6 @@
 """Figures shared by `simulate --plot`, `compare --plot-dir` and `quadlink plot LOG_DIR`.
 
-Every function takes flight logs as dicts of arrays keyed by quadlink.simulate.LOG_FIELDS
+Every function takes flight logs as dicts of arrays keyed by quadlink.offline.simulate.LOG_FIELDS
 (the CSV columns of a flight log are the same names), so offline runs and MAVLink flights
 draw identically.
 """

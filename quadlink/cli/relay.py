@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 
-from .config import ConfigError
+from quadlink.base.config import ConfigError
 
 _FACE = {"both": ("to_vehicle", "to_companion"), "to-vehicle": ("to_vehicle",),
          "to-companion": ("to_companion",)}
@@ -67,17 +67,17 @@ def _seed(text):
 
 
 def _listen(text):
-    from .relay import parse_hostport
+    from quadlink.mavlink.relay import parse_hostport
     return parse_hostport(text, "address", allow_port_zero=True)
 
 
 def _to(text):
-    from .relay import parse_hostport
+    from quadlink.mavlink.relay import parse_hostport
     return parse_hostport(text, "address")
 
 
 def _outage(text):
-    from .relay import parse_outage
+    from quadlink.mavlink.relay import parse_outage
     return parse_outage(text, "window")
 
 
@@ -125,7 +125,7 @@ def add_parser(sub):
 
 
 def build_config(args):
-    from .relay import FaultSpec, RelayConfig
+    from quadlink.mavlink.relay import FaultSpec, RelayConfig
     try:
         faults = FaultSpec(loss=args.loss, delay_ms=args.delay, jitter_ms=args.jitter,
                            duplicate=args.duplicate, reorder=args.reorder,
@@ -152,7 +152,7 @@ def _describe(spec) -> str:
 
 
 def run(args) -> int:
-    from .relay import Relay, RelayError
+    from quadlink.mavlink.relay import Relay, RelayError
     cfg = build_config(args)
     relay = Relay(cfg)
     try:

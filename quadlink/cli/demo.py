@@ -45,14 +45,14 @@ def run(args) -> int:
     import dataclasses
     import json
 
-    from .cmd_fly import Console, loop_line
-    from .cmd_plot import plot_dir
-    from .cmd_sim import make_server
-    from .config import ConfigError, check_output_dir
-    from .gains import load_gains
-    from .offboard import FlyConfig, fly
-    from .report import table
-    from .scenarios import load_scenario
+    from quadlink.cli.main.fly import Console, loop_line
+    from quadlink.cli.main.plot import plot_dir
+    from quadlink.cli.main.sim import make_server
+    from quadlink.base.config import ConfigError, check_output_dir
+    from quadlink.base.gains import load_gains
+    from quadlink.companion.offboard import FlyConfig, fly
+    from quadlink.offline.report import table
+    from quadlink.offline.scenarios import load_scenario
 
     scn = load_scenario(args.scenario)
     load_gains(args.controller)  # a bad name fails here, before anything starts
@@ -86,7 +86,7 @@ def run(args) -> int:
         m["scenario"] = f"{scn.name} (MAVLink)"
         rows.append(m)
     if not args.no_offline and res.metrics is not None:
-        from .simulate import simulate
+        from quadlink.offline.simulate import simulate
         offline_scn = dataclasses.replace(scn, timing=dataclasses.replace(scn.timing, control_rate_hz=args.rate))
         off = simulate(args.controller, offline_scn).metrics
         off = dict(off, scenario=f"{scn.name} (offline)")

@@ -65,7 +65,7 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .config import ConfigError
+from quadlink.base.config import ConfigError
 
 KEY_LEN_B = 32
 MAVLINK_EPOCH_UNIX_S = 1420070400          # 2015-01-01T00:00:00Z

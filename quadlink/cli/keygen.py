@@ -18,7 +18,7 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    from .signing import write_key_file
+    from quadlink.mavlink.signing import write_key_file
     path = write_key_file(args.file, force=args.force, as_hex=args.hex)
     form = "64 hex digits" if args.hex else "32 raw bytes"
     print(f"wrote a new signing key to {path} ({form}, mode 0600)")

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from controllers.params import ModelParams
 from controllers.types import State
 
-from . import frames
-from .stats import SlidingMin
+from quadlink.base import frames
+from quadlink.base.stats import SlidingMin
 
 
 @dataclass(frozen=True)

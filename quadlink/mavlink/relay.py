@@ -51,7 +51,7 @@ import threading
 import time
 from typing import Callable
 
-from .config import ConfigError
+from quadlink.base.config import ConfigError
 
 TO_VEHICLE = "to_vehicle"
 TO_COMPANION = "to_companion"

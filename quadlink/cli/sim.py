@@ -7,7 +7,7 @@ ArduCopter-like autopilot on MAVLink) in the foreground until Ctrl-C.
                  ArduPilot: [--tcp-port N] [--udp-port N] [--udp-remote-port N]
 
 `make_server(...)` builds the same vehicle for tests (in a thread: `server.start()`), and
-`python -m quadlink.cmd_sim ...` runs it as a child process; it prints one line once its links
+`python -m quadlink.cli.sim ...` runs it as a child process; it prints one line once its links
 are bound (port 0 = any free port): "quadlink sim: ready api=PORT gcs=PORT ..." as PX4,
 "quadlink sim: ready tcp=PORT udp=PORT ..." as ArduPilot.
 """
@@ -23,7 +23,7 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from .config import ConfigError  # noqa: E402
+from quadlink.base.config import ConfigError  # noqa: E402
 
 PORT_OPTIONS = (("api_port", "api_bind_port"), ("api_remote_port", "api_remote_port"),
                 ("gcs_port", "gcs_bind_port"), ("gcs_remote_port", "gcs_remote_port"),
@@ -91,7 +91,7 @@ def make_server(config: str | None = None, scenario: str | None = None, *, autop
     from sim_bridge.server import VehicleServer
     from sim_bridge.vehicle_config import AUTOPILOTS, load_sim_config
 
-    from .signing import load_key
+    from quadlink.mavlink.signing import load_key
     cfg = load_sim_config(config)
     if autopilot is not None:
         if autopilot not in AUTOPILOTS:
@@ -127,15 +127,15 @@ def _option_of(setting: str) -> str:
 
 def apply_scenario(cfg, name: str):
     """The vehicle config with the true vehicle and disturbance of configs/scenarios/NAME.toml
-    (or a path), loaded and validated by quadlink.scenarios. The scenario's [true_vehicle]
+    (or a path), loaded and validated by quadlink.offline.scenarios. The scenario's [true_vehicle]
     overrides apply on top of the config's own vehicle file; its reference, noise and timing
     belong to the offline simulation and the companion, not to the vehicle."""
     import dataclasses
 
     from sim_bridge.params import VehicleParams
 
-    from .config import build_dataclass, load_toml
-    from .scenarios import load_scenario
+    from quadlink.base.config import build_dataclass, load_toml
+    from quadlink.offline.scenarios import load_scenario
     sc = load_scenario(name)
     overrides = load_toml(sc.path).get("true_vehicle", {}) if sc.path else {}
     truth = build_dataclass(VehicleParams, overrides, sc.path, "true_vehicle", base=cfg.vehicle)
@@ -213,7 +213,7 @@ def summary(server, wall_s: float) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m quadlink.cmd_sim", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m quadlink.cli.sim", description=__doc__.splitlines()[0])
     _add_arguments(p)
     args = p.parse_args(argv)
     try:

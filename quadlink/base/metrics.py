@@ -43,3 +43,11 @@ def _rms(x) -> float | None:
     if x.size == 0:
         return None
     return float(math.sqrt(float(np.mean(x * x))))
+
+
+def true_drag_targets(scn) -> dict:
+    """What the drag estimates should learn in scenario `scn` (its true vehicle): kf/m per
+    position axis and ka/I per attitude axis."""
+    v = scn.true_vehicle
+    return {"position": [v.kfx_n_s_m / v.mass_kg, v.kfy_n_s_m / v.mass_kg, v.kfz_n_s_m / v.mass_kg],
+            "attitude": [v.kax_nm_s2 / v.ixx_kg_m2, v.kay_nm_s2 / v.iyy_kg_m2, v.kaz_nm_s2 / v.izz_kg_m2]}

@@ -14,7 +14,20 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def _default_config_dir() -> Path:
+    """The bundled configs: `quadlink/configs/` in an installed wheel (package data), or the
+    checkout's top-level `configs/` in an editable install or a source tree."""
+    package = Path(__file__).resolve().parents[1]
+    for candidate in (package / "configs", package.parent / "configs"):
+        if (candidate / "vehicle.toml").is_file():
+            return candidate
+    raise RuntimeError(f"quadlink's bundled configs are missing (looked in {package / 'configs'} "
+                       f"and {package.parent / 'configs'}): reinstall quadlink")
+
+
+CONFIG_DIR = _default_config_dir()
 
 
 class ConfigError(ValueError):

@@ -15,8 +15,8 @@ from sim_bridge import disturbances
 from sim_bridge.noise import NoiseSpec
 from sim_bridge.params import VehicleParams
 
-from .config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
-from .trajectories import make_trajectory
+from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+from quadlink.base.trajectories import make_trajectory
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
 VEHICLE_FILE = CONFIG_DIR / "vehicle.toml"

@@ -1,4 +1,4 @@
-"""`quadlink` command line: a thin dispatcher. Each subcommand lives in quadlink/cmd_<name>.py
+"""`quadlink` command line: a thin dispatcher. Each subcommand lives in quadlink/cli/<name>.py
 with `add_parser(subparsers)` that sets `func(args) -> exit status`."""
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from quadlink import __version__
     p = argparse.ArgumentParser(
         prog="quadlink",
         description="Fly the paper's nonlinear quadrotor controllers offline, against the "
@@ -25,9 +25,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     for name in SUBCOMMANDS:
         try:
-            mod = importlib.import_module(f"quadlink.cmd_{name}")
+            mod = importlib.import_module(f"quadlink.cli.{name}")
         except ModuleNotFoundError as e:
-            if e.name == f"quadlink.cmd_{name}":
+            if e.name == f"quadlink.cli.{name}":
                 continue
             raise
         mod.add_parser(sub)
@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    from .config import ConfigError
+    from quadlink.base.config import ConfigError
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

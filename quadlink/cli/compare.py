@@ -18,12 +18,12 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    from .config import ConfigError, check_output_dir, suggest
-    from .gains import controller_names
-    from .report import table
-    from .scenarios import load_scenario, scenario_names
-    from .simulate import simulate
-    from .plots import figure_set
+    from quadlink.base.config import ConfigError, check_output_dir, suggest
+    from quadlink.base.gains import controller_names
+    from quadlink.offline.report import table
+    from quadlink.offline.scenarios import load_scenario, scenario_names
+    from quadlink.offline.simulate import simulate
+    from quadlink.offline.plots import figure_set
     names = scenario_names() if args.scenario == "all" else [args.scenario]
     ctrls = list(controller_names())
     if args.controllers:

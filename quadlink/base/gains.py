@@ -9,7 +9,7 @@ import controllers
 from controllers.common import SWITCHES
 from controllers.params import ModelParams
 
-from .config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
 
 GAINS_FILE = CONFIG_DIR / "controllers.toml"
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, fields
 from controllers.common import new_reference
 from controllers.types import Reference
 
-from .config import ConfigError, _coerce, suggest, where
+from quadlink.base.config import ConfigError, _coerce, suggest, where
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 fly a reference trajectory with one of the controllers, and hand the vehicle back (hold, land,
 disarm) whatever happens. The autopilot is identified from its heartbeat (docs/autopilots.md).
 
-The work is in quadlink.offboard (`fly(FlyConfig)`), quadlink.mission and quadlink.link; this
+The work is in quadlink.companion.offboard (`fly(FlyConfig)`), quadlink.companion.mission and quadlink.mavlink.link; this
 module only turns arguments into a FlyConfig and the result into output and an exit status.
 """
 from __future__ import annotations
@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from .mission import EXIT_CODES, EXIT_CONNECT_FAILED
+from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
 
 EPILOG = """\
 setpoint levels:
@@ -103,12 +103,12 @@ class _Formatter(__import__("argparse").RawDescriptionHelpFormatter):
 
 def build_config(args, *, notice=None, status=None):
     """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
-    from .config import ConfigError, check_output_dir, suggest
-    from .offboard import FlyConfig
-    from .scenarios import load_scenario, load_vehicle, model_from_vehicle
-    from .trajectories import TRAJECTORIES, make_trajectory
-    from .gains import load_gains
-    from .link import BadUrl, parse_url
+    from quadlink.base.config import ConfigError, check_output_dir, suggest
+    from quadlink.companion.offboard import FlyConfig
+    from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle
+    from quadlink.base.trajectories import TRAJECTORIES, make_trajectory
+    from quadlink.base.gains import load_gains
+    from quadlink.mavlink.link import BadUrl, parse_url
     try:
         parse_url(args.connect)
     except BadUrl as e:
@@ -132,7 +132,7 @@ def build_config(args, *, notice=None, status=None):
         duration = args.duration
     signing_key = None
     if args.signing_key:
-        from .signing import load_key
+        from quadlink.mavlink.signing import load_key
         signing_key = load_key(args.signing_key)
     log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
     check_output_dir(log_dir, "--log")  # the log opens before connecting: fail here, with exit 2
@@ -193,9 +193,9 @@ class Console:
 
 
 def run(args) -> int:
-    from .link import ConnectError
-    from .mission import UnsupportedAutopilot
-    from .offboard import fly
+    from quadlink.mavlink.link import ConnectError
+    from quadlink.companion.mission import UnsupportedAutopilot
+    from quadlink.companion.offboard import fly
     con = Console(quiet=args.quiet)
     cfg = build_config(args, notice=con.notice, status=con.status)
     try:
@@ -214,10 +214,10 @@ def run(args) -> int:
 
 
 def report(res, cfg, args, out=None) -> None:
-    from .report import table
+    from quadlink.offline.report import table
     out = out or sys.stdout
     if args.plot and res.log is not None and cfg.log_dir is not None:
-        from .cmd_plot import plot_dir
+        from quadlink.cli.main.plot import plot_dir
         figs = plot_dir(cfg.log_dir)
         res.figures = figs
     if args.json:

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from . import frames
+from quadlink.base import frames
 
 # --------------------------------------------------------------------------- outcomes
 
@@ -1002,7 +1002,7 @@ class Mission:
     def _lockstep_setup(self, now: float) -> None:
         """Lockstep (ARCHITECTURE.md): a vehicle serving QL_LOCKSTEP_HZ can step by 1/rate
         per setpoint. Whether it does is QL_LOCKSTEP (1: lockstep, 0: real time) when served;
-        otherwise `lockstep` stays None and the loop probes (quadlink.offboard)."""
+        otherwise `lockstep` stays None and the loop probes (quadlink.companion.offboard)."""
         cfg = self.cfg
         flag = self.param("QL_LOCKSTEP")
         if not cfg.want_lockstep or self.param("QL_LOCKSTEP_HZ") is None or (flag is not None and flag < 0.5):

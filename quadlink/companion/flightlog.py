@@ -1,7 +1,7 @@
 """What a flight leaves behind in its log directory.
 
 - `flight.csv`: one row per control tick while the trajectory is flown. The first columns are
-  exactly quadlink.simulate.LOG_FIELDS (so `quadlink plot` and quadlink.plots draw a MAVLink
+  exactly quadlink.offline.simulate.LOG_FIELDS (so `quadlink plot` and quadlink.offline.plots draw a MAVLink
   flight and an offline run the same way); the extra columns are what only a MAVLink flight
   has: the setpoint as sent, the telemetry age and loop lateness, and stale/held flags.
   Time `t` is trajectory time: 0 when offboard control began (the anchor instant).
@@ -26,7 +26,7 @@ TLOG_NAME = "flight.tlog"
 METRICS_NAME = "metrics.json"
 EVENTS_NAME = "events.log"
 
-# Matches quadlink.simulate.LOG_FIELDS (kept literal so the companion can write a log with
+# Matches quadlink.offline.simulate.LOG_FIELDS (kept literal so the companion can write a log with
 # no dependency on the offline simulator; a test checks the two stay equal).
 SIM_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "phi_dot", "theta_dot", "psi_dot",

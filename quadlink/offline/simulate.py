@@ -21,9 +21,9 @@ from controllers.types import NonFiniteInput, State
 from sim_bridge.noise import MeasurementNoise
 from sim_bridge.physics import Physics
 
-from .gains import build_controller
-from .metrics import compute_metrics
-from .scenarios import Scenario
+from quadlink.base.gains import build_controller
+from quadlink.base.metrics import compute_metrics, true_drag_targets
+from quadlink.offline.scenarios import Scenario
 
 LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "phi_dot", "theta_dot", "psi_dot",
@@ -42,12 +42,6 @@ class SimResult:
 
     def to_json(self) -> dict:
         return self.metrics
-
-
-def true_drag_targets(scn: Scenario) -> dict:
-    v = scn.true_vehicle
-    return {"position": [v.kfx_n_s_m / v.mass_kg, v.kfy_n_s_m / v.mass_kg, v.kfz_n_s_m / v.mass_kg],
-            "attitude": [v.kax_nm_s2 / v.ixx_kg_m2, v.kay_nm_s2 / v.iyy_kg_m2, v.kaz_nm_s2 / v.izz_kg_m2]}
 
 
 def state_from_tuple(x) -> State:

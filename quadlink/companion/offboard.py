@@ -2,9 +2,9 @@
 
 Each tick:
   1. the newest ATTITUDE (FRD body rates) and LOCAL_POSITION_NED become a `State` in NWU with
-     Euler-angle rates (`state_from_telemetry`, through quadlink.frames only);
+     Euler-angle rates (`state_from_telemetry`, through quadlink.base.frames only);
      in real time that state is predicted forward to when the setpoint will act (telemetry
-     age from time_boot_ms, the setpoint's trip from TIMESYNC: quadlink.predict); the log
+     age from time_boot_ms, the setpoint's trip from TIMESYNC: quadlink.companion.predict); the log
      keeps the measured state;
   2. the controller runs on it against the anchored reference;
   3. its command becomes one setpoint message (`SetpointEncoder`): every float is checked and
@@ -54,15 +54,15 @@ from pymavlink.dialects.v20 import common as mavlink2
 from controllers.params import ModelParams
 from controllers.types import Command, NonFiniteInput, Reference, State
 
-from . import frames
-from .flightlog import (CSV_NAME, EVENTS_NAME, METRICS_NAME, TLOG_NAME, FlightCsv, TlogWriter,
+from quadlink.base import frames
+from quadlink.companion.flightlog import (CSV_NAME, EVENTS_NAME, METRICS_NAME, TLOG_NAME, FlightCsv, TlogWriter,
                         write_json)
-from .link import DEFAULT_URL, Link, companion_heartbeat, connect
-from .mission import (Finished, Mission, MissionConfig, Notice, Outcome, Send, SetpointMode,
+from quadlink.mavlink.link import DEFAULT_URL, Link, companion_heartbeat, connect
+from quadlink.companion.mission import (Finished, Mission, MissionConfig, Notice, Outcome, Send, SetpointMode,
                       StartTrajectory, StopTrajectory, Target, command_long, profile_for)
-from .predict import ClockOffset, PredictConfig, RoundTrip, predict_state
-from .stats import Distribution, Intervals
-from .trajectories import anchored
+from quadlink.companion.predict import ClockOffset, PredictConfig, RoundTrip, predict_state
+from quadlink.base.stats import Distribution, Intervals
+from quadlink.base.trajectories import anchored
 
 SETPOINT_LEVELS = ("rates", "attitude", "torque")
 LOCKSTEP_UNUSED_STREAMS = ("ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ALTITUDE",
@@ -261,7 +261,7 @@ class ReferenceClock:
 
 
 class LoopTiming:
-    """A loop's timing in constant memory (quadlink.stats): tick rate and jitter, lateness
+    """A loop's timing in constant memory (quadlink.base.stats): tick rate and jitter, lateness
     distribution, and the last RECENT lateness values for the live status line."""
 
     RECENT = 256
@@ -420,7 +420,7 @@ class FlyConfig:
     model: ModelParams
     url: str = DEFAULT_URL
     controller: str = "absmc-ext"
-    scenario: object | None = None  # quadlink.scenarios.Scenario, for metrics and the truth
+    scenario: object | None = None  # quadlink.offline.scenarios.Scenario, for metrics and the truth
     setpoint: str = "rates"
     rate_hz: float = 100.0
     duration_s: float = 30.0
@@ -438,7 +438,7 @@ class FlyConfig:
     hover_thrust_fallback: float | None = None  # None: m g / F_max of the model
     offboard_loss_fallback_s: float = 1.0
     stale_periods: float = 4.0
-    # Latency compensation (quadlink.predict; docs/companion.md): real time only.
+    # Latency compensation (quadlink.companion.predict; docs/companion.md): real time only.
     predict: PredictConfig = field(default_factory=PredictConfig)
     # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
     rate_limit_fallback_rad_s: float = math.radians(220.0)
@@ -579,7 +579,7 @@ class Flight:
     def _make_controller(self):
         if self.cfg.controller_obj is not None:
             return self.cfg.controller_obj
-        from .gains import build_controller
+        from quadlink.base.gains import build_controller
         return build_controller(self.cfg.controller, self.cfg.model, switch=self.cfg.switch,
                                 path=self.cfg.gains_path)
 
@@ -621,7 +621,7 @@ class Flight:
         self.say(f"autopilot: {ident.autopilot_name} {ident.type_name} (system {ident.sysid}, "
                  f"component {ident.compid}) via {link.endpoint}; profile {profile.name}")
         if cfg.setpoint == "torque" and not profile.torque_setpoints:
-            from .config import ConfigError
+            from quadlink.base.config import ConfigError
             raise ConfigError(f"--setpoint torque: {profile.name} has no SET_ACTUATOR_CONTROL_TARGET "
                               f"input; use --setpoint rates or attitude")
         hover_fb = cfg.hover_thrust_fallback
@@ -1038,7 +1038,7 @@ class Flight:
         return msg
 
     def _predicted(self, state: State, now: float) -> State:
-        """The state when this tick's setpoint acts (quadlink.predict); real time only."""
+        """The state when this tick's setpoint acts (quadlink.companion.predict); real time only."""
         pc = self.cfg.predict
         cmd = self.last_cmd
         if not pc.enabled or self.lockstep or cmd is None or not self.clock_offset.ready:
@@ -1154,7 +1154,7 @@ class Flight:
         return st
 
     def _metrics(self, log, outcome: Outcome, reason: str, loop: dict) -> dict | None:
-        from .metrics import compute_metrics
+        from quadlink.base.metrics import compute_metrics
         import numpy as np
         cfg = self.cfg
         if log is None or len(log["t"]) == 0:
@@ -1165,7 +1165,7 @@ class Flight:
         d = self.last_cmd.diag if self.last_cmd is not None else None
         truth = {}  # unknown: a real vehicle's drag is what the estimates are for
         if cfg.scenario is not None:
-            from .simulate import true_drag_targets
+            from quadlink.base.metrics import true_drag_targets
             truth = true_drag_targets(cfg.scenario)
         dt = 1.0 / cfg.rate_hz
         return {

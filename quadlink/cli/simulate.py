@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from .gains import SWITCHES
+from quadlink.base.gains import SWITCHES
 
 
 def add_parser(sub):
@@ -25,12 +25,12 @@ def add_parser(sub):
 
 
 def run(args) -> int:
-    from .scenarios import load_scenario
-    from .simulate import LOG_FIELDS, simulate
-    from .report import table
+    from quadlink.offline.scenarios import load_scenario
+    from quadlink.offline.simulate import LOG_FIELDS, simulate
+    from quadlink.offline.report import table
     import math
-    from .config import ConfigError, check_output_dir
-    from .gains import load_gains
+    from quadlink.base.config import ConfigError, check_output_dir
+    from quadlink.base.gains import load_gains
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError(f"--duration must be a positive finite number of seconds, not {args.duration}")
     scn = load_scenario(args.scenario)
@@ -51,7 +51,7 @@ def run(args) -> int:
     if args.log:
         write_csv(res.log, args.log, LOG_FIELDS)
     if args.plot:
-        from .plots import figure_set, plot_path
+        from quadlink.offline.plots import figure_set, plot_path
         out = Path(args.plot)
         plot_path({args.controller: res.log}, out, scn.name)
         figure_set({args.controller: res.log}, out.parent / (out.stem + "_figures"), title=scn.name,
