@@ -4,6 +4,7 @@ The benchmarks are measurements, not part of the installed package: they run fro
 checkout (an editable install finds it beside the package)."""
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -32,6 +33,7 @@ def add_parser(sub):
                                    "measured in the same run and its goal. --quick is CI-sized; it "
                                    "fails only on a crash, never on slowness.")
     if found is None:
+        p.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
         p.set_defaults(func=_not_in_checkout)
         return
     add_arguments, run = found
