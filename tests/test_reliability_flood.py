@@ -109,7 +109,7 @@ def flight(tmp_path, name, flood: bool):
     return res, attitude_rate_hz(tmp_path / name / "flight.tlog"), rss
 
 
-@pytest.mark.slow
+@pytest.mark.soak
 def test_junk_flood_does_not_disturb_a_flight(tmp_path):
     clean, rate0, _ = flight(tmp_path, "clean", False)
     flooded, rate1, rss = flight(tmp_path, "flood", True)

@@ -51,7 +51,7 @@ def clean_flight(tmp_path):
     return _CLEAN["res"], _CLEAN["cfg"]
 
 
-@pytest.mark.slow
+@pytest.mark.soak
 def test_lossy_link_still_tracks(tmp_path):
     clean, cfg0 = clean_flight(tmp_path)
     lossy, cfg1, stats = relayed_flight(tmp_path, "lossy", FaultSpec(loss=0.2))
@@ -68,7 +68,7 @@ def test_lossy_link_still_tracks(tmp_path):
         assert_estimates_in_bounds(res, cfg.controller_obj)
 
 
-@pytest.mark.slow
+@pytest.mark.soak
 def test_lossy_delayed_link_still_tracks(tmp_path):
     """The requirement: 20 % loss and 20 ms +- 10 ms each way, absmc-ext still tracks. Without
     latency compensation (FlyConfig.predict.enabled = False) this flight oscillates at ~2.3 Hz
@@ -148,7 +148,7 @@ def test_short_outage_is_ridden_through(tmp_path):
           f"setpoints / {stats.to_companion.dropped_outage} telemetry")
 
 
-@pytest.mark.slow
+@pytest.mark.soak
 def test_long_outage_holds_then_lands_and_needs_an_explicit_offboard_entry(tmp_path):
     conf = sim_config_file(tmp_path, offboard_loss_land_delay_s=3.0)  # QL_OF_LAND_T
     with vehicle_thread("nominal", lockstep=False, config=conf) as server:

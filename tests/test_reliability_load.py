@@ -220,7 +220,7 @@ def flight(tmp_path, name, with_gcs: bool):
     return res, attitude_rate_hz(tmp_path / name / "flight.tlog"), rss, gcs_out, (gcs.setup if gcs else None)
 
 
-@pytest.mark.slow
+@pytest.mark.soak
 def test_two_ground_stations_and_a_250_hz_companion(tmp_path):
     clean, rate0, rss0, _, _ = flight(tmp_path, "clean", False)
     loaded, rate1, rss1, gcs, setup = flight(tmp_path, "load", True)
