@@ -68,6 +68,8 @@ class Mode(Enum):
     GUIDED = "GUIDED"             # ArduPilot only: hold, or track GUIDED setpoints
     GUIDED_NOGPS = "GUIDED_NOGPS"  # ArduPilot only: SET_ATTITUDE_TARGET only
     RTL_LAND = "RTL.LAND"         # ArduPilot only: RTL's final descent
+    ALT_HOLD = "ALT_HOLD"         # ArduPilot only: level, climb rate from the pilot's throttle
+    BRAKE = "BRAKE"               # ArduPilot only: stop and hold position and altitude
 
 
 class Event(Enum):
@@ -81,6 +83,8 @@ class Event(Enum):
     REQUEST_STABILIZE = "request STABILIZE"
     REQUEST_GUIDED = "request GUIDED"
     REQUEST_GUIDED_NOGPS = "request GUIDED_NOGPS"
+    REQUEST_ALT_HOLD = "request ALT_HOLD"
+    REQUEST_BRAKE = "request BRAKE"
     TAKEOFF_DONE = "takeoff done"
     SETPOINT_TAKES_OVER = "setpoint takes over the takeoff"  # ArduPilot GUIDED
     RTL_HOME = "RTL arrived home"
@@ -92,7 +96,8 @@ class Event(Enum):
 REQUEST_EVENT = {Mode.HOLD: Event.REQUEST_HOLD, Mode.TAKEOFF: Event.REQUEST_TAKEOFF,
                  Mode.LAND: Event.REQUEST_LAND, Mode.RTL: Event.REQUEST_RTL,
                  Mode.OFFBOARD: Event.REQUEST_OFFBOARD, Mode.STABILIZE: Event.REQUEST_STABILIZE,
-                 Mode.GUIDED: Event.REQUEST_GUIDED, Mode.GUIDED_NOGPS: Event.REQUEST_GUIDED_NOGPS}
+                 Mode.GUIDED: Event.REQUEST_GUIDED, Mode.GUIDED_NOGPS: Event.REQUEST_GUIDED_NOGPS,
+                 Mode.ALT_HOLD: Event.REQUEST_ALT_HOLD, Mode.BRAKE: Event.REQUEST_BRAKE}
 
 
 def _px4_transitions() -> dict:
@@ -114,7 +119,8 @@ def _px4_transitions() -> dict:
 
 
 def _ardupilot_transitions() -> dict:
-    user = (Mode.STABILIZE, Mode.GUIDED, Mode.GUIDED_NOGPS, Mode.HOLD, Mode.RTL, Mode.LAND)
+    user = (Mode.STABILIZE, Mode.GUIDED, Mode.GUIDED_NOGPS, Mode.HOLD, Mode.RTL, Mode.LAND,
+            Mode.ALT_HOLD, Mode.BRAKE)
     modes = user + (Mode.TAKEOFF, Mode.RTL_LAND)
     t = {}
     for m in modes:
@@ -122,7 +128,7 @@ def _ardupilot_transitions() -> dict:
             t[(m, REQUEST_EVENT[to])] = to
         t[(m, Event.REBOOT)] = Mode.STABILIZE
         t[(m, Event.DISARM)] = m  # ArduPilot keeps its mode (LAND stays LAND, and is not armable)
-    for m in (Mode.STABILIZE, Mode.GUIDED, Mode.GUIDED_NOGPS, Mode.HOLD):  # allows_arming()
+    for m in (Mode.STABILIZE, Mode.GUIDED, Mode.GUIDED_NOGPS, Mode.HOLD, Mode.ALT_HOLD):  # allows_arming()
         t[(m, Event.ARM)] = m
     t[(Mode.GUIDED, Event.REQUEST_TAKEOFF)] = Mode.TAKEOFF  # MAV_CMD_NAV_TAKEOFF, GUIDED only
     t[(Mode.TAKEOFF, Event.TAKEOFF_DONE)] = Mode.GUIDED
@@ -147,6 +153,7 @@ _PX4_ARM_TEXTS = {
     "not_landed": "Arming denied: not landed",
     "tilt": "Arming denied: tilted {tilt:.0f} deg (limit {limit:.0f} deg)",
     "battery": "Arming denied: battery low ({pct:.0f} %)",
+    "estimator": "Arming denied: {why}",
 }
 _ARDUPILOT_ARM_TEXTS = {  # ArduPilot: "PreArm: " for pre-arm checks, "Arm: " for arm checks
     "crashed": "PreArm: Crashed ({crash}); reboot to reset",
@@ -154,6 +161,7 @@ _ARDUPILOT_ARM_TEXTS = {  # ArduPilot: "PreArm: " for pre-arm checks, "Arm: " fo
     "not_landed": "Arm: Not landed",
     "tilt": "Arm: Leaning {tilt:.0f} deg (ANGLE_MAX {limit:.0f} deg)",
     "battery": "PreArm: Battery 1 below minimum arming capacity ({pct:.0f} %)",
+    "estimator": "{why}",
 }
 
 
@@ -163,7 +171,7 @@ class Personality:
     name: str                   # as in sim.toml / --autopilot
     title: str                  # as in texts
     mav_autopilot: int
-    flight_sw_version: int
+    version_key: str            # the [identity] setting with its flight_sw_version
     capabilities: int
     boot_mode: Mode
     transitions: dict
@@ -236,12 +244,33 @@ class Personality:
         """Seconds on the ground (armed) before auto-disarm, or None: never."""
         raise NotImplementedError
 
+    def setpoint_unsupported(self, kind: str, version: tuple) -> str | None:
+        """Why a setpoint message is no input at all of this autopilot at `version`, or None."""
+        return None
+
+    def land_speed_m_s(self, height_m: float, params: dict) -> float:
+        """LAND's descent rate [m/s] at `height_m` above home."""
+        return self.quantity(params, "land_speed_m_s")
+
+    def pilot_climb_m_s(self, rc_throttle: float, params: dict) -> float:
+        """The climb rate [m/s, up] the pilot's throttle asks for in LOITER / ALT_HOLD (PX4's
+        Hold takes no stick: 0)."""
+        return 0.0
+
+    disarm_needs_land_complete = False  # ArduCopter refuses a GCS disarm until its land detector is sure
+    position_modes = frozenset()        # modes refused while the estimator has no position
+
+    def not_ready_text(self, fraction: float) -> str:
+        """What the autopilot says while its estimator is not ready (`fraction` of the delay
+        gone): a pre-arm failure in its own words."""
+        raise NotImplementedError
+
 
 class PX4Personality(Personality):
     name = "px4"
     title = "PX4"
     mav_autopilot = MAV_AUTOPILOT_PX4
-    flight_sw_version = (1 << 24) | (14 << 16) | (0 << 8) | 255  # "PX4 1.14.0 official"-like
+    version_key = "px4_version"
     capabilities = (_CAP_PARAM_FLOAT | _CAP_COMMAND_INT | _CAP_SET_ATTITUDE_TARGET
                     | _CAP_SET_POSITION_TARGET_LOCAL_NED | _CAP_MAVLINK2)
     boot_mode = Mode.HOLD
@@ -319,6 +348,19 @@ class PX4Personality(Personality):
             t = params["COM_DISARM_PRFLT"]
         return t if t >= 0.0 else None
 
+    def setpoint_unsupported(self, kind, version):
+        if kind == "SET_ACTUATOR_CONTROL_TARGET" and version >= (1, 14, 0):
+            v = ".".join(map(str, version))
+            return f"{kind} is not an input of PX4 {v} (removed in 1.14; use SET_ATTITUDE_TARGET)"
+        return None
+
+    def not_ready_text(self, fraction):
+        # PX4's health and arming checks (commander/HealthAndArmingChecks), reported as
+        # "Preflight Fail: ..." until the estimator has a position
+        if fraction < 2.0 / 3.0:
+            return "Preflight Fail: GPS fix too low"
+        return "Preflight Fail: ekf2 horizontal position estimate not valid"
+
 
 # ArduCopter mode numbers (ArduCopter/mode.h); the ones this vehicle flies map to a Mode.
 ARDUCOPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
@@ -328,13 +370,26 @@ ARDUCOPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUI
                     25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
 GUID_OPTIONS_THRUST_AS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not climb rate
 LAND_DETECTOR_TRIGGER_S = 1.0      # ArduCopter's land detector, then LAND disarms at once
+THR_DZ = 0.1                       # THR_DZ 100 (of 1000): the throttle dead band around mid stick
+LAND_POS_Z_P = 1.0                 # PSC_POSZ_P
+LAND_ACCEL_Z_M_S2 = 2.5            # the vertical acceleration limit of LAND's approach (250 cm/s/s)
+
+
+def sqrt_controller(error: float, p: float, accel: float) -> float:
+    """AP_Math sqrt_controller without the dt limit: linear near zero, then the speed from
+    which `accel` stops within `error`."""
+    linear = accel / (p * p)
+    if abs(error) <= linear:
+        return p * error
+    v = math.sqrt(2.0 * accel * (abs(error) - linear / 2.0))
+    return math.copysign(v, error)
 
 
 class ArduPilotPersonality(Personality):
     name = "ardupilot"
     title = "ArduCopter"
     mav_autopilot = MAV_AUTOPILOT_ARDUPILOTMEGA
-    flight_sw_version = (4 << 24) | (5 << 16) | (0 << 8) | 255  # "ArduCopter V4.5.0 official"-like
+    version_key = "ardupilot_version"
     capabilities = (_CAP_MISSION_FLOAT | _CAP_MISSION_INT | _CAP_COMMAND_INT | _CAP_PARAM_FLOAT
                     | _CAP_SET_POSITION_TARGET_LOCAL_NED | _CAP_SET_ATTITUDE_TARGET
                     | _CAP_FLIGHT_TERMINATION | _CAP_MAVLINK2)
@@ -362,15 +417,18 @@ class ArduPilotPersonality(Personality):
     arm_texts = _ARDUPILOT_ARM_TEXTS
     mode_names = {Mode.STABILIZE: ("STABILIZE", 0), Mode.GUIDED: ("GUIDED", 4), Mode.TAKEOFF: ("GUIDED", 4),
                   Mode.HOLD: ("LOITER", 5), Mode.RTL: ("RTL", 6), Mode.RTL_LAND: ("RTL", 6),
-                  Mode.LAND: ("LAND", 9), Mode.GUIDED_NOGPS: ("GUIDED_NOGPS", 20)}
-    _BY_NUMBER = {0: Mode.STABILIZE, 4: Mode.GUIDED, 5: Mode.HOLD, 6: Mode.RTL, 9: Mode.LAND,
-                  20: Mode.GUIDED_NOGPS}
+                  Mode.LAND: ("LAND", 9), Mode.GUIDED_NOGPS: ("GUIDED_NOGPS", 20),
+                  Mode.ALT_HOLD: ("ALT_HOLD", 2), Mode.BRAKE: ("BRAKE", 17)}
+    _BY_NUMBER = {0: Mode.STABILIZE, 2: Mode.ALT_HOLD, 4: Mode.GUIDED, 5: Mode.HOLD, 6: Mode.RTL,
+                  9: Mode.LAND, 17: Mode.BRAKE, 20: Mode.GUIDED_NOGPS}
+    disarm_needs_land_complete = True  # AP_Arming_Copter::disarm: not while !ap.land_complete
+    position_modes = frozenset({Mode.GUIDED, Mode.HOLD, Mode.RTL, Mode.BRAKE})  # requires_GPS()
 
     def base_mode_flags(self, mode: Mode) -> int:
         # GCS_MAVLINK_Copter::base_mode: STABILIZE always, GUIDED for the navigating modes,
         # MANUAL_INPUT always, CUSTOM_MODE always (AUTO never).
         flags = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        if mode in (Mode.GUIDED, Mode.TAKEOFF, Mode.HOLD, Mode.RTL, Mode.RTL_LAND):
+        if mode in (Mode.GUIDED, Mode.TAKEOFF, Mode.HOLD, Mode.RTL, Mode.RTL_LAND, Mode.BRAKE):
             flags |= MAV_MODE_FLAG_GUIDED_ENABLED
         return flags
 
@@ -418,6 +476,35 @@ class ArduPilotPersonality(Personality):
         """ArduCopter sends GUIDED's thrust through set_throttle_out(thrust, apply_angle_boost=
         true): divided by cos(target tilt) unless ATC_ANGLE_BOOST = 0."""
         return params["ATC_ANGLE_BOOST"] >= 0.5
+
+    def land_speed_m_s(self, height_m, params):
+        """mode.cpp land_run_vertical_control: LAND_SPEED below LAND_ALT_LOW; above, a square-root
+        approach to LAND_ALT_LOW capped at LAND_SPEED_HIGH (0: WPNAV_SPEED_DN), never slower
+        than LAND_SPEED."""
+        slow = abs(params["LAND_SPEED"]) * 0.01
+        high = params["LAND_SPEED_HIGH"] or params["WPNAV_SPEED_DN"]
+        fast = max(slow, abs(high) * 0.01)
+        error = height_m - max(params["LAND_ALT_LOW"], 100.0) * 0.01
+        return min(fast, max(slow, sqrt_controller(error, LAND_POS_Z_P, LAND_ACCEL_Z_M_S2)))
+
+    def pilot_climb_m_s(self, rc_throttle, params):
+        """Attitude.cpp get_pilot_desired_climb_rate: a dead band of THR_DZ around mid stick;
+        below it down to PILOT_SPEED_DN (0: PILOT_SPEED_UP) at minimum, above it up to
+        PILOT_SPEED_UP at full."""
+        up = abs(params["PILOT_SPEED_UP"]) * 0.01
+        dn = abs(params["PILOT_SPEED_DN"] or params["PILOT_SPEED_UP"]) * 0.01
+        lo, hi = 0.5 - THR_DZ, 0.5 + THR_DZ
+        if rc_throttle < lo:
+            return -dn * (lo - rc_throttle) / lo
+        if rc_throttle > hi:
+            return up * (rc_throttle - hi) / (1.0 - hi)
+        return 0.0
+
+    def not_ready_text(self, fraction):
+        # ArduPilot's pre-arm checks, sent every 30 s while they fail (AP_Arming)
+        if fraction < 2.0 / 3.0:
+            return "PreArm: GPS 1: Bad fix"
+        return "PreArm: Need Position Estimate"
 
     def auto_disarm_after_s(self, mode, took_off, params):
         if mode in self.landing_modes:

@@ -221,6 +221,11 @@ class VehicleServer:
 
     # ------------------------------------------------------------------ reporting
 
+    def brownout(self) -> None:
+        """Restart the autopilot in flight (a test hook, thread-safe): see SimVehicle.brownout."""
+        with self._lock:
+            self.vehicle.brownout()
+
     def pacing(self) -> dict:
         """Lateness of real-time ticks against their absolute deadlines [s] (quantiles to 2 %)."""
         lat = self.lateness_s

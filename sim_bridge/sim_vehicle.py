@@ -18,7 +18,14 @@ STEPS_PER_TICK = int(PHYSICS_RATE_HZ / CONTROL_RATE_HZ)  # 4
 
 
 class SimVehicle:
-    """Physics + inner loops + autopilot, stepped in 1 ms steps. No sockets, no clock."""
+    """Physics + inner loops + autopilot, stepped in 1 ms steps. No sockets, no clock.
+
+    A reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, disarmed) and a brown-out (`brownout()`, or
+    sim.toml [reboot] brownout_at_s: the autopilot restarts in flight) leave the vehicle
+    silent for [reboot] outage_s: no telemetry, input ignored, motors off, physics running.
+    Then the autopilot boots with its clock (time_boot_ms) from zero. A reboot also puts the
+    vehicle back at home at rest (clearing a crash); a brown-out leaves it where it is
+    (falling, if it was flying)."""
 
     def __init__(self, cfg: SimConfig, unix_time_at_start_s: float = 0.0):
         self.cfg = cfg
@@ -29,6 +36,12 @@ class SimVehicle:
         self._gains_version = self.ap.gains_version
         self.dt_s = 1.0 / PHYSICS_RATE_HZ
         self._new_physics()
+        self._down_until: int | None = None   # physics step at which the autopilot boots again
+        self._down_kind = ""                  # "reboot" or "brownout"
+        b = cfg.reboot.brownout_at_s
+        self._brownout_step = int(round(b / self.dt_s)) if b > 0.0 else None
+        self.boots = 0                        # restarts since power-on
+        self.ignored_while_down = 0
         self.state = self._snapshot()
         self.handler_errors = 0
         self.last_error = ""
@@ -37,11 +50,17 @@ class SimVehicle:
         dist = self.cfg.disturbance() if self.cfg.disturbance_table is not None else None
         self.physics = Physics(self.cfg.vehicle, disturbance=dist, dt_s=self.dt_s)
         self.steps = 0
+        self._boot_step = 0
 
     @property
     def now(self) -> float:
-        """Simulation time [s] from the step count (no accumulated rounding)."""
-        return self.steps * self.dt_s
+        """The autopilot's time since boot [s], from the step count (no accumulated rounding)."""
+        return (self.steps - self._boot_step) * self.dt_s
+
+    @property
+    def down(self) -> bool:
+        """Rebooting: silent, deaf, motors off."""
+        return self._down_until is not None
 
     def _snapshot(self) -> VehicleState:
         ph = self.physics
@@ -49,6 +68,9 @@ class SimVehicle:
                             ph.applied[0] / self.inner.thrust_max_n, self.inner.status)
 
     def handle(self, msg, link: str) -> None:
+        if self._down_until is not None:
+            self.ignored_while_down += 1
+            return
         try:
             self.ap.handle(msg, link, self.now, self.state)
         except Exception as e:  # a bug must not take the vehicle down: counted, said, kept
@@ -56,17 +78,56 @@ class SimVehicle:
             self.last_error = f"{msg}\n{traceback.format_exc()}"
             self.ap.statustext(SEV_CRITICAL, f"Internal error on {msg.get_type()}: {e!r}"[:200])
         if self.ap.reboot_requested:
-            self.ap.reboot()
-            self.inner.reset()
+            self._go_down("reboot")
+
+    def brownout(self) -> None:
+        """The autopilot loses power in flight (a test hook): motors off, silent for
+        [reboot] outage_s, then it boots where the vehicle is, clock from zero."""
+        if self._down_until is None:
+            self._go_down("brownout")
+
+    def _go_down(self, kind: str) -> None:
+        self._down_kind = kind
+        self._down_until = self.steps + int(round(self.cfg.reboot.outage_s / self.dt_s))
+        self.inner.reset()
+        self.physics.set_command(0.0, 0.0, 0.0, 0.0)
+        if self._down_until <= self.steps:
+            self._boot()
+
+    def _boot(self) -> None:
+        self._down_until = None
+        self.boots += 1
+        self.ap.reboot()
+        self.inner.reset()
+        if self._down_kind == "reboot":
             self._new_physics()
-            self.state = self._snapshot()
+        else:
+            self._boot_step = self.steps
+        self.state = self._snapshot()
 
     def advance(self, n_steps: int) -> None:
+        if self._down_until is not None or self._brownout_step is not None:
+            self._advance_with_events(n_steps)
+            return
         ph = self.physics
         for _ in range(n_steps):
             if self.steps % STEPS_PER_TICK == 0:
                 self._control()
             ph.step()
+            self.steps += 1
+        self.state = self._snapshot()
+
+    def _advance_with_events(self, n_steps: int) -> None:
+        """`advance` while a reboot or a brown-out is pending (the common path stays lean)."""
+        for _ in range(n_steps):
+            if self._brownout_step is not None and self.steps >= self._brownout_step:
+                self._brownout_step = None
+                self.brownout()
+            if self._down_until is not None and self.steps >= self._down_until:
+                self._boot()
+            if self._down_until is None and self.steps % STEPS_PER_TICK == 0:
+                self._control()
+            self.physics.step()
             self.steps += 1
         self.state = self._snapshot()
 
@@ -84,7 +145,8 @@ class SimVehicle:
         ph.set_command(thrust, m[0], m[1], m[2])
 
     def telemetry(self, force_link: str | None = None, force=()) -> None:
-        self.ap.telemetry(self.now, self.state, force_link, force)
+        if self._down_until is None:
+            self.ap.telemetry(self.now, self.state, force_link, force)
 
     def drain(self) -> list:
         return self.ap.drain()

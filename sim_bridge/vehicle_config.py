@@ -67,11 +67,33 @@ class Links:
 class Identity:
     system_id: int = 1
     component_id: int = 1
+    # AUTOPILOT_VERSION.flight_sw_version of each personality, "major.minor.patch". PX4 1.14
+    # removed SET_ACTUATOR_CONTROL_TARGET: with px4_version >= 1.14 the vehicle rejects it.
+    px4_version: str = "1.13.3"
+    ardupilot_version: str = "4.7.0"
 
     def __post_init__(self) -> None:
         for name in ("system_id", "component_id"):
             if not (1 <= getattr(self, name) <= 255):
                 raise ValueError(f"{name} must be in [1, 255], not {getattr(self, name)!r}")
+        for name in ("px4_version", "ardupilot_version"):
+            parse_version(getattr(self, name), name)
+
+
+def parse_version(text: str, name: str = "version") -> tuple[int, int, int]:
+    """"1.15.4" -> (1, 15, 4); each part 0..255 (one byte of flight_sw_version)."""
+    parts = text.split(".") if isinstance(text, str) else []
+    if len(parts) != 3 or not all(p.isdigit() and int(p) <= 255 for p in parts):
+        raise ValueError(f"{name} must be \"major.minor.patch\" with parts 0..255 (e.g. \"1.15.4\"), "
+                         f"not {text!r}")
+    return int(parts[0]), int(parts[1]), int(parts[2])
+
+
+def flight_sw_version(version: tuple[int, int, int]) -> int:
+    """As PX4 and ArduPilot encode it: major << 24 | minor << 16 | patch << 8 | type, type 255
+    = FIRMWARE_VERSION_TYPE_OFFICIAL."""
+    major, minor, patch = version
+    return (major << 24) | (minor << 16) | (patch << 8) | 255
 
 
 @dataclass(frozen=True)
@@ -112,6 +134,40 @@ def check_lockstep_hz(hz: float) -> int:
         raise ValueError(f"lockstep rate {hz:g} Hz is not a whole number of 1 ms physics steps "
                          f"(use 1000/N: 50, 100, 200, 250, 500 ...)")
     return int(round(n))
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """The position estimate as a real autopilot's EKF has it: not ready for `ready_delay_s`
+    after boot (no LOCAL_POSITION_NED, GPS fix rising, arming refused), and its local origin
+    `origin_height_m` above the take-off point (PX4's EKF origin can sit 1-2 m up)."""
+
+    ready_delay_s: float = 0.0            # 0: ready at boot
+    origin_height_m: float = 0.0          # LOCAL_POSITION_NED z of the take-off point is +this
+    prearm_text_interval_s: float = 30.0  # "PreArm: ..." / "Preflight Fail: ..." repeated this often
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.ready_delay_s <= 600.0):
+            raise ValueError(f"ready_delay_s must be in [0, 600] s, not {self.ready_delay_s!r}")
+        if not (-100.0 <= self.origin_height_m <= 100.0):
+            raise ValueError(f"origin_height_m must be in [-100, 100] m, not {self.origin_height_m!r}")
+        if not (1.0 <= self.prearm_text_interval_s <= 600.0):
+            raise ValueError(f"prearm_text_interval_s must be in [1, 600] s, not {self.prearm_text_interval_s!r}")
+
+
+@dataclass(frozen=True)
+class Reboot:
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and brown-outs: the vehicle is silent (no heartbeat,
+    input ignored, motors off) for `outage_s`, then boots with time_boot_ms from zero."""
+
+    outage_s: float = 0.0        # real autopilots: ~1 s (0: back at once)
+    brownout_at_s: float = 0.0   # > 0: brown out once, this long after power-on (a test hook)
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.outage_s <= 60.0):
+            raise ValueError(f"outage_s must be in [0, 60] s, not {self.outage_s!r}")
+        if not (0.0 <= self.brownout_at_s <= 86400.0):
+            raise ValueError(f"brownout_at_s must be in [0, 86400] s (0: never), not {self.brownout_at_s!r}")
 
 
 @dataclass(frozen=True)
@@ -161,10 +217,23 @@ class ArduPilotSettings:
     disarm_delay_s: float = 10.0        # DISARM_DELAY: auto-disarm on the ground (0: never)
     angle_max_cdeg: float = 3000.0      # ANGLE_MAX: arming refused ("Leaning") above this tilt
     atc_angle_boost: int = 1            # ATC_ANGLE_BOOST: GUIDED thrust (GUID_OPTIONS 8) divided by cos(tilt)
+    land_alt_low_cm: float = 1000.0     # LAND_ALT_LOW: LAND descends faster above this
+    land_speed_high_cm_s: float = 0.0   # LAND_SPEED_HIGH: descent above LAND_ALT_LOW (0: WPNAV_SPEED_DN)
+    pilot_speed_up_cm_s: float = 250.0  # PILOT_SPEED_UP: LOITER / ALT_HOLD climb at full throttle
+    pilot_speed_dn_cm_s: float = 0.0    # PILOT_SPEED_DN: descent at minimum throttle (0: PILOT_SPEED_UP)
+    # The pilot's throttle stick, 0 (minimum) .. 1 (full); LOITER and ALT_HOLD take their climb
+    # rate from it. 0.5: centred, they hold altitude. A companion-only vehicle (no RC, or RC
+    # throttle at minimum) is 0: they descend at PILOT_SPEED_DN, as ArduCopter does.
+    rc_throttle: float = 0.5
+    # As ArduCopter (AP_Arming_Copter::disarm), refuse a GCS/companion disarm until the land
+    # detector is sure (1 s on the ground); false: as soon as the vehicle touches down.
+    disarm_needs_land_complete: bool = False
 
     def __post_init__(self) -> None:
         if not (0 <= self.guid_options < 256):
             raise ValueError("guid_options must be a bitmask in [0, 255]")
+        if not (0.0 <= self.rc_throttle <= 1.0):
+            raise ValueError(f"rc_throttle must be in [0, 1] (0: minimum, 0.5: centred), not {self.rc_throttle!r}")
 
 
 @dataclass(frozen=True)
@@ -190,6 +259,8 @@ class SimConfig:
     home: Home = field(default_factory=Home)
     timing: Timing = field(default_factory=Timing)
     failsafe: Failsafe = field(default_factory=Failsafe)
+    estimator: Estimator = field(default_factory=Estimator)
+    reboot: Reboot = field(default_factory=Reboot)
     flight: Flight = field(default_factory=Flight)
     limits: Limits = field(default_factory=Limits)
     battery: Battery = field(default_factory=Battery)
@@ -215,7 +286,7 @@ class SimConfig:
 
 
 _TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
-           "failsafe": Failsafe, "flight": Flight, "limits": Limits, "battery": Battery,
+           "failsafe": Failsafe, "estimator": Estimator, "reboot": Reboot, "flight": Flight, "limits": Limits, "battery": Battery,
            "ardupilot": ArduPilotSettings, "gains": InnerGains}
 TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates", "autopilot"}
 
@@ -393,6 +464,14 @@ ARDUPILOT_PARAM_DEFS: tuple[ParamDef, ...] = (
              "disarms on touchdown"),
     ParamDef("ANGLE_MAX", "ardupilot.angle_max_cdeg", 1000.0, 8000.0, True, "cdeg",
              "arming refused above this tilt (\"Arm: Leaning\")"),
+    ParamDef("LAND_ALT_LOW", "ardupilot.land_alt_low_cm", 100.0, 10000.0, True, "cm",
+             "LAND descends at LAND_SPEED below this height, faster above"),
+    ParamDef("LAND_SPEED_HIGH", "ardupilot.land_speed_high_cm_s", 0.0, 2500.0, True, "cm/s",
+             "LAND's descent above LAND_ALT_LOW (0: WPNAV_SPEED_DN)"),
+    ParamDef("PILOT_SPEED_UP", "ardupilot.pilot_speed_up_cm_s", 50.0, 500.0, True, "cm/s",
+             "LOITER / ALT_HOLD climb rate at full throttle"),
+    ParamDef("PILOT_SPEED_DN", "ardupilot.pilot_speed_dn_cm_s", 0.0, 500.0, True, "cm/s",
+             "LOITER / ALT_HOLD descent rate at minimum throttle (0: PILOT_SPEED_UP)"),
 ) + _QL_DEFS + _TRUTH_DEFS
 
 PARAM_DEFS = PX4_PARAM_DEFS  # the default personality's table

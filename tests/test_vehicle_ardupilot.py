@@ -119,7 +119,7 @@ def test_set_mode_message_is_acknowledged_as_command_11_like_ardupilot():
 
 @pytest.mark.parametrize("number, result, words", [
     (8, FAILED, "No such mode 8"),
-    (2, FAILED, "Mode change to ALT_HOLD failed: not implemented"),
+    (16, FAILED, "Mode change to POSHOLD failed: not implemented"),
     (3, FAILED, "Mode change to AUTO failed: not implemented"),
 ])
 def test_unknown_and_unimplemented_modes_fail_with_a_reason(number, result, words):
@@ -152,7 +152,8 @@ def test_the_transition_table_is_arducopters():
     with pytest.raises(IllegalTransition):
         b.ap.fire(Event.REQUEST_OFFBOARD)
     # every internal mode shows a Copter number, and the takeoff shows as GUIDED
-    assert {ARDUPILOT.custom_mode(m) for m in ARDUPILOT.modes} == {0, 4, 5, 6, 9, 20}
+    assert {ARDUPILOT.custom_mode(m) for m in ARDUPILOT.modes} == {0, 2, 4, 5, 6, 9, 17, 20}
+    assert (Mode.ALT_HOLD, Event.ARM) in t and (Mode.BRAKE, Event.ARM) not in t
     assert ARDUPILOT.mode_name(Mode.TAKEOFF) == "GUIDED" and ARDUPILOT.mode_name(Mode.HOLD) == "LOITER"
 
 

@@ -15,6 +15,7 @@ Split as PX4 splits its autopilot, one module per job:
 - `setpoints.Setpoints`: offboard / GUIDED setpoint validation and acceptance;
 - `param_server.ParamServer`: the PARAM protocol over the personality's table;
 - `telemetry.Telemetry`: per-link stream scheduling and message encoding;
+- `estimator.Estimator`: readiness after boot and the local origin (sim.toml [estimator]);
 - `battery.Battery`, `geodesy` (PX4's map projection), `common` (state, outbox, errors).
 
 PX4 personality (v1.14): HEARTBEAT custom_mode = main << 16 | sub << 24 (px4_custom_mode.h);
@@ -47,7 +48,6 @@ from .navigator import Ramp, braking_point  # noqa: F401
 
 _NedView = NedView  # the name the white-box tests use
 TRANSITIONS = PX4.transitions
-FLIGHT_SW_VERSION = PX4.flight_sw_version
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:

@@ -13,7 +13,7 @@ import math
 
 from .common import (ACCEPTED, DENIED, FAILED, NAN, SEV_CRITICAL, SEV_INFO, TEMP_REJECTED,
                      IllegalTransition, as_int, mavlink)
-from ..personality import REQUEST_EVENT, Event, Mode, ModeRefusal
+from ..personality import LAND_DETECTOR_TRIGGER_S, REQUEST_EVENT, Event, Mode, ModeRefusal
 from ..physics import tilt_rad
 
 
@@ -76,14 +76,25 @@ class Commander:
                 self._arm(now)
             out.ack(msg, link, cmd, ACCEPTED)
         else:
-            if self.armed and not self.ap.state.landed and p[1] not in pers.force_disarm:
+            if self.armed and p[1] not in pers.force_disarm and not self._may_disarm(now):
                 force = int(min(pers.force_disarm))
+                why = ("not landed" if not self.ap.state.landed else
+                       f"the land detector is not sure yet ({LAND_DETECTOR_TRIGGER_S:g} s on the ground)")
                 out.ack(msg, link, cmd, pers.arm_refused_result,
-                        f"Disarming denied: not landed (param2={force} forces it)")
+                        f"Disarming denied: {why} (param2={force} forces it)")
                 return
             if self.armed:
                 self.disarm("Disarmed by command", SEV_INFO)
             out.ack(msg, link, cmd, ACCEPTED)
+
+    def _may_disarm(self, now: float) -> bool:
+        """PX4: on the ground. ArduCopter (AP_Arming_Copter::disarm): only once its land
+        detector is sure (ap.land_complete, LAND_DETECTOR_TRIGGER_S on the ground)."""
+        if not self.ap.state.landed:
+            return False
+        if not (self.pers.disarm_needs_land_complete and self.ap.cfg.ardupilot.disarm_needs_land_complete):
+            return True
+        return self._landed_since is not None and now - self._landed_since >= LAND_DETECTOR_TRIGGER_S
 
     def arming_refusal(self, now: float, force: bool = False) -> str | None:
         """Why arming is refused now (the personality's wording), or None: the pre-arm and arm
@@ -95,6 +106,9 @@ class Commander:
             return text("crashed", crash=s.crash_reason)
         if not self.can(Event.ARM):
             return text("mode", mode=self.mode_name)
+        not_ready = ap.estimator.not_ready_reason(now)
+        if not_ready:  # not even forced: there is no position to fly with
+            return text("estimator", why=not_ready)
         if self.mode is Mode.OFFBOARD and not ap.setpoints.fresh(now):
             return text("offboard_stream")
         if force:
@@ -115,7 +129,8 @@ class Commander:
         self._armed_at = now
         landed = self.ap.state.landed
         self._took_off = not landed
-        self._landed_since = now if landed else None
+        # on the ground since before arming: the land detector is already sure
+        self._landed_since = -math.inf if landed else None
         # recapture targets with the vehicle as it is now (a pending takeoff keeps its altitude)
         nav = self.ap.navigator
         nav.enter_mode(self.mode, now, nav.takeoff_alt_up)
@@ -162,6 +177,8 @@ class Commander:
         s = self.ap.state
         if s.crash_reason and want not in (Mode.HOLD, self.pers.boot_mode):
             return "crashed"
+        if want in self.pers.position_modes and not self.ap.estimator.ready(now):
+            return "requires position"
         if want is Mode.OFFBOARD and not self.ap.setpoints.fresh(now):
             return "no setpoints (stream one at > 2 Hz first)"
         if want is Mode.RTL and s.landed:

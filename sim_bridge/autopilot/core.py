@@ -12,12 +12,13 @@ from __future__ import annotations
 from .battery import Battery
 from .commander import Commander
 from .common import NAN, SEV_INFO, UNSUPPORTED, AutopilotStats, Outbox, VehicleState, mavlink
+from .estimator import Estimator
 from .navigator import Navigator
 from .param_server import ParamServer
 from .setpoints import Setpoints
 from .telemetry import Telemetry
 from ..personality import Mode, Personality, personality
-from ..vehicle_config import SimConfig
+from ..vehicle_config import SimConfig, flight_sw_version, parse_version
 
 
 class Autopilot:
@@ -31,6 +32,8 @@ class Autopilot:
         self.compid = cfg.identity.component_id
         self.unix_t0 = unix_time_at_start_s
         self.thrust_max_n = cfg.vehicle.thrust_max_n
+        self.version = parse_version(getattr(cfg.identity, self.pers.version_key))
+        self.flight_sw_version = flight_sw_version(self.version)
         self.stats = AutopilotStats()
         self.out = Outbox(self.stats)
         self.param_server = ParamServer(cfg, self.pers, self.out)
@@ -40,6 +43,7 @@ class Autopilot:
         self.q = self.param_server.q
         self.battery = Battery(cfg.battery)
         self.state = VehicleState.at_rest()
+        self.estimator = Estimator(self)
         self.commander = Commander(self)
         self.navigator = Navigator(self)
         self.setpoints = Setpoints(self)
@@ -68,6 +72,7 @@ class Autopilot:
         self.navigator.reset()
         self.setpoints.reset()
         self.battery.reset()
+        self.estimator.reset()
         self._last_tick = None
         self.state = VehicleState.at_rest()
 
@@ -111,6 +116,10 @@ class Autopilot:
 
     def request_mode(self, want: Mode, now: float, takeoff_alt_up: float = NAN) -> None:
         self.commander.request_mode(want, now, takeoff_alt_up)
+
+    def pilot_climb_m_s(self) -> float:
+        """What the pilot's throttle stick ([ardupilot] rc_throttle) asks of LOITER / ALT_HOLD."""
+        return self.pers.pilot_climb_m_s(self.cfg.ardupilot.rc_throttle, self.params)
 
     def battery_remaining(self) -> float:
         return self.battery.remaining()
@@ -210,6 +219,7 @@ class Autopilot:
         self._last_tick = now
         self.state = state
         self.battery.update(dt, self.commander.armed, state.thrust_norm)
+        self.estimator.tick(now, self.commander.armed)
         if not self.commander.tick(now, state):
             return None
         return self.navigator.demand(now, state)

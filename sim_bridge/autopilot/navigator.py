@@ -45,10 +45,13 @@ class Navigator:
         landed = ap.state.landed
         self.target_yaw = x[8]
         self.ramp = None
-        if mode in (Mode.HOLD, Mode.GUIDED):
+        if mode in (Mode.HOLD, Mode.GUIDED, Mode.BRAKE):
             self.hold_on_ground = landed
             self.target = braking_point(x, ap.gains)
             self.guided_tracking = False
+        elif mode is Mode.ALT_HOLD:
+            self.hold_on_ground = landed
+            self.level_yaw = x[8]
         elif mode is Mode.GUIDED_NOGPS:
             # ArduCopter angle_control_start: level, zero climb rate, until a setpoint comes
             self.guided_tracking = True
@@ -78,11 +81,20 @@ class Navigator:
             return inner.IdleDemand()  # no RC: throttle at zero (flight into STABILIZE is refused)
         if m in (Mode.GUIDED, Mode.GUIDED_NOGPS) and self.guided_tracking:
             return self._guided_demand(now, s)
-        if m in (Mode.HOLD, Mode.GUIDED):
+        if m in (Mode.HOLD, Mode.GUIDED, Mode.BRAKE):
+            climb = ap.pilot_climb_m_s() if m is Mode.HOLD else 0.0
+            if climb != 0.0:
+                return self._pilot_hold_demand(s, climb)
             if self.hold_on_ground and s.landed:
                 return inner.IdleDemand()
             self.hold_on_ground = False
             return self._hold_demand(now)
+        if m is Mode.ALT_HOLD:
+            # ArduCopter ALT_HOLD with the sticks centred: level, the throttle's climb rate
+            climb = ap.pilot_climb_m_s()
+            if s.landed and not climb > 0.0:
+                return inner.IdleDemand()
+            return inner.AttitudeDemand(frames.euler_to_quat((0.0, 0.0, self.level_yaw)), NAN, 0.0, climb)
         if m is Mode.TAKEOFF:
             if abs(x[2] - self.takeoff_alt_up) <= ap.cfg.flight.takeoff_accept_m and not s.landed:
                 cmdr.fire(Event.TAKEOFF_DONE)
@@ -96,7 +108,7 @@ class Navigator:
         if m in (Mode.LAND, Mode.RTL_LAND):
             if s.landed:
                 return inner.IdleDemand()
-            v = ap.q("land_speed_m_s")
+            v = ap.pers.land_speed_m_s(x[2], ap.params)
             return inner.PositionDemand(pos_nwu_m=self.target, vel_nwu_m_s=(NAN, NAN, -v),
                                         yaw_rad=self.target_yaw, vel_dn_max_m_s=v)
         # RTL: climb, return at altitude, then land
@@ -153,6 +165,19 @@ class Navigator:
         self.target = target
         self.ramp = Ramp.between(start, target, now, q("goto_xy_m_s"), q("goto_up_m_s"),
                                  q("goto_dn_m_s"), q("goto_acc_m_s2"))
+
+    def _pilot_hold_demand(self, s, climb: float):
+        """ArduCopter LOITER: the horizontal hold, and the climb rate of the pilot's throttle
+        (no RC: minimum throttle, a descent at PILOT_SPEED_DN down to the ground)."""
+        if s.landed and not climb > 0.0:
+            self.hold_on_ground = True
+            return inner.IdleDemand()
+        self.hold_on_ground = False
+        self.ramp = None
+        t = self.target
+        speed = abs(climb)
+        return inner.PositionDemand(pos_nwu_m=(t[0], t[1], NAN), vel_nwu_m_s=(NAN, NAN, climb),
+                                    yaw_rad=self.target_yaw, vel_up_max_m_s=speed, vel_dn_max_m_s=speed)
 
     def _hold_demand(self, now: float):
         if self.ramp is not None:

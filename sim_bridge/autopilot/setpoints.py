@@ -83,6 +83,9 @@ class Setpoints:
         """ArduPilot takes GUIDED setpoints in its GUIDED modes only (PX4: in every mode)."""
         pers = self.ap.pers
         mode = self.ap.commander.mode
+        gone = pers.setpoint_unsupported(kind, self.ap.version)
+        if gone:  # as ArduPilot's missing input: said once, still a lockstep step
+            raise SetpointRejected(gone, once=True)
         if pers.accepts_setpoint(kind, mode):
             return
         modes = sorted({pers.mode_name(m) for m in pers.setpoint_modes[kind]})
@@ -161,6 +164,8 @@ class Setpoints:
         if not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
             check_vec("yaw rate", (m.yaw_rate,), self.ap.params["QL_SP_RATE_MAX"], "rad/s")
             yaw_rate = frames.ned_to_nwu((0.0, 0.0, m.yaw_rate))[2]
+        if not math.isnan(groups[0][2]):  # z is from the estimator's origin, not the ground
+            groups[0] = (groups[0][0], groups[0][1], self.ap.estimator.to_true_ned_z(groups[0][2]))
         pos, vel, acc = (frames.ned_to_nwu(g) for g in groups)
         return inner.PositionDemand(pos, vel, acc, yaw, yaw_rate)
 

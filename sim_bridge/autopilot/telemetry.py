@@ -17,6 +17,7 @@ from .geodesy import local_to_global
 from ..personality import Mode
 from ..vehicle_config import CONTROL_RATE_HZ, LINK_NAMES, STREAM_NAMES
 
+NEEDS_POSITION = frozenset({"LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HOME_POSITION"})
 STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n for n in STREAM_NAMES}
 ONE_SHOT_EXTRA = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
 SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -57,6 +58,7 @@ class Telemetry:
         send = self.ap.out.send
         ned = None
         eps = 1e-9
+        no_position = not self.ap.estimator.ready(now)
         for link, streams in self.streams.items():
             for name, st in streams.items():
                 period = st[0]
@@ -67,6 +69,8 @@ class Telemetry:
                         st[1] = now + period  # late (or just enabled): no burst
                 elif not (link == force_link and name in force):
                     continue
+                if no_position and name in NEEDS_POSITION:
+                    continue  # the estimator has no position yet: nothing to say
                 if ned is None:
                     ned = NedView.of(state)
                 send(self.encode(name, now, ned), link)
@@ -117,6 +121,10 @@ class Telemetry:
         if name is None:
             out.ack(msg, link, mavlink.MAV_CMD_REQUEST_MESSAGE, UNSUPPORTED)
             return
+        if name in NEEDS_POSITION and not self.ap.estimator.ready(now):
+            out.ack(msg, link, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                    f"{name}: no position estimate yet", SEV_INFO)
+            return
         out.ack(msg, link, mavlink.MAV_CMD_REQUEST_MESSAGE, ACCEPTED)
         out.send(self.encode(name, now, NedView.of(self.ap.state)), link)
 
@@ -125,6 +133,10 @@ class Telemetry:
         self.ap.out.send(self.encode("AUTOPILOT_VERSION", now, None), link)
 
     def cmd_get_home(self, msg, link, now, p, frame):
+        if not self.ap.estimator.ready(now):
+            self.ap.out.ack(msg, link, mavlink.MAV_CMD_GET_HOME_POSITION, mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+                            "HOME_POSITION: no position estimate yet", SEV_INFO)
+            return
         self.ap.out.ack(msg, link, mavlink.MAV_CMD_GET_HOME_POSITION, ACCEPTED)
         self.ap.out.send(self.encode("HOME_POSITION", now, None), link)
 
@@ -152,17 +164,20 @@ class Telemetry:
                                                      base, cmdr.custom_mode, status, 3)
         if name == "AUTOPILOT_VERSION":
             return mavlink.MAVLink_autopilot_version_message(
-                pers.capabilities, pers.flight_sw_version, 0, 0, 0, list(b"quadlink"), [0] * 8, [0] * 8, 0, 0,
+                pers.capabilities, ap.flight_sw_version, 0, 0, 0, list(b"quadlink"), [0] * 8, [0] * 8, 0, 0,
                 0x51_4C_00_00_00_00_00_00 | ap.sysid)
         if name == "HOME_POSITION":
+            # the real take-off point, in the estimator's local frame (origin above it)
             return mavlink.MAVLink_home_position_message(
                 round(home.lat_deg * 1e7), round(home.lon_deg * 1e7), round(home.alt_m * 1000.0),
-                0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
+                0.0, 0.0, ap.estimator.origin_height_m, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
         if name == "SYSTEM_TIME":
             return mavlink.MAVLink_system_time_message(int((ap.unix_t0 + now) * 1e6), t_ms)
         bat = ap.battery
         if name == "SYS_STATUS":
             health = SENSORS
+            if not ap.estimator.ready(now):
+                health &= ~(mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_AHRS)
             if cmdr.arming_refusal(now) is not None and not cmdr.armed:
                 health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
             if s.crash_reason:
@@ -210,8 +225,8 @@ class Telemetry:
             q = ned.q
             return mavlink.MAVLink_attitude_quaternion_message(t_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2],
                                                                [0.0, 0.0, 0.0, 0.0])
-        if name == "LOCAL_POSITION_NED":
-            return mavlink.MAVLink_local_position_ned_message(t_ms, pos[0], pos[1], pos[2],
+        if name == "LOCAL_POSITION_NED":  # from the estimator's origin
+            return mavlink.MAVLink_local_position_ned_message(t_ms, pos[0], pos[1], pos[2] + ap.estimator.origin_height_m,
                                                               vel[0], vel[1], vel[2])
         lat, lon = local_to_global(pos[0], pos[1], home.lat_deg, home.lon_deg)
         alt_amsl = home.alt_m - pos[2]
@@ -223,12 +238,17 @@ class Telemetry:
                 i16(vel[0] * 100.0), i16(vel[1] * 100.0), i16(vel[2] * 100.0), int(hdg_deg * 100.0) % 36000)
         if name == "GPS_RAW_INT":
             cog = int(math.degrees(math.atan2(vel[1], vel[0])) % 360.0 * 100.0) % 36000 if gs > 0.1 else 65535
+            fix, sats = ap.estimator.gps(now)
+            if fix == mavlink.GPS_FIX_TYPE_NO_FIX:  # a receiver without a fix reports no position
+                return mavlink.MAVLink_gps_raw_int_message(t_us, fix, 0, 0, 0, 65535, 65535, 0, 65535, sats,
+                                                           0, 0, 0, 0, 0, 0)
             return mavlink.MAVLink_gps_raw_int_message(
-                t_us, mavlink.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7), round(lon * 1e7), round(alt_amsl * 1000.0),
-                80, 120, int(gs * 100.0), cog, 12, round(alt_amsl * 1000.0), 500, 800, 200, 0, 0)
+                t_us, fix, round(lat * 1e7), round(lon * 1e7), round(alt_amsl * 1000.0),
+                80, 120, int(gs * 100.0), cog, sats, round(alt_amsl * 1000.0), 500, 800, 200, 0, 0)
         if name == "ALTITUDE":
             up = -pos[2]
-            return mavlink.MAVLink_altitude_message(t_us, alt_amsl, alt_amsl, up, up, up, up)
+            local = up - ap.estimator.origin_height_m
+            return mavlink.MAVLink_altitude_message(t_us, alt_amsl, alt_amsl, local, up, up, up)
         if name == "VFR_HUD":
             return mavlink.MAVLink_vfr_hud_message(gs, gs, int(hdg_deg) % 360,
                                                    int(round(100.0 * s.thrust_norm)), alt_amsl, -vel[2])
