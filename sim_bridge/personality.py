@@ -348,6 +348,19 @@ class PX4Personality(Personality):
             t = params["COM_DISARM_PRFLT"]
         return t if t >= 0.0 else None
 
+    def land_speed_m_s(self, height_m, params):
+        """FlightTaskAuto _getLandSpeed: math::gradual from MPC_LAND_SPEED at MPC_LAND_ALT2 to
+        the descent limit MPC_Z_VEL_MAX_DN at MPC_LAND_ALT1 (height above home here)."""
+        slow = params["MPC_LAND_SPEED"]
+        fast = max(slow, params["MPC_Z_VEL_MAX_DN"])
+        lo = params["MPC_LAND_ALT2"]
+        hi = max(params["MPC_LAND_ALT1"], lo)
+        if height_m <= lo:
+            return slow
+        if height_m >= hi:
+            return fast
+        return slow + (fast - slow) * (height_m - lo) / (hi - lo)
+
     def setpoint_unsupported(self, kind, version):
         if kind == "SET_ACTUATOR_CONTROL_TARGET" and version >= (1, 14, 0):
             v = ".".join(map(str, version))

@@ -185,6 +185,8 @@ class Flight:
     takeoff_alt_m: float = 2.5       # MIS_TAKEOFF_ALT, above home
     takeoff_speed_m_s: float = 1.5   # MPC_TKO_SPEED
     land_speed_m_s: float = 0.7      # MPC_LAND_SPEED
+    land_alt1_m: float = 10.0        # MPC_LAND_ALT1: LAND descends at MPC_Z_VEL_MAX_DN above this ...
+    land_alt2_m: float = 5.0         # MPC_LAND_ALT2: ... slowing linearly to MPC_LAND_SPEED at this
     rtl_return_alt_m: float = 10.0   # RTL_RETURN_ALT, above home
     goto_acc_m_s2: float = 3.0       # MPC_ACC_HOR: acceleration of AUTO-mode straight lines
     takeoff_accept_m: float = 0.15   # takeoff done within this of the target altitude
@@ -425,6 +427,10 @@ PX4_PARAM_DEFS: tuple[ParamDef, ...] = (
     ParamDef("MPC_TKO_SPEED", "flight.takeoff_speed_m_s", 0.3, 5.0, True, "m/s", "takeoff climb rate"),
     ParamDef("MPC_LAND_SPEED", "flight.land_speed_m_s", 0.2, 1.8, True, "m/s",
              "landing descent rate (the physics calls > 2 m/s touchdowns a crash)"),
+    ParamDef("MPC_LAND_ALT1", "flight.land_alt1_m", 0.0, 122.0, True, "m",
+             "LAND: above this height the descent is MPC_Z_VEL_MAX_DN"),
+    ParamDef("MPC_LAND_ALT2", "flight.land_alt2_m", 0.0, 122.0, True, "m",
+             "LAND: below this height the descent is MPC_LAND_SPEED (linear in between)"),
     ParamDef("RTL_RETURN_ALT", "flight.rtl_return_alt_m", 1.0, 200.0, True, "m",
              "return altitude above home"),
     ParamDef("MPC_ACC_HOR", "flight.goto_acc_m_s2", 0.5, 10.0, True, "m/s^2",

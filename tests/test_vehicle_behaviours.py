@@ -263,6 +263,23 @@ def test_px4_hold_holds_and_land_descends_at_mpc_land_speed_then_disarms_after_c
     assert 2.0 <= veh.now - touch
 
 
+def test_px4_land_descends_at_mpc_z_vel_max_dn_above_mpc_land_alt1_and_slows_below_alt2():
+    veh = sim("px4")
+    log = Log(veh).run(0.5)
+    log.send(cmd(400, 1))
+    log.send(cmd(22, 0, 0, 0, 0, 0, 0, veh.cfg.home.alt_m + 14.0))  # param7: AMSL
+    log.run(14.0)
+    assert veh.physics.x[2] == pytest.approx(14.0, abs=0.15)
+    log.send(cmd(21))
+    assert vz_after(log, 2.0) == pytest.approx(-1.5, abs=0.1)  # MPC_Z_VEL_MAX_DN above 10 m
+    while veh.physics.x[2] > 7.5:
+        log.run(0.05)
+    assert -1.5 + 0.1 < veh.physics.x[5] < -0.7 - 0.1  # in between: slowing
+    while veh.physics.x[2] > 3.0:
+        log.run(0.05)
+    assert veh.physics.x[5] == pytest.approx(-0.7, abs=0.05)  # MPC_LAND_SPEED below 5 m
+
+
 # --------------------------------------------------------------------------- estimator
 
 @pytest.mark.parametrize("autopilot, prefix", [("px4", "Preflight Fail: "), ("ardupilot", "PreArm: ")])
@@ -405,3 +422,24 @@ def test_brownout_at_from_sim_toml_fires_once():
     assert veh.boots == 1 and veh.now == pytest.approx(1.0, abs=0.02)
     Log(veh).run(3.0)
     assert veh.boots == 1
+
+
+# --------------------------------------------------------------------------- settings
+
+@pytest.mark.parametrize("table, line, words", [
+    ("estimator", "ready_delay_s = -1.0", "ready_delay_s must be in [0, 600]"),
+    ("estimator", "ready_delay = 5.0", "unknown key"),
+    ("reboot", "outage_s = 100.0", "outage_s must be in [0, 60]"),
+    ("identity", 'px4_version = "1.15"', 'major.minor.patch'),
+    ("ardupilot", "rc_throttle = 1.5", "rc_throttle must be in [0, 1]"),
+    ("ardupilot", "land_alt_low_cm = 50.0", "LAND_ALT_LOW"),
+    ("flight", "land_alt1_m = 500.0", "MPC_LAND_ALT1"),
+])
+def test_new_settings_are_validated_naming_file_line_and_key(tmp_path, table, line, words):
+    from quadlink.base.config import CONFIG_DIR, ConfigError
+    path = tmp_path / "sim.toml"
+    path.write_text(f'vehicle_file = "{(CONFIG_DIR / "vehicle.toml").as_posix()}"\n\n[{table}]\n{line}\n')
+    with pytest.raises(ConfigError) as e:
+        load_sim_config(path)
+    key = line.split(" =")[0]
+    assert f"{path}:4" in str(e.value) and key in str(e.value) and words in str(e.value), str(e.value)
