@@ -254,7 +254,7 @@ class Battery:
 
 @dataclass(frozen=True)
 class SimConfig:
-    autopilot: str = "px4"  # the personality on MAVLink: "px4" or "ardupilot" (sim_bridge/personality.py)
+    autopilot: str = "px4"  # the personality on MAVLink: "px4" or "ardupilot" (sim_bridge/personality/)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     links: Links = field(default_factory=Links)
     identity: Identity = field(default_factory=Identity)

@@ -1,5 +1,5 @@
 """The bundled vehicle's MAVLink face: a sans-I/O autopilot, PX4-like or ArduCopter-like
-(`cfg.autopilot`, sim_bridge/personality.py).
+(`cfg.autopilot`, sim_bridge/personality/).
 
 Fed decoded pymavlink messages (`handle(msg, link, now, state)`) and the passage of time
 (`tick(now, state)` at the control rate, `telemetry(now, state)`), it returns what to send
