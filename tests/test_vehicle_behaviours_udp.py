@@ -155,3 +155,38 @@ def test_px4_1_15_version_and_its_torque_rejection_over_udp(serve):
     assert srv.vehicle.ap.stats.setpoints_rejected == 3 and srv.vehicle.ap.stats.setpoints_accepted == 1
     said = [t for t in c.texts if "SET_ACTUATOR_CONTROL_TARGET" in t]
     assert len(said) == 1 and "PX4 1.15.4" in said[0], c.texts
+
+
+def _arducopter_takeoff(c, alt=4.0):
+    mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert c.command(176, mode, 4).result == ACCEPTED  # GUIDED
+    assert c.command(400, 1).result == ACCEPTED
+    assert c.command(22, 0, 0, 0, 0, 0, 0, alt).result == ACCEPTED
+    c.wait_type("GLOBAL_POSITION_INT", 8.0, lambda m: m.relative_alt > alt * 1000 - 100)
+    return mode
+
+
+def test_arducopter_loiter_without_rc_descends_and_brake_holds(serve):
+    cfg = config("ardupilot", ardupilot=dict(rc_throttle=0.0, pilot_speed_dn_cm_s=150.0))
+    srv, c = serve(cfg, speed=5.0)
+    mode = _arducopter_takeoff(c)
+    assert c.command(176, mode, 5).result == ACCEPTED  # LOITER
+    gp = c.wait_type("GLOBAL_POSITION_INT", 3.0, lambda m: m.vz > 140)  # NED cm/s: descending
+    assert gp.vz < 165 and c.last["HEARTBEAT"].custom_mode == 5  # PILOT_SPEED_DN, still LOITER
+    assert c.command(176, mode, 17).result == ACCEPTED  # BRAKE: stops and holds
+    c.wait_type("HEARTBEAT", 2.0, lambda m: m.custom_mode == 17)
+    _pump_for(c, 1.0)  # 5 s simulated
+    z0 = c.last["GLOBAL_POSITION_INT"].relative_alt
+    _pump_for(c, 0.6)
+    gp = c.last["GLOBAL_POSITION_INT"]
+    assert abs(gp.relative_alt - z0) < 60 and abs(gp.vz) < 10 and gp.relative_alt > 1000
+
+
+def test_px4_local_origin_above_the_takeoff_point_over_udp(serve):
+    srv, c = serve(config("px4", estimator=dict(origin_height_m=1.5)), lockstep=True)
+    c.step(rates(thrust=0.0), 3)
+    assert c.pos[2] == pytest.approx(1.5, abs=1e-3)  # on the ground, below the origin
+    assert c.command(512, mavlink.MAVLINK_MSG_ID_HOME_POSITION).result == ACCEPTED
+    home = c.wait_type("HOME_POSITION", 2.0)
+    assert home.z == pytest.approx(1.5) and home.altitude == round(srv.cfg.home.alt_m * 1000)
+    assert c.last["GLOBAL_POSITION_INT"].relative_alt == 0
