@@ -190,3 +190,14 @@ def test_px4_local_origin_above_the_takeoff_point_over_udp(serve):
     home = c.wait_type("HOME_POSITION", 2.0)
     assert home.z == pytest.approx(1.5) and home.altitude == round(srv.cfg.home.alt_m * 1000)
     assert c.last["GLOBAL_POSITION_INT"].relative_alt == 0
+
+
+def test_lockstep_steps_send_attitude_alone_until_the_estimator_is_ready(serve):
+    srv, c = serve(config("px4", estimator=dict(ready_delay_s=0.5)), lockstep=True)
+    for k in range(1, 61):  # 10 ms a step: ready at step 50
+        c.send(rates(thrust=0.0))
+        att = c.wait_type("ATTITUDE", 2.0, lambda m, k=k: m.time_boot_ms >= 10 * k)
+        assert att.time_boot_ms == 10 * k
+        if k < 50:
+            assert "LOCAL_POSITION_NED" not in c.counts, k
+    assert c.last["LOCAL_POSITION_NED"].time_boot_ms >= 500
