@@ -178,6 +178,9 @@ class Failsafe:
     disarm_after_land_s: float = 2.0         # COM_DISARM_LAND (< 0: never)
     disarm_preflight_s: float = 10.0         # COM_DISARM_PRFLT: armed but never took off (< 0: never)
     arm_max_tilt_deg: float = 30.0           # QL_ARM_TILT: arming refused above this tilt
+    # LNDMC_TRIG_TIME: PX4's land detector declares "landed" after this long on the ground
+    # (PX4's default: 1 s; 0: at touchdown). Landed state, disarm rule and COM_DISARM_LAND wait for it.
+    land_detector_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -418,6 +421,8 @@ PX4_PARAM_DEFS: tuple[ParamDef, ...] = (
              "after an offboard loss, hold this long, then land"),
     ParamDef("COM_DISARM_LAND", "failsafe.disarm_after_land_s", -1.0, 20.0, True, "s",
              "auto-disarm this long after landing (< 0: never)"),
+    ParamDef("LNDMC_TRIG_TIME", "failsafe.land_detector_s", 0.0, 10.0, True, "s",
+             "land detector: on the ground this long before it is landed (PX4: 1; 0: at touchdown)"),
     ParamDef("COM_DISARM_PRFLT", "failsafe.disarm_preflight_s", -1.0, 60.0, True, "s",
              "auto-disarm when armed on the ground without taking off (< 0: never)"),
     ParamDef("QL_ARM_TILT", "failsafe.arm_max_tilt_deg", 1.0, 90.0, True, "deg",

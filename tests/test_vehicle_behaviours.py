@@ -263,6 +263,27 @@ def test_px4_hold_holds_and_land_descends_at_mpc_land_speed_then_disarms_after_c
     assert 2.0 <= veh.now - touch
 
 
+def test_px4_land_detector_delays_landed_disarm_and_com_disarm_land():
+    veh = sim("px4", failsafe=dict(land_detector_s=1.0))  # LNDMC_TRIG_TIME, PX4's default
+    assert veh.ap.params["LNDMC_TRIG_TIME"] == 1.0
+    log = px4_up(veh)
+    log.send(cmd(21))
+    while not veh.physics.landed:
+        log.run(0.01)
+    touch = veh.now
+    a = ack(log.send(cmd(400, 0)))
+    assert a.result == TEMP_REJECTED and "land detector" in log.texts()[-1] and veh.ap.armed
+    log.run(0.8)
+    last = log.of("EXTENDED_SYS_STATE")[-1][1].landed_state
+    assert last == mavlink.MAV_LANDED_STATE_LANDING  # on the ground, not yet "landed"
+    log.run(0.4)
+    assert log.of("EXTENDED_SYS_STATE")[-1][1].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    log.run(1.6)
+    assert veh.ap.armed  # COM_DISARM_LAND (2 s) counts from the detector's landed
+    log.run(0.5)
+    assert not veh.ap.armed and 3.0 <= veh.now - touch <= 3.4
+
+
 def test_px4_land_descends_at_mpc_z_vel_max_dn_above_mpc_land_alt1_and_slows_below_alt2():
     veh = sim("px4")
     log = Log(veh).run(0.5)

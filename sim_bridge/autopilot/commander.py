@@ -79,7 +79,7 @@ class Commander:
             if self.armed and p[1] not in pers.force_disarm and not self._may_disarm(now):
                 force = int(min(pers.force_disarm))
                 why = ("not landed" if not self.ap.state.landed else
-                       f"the land detector is not sure yet ({LAND_DETECTOR_TRIGGER_S:g} s on the ground)")
+                       f"the land detector is not sure yet ({self._disarm_wait_s():g} s on the ground)")
                 out.ack(msg, link, cmd, pers.arm_refused_result,
                         f"Disarming denied: {why} (param2={force} forces it)")
                 return
@@ -90,11 +90,24 @@ class Commander:
     def _may_disarm(self, now: float) -> bool:
         """PX4: on the ground. ArduCopter (AP_Arming_Copter::disarm): only once its land
         detector is sure (ap.land_complete, LAND_DETECTOR_TRIGGER_S on the ground)."""
+        return self.land_detected(now, self._disarm_wait_s())
+
+    def _disarm_wait_s(self) -> float:
+        if self.pers.disarm_needs_land_complete and self.ap.cfg.ardupilot.disarm_needs_land_complete:
+            return LAND_DETECTOR_TRIGGER_S
+        return self.pers.land_detector_s(self.ap.params)
+
+    def land_detected(self, now: float, trigger_s: float | None = None) -> bool:
+        """The land detector: ground contact held for `trigger_s` (default: the personality's,
+        PX4's LNDMC_TRIG_TIME); disarmed, or armed before taking off, on the ground is landed."""
         if not self.ap.state.landed:
             return False
-        if not (self.pers.disarm_needs_land_complete and self.ap.cfg.ardupilot.disarm_needs_land_complete):
+        if trigger_s is None:
+            trigger_s = self.pers.land_detector_s(self.ap.params)
+        if not self.armed or trigger_s <= 0.0:
             return True
-        return self._landed_since is not None and now - self._landed_since >= LAND_DETECTOR_TRIGGER_S
+        since = self._landed_since
+        return since is not None and now - since >= trigger_s
 
     def arming_refusal(self, now: float, force: bool = False) -> str | None:
         """Why arming is refused now (the personality's wording), or None: the pre-arm and arm

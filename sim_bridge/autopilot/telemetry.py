@@ -195,7 +195,7 @@ class Telemetry:
                 int(bat.amps * 100.0), int(bat.consumed_mah), -1,
                 int(100 * bat.remaining()))
         if name == "EXTENDED_SYS_STATE":
-            if s.landed:
+            if s.landed and cmdr.land_detected(now):
                 ls = mavlink.MAV_LANDED_STATE_ON_GROUND
             elif cmdr.mode is Mode.TAKEOFF and cmdr.armed:
                 ls = mavlink.MAV_LANDED_STATE_TAKEOFF

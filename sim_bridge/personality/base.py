@@ -177,6 +177,10 @@ class Personality:
         Hold takes no stick: 0)."""
         return 0.0
 
+    def land_detector_s(self, params: dict) -> float:
+        """How long after touchdown the land detector says landed (EXTENDED_SYS_STATE, disarm)."""
+        return 0.0
+
     disarm_needs_land_complete = False  # ArduCopter refuses a GCS disarm until its land detector is sure
     position_modes = frozenset()        # modes refused while the estimator has no position
 

@@ -115,13 +115,16 @@ class PX4Personality(Personality):
         return f"Switching to {self.mode_name(mode)} denied: {reason}"
 
     def auto_disarm_after_s(self, mode, took_off, params):
-        if took_off:
+        if took_off:  # COM_DISARM_LAND counts from when the land detector says landed
             t = params["COM_DISARM_LAND"]
-        elif mode is Mode.TAKEOFF:
+            return t + params["LNDMC_TRIG_TIME"] if t >= 0.0 else None
+        if mode is Mode.TAKEOFF:
             return None
-        else:
-            t = params["COM_DISARM_PRFLT"]
+        t = params["COM_DISARM_PRFLT"]
         return t if t >= 0.0 else None
+
+    def land_detector_s(self, params):
+        return params["LNDMC_TRIG_TIME"]
 
     def land_speed_m_s(self, height_m, params):
         """FlightTaskAuto _getLandSpeed: math::gradual from MPC_LAND_SPEED at MPC_LAND_ALT2 to
