@@ -339,7 +339,7 @@ def test_ardupilot_sends_ekf_status_report_not_ready_then_ready():
     pos = apm.EKF_POS_HORIZ_ABS
     assert all(not m.flags & pos for t, m in reports if t < 5.0)
     assert all(m.flags & pos and m.flags & apm.EKF_PRED_POS_HORIZ_ABS for t, m in reports if t >= 5.0)
-    assert "Position estimate ready" in log.texts()
+    assert "EKF3 IMU0 is using GPS" in log.texts()
     codec = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     assert apm.MAVLink(None).parse_buffer(reports[0][1].pack(codec))[0].get_type() == "EKF_STATUS_REPORT"
 

@@ -89,7 +89,7 @@ def test_arducopter_gps_fix_rises_ekf_status_report_and_prearm_texts(serve):
     assert len(ekf) >= 10
     assert not ekf[0].flags & apm.EKF_POS_HORIZ_ABS and ekf[-1].flags & apm.EKF_POS_HORIZ_ABS
     assert any(t.startswith("PreArm: ") for t in c.texts), c.texts
-    assert "Position estimate ready" in c.texts
+    assert "EKF3 IMU0 is using GPS" in c.texts
     assert "LOCAL_POSITION_NED" in c.counts
 
 

@@ -74,7 +74,9 @@ class Estimator:
                 self._next_text_t = now + self.settings.prearm_text_interval_s
         elif not self._was_ready:
             self._was_ready = True
-            out.statustext(SEV_INFO, "Position estimate ready")
+            text = self.ap.pers.ready_text
+            if text:
+                out.statustext(SEV_INFO, text)
         if self.settings.ready_delay_s > 0.0 and self.ap.pers.name == "ardupilot" and now >= self._next_ekf_t:
             self._next_ekf_t = now + EKF_STATUS_PERIOD_S
             flags = _EKF_READY if self.ready(now) else _EKF_WAITING

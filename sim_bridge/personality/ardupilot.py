@@ -101,6 +101,7 @@ class ArduPilotPersonality(Personality):
                   Mode.ALT_HOLD: ("ALT_HOLD", 2), Mode.BRAKE: ("BRAKE", 17)}
     _BY_NUMBER = {0: Mode.STABILIZE, 2: Mode.ALT_HOLD, 4: Mode.GUIDED, 5: Mode.HOLD, 6: Mode.RTL,
                   9: Mode.LAND, 17: Mode.BRAKE, 20: Mode.GUIDED_NOGPS}
+    ready_text = "EKF3 IMU0 is using GPS"  # AP_NavEKF3, when the EKF starts using GPS
     disarm_needs_land_complete = True  # AP_Arming_Copter::disarm: not while !ap.land_complete
     position_modes = frozenset({Mode.GUIDED, Mode.HOLD, Mode.RTL, Mode.BRAKE})  # requires_GPS()
 

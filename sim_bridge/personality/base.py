@@ -181,6 +181,7 @@ class Personality:
         """How long after touchdown the land detector says landed (EXTENDED_SYS_STATE, disarm)."""
         return 0.0
 
+    ready_text = ""                     # said when the estimator has a position (PX4: nothing)
     disarm_needs_land_complete = False  # ArduCopter refuses a GCS disarm until its land detector is sure
     position_modes = frozenset()        # modes refused while the estimator has no position
 
