@@ -88,8 +88,9 @@ class Commander:
             out.ack(msg, link, cmd, ACCEPTED)
 
     def _may_disarm(self, now: float) -> bool:
-        """PX4: on the ground. ArduCopter (AP_Arming_Copter::disarm): only once its land
-        detector is sure (ap.land_complete, LAND_DETECTOR_TRIGGER_S on the ground)."""
+        """PX4: once its land detector says landed (LNDMC_TRIG_TIME; 0: on touchdown).
+        ArduCopter with [ardupilot] disarm_needs_land_complete (AP_Arming_Copter::disarm): once
+        its land detector is sure (ap.land_complete, LAND_DETECTOR_TRIGGER_S on the ground)."""
         return self.land_detected(now, self._disarm_wait_s())
 
     def _disarm_wait_s(self) -> float:
