@@ -5,10 +5,9 @@ sim.toml); quadlink.cli.sim.apply_scenario replaces it with a scenario's true ve
 disturbance (the glue does that, so sim_bridge never imports the scenario loader, which
 imports controllers).
 Every table is a frozen dataclass; unknown keys are rejected with file, line and key
-(quadlink.base.config). `PARAM_DEFS` is the one table of MAVLink parameters the vehicle serves:
-name, where its initial value comes from, range, whether PARAM_SET may change it, unit;
-there is one table per autopilot personality (`PX4_PARAM_DEFS`, `ARDUPILOT_PARAM_DEFS`: each
-quantity under the name, and in the unit, that autopilot gives it).
+(quadlink.base.config). The MAVLink parameters the vehicle serves, one table per
+personality, are in sim_bridge/param_defs.py (re-exported here); every setting a parameter
+holds is checked against its parameter's range on load.
 """
 from __future__ import annotations
 
@@ -21,6 +20,8 @@ from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_
 
 from . import disturbances
 from .inner import InnerGains
+from .param_defs import (ARDUPILOT_PARAM_DEFS, PARAM_BY_NAME, PARAM_DEFS, PX4_PARAM_DEFS,  # noqa: F401
+                         ParamDef)
 from .params import VehicleParams
 
 SIM_FILE = CONFIG_DIR / "sim.toml"
@@ -67,11 +68,33 @@ class Links:
 class Identity:
     system_id: int = 1
     component_id: int = 1
+    # AUTOPILOT_VERSION.flight_sw_version of each personality, "major.minor.patch". PX4 1.14
+    # removed SET_ACTUATOR_CONTROL_TARGET: with px4_version >= 1.14 the vehicle rejects it.
+    px4_version: str = "1.13.3"
+    ardupilot_version: str = "4.7.0"
 
     def __post_init__(self) -> None:
         for name in ("system_id", "component_id"):
             if not (1 <= getattr(self, name) <= 255):
                 raise ValueError(f"{name} must be in [1, 255], not {getattr(self, name)!r}")
+        for name in ("px4_version", "ardupilot_version"):
+            parse_version(getattr(self, name), name)
+
+
+def parse_version(text: str, name: str = "version") -> tuple[int, int, int]:
+    """"1.15.4" -> (1, 15, 4); each part 0..255 (one byte of flight_sw_version)."""
+    parts = text.split(".") if isinstance(text, str) else []
+    if len(parts) != 3 or not all(p.isdigit() and int(p) <= 255 for p in parts):
+        raise ValueError(f"{name} must be \"major.minor.patch\" with parts 0..255 (e.g. \"1.15.4\"), "
+                         f"not {text!r}")
+    return int(parts[0]), int(parts[1]), int(parts[2])
+
+
+def flight_sw_version(version: tuple[int, int, int]) -> int:
+    """As PX4 and ArduPilot encode it: major << 24 | minor << 16 | patch << 8 | type, type 255
+    = FIRMWARE_VERSION_TYPE_OFFICIAL."""
+    major, minor, patch = version
+    return (major << 24) | (minor << 16) | (patch << 8) | 255
 
 
 @dataclass(frozen=True)
@@ -115,6 +138,40 @@ def check_lockstep_hz(hz: float) -> int:
 
 
 @dataclass(frozen=True)
+class Estimator:
+    """The position estimate as a real autopilot's EKF has it: not ready for `ready_delay_s`
+    after boot (no LOCAL_POSITION_NED, GPS fix rising, arming refused), and its local origin
+    `origin_height_m` above the take-off point (PX4's EKF origin can sit 1-2 m up)."""
+
+    ready_delay_s: float = 0.0            # 0: ready at boot
+    origin_height_m: float = 0.0          # LOCAL_POSITION_NED z of the take-off point is +this
+    prearm_text_interval_s: float = 30.0  # "PreArm: ..." / "Preflight Fail: ..." repeated this often
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.ready_delay_s <= 600.0):
+            raise ValueError(f"ready_delay_s must be in [0, 600] s, not {self.ready_delay_s!r}")
+        if not (-100.0 <= self.origin_height_m <= 100.0):
+            raise ValueError(f"origin_height_m must be in [-100, 100] m, not {self.origin_height_m!r}")
+        if not (1.0 <= self.prearm_text_interval_s <= 600.0):
+            raise ValueError(f"prearm_text_interval_s must be in [1, 600] s, not {self.prearm_text_interval_s!r}")
+
+
+@dataclass(frozen=True)
+class Reboot:
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN and brown-outs: the vehicle is silent (no heartbeat,
+    input ignored, motors off) for `outage_s`, then boots with time_boot_ms from zero."""
+
+    outage_s: float = 0.0        # real autopilots: ~1 s (0: back at once)
+    brownout_at_s: float = 0.0   # > 0: brown out once, this long after power-on (a test hook)
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.outage_s <= 60.0):
+            raise ValueError(f"outage_s must be in [0, 60] s, not {self.outage_s!r}")
+        if not (0.0 <= self.brownout_at_s <= 86400.0):
+            raise ValueError(f"brownout_at_s must be in [0, 86400] s (0: never), not {self.brownout_at_s!r}")
+
+
+@dataclass(frozen=True)
 class Failsafe:
     offboard_loss_timeout_s: float = 1.0     # COM_OF_LOSS_T
     offboard_loss_land_delay_s: float = 5.0  # QL_OF_LAND_T: hold this long, then land
@@ -122,6 +179,9 @@ class Failsafe:
     disarm_after_land_s: float = 2.0         # COM_DISARM_LAND (< 0: never)
     disarm_preflight_s: float = 10.0         # COM_DISARM_PRFLT: armed but never took off (< 0: never)
     arm_max_tilt_deg: float = 30.0           # QL_ARM_TILT: arming refused above this tilt
+    # LNDMC_TRIG_TIME: PX4's land detector declares "landed" after this long on the ground
+    # (PX4's default: 1 s; 0: at touchdown). Landed state, disarm rule and COM_DISARM_LAND wait for it.
+    land_detector_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +189,8 @@ class Flight:
     takeoff_alt_m: float = 2.5       # MIS_TAKEOFF_ALT, above home
     takeoff_speed_m_s: float = 1.5   # MPC_TKO_SPEED
     land_speed_m_s: float = 0.7      # MPC_LAND_SPEED
+    land_alt1_m: float = 10.0        # MPC_LAND_ALT1: LAND descends at MPC_Z_VEL_MAX_DN above this ...
+    land_alt2_m: float = 5.0         # MPC_LAND_ALT2: ... slowing linearly to MPC_LAND_SPEED at this
     rtl_return_alt_m: float = 10.0   # RTL_RETURN_ALT, above home
     goto_acc_m_s2: float = 3.0       # MPC_ACC_HOR: acceleration of AUTO-mode straight lines
     takeoff_accept_m: float = 0.15   # takeoff done within this of the target altitude
@@ -161,10 +223,23 @@ class ArduPilotSettings:
     disarm_delay_s: float = 10.0        # DISARM_DELAY: auto-disarm on the ground (0: never)
     angle_max_cdeg: float = 3000.0      # ANGLE_MAX: arming refused ("Leaning") above this tilt
     atc_angle_boost: int = 1            # ATC_ANGLE_BOOST: GUIDED thrust (GUID_OPTIONS 8) divided by cos(tilt)
+    land_alt_low_cm: float = 1000.0     # LAND_ALT_LOW: LAND descends faster above this
+    land_speed_high_cm_s: float = 0.0   # LAND_SPEED_HIGH: descent above LAND_ALT_LOW (0: WPNAV_SPEED_DN)
+    pilot_speed_up_cm_s: float = 250.0  # PILOT_SPEED_UP: LOITER / ALT_HOLD climb at full throttle
+    pilot_speed_dn_cm_s: float = 0.0    # PILOT_SPEED_DN: descent at minimum throttle (0: PILOT_SPEED_UP)
+    # The pilot's throttle stick, 0 (minimum) .. 1 (full); LOITER and ALT_HOLD take their climb
+    # rate from it. 0.5: centred, they hold altitude. A companion-only vehicle (no RC, or RC
+    # throttle at minimum) is 0: they descend at PILOT_SPEED_DN, as ArduCopter does.
+    rc_throttle: float = 0.5
+    # As ArduCopter (AP_Arming_Copter::disarm), refuse a GCS/companion disarm until the land
+    # detector is sure (1 s on the ground); false: as soon as the vehicle touches down.
+    disarm_needs_land_complete: bool = False
 
     def __post_init__(self) -> None:
         if not (0 <= self.guid_options < 256):
             raise ValueError("guid_options must be a bitmask in [0, 255]")
+        if not (0.0 <= self.rc_throttle <= 1.0):
+            raise ValueError(f"rc_throttle must be in [0, 1] (0: minimum, 0.5: centred), not {self.rc_throttle!r}")
 
 
 @dataclass(frozen=True)
@@ -183,13 +258,15 @@ class Battery:
 
 @dataclass(frozen=True)
 class SimConfig:
-    autopilot: str = "px4"  # the personality on MAVLink: "px4" or "ardupilot" (sim_bridge/personality.py)
+    autopilot: str = "px4"  # the personality on MAVLink: "px4" or "ardupilot" (sim_bridge/personality/)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     links: Links = field(default_factory=Links)
     identity: Identity = field(default_factory=Identity)
     home: Home = field(default_factory=Home)
     timing: Timing = field(default_factory=Timing)
     failsafe: Failsafe = field(default_factory=Failsafe)
+    estimator: Estimator = field(default_factory=Estimator)
+    reboot: Reboot = field(default_factory=Reboot)
     flight: Flight = field(default_factory=Flight)
     limits: Limits = field(default_factory=Limits)
     battery: Battery = field(default_factory=Battery)
@@ -215,7 +292,7 @@ class SimConfig:
 
 
 _TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
-           "failsafe": Failsafe, "flight": Flight, "limits": Limits, "battery": Battery,
+           "failsafe": Failsafe, "estimator": Estimator, "reboot": Reboot, "flight": Flight, "limits": Limits, "battery": Battery,
            "ardupilot": ArduPilotSettings, "gains": InnerGains}
 TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates", "autopilot"}
 
@@ -301,105 +378,6 @@ def _load_rates(table: dict, path) -> dict:
 
 
 # --------------------------------------------------------------------------- parameters
-
-@dataclass(frozen=True)
-class ParamDef:
-    name: str
-    source: str          # "section.field" of SimConfig, or "derived" (the hover thrust)
-    lo: float
-    hi: float
-    writable: bool
-    unit: str
-    doc: str
-    integer: bool = False  # PARAM_SET must give a whole number (bitmasks)
-
-
-def _gain_defs():
-    out = []
-    for f in dataclasses.fields(InnerGains):
-        out.append(ParamDef(f.name.upper(), f"gains.{f.name}", f.metadata["lo"], f.metadata["hi"],
-                            True, f.metadata["unit"], f.metadata["doc"]))
-    return tuple(out)
-
-
-# Served by both personalities: the simulated vehicle's truth and the simulation's own knobs.
-_QL_DEFS: tuple[ParamDef, ...] = (
-    ParamDef("QL_SP_RATE_MAX", "limits.rate_max_rad_s", 0.5, 50.0, True, "rad/s",
-             "body-rate setpoints above this are rejected"),
-    ParamDef("QL_LOCKSTEP_HZ", "timing.lockstep_hz", 1.0, 1000.0, True, "Hz",
-             "lockstep: each setpoint advances the simulation by 1/QL_LOCKSTEP_HZ (1000/N)"),
-)
-_TRUTH_DEFS: tuple[ParamDef, ...] = (
-    ParamDef("QL_MASS_KG", "vehicle.mass_kg", 0.0, math.inf, False, "kg", "vehicle mass"),
-    ParamDef("QL_ROT_MAX", "vehicle.rotor_speed_max_rad_s", 0.0, math.inf, False, "rad/s",
-             "maximum rotor speed w_max"),
-    ParamDef("QL_KP", "vehicle.kp_n_s2", 0.0, math.inf, False, "N s^2", "rotor thrust coefficient"),
-    ParamDef("QL_CD", "vehicle.cd_nm_s2", 0.0, math.inf, False, "N m s^2", "rotor drag coefficient"),
-    ParamDef("QL_ARM_M", "vehicle.arm_m", 0.0, math.inf, False, "m", "arm length l"),
-)
-
-PX4_PARAM_DEFS: tuple[ParamDef, ...] = (
-    ParamDef("COM_OF_LOSS_T", "failsafe.offboard_loss_timeout_s", 0.1, 60.0, True, "s",
-             "offboard setpoint timeout: no setpoint this long in OFFBOARD -> Hold"),
-    ParamDef("QL_OF_LAND_T", "failsafe.offboard_loss_land_delay_s", 0.0, 3600.0, True, "s",
-             "after an offboard loss, hold this long, then land"),
-    ParamDef("COM_DISARM_LAND", "failsafe.disarm_after_land_s", -1.0, 20.0, True, "s",
-             "auto-disarm this long after landing (< 0: never)"),
-    ParamDef("COM_DISARM_PRFLT", "failsafe.disarm_preflight_s", -1.0, 60.0, True, "s",
-             "auto-disarm when armed on the ground without taking off (< 0: never)"),
-    ParamDef("QL_ARM_TILT", "failsafe.arm_max_tilt_deg", 1.0, 90.0, True, "deg",
-             "arming refused above this tilt"),
-    ParamDef("MIS_TAKEOFF_ALT", "flight.takeoff_alt_m", 0.5, 100.0, True, "m",
-             "takeoff altitude above home when MAV_CMD_NAV_TAKEOFF gives none"),
-    ParamDef("MPC_TKO_SPEED", "flight.takeoff_speed_m_s", 0.3, 5.0, True, "m/s", "takeoff climb rate"),
-    ParamDef("MPC_LAND_SPEED", "flight.land_speed_m_s", 0.2, 1.8, True, "m/s",
-             "landing descent rate (the physics calls > 2 m/s touchdowns a crash)"),
-    ParamDef("RTL_RETURN_ALT", "flight.rtl_return_alt_m", 1.0, 200.0, True, "m",
-             "return altitude above home"),
-    ParamDef("MPC_ACC_HOR", "flight.goto_acc_m_s2", 0.5, 10.0, True, "m/s^2",
-             "acceleration of AUTO-mode goto lines (reposition, RTL)"),
-) + _QL_DEFS + (
-    ParamDef("MPC_THR_HOVER", "derived", 0.0, 1.0, False, "",
-             "hover thrust, normalized: m g / F_max"),
-) + _TRUTH_DEFS + _gain_defs()
-
-# ArduCopter names and units. The inner loops are PX4-style and keep their gains in sim.toml
-# [gains]: ArduPilot's ATC_*/PSC_* gains have other structures and units, so none is served.
-ARDUPILOT_PARAM_DEFS: tuple[ParamDef, ...] = (
-    ParamDef("GUID_OPTIONS", "ardupilot.guid_options", 0.0, 255.0, True, "",
-             "GUIDED options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust, else a climb rate",
-             integer=True),
-    ParamDef("GUID_TIMEOUT", "ardupilot.guid_timeout_s", 0.1, 5.0, True, "s",
-             "GUIDED: attitude/rate setpoints older than this level the vehicle with zero climb rate"),
-    ParamDef("ATC_ANGLE_BOOST", "ardupilot.atc_angle_boost", 0.0, 1.0, True, "",
-             "1: thrust (also GUID_OPTIONS 8 thrust) is divided by cos(tilt of the attitude target)",
-             integer=True),
-    ParamDef("MOT_THST_HOVER", "derived", 0.0, 1.0, False, "",
-             "hover thrust, normalized: m g / F_max (the truth, as if learned with MOT_HOVER_LEARN)"),
-    ParamDef("WPNAV_SPEED_UP", "ardupilot.wpnav_speed_up_cm_s", 10.0, 1000.0, True, "cm/s",
-             "climb speed of takeoff and goto lines; climb rate of SET_ATTITUDE_TARGET thrust = 1"),
-    ParamDef("WPNAV_SPEED_DN", "ardupilot.wpnav_speed_dn_cm_s", 10.0, 500.0, True, "cm/s",
-             "descent speed of goto lines; descent rate of SET_ATTITUDE_TARGET thrust = 0"),
-    ParamDef("WPNAV_SPEED", "ardupilot.wpnav_speed_cm_s", 20.0, 2000.0, True, "cm/s",
-             "horizontal speed of RTL and reposition lines"),
-    ParamDef("WPNAV_ACCEL", "ardupilot.wpnav_accel_cm_s2", 50.0, 500.0, True, "cm/s/s",
-             "acceleration of RTL and reposition lines"),
-    ParamDef("LAND_SPEED", "ardupilot.land_speed_cm_s", 30.0, 200.0, True, "cm/s",
-             "descent speed of LAND and of RTL's final descent"),
-    ParamDef("RTL_ALT", "ardupilot.rtl_alt_cm", 200.0, 300000.0, True, "cm",
-             "return altitude above home"),
-    ParamDef("DISARM_DELAY", "ardupilot.disarm_delay_s", 0.0, 127.0, True, "s",
-             "auto-disarm this long after landing or arming without taking off (0: never); LAND "
-             "disarms on touchdown"),
-    ParamDef("ANGLE_MAX", "ardupilot.angle_max_cdeg", 1000.0, 8000.0, True, "cdeg",
-             "arming refused above this tilt (\"Arm: Leaning\")"),
-) + _QL_DEFS + _TRUTH_DEFS
-
-PARAM_DEFS = PX4_PARAM_DEFS  # the default personality's table
-PARAM_BY_NAME = {d.name: d for d in PARAM_DEFS}
-assert all(len(d.name) <= 16 for d in PX4_PARAM_DEFS + ARDUPILOT_PARAM_DEFS), \
-    "MAVLink param ids are at most 16 characters"
-
 
 def initial_param_values(cfg: SimConfig, defs: tuple[ParamDef, ...] = PX4_PARAM_DEFS) -> dict[str, float]:
     out = {}
