@@ -69,6 +69,14 @@ def test_the_wheel_carries_the_default_configs_and_no_benchmarks(wheel):
     assert "quadlink/cli/main.py" in names and "quadlink/base/config.py" in names
 
 
+def test_the_wheel_carries_every_package_of_the_source_tree(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for pkg in ("controllers", "sim_bridge", "quadlink"):
+        for init in (ROOT / pkg).rglob("__init__.py"):
+            rel = init.relative_to(ROOT).as_posix()
+            assert rel in names, f"{rel} is not in the wheel: add its package to pyproject.toml"
+
+
 def test_simulate_and_demo_run_from_the_wheel_outside_the_checkout(installed, tmp_path):
     where = subprocess.run([str(installed / "bin" / "python"), "-c",
                             "import quadlink.base.config as c, quadlink; print(c.CONFIG_DIR); print(quadlink.__file__)"],

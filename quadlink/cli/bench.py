@@ -33,7 +33,10 @@ def add_parser(sub):
                                    "measured in the same run and its goal. --quick is CI-sized; it "
                                    "fails only on a crash, never on slowness.")
     if found is None:
-        p.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+        # the benchmarks' own flags, accepted so the message below is what the user sees
+        p.add_argument("--quick", "--list", action="store_true", help=argparse.SUPPRESS)
+        p.add_argument("--json", help=argparse.SUPPRESS)
+        p.add_argument("--only", nargs="*", help=argparse.SUPPRESS)
         p.set_defaults(func=_not_in_checkout)
         return
     add_arguments, run = found
