@@ -279,12 +279,14 @@ def test_vehicle_drains_a_burst_of_junk_in_bounded_time(vehicle):
 # --------------------------------------------------------------------------- the companion
 
 class QueueTransport(UdpTransport):
-    """In-memory datagrams for `Link.receive` (a UdpTransport without a socket)."""
+    """In-memory datagrams for `Link.receive`: a listening UdpTransport (udpin, several
+    senders possible) without a socket; `inbox` holds (datagram, source address)."""
 
     def __init__(self):
         from quadlink.mavlink.link import Endpoint
-        self.endpoint = Endpoint("udpout", "127.0.0.1", 14580)
-        self.inbox: list[bytes] = []
+        self.endpoint = Endpoint("udpin", "127.0.0.1", 14540)
+        self._peer = None
+        self.inbox: list[tuple[bytes, tuple[str, int]]] = []
         self.sent: list[bytes] = []
 
     def fileno(self):
@@ -293,24 +295,31 @@ class QueueTransport(UdpTransport):
     def send(self, data):
         self.sent.append(data)
 
-    def recv(self):
-        return self.inbox.pop(0) if self.inbox else b""
+    def recvfrom(self):
+        return self.inbox.pop(0) if self.inbox else (b"", None)
 
     def close(self):
         pass
 
 
 _VEHICLE = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+_VEHICLE_ADDR = ("127.0.0.1", 14580)
 _PX4_LOITER = (4 << 16) | (3 << 24)
+
+# Where a datagram comes from: the vehicle's own address, or anyone else on the network.
+foreign_address = st.tuples(st.sampled_from(("127.0.0.1", "127.0.0.2", "10.0.0.7", "192.168.1.20")),
+                            st.integers(1, 65535)).filter(lambda a: a != _VEHICLE_ADDR)
+source_address = st.one_of(st.just(_VEHICLE_ADDR), foreign_address)
 
 
 def companion():
     link = Link(QueueTransport())
     ms = Mission(PX4, MissionConfig(), Target(1, 1))
     hb = mavlink2.MAVLink_heartbeat_message(2, 12, 157, _PX4_LOITER, 3, 3)
-    link.transport.inbox.append(frame(hb, _VEHICLE))
+    link.transport.inbox.append((frame(hb, _VEHICLE), _VEHICLE_ADDR))
     for m in link.receive():
         ms.handle(m, 0.0)
+    assert link.transport.peer == _VEHICLE_ADDR
     return link, ms
 
 
@@ -319,21 +328,28 @@ def mission_state(ms):
             ms.tel.armed, ms._cmd_done.copy(), ms._cmd_failed.copy())
 
 
+def dropped(link) -> int:
+    b = link.binding.stats()
+    return link.stats.bad_frames + b.dropped_source + b.dropped_system
+
+
 @FUZZ
-@given(data=datagram)
-def test_companion_survives_hostile_datagrams_without_changing_state(data):
+@given(data=datagram, source=source_address)
+def test_companion_survives_hostile_datagrams_without_changing_state(data, source):
     link, ms = companion()
     before = mission_state(ms)
-    bad0, rx0 = link.stats.bad_frames, link.stats.rx_msgs
-    link.transport.inbox.append(data)
+    seen0, rx0 = dropped(link), link.stats.rx_msgs
+    link.transport.inbox.append((data, source))
     msgs = link.receive()
     for m in msgs:
         ms.handle(m, 0.1)
         ms.tick(0.1)
     # Everything in `datagram` is sent as system 245 (or is garbage): nothing comes from the vehicle.
     assert mission_state(ms) == before
-    # ... and each datagram shows: decoded (then ignored: not from the vehicle) or counted bad.
-    assert link.stats.bad_frames > bad0 or link.stats.rx_msgs > rx0 or not data
+    assert link.transport.peer == _VEHICLE_ADDR      # replies still go to the vehicle
+    # ... and each datagram shows: counted bad, or dropped (another address, another system).
+    assert dropped(link) > seen0 or not data
+    assert link.stats.rx_msgs == rx0
 
 
 @st.composite
@@ -361,11 +377,26 @@ def spoofed_vehicle_frame(draw):
 
 
 @FUZZ
-@given(msgs=st.lists(spoofed_vehicle_frame(), min_size=1, max_size=8))
-def test_companion_mission_never_raises_on_absurd_vehicle_messages(msgs):
+@given(msgs=st.lists(spoofed_vehicle_frame(), min_size=1, max_size=8),
+       sources=st.lists(source_address, min_size=8, max_size=8))
+def test_companion_mission_never_raises_on_absurd_vehicle_messages(msgs, sources):
     link, ms = companion()
-    link.transport.inbox.extend(frame(m, _VEHICLE) for m in msgs)
+    link.transport.inbox.extend((frame(m, _VEHICLE), a) for m, a in zip(msgs, sources))
     for m in link.receive():
         ms.handle(m, 0.2)
     ms.tick(0.3)
     assert ms.phase in Phase
+    assert link.transport.peer == _VEHICLE_ADDR
+
+
+@FUZZ
+@given(msgs=st.lists(spoofed_vehicle_frame(), min_size=1, max_size=8),
+       sources=st.lists(foreign_address, min_size=8, max_size=8))
+def test_companion_believes_nothing_claiming_to_be_the_vehicle_from_another_address(msgs, sources):
+    link, ms = companion()
+    before = mission_state(ms)
+    src0 = link.binding.stats().dropped_source
+    link.transport.inbox.extend((frame(m, _VEHICLE), a) for m, a in zip(msgs, sources))
+    assert link.receive() == []
+    assert mission_state(ms) == before and link.transport.peer == _VEHICLE_ADDR
+    assert link.binding.stats().dropped_source == src0 + len(msgs)

@@ -15,9 +15,14 @@ Layers, outermost first:
 The codec is created directly from the v20 dialect module, so the protocol version does not
 depend on the process-wide MAVLINK20 environment variable (which mavutil reads at import time).
 
+Whom the link believes (`quadlink.mavlink.binding`): the vehicle it identified, bound to the
+address its first valid (with a key: signed) heartbeat came from; frames from elsewhere or
+from another system are dropped and counted (`Link.drops()`).
+
 URLs (the pymavlink spellings):
     udpin:HOST:PORT   listen (default udpin:0.0.0.0:14540, PX4 SITL's offboard API port);
-                      replies go to whoever last sent to us
+                      replies go to the bound vehicle (not, as in pymavlink, to whoever
+                      sent last)
     udpout:HOST:PORT  send to HOST:PORT (we speak first: a heartbeat), listen on the reply
     udp:HOST:PORT     same as udpin
     tcp:HOST:PORT     TCP client
@@ -34,14 +39,12 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadlink.mavlink.binding import SourceBinding, is_autopilot_heartbeat
+from quadlink.mavlink.signing import ACCEPT_SIGNED
+
 COMPANION_SYSID = 245
 COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 DEFAULT_URL = "udpin:0.0.0.0:14540"
-
-# Heartbeats from these are not an autopilot (GCS, other companions, gimbals, ...).
-_NOT_AUTOPILOT_TYPES = {mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-                        mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_TYPE_ADSB,
-                        mavlink2.MAV_TYPE_CAMERA}
 
 
 class LinkError(RuntimeError):
@@ -107,13 +110,19 @@ class Transport:
     def recv(self) -> bytes:
         raise NotImplementedError
 
+    def recvfrom(self):
+        """(data, source address); the source is None on a point-to-point transport."""
+        return self.recv(), None
+
     def close(self) -> None:
         raise NotImplementedError
 
 
 class UdpTransport(Transport):
-    """udpin: bind and reply to the last sender. udpout: send to a fixed address; an ICMP
-    port-unreachable (nothing listening there) is counted in `refused`."""
+    """udpin: bind, and reply to the address the link bound to (`peer`, set by `Link`).
+    udpout: send to a fixed address from a connected socket, which the kernel lets hear
+    only that address; an ICMP port-unreachable (nothing listening there) is counted in
+    `refused`."""
 
     def __init__(self, ep: Endpoint):
         self.endpoint = ep
@@ -150,20 +159,30 @@ class UdpTransport(Transport):
             pass  # kernel buffer full: a lost datagram, as on any UDP link
 
     def recv(self) -> bytes:
+        return self.recvfrom()[0]
+
+    def recvfrom(self):
         try:
             data, addr = self._sock.recvfrom(65536)
         except (BlockingIOError, InterruptedError):
-            return b""
+            return b"", None
         except ConnectionRefusedError:
             self.refused += 1
-            return b""
-        if self.endpoint.kind == "udpin":
-            self._peer = addr
-        return data
+            return b"", None
+        return data, (addr if self.endpoint.kind == "udpin" else None)
+
+    @property
+    def multi_sender(self) -> bool:
+        return self.endpoint.kind == "udpin"
 
     @property
     def peer(self):
         return self._peer
+
+    @peer.setter
+    def peer(self, addr) -> None:
+        if self.endpoint.kind == "udpin":   # udpout's peer is the connected address, fixed
+            self._peer = addr
 
     def close(self) -> None:
         self._sock.close()
@@ -270,22 +289,31 @@ def open_transport(ep: Endpoint, timeout_s: float = 5.0) -> Transport:
 @dataclass
 class LinkStats:
     tx_msgs: int = 0
-    rx_msgs: int = 0
+    rx_msgs: int = 0        # frames believed (passed every check, from the bound vehicle)
+    rx_frames: int = 0      # frames decoded with a good CRC, believed or not
     rx_bytes: int = 0
     bad_frames: int = 0
 
 
 class Link:
-    """A transport and a MAVLink 2 codec. Records every frame to `tlog` when one is given."""
+    """A transport and a MAVLink 2 codec. Records every frame to `tlog` when one is given.
+
+    `binding` (a SourceBinding for `target_sysid`) decides which decoded frames are
+    believed and, on udpin, where replies go. Its notices (bound, moved, a foreign sender
+    ignored) and the unsigned-link warning collect in `notices` (text, level)."""
 
     def __init__(self, transport: Transport, *, sysid: int = COMPANION_SYSID,
-                 compid: int = COMPANION_COMPID, tlog=None, clock=time.time):
+                 compid: int = COMPANION_COMPID, tlog=None, clock=time.time,
+                 target_sysid: int | None = None, monotonic=time.monotonic):
         self.transport = transport
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.tlog = tlog
         self.stats = LinkStats()
         self._clock = clock
+        self._monotonic = monotonic
+        self.binding = SourceBinding(target_sysid)
+        self.notices = self.binding.notices
 
     @property
     def endpoint(self) -> Endpoint:
@@ -298,12 +326,26 @@ class Link:
         from quadlink.mavlink.signing import SigningPolicy
         self.policy = SigningPolicy(secret_key)
         self.policy.attach(self.mav, link_id=link_id)
+        self.binding.need_signed = True
 
     policy = None
 
     @property
     def signing_rejected(self) -> int:
         return self.policy.stats().rejected if self.policy is not None else 0
+
+    def drops(self) -> dict:
+        """Frames not believed, by cause (the flight's JSON carries this)."""
+        b = self.binding.stats()
+        return {"dropped_source": b.dropped_source, "dropped_signature": self.signing_rejected,
+                "dropped_system": b.dropped_system, "dropped_before_bind": b.before_bind,
+                "bad_frames": self.stats.bad_frames, "moves": b.moves,
+                "bound_to": None if self.binding.source is None else list(self.binding.source)}
+
+    def pop_notices(self) -> list[tuple[str, str]]:
+        out = list(self.notices)
+        self.notices.clear()
+        return out
 
     def send(self, msg) -> bytes:
         buf = msg.pack(self.mav)
@@ -314,10 +356,11 @@ class Link:
         return buf
 
     def receive(self) -> list:
-        """Everything that has arrived, decoded, oldest first. Never blocks."""
+        """Everything that has arrived and is believed, decoded, oldest first. Never blocks."""
         out = []
+        binding, policy = self.binding, self.policy
         while True:
-            data = self.transport.recv()
+            data, source = self.transport.recvfrom()
             if not data:
                 return out
             self.stats.rx_bytes += len(data)
@@ -331,12 +374,24 @@ class Link:
                 self.stats.bad_frames += 1
             if not msgs:
                 continue
+            frames = []
             for m in msgs:
                 if m.get_type() == "BAD_DATA" or isinstance(m, mavlink2.MAVLink_unknown):  # unknown id: CRC uncheckable
                     self.stats.bad_frames += 1
                     continue
-                if self.policy is not None and not self.policy.accept(m, time.time()):
-                    continue
+                self.stats.rx_frames += 1
+                if not binding.checks(source, m):
+                    frames.append((m, None))
+                elif policy is None:
+                    frames.append((m, False))
+                else:
+                    verdict = policy.accept(m, time.time())
+                    if verdict:
+                        frames.append((m, verdict.reason == ACCEPT_SIGNED))
+            believed = binding.admit(source, frames, self._monotonic())
+            if getattr(self.transport, "multi_sender", False):
+                self.transport.peer = binding.source
+            for m in believed:
                 self.stats.rx_msgs += 1
                 if self.tlog is not None:
                     self.tlog.write(m.get_msgbuf(), self._clock())
@@ -403,10 +458,11 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
     ep = parse_url(url)
     t0 = clock()
     transport = open_transport(ep, timeout_s)
-    link = Link(transport, tlog=tlog)
+    link = Link(transport, tlog=tlog, target_sysid=target_sysid)
     if signing_key is not None:
         link.set_signing_key(signing_key)  # before the first frame leaves
-    heard_systems: dict[int, str] = {}
+    else:
+        link.notices.append((UNSIGNED_WARNING, "warn"))
     seen = []
     next_hb = t0
     try:
@@ -424,20 +480,24 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
                 seen.append(m)
                 if on_message is not None:
                     on_message(m)
-                if m.get_type() == "HEARTBEAT":
-                    sysid = m.get_srcSystem()
-                    if is_autopilot_heartbeat(m) and (target_sysid is None or sysid == target_sysid):
-                        ident = VehicleIdentity(sysid, m.get_srcComponent(), m.autopilot, m.type)
-                        return link, ident, seen
-                    heard_systems.setdefault(sysid, f"system {sysid} (type {m.type}, autopilot {m.autopilot})")
+            hb = link.binding.heartbeat
+            if hb is not None:
+                ident = VehicleIdentity(hb.get_srcSystem(), hb.get_srcComponent(), hb.autopilot, hb.type)
+                return link, ident, seen
             if isinstance(transport, TcpTransport) and transport.closed_by_peer:
                 raise ConnectError(f"tcp:{ep.host}:{ep.port} closed the connection before any autopilot heartbeat")
             if now - t0 >= timeout_s:
-                raise ConnectError(_no_heartbeat_reason(ep, link, heard_systems, timeout_s))
+                raise ConnectError(_no_heartbeat_reason(ep, link, link.binding.heard, timeout_s))
             link.wait(min(0.05, max(0.0, next_hb - now), max(0.0, t0 + timeout_s - now)))
     except BaseException:
         link.close()
         raise
+
+
+UNSIGNED_WARNING = ("unsigned MAVLink link: frames are not authenticated. Frames from any other "
+                    "address than the vehicle's are ignored, but a sender that owns the vehicle's "
+                    "own address and port cannot be told apart; sign the link (--signing-key) "
+                    "where that matters")
 
 
 def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float) -> str:
@@ -454,9 +514,13 @@ def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float
                     f"udpout:HOST:PORT.")
         return (f"no data from {ep} {within}: is the autopilot running and is this its MAVLink port? "
                 f"(a vehicle that signs does not answer unsigned frames: --signing-key)")
-    if st.rx_msgs == 0:
+    if st.rx_frames == 0:
         return (f"received {st.rx_bytes} bytes on {ep} {within} but no valid MAVLink 2 frame "
                 f"({st.bad_frames} bad): wrong baud rate, wrong protocol, or not a MAVLink port?")
+    if link.policy is not None and (link.signing_rejected or any("unsigned" in h for h in heard.values())):
+        return (f"no correctly signed autopilot heartbeat on {ep} {within} ({link.signing_rejected} "
+                f"frames failed the signature check; heard {', '.join(heard.values()) or 'no heartbeat'}): "
+                f"wrong --signing-key, or the autopilot does not sign?")
     if heard:
         return (f"heard MAVLink on {ep} from {', '.join(heard.values())} but no autopilot "
                 f"heartbeat {within}")

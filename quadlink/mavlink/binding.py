@@ -1,0 +1,167 @@
+"""Which sender a link believes: the vehicle it identified, and nobody else. Sans-I/O.
+
+A UDP socket that listens (`udpin`) hears anyone who can reach its port. pymavlink's `udpin`
+replies to whoever sent last, so one datagram claiming to be the vehicle, from any address,
+redirects the setpoints. `SourceBinding` is fed what one datagram decoded to (each frame
+already through the CRC and, with a key, the signature check), the datagram's source address
+and `now`, and returns the frames to believe:
+
+- Before the vehicle is identified nothing is believed. The link binds to the source of the
+  first valid heartbeat of an autopilot of the target system (any system when no target is
+  given); with a key the heartbeat must be correctly signed, not merely allow-listed.
+- Once bound, frames from any other address are dropped (`dropped_source`), and frames of
+  another system from the bound address too (`dropped_system`).
+- A move (the autopilot restarted and now sends from another port) is followed when the
+  bound address has been quiet for `move_quiet_s` and the new address sends a valid
+  heartbeat of the bound system (signed, with a key). While the vehicle keeps talking, no
+  heartbeat from elsewhere moves the link: not even a correctly signed one forwarded by
+  someone who can read the vehicle's traffic.
+
+Without a key, anyone who can send from the vehicle's own address and port is the vehicle:
+nothing on an unsigned link can tell them apart. Signing is the answer.
+
+Point-to-point transports (a connected `udpout` socket, which the kernel lets hear only its
+peer; TCP; serial) pass `source=None`: the system filter applies, there is nothing to move.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+MOVE_QUIET_S = 1.0          # the bound address silent this long before a move is followed
+_NOTED_SOURCES_MAX = 4      # notices for the first few foreign addresses, then only counts
+
+# Heartbeats from these are not an autopilot (GCS, other companions, gimbals, ...).
+_NOT_AUTOPILOT_TYPES = frozenset({mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                                  mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_TYPE_ADSB,
+                                  mavlink2.MAV_TYPE_CAMERA})
+
+
+def is_autopilot_heartbeat(msg) -> bool:
+    return (msg.get_type() == "HEARTBEAT"
+            and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+            and msg.type not in _NOT_AUTOPILOT_TYPES)
+
+
+def format_source(source) -> str:
+    return "the link's peer" if source is None else f"{source[0]}:{source[1]}"
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class BindingStats:
+    dropped_source: int = 0     # frames from an address other than the bound one
+    dropped_system: int = 0     # frames of another system, from the bound address
+    before_bind: int = 0        # frames before the vehicle was identified (not believed)
+    moves: int = 0              # moves followed (each also a notice)
+
+
+class SourceBinding:
+    """The bound (address, system) of one link; `admit` decides per datagram.
+
+    `frames` is a list of (message, signed) pairs: `signed` is true for a frame that passed
+    the signature check, false for one let through by the unsigned allow-list or on a link
+    without a key, None for one not checked at all (`checks` said no). `need_signed`
+    (a key is set) makes only signed heartbeats bind or move the link. Notices (text, level)
+    collect in `notices` for the caller to print."""
+
+    def __init__(self, target_sysid: int | None = None, *, need_signed: bool = False,
+                 move_quiet_s: float = MOVE_QUIET_S):
+        if not move_quiet_s >= 0.0:
+            raise ValueError(f"move_quiet_s must be >= 0 seconds, not {move_quiet_s!r}")
+        self.target_sysid = target_sysid
+        self.need_signed = need_signed
+        self.move_quiet_s = float(move_quiet_s)
+        self.source = None          # the bound address (None: unbound, or point-to-point)
+        self.sysid: int | None = None
+        self.heartbeat = None       # the heartbeat that bound (or last moved) the link
+        self.heard: dict[int, str] = {}   # systems heard before binding, for error messages
+        self.notices: list[tuple[str, str]] = []
+        self._last_rx = None        # `now` of the last frame believed
+        self._noted: set = set()
+        self._counts = {f.name: 0 for f in dataclasses.fields(BindingStats)}
+
+    @property
+    def bound(self) -> bool:
+        return self.sysid is not None
+
+    def checks(self, source, msg) -> bool:
+        """Whether a frame from `source` is worth a signature check. Only heartbeats are,
+        from an address that is not the bound one: the rest is dropped unread, so a forged or
+        forwarded frame from elsewhere never touches the signing state (its replay table)."""
+        return (self.sysid is not None and source == self.source) or msg.get_type() == "HEARTBEAT"
+
+    def stats(self) -> BindingStats:
+        return BindingStats(**self._counts)
+
+    def admit(self, source, frames, now: float) -> list:
+        """The messages of one datagram (or one read of a stream) to believe."""
+        if not frames:
+            return []
+        if self.sysid is None:
+            hb = self._binding_heartbeat(frames, self.target_sysid)
+            if hb is None:
+                self._note_heard(frames)
+                self._counts["before_bind"] += len(frames)
+                return []
+            self.sysid, self.source, self.heartbeat = hb.get_srcSystem(), source, hb
+            frames = self._checked(frames, "before_bind")
+            auth = "signed heartbeat" if self.need_signed else "heartbeat (unsigned: not authenticated)"
+            self.notices.append((f"link bound to system {self.sysid} at {format_source(source)} "
+                                 f"(first {auth}); other senders are ignored", "info"))
+        elif source != self.source:
+            hb = self._binding_heartbeat(frames, self.sysid)
+            quiet_s = now - self._last_rx if self._last_rx is not None else float("inf")
+            if hb is None or quiet_s < self.move_quiet_s:
+                self._counts["dropped_source"] += len(frames)
+                self._note_foreign(source, hb is not None)
+                return []
+            old, self.source, self.heartbeat = self.source, source, hb
+            frames = self._checked(frames, "dropped_source")
+            self._counts["moves"] += 1
+            self.notices.append((f"system {self.sysid} moved from {format_source(old)} to "
+                                 f"{format_source(source)} (quiet {quiet_s:.1f} s, then a "
+                                 f"{'signed ' if self.need_signed else ''}heartbeat from the new "
+                                 f"address): following it", "warn"))
+        out = []
+        for m, _signed in frames:
+            if m.get_srcSystem() == self.sysid:
+                out.append(m)
+            else:
+                self._counts["dropped_system"] += 1
+        if out:
+            self._last_rx = now
+        return out
+
+    def _checked(self, frames, counter: str) -> list:
+        """The frames of a binding datagram that were checked; the rest were read before the
+        source was trusted and are dropped."""
+        kept = [(m, s) for m, s in frames if s is not None]
+        self._counts[counter] += len(frames) - len(kept)
+        return kept
+
+    def _binding_heartbeat(self, frames, sysid):
+        for m, signed in frames:
+            if (signed is not None and is_autopilot_heartbeat(m)
+                    and (sysid is None or m.get_srcSystem() == sysid)
+                    and (signed or not self.need_signed)):
+                return m
+        return None
+
+    def _note_heard(self, frames) -> None:
+        for m, signed in frames:
+            if m.get_type() == "HEARTBEAT" and signed is not None:
+                s = m.get_srcSystem()
+                why = ("" if signed or not self.need_signed or not is_autopilot_heartbeat(m)
+                       else ", unsigned")
+                self.heard.setdefault(s, f"system {s} (type {m.type}, autopilot {m.autopilot}{why})")
+
+    def _note_foreign(self, source, claims_vehicle: bool) -> None:
+        if source in self._noted or len(self._noted) >= _NOTED_SOURCES_MAX:
+            return
+        self._noted.add(source)
+        what = "a heartbeat of the vehicle's system" if claims_vehicle else "MAVLink"
+        more = (" (further addresses are only counted)" if len(self._noted) == _NOTED_SOURCES_MAX
+                else "")
+        self.notices.append((f"ignoring {what} from {format_source(source)}: the vehicle is at "
+                             f"{format_source(self.source)}{more}", "warn"))
