@@ -106,6 +106,8 @@ def test_only_heartbeats_from_a_foreign_address_are_worth_a_signature_check():
 
 def test_point_to_point_links_filter_systems_only():
     b = SourceBinding(None)
+    early = att(2)
+    assert b.admit(None, [(early, False)], 0.0) == [early]       # only the peer can be talking
     h, a = hb(1), att()
     assert b.admit(None, [(a, False), (h, False)], 0.0) == [a, h]
     assert b.admit(None, [(a, False), (att(3), False)], 0.1) == [a]

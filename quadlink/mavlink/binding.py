@@ -6,7 +6,7 @@ redirects the setpoints. `SourceBinding` is fed what one datagram decoded to (ea
 already through the CRC and, with a key, the signature check), the datagram's source address
 and `now`, and returns the frames to believe:
 
-- Before the vehicle is identified nothing is believed. The link binds to the source of the
+- Before the vehicle is identified nothing from a multi-sender socket is believed. The link binds to the source of the
   first valid heartbeat of an autopilot of the target system (any system when no target is
   given); with a key the heartbeat must be correctly signed, not merely allow-listed.
 - Once bound, frames from any other address are dropped (`dropped_source`), and frames of
@@ -100,6 +100,11 @@ class SourceBinding:
             return []
         if self.sysid is None:
             hb = self._binding_heartbeat(frames, self.target_sysid)
+            if hb is None and source is None:
+                # Point to point: only the peer can be speaking, so nothing to bind yet; its
+                # frames before the first heartbeat are believed, as they always were.
+                self._note_heard(frames)
+                return [m for m, _signed in frames]
             if hb is None:
                 self._note_heard(frames)
                 self._counts["before_bind"] += len(frames)
