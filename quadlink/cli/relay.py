@@ -1,7 +1,8 @@
 """`quadlink relay`: a fault-injecting UDP relay between a companion and a vehicle.
 
 The relay forwards bytes and so is transparent to MAVLink 2 signing; it sends no MAVLink of
-its own (no STATUSTEXT), which is why it takes no signing key.
+its own (no STATUSTEXT). `--signing-key` only verifies: with it, the companion side binds
+to (and follows a move of) a sender whose HEARTBEAT is correctly signed.
 """
 from __future__ import annotations
 
@@ -76,6 +77,11 @@ def _to(text):
     return parse_hostport(text, "address")
 
 
+def _key(text):
+    from quadlink.mavlink.signing import load_key
+    return load_key(text)
+
+
 def _outage(text):
     from quadlink.mavlink.relay import parse_outage
     return parse_outage(text, "window")
@@ -114,6 +120,10 @@ def add_parser(sub):
                                          "(several windows allowed)")
     p.add_argument("--faults", choices=tuple(_FACE), default="both",
                    help="which direction(s) the faults apply to (default both)")
+    p.add_argument("--signing-key", type=_arg(_key), default=None, metavar="FILE",
+                   help="verify the companion's heartbeats with this MAVLink 2 signing key: only "
+                        "a signed heartbeat binds the companion side or moves it to a new "
+                        "address (nothing is signed or altered)")
     p.add_argument("--seed", type=_arg(_seed), default=None, metavar="N",
                    help="seed of the fault RNG (default: random, printed at start)")
     p.add_argument("--stats-interval", type=_arg(_seconds), default=1.0, metavar="S",
@@ -133,7 +143,7 @@ def build_config(args):
     except ConfigError as e:                # argparse already checked each value
         raise ConfigError(f"faults: {e}") from None
     return RelayConfig.symmetric(args.listen, args.to, faults, directions=_FACE[args.faults],
-                                 seed=args.seed)
+                                 seed=args.seed, signing_key=args.signing_key)
 
 
 def _describe(spec) -> str:
@@ -184,6 +194,8 @@ def run(args) -> int:
             stop.wait(step)
             if not relay.running:
                 break
+            for text, _level in relay.pop_notices():
+                print(f"quadlink relay: {text}", file=err, flush=True)
             if interval:
                 line = relay.stats().progress_line()
                 print(("\r" + line) if live else line, end="" if live else "\n", file=err, flush=True)

@@ -26,8 +26,11 @@ peer; TCP; serial) pass `source=None`: the system filter applies, there is nothi
 from __future__ import annotations
 
 import dataclasses
+import time
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from quadlink.mavlink.signing import ACCEPT_SIGNED, SigningPolicy
 
 MOVE_QUIET_S = 1.0          # the bound address silent this long before a move is followed
 _NOTED_SOURCES_MAX = 4      # notices for the first few foreign addresses, then only counts
@@ -170,3 +173,87 @@ class SourceBinding:
                 else "")
         self.notices.append((f"ignoring {what} from {format_source(source)}: the vehicle is at "
                              f"{format_source(self.source)}{more}", "warn"))
+
+
+# ------------------------------------------------------------------------------ byte relays
+
+class DatagramGate:
+    """The same rule for a relay that forwards bytes without decoding them: which address
+    is "the companion" on its listen socket. Sans-I/O: `admit(datagram, source, now)`.
+
+    Without a key the first sender is the companion (the relay need not speak MAVLink to
+    forward it); with a key, the first sender of a correctly signed HEARTBEAT. After that,
+    datagrams from any other address are refused (`ignored`), except a move: the bound
+    address quiet for `move_quiet_s`, then a datagram from the new one carrying a valid
+    HEARTBEAT (CRC checked; signed with a key) of the companion's system. The key is used
+    only to verify; the relay never signs or alters a byte."""
+
+    def __init__(self, *, key: bytes | None = None, move_quiet_s: float = MOVE_QUIET_S):
+        self._policy = SigningPolicy(key) if key is not None else None
+        self._parser = mavlink2.MAVLink(None)
+        self._parser.robust_parsing = True
+        self.move_quiet_s = float(move_quiet_s)
+        self.source = None
+        self.sysid: int | None = None     # the companion's, from its heartbeats
+        self.moves = 0
+        self.ignored = 0
+        self.notices: list[tuple[str, str]] = []
+        self._last_rx = None
+
+    def admit(self, data: bytes, source, now: float, unix_s: float | None = None) -> bool:
+        if self.source is None:
+            if self._policy is None:
+                self.sysid = _peek_heartbeat_sysid(data)
+            else:
+                hb = self._heartbeat(data, None, unix_s)
+                if hb is None:
+                    self.ignored += 1
+                    return False
+                self.sysid = hb.get_srcSystem()
+            self.source, self._last_rx = source, now
+            return True
+        if source == self.source:
+            if self.sysid is None:
+                self.sysid = _peek_heartbeat_sysid(data)
+            self._last_rx = now
+            return True
+        if now - self._last_rx >= self.move_quiet_s and self._heartbeat(data, self.sysid, unix_s):
+            self.notices.append((f"companion moved from {format_source(self.source)} to "
+                                 f"{format_source(source)}: following it", "warn"))
+            self.source, self._last_rx = source, now
+            self.moves += 1
+            return True
+        self.ignored += 1
+        return False
+
+    def _heartbeat(self, data: bytes, sysid, unix_s):
+        """A valid HEARTBEAT in `data` (of `sysid` when given; signed with a key), or None."""
+        if not data or data[0] not in (0xFD, 0xFE):
+            return None
+        p = self._parser
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:   # pymavlink raises on some malformed input even when robust
+            msgs = []
+        p.buf, p.buf_index = bytearray(), 0
+        p.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        for m in msgs:
+            if m.get_type() != "HEARTBEAT" or (sysid is not None and m.get_srcSystem() != sysid):
+                continue
+            if self._policy is None:
+                return m
+            verdict = self._policy.accept(m, time.time() if unix_s is None else unix_s)
+            if verdict.reason == ACCEPT_SIGNED:
+                return m
+        return None
+
+
+def _peek_heartbeat_sysid(data: bytes) -> int | None:
+    """The system id of a HEARTBEAT at the start of `data`, from the header alone (cheap
+    enough for every datagram; nothing is believed from it but whose heartbeats to expect)."""
+    if len(data) >= 10 and data[0] == 0xFD and data[7:10] == b"\0\0\0":
+        return data[5]
+    if len(data) >= 6 and data[0] == 0xFE and data[5] == 0:
+        return data[3]
+    return None

@@ -3,46 +3,32 @@
     companion --> [listen socket] relay [vehicle-side socket] --> vehicle (`to`)
     companion <-- [listen socket]       [vehicle-side socket] <-- vehicle
 
-Whoever sends to the listen socket is the companion; its datagrams go to the vehicle from
-a second socket on an OS-chosen port, so a vehicle that "replies to whoever last spoke"
-(PX4 SITL, the bundled vehicle) answers the relay. The vehicle's datagrams go back to the
-companion's most recent address. Datagrams arriving at the vehicle-side socket from anyone
-but the vehicle are ignored (counted), and nothing is ever sent anywhere but those two
-addresses. (Anyone who can reach the listen port becomes "the companion" by sending one
-datagram, as with PX4's reply-to-last-sender links: this is a test tool, bind it to
-127.0.0.1.) The relay forwards bytes: it neither parses nor signs MAVLink, so it is
-transparent to MAVLink 2 signing (a replayed or duplicated signed frame is the receiver's
-problem, which is the point of testing through it).
+The companion's datagrams go to the vehicle from a second socket on an OS-chosen port, so a
+vehicle that "replies to whoever last spoke" (PX4 SITL, the bundled vehicle) answers the
+relay; the vehicle's datagrams go back to the companion. Nothing is ever sent anywhere but
+those two addresses, and each side has one sender:
 
-Faults are set per direction (`FaultSpec`) and drawn from a seeded RNG per direction:
+- the vehicle side hears only `to` (datagrams from anyone else are ignored and counted);
+- the listen side is bound to the companion by `binding.DatagramGate`: the first sender
+  (with `signing_key`: the first whose HEARTBEAT is correctly signed); datagrams from
+  other addresses are ignored and counted, and the companion is followed to a new address
+  only after its old one has been quiet for `move_quiet_s` and the new one sends a valid
+  (with a key: signed) heartbeat of the companion's system.
 
-- loss: each datagram is dropped with probability `loss`;
-- delay: each datagram is held for `delay_ms` +- uniform `jitter_ms` (clipped at 0) and
-  released by deadline from a heap; `select.select` timeouts give sub-millisecond release
-  (selectors/epoll round up to whole milliseconds, see shared/PERF_NOTES.md). With jitter,
-  a later datagram can overtake an earlier one, as on a real jittery path;
-- duplicate: the datagram is sent twice, back to back;
-- reorder: the datagram is held until the next one of its direction arrives, which is sent
-  first; if none arrives within `reorder_hold_ms` it goes out alone, in order (a lone command
-  must not be held forever, and a lockstep peer would stall);
-- outages: datagrams *arriving* during any window [t0, t1) seconds after `start()` are
-  dropped (datagrams already queued when a window opens still go out).
+Without a key, whoever speaks first to the listen port is the companion: bind it to
+127.0.0.1. The relay forwards bytes: it never signs or alters MAVLink (the key only
+verifies heartbeats), so it is transparent to MAVLink 2 signing (a replayed or duplicated
+signed frame is the receiver's problem, which is the point of testing through it).
 
-Every datagram consumes the same four random draws whatever happens to it, so the fault
-applied to the k-th datagram of a direction depends only on the seed and k (outages and the
-reorder hold timeout depend on time too, by nature).
-
-`FaultPipeline` is the sans-I/O part (datagrams and `now` in, datagrams out) and is what the
-tests drive with a fake clock; `Relay` is the thin socket layer, one thread, one
+The faults are `quadlink.mavlink.faults` (`FaultSpec`, and `FaultPipeline`, the sans-I/O part
+the tests drive with a fake clock); `Relay` is the thin socket layer, one thread, one
 `select.select` loop.
 """
 from __future__ import annotations
 
 import dataclasses
 import errno
-import heapq
 import ipaddress
-import math
 import random
 import secrets
 import select
@@ -52,6 +38,9 @@ import time
 from typing import Callable
 
 from quadlink.base.config import ConfigError
+from quadlink.mavlink.binding import MOVE_QUIET_S, DatagramGate
+from quadlink.mavlink.faults import (NO_FAULTS, FaultPipeline, FaultSpec,  # noqa: F401 (re-exported)
+                                     parse_outage)
 
 TO_VEHICLE = "to_vehicle"
 TO_COMPANION = "to_companion"
@@ -73,61 +62,6 @@ class RelayError(ConfigError):
 # ---------------------------------------------------------------------------------------------
 # configuration
 
-def _check_probability(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0.0 <= value <= 1.0):
-        raise ConfigError(f"{name} must be a probability in [0, 1], not {value!r} (e.g. 0.05 for 5 %)")
-    return float(value)
-
-
-def _check_duration_ms(name: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or value < 0:
-        raise ConfigError(f"{name} must be a finite number of milliseconds >= 0, not {value!r}")
-    return float(value)
-
-
-def _check_outage(name: str, window) -> tuple[float, float]:
-    try:
-        t0, t1 = (float(x) for x in window)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be a pair (t0_s, t1_s), not {window!r}") from None
-    if not (math.isfinite(t0) and math.isfinite(t1)) or t0 < 0:
-        raise ConfigError(f"{name} {t0:g}:{t1:g}: times must be finite seconds >= 0 since the "
-                          "relay started")
-    if t0 >= t1:
-        raise ConfigError(f"{name} {t0:g}:{t1:g}: the window must end after it starts "
-                          f"(T0 < T1), e.g. {t0:g}:{t0 + 1:g}")
-    return (t0, t1)
-
-
-@dataclasses.dataclass(frozen=True)
-class FaultSpec:
-    """The faults applied to one direction. All zero: a transparent relay."""
-    loss: float = 0.0                 # probability a datagram is dropped
-    delay_ms: float = 0.0             # base one-way delay added [ms]
-    jitter_ms: float = 0.0            # delay is uniform in delay_ms +- jitter_ms, clipped at 0 [ms]
-    duplicate: float = 0.0            # probability a datagram is sent twice
-    reorder: float = 0.0              # probability a datagram swaps places with the next one
-    reorder_hold_ms: float = 50.0     # longest a datagram waits for a swap partner [ms]
-    outages_s: tuple[tuple[float, float], ...] = ()   # [t0, t1) since start, everything dropped
-
-    def __post_init__(self):
-        for name in ("loss", "duplicate", "reorder"):
-            object.__setattr__(self, name, _check_probability(name, getattr(self, name)))
-        for name in ("delay_ms", "jitter_ms", "reorder_hold_ms"):
-            object.__setattr__(self, name, _check_duration_ms(name, getattr(self, name)))
-        outages = tuple(_check_outage("outage", w) for w in self.outages_s)
-        object.__setattr__(self, "outages_s", tuple(sorted(outages)))
-
-    @property
-    def active(self) -> bool:
-        return bool(self.loss or self.delay_ms or self.jitter_ms or self.duplicate
-                    or self.reorder or self.outages_s)
-
-
-NO_FAULTS = FaultSpec()
-
-
 @dataclasses.dataclass(frozen=True)
 class RelayConfig:
     listen: tuple[str, int]           # where the companion sends; port 0: OS-chosen
@@ -135,6 +69,8 @@ class RelayConfig:
     to_vehicle: FaultSpec = NO_FAULTS
     to_companion: FaultSpec = NO_FAULTS
     seed: int | None = None           # None: a random seed, reported in the stats
+    signing_key: bytes | None = None  # verifies the companion's heartbeats (never signs)
+    move_quiet_s: float = MOVE_QUIET_S   # the companion silent this long before a move
 
     def __post_init__(self):
         for name in ("listen", "to"):
@@ -151,15 +87,20 @@ class RelayConfig:
                 raise ConfigError(f"{name} must be a FaultSpec, not {type(getattr(self, name)).__name__}")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int)):
             raise ConfigError(f"seed must be an integer, not {self.seed!r}")
+        if self.signing_key is not None and len(bytes(self.signing_key)) != 32:
+            raise ConfigError(f"signing_key must be 32 bytes, not {len(bytes(self.signing_key))}")
+        q = self.move_quiet_s
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not 0.0 <= q < float("inf"):
+            raise ConfigError(f"move_quiet_s must be a finite number of seconds >= 0, not {q!r}")
 
     @classmethod
     def symmetric(cls, listen, to, faults: FaultSpec = NO_FAULTS, *, directions=DIRECTIONS,
-                  seed: int | None = None) -> "RelayConfig":
+                  seed: int | None = None, **kw) -> "RelayConfig":
         """The same faults on each direction in `directions`, none on the other."""
         unknown = set(directions) - set(DIRECTIONS)
         if unknown:
             raise ConfigError(f"unknown direction {sorted(unknown)[0]!r}; valid: {', '.join(DIRECTIONS)}")
-        return cls(listen=listen, to=to, seed=seed,
+        return cls(listen=listen, to=to, seed=seed, **kw,
                    to_vehicle=faults if TO_VEHICLE in directions else NO_FAULTS,
                    to_companion=faults if TO_COMPANION in directions else NO_FAULTS)
 
@@ -184,17 +125,6 @@ def parse_hostport(text: str, name: str = "address", *, allow_port_zero: bool = 
     return host, port
 
 
-def parse_outage(text: str, name: str = "outage") -> tuple[float, float]:
-    """'T0:T1' seconds since start -> (t0_s, t1_s)."""
-    parts = text.split(":") if isinstance(text, str) else []
-    if len(parts) != 2:
-        raise ConfigError(f"{name} {text!r} is not T0:T1 (seconds since the relay started), e.g. 5:7.5")
-    try:
-        window = (float(parts[0]), float(parts[1]))
-    except ValueError:
-        raise ConfigError(f"{name} {text!r}: T0 and T1 must be numbers of seconds, e.g. 5:7.5") from None
-    return _check_outage(name, window)
-
 
 # ---------------------------------------------------------------------------------------------
 # statistics
@@ -211,7 +141,8 @@ class DirectionStats:
     in_flight: int = 0       # queued (delay, reorder hold) at the time of the snapshot
     send_errors: int = 0     # sendto failed (the datagram is lost)
     unroutable: int = 0      # vehicle datagrams before any companion spoke (dropped)
-    ignored: int = 0         # datagrams at the vehicle-side socket not from the vehicle
+    ignored: int = 0         # from a stranger: not the vehicle (vehicle side), not the
+                             # companion (listen side); never forwarded
 
     @property
     def dropped(self) -> int:
@@ -223,7 +154,8 @@ class RelayStats:
     elapsed_s: float
     seed: int
     listen: tuple[str, int] | None
-    companion: tuple[str, int] | None       # last address that spoke to the listen socket
+    companion: tuple[str, int] | None       # the address the listen side is bound to
+    companion_moves: int                    # times the companion was followed elsewhere
     to_vehicle: DirectionStats
     to_companion: DirectionStats
 
@@ -239,7 +171,7 @@ class RelayStats:
                 ("dropped (outage)", "dropped_outage"), ("duplicated", "duplicated"),
                 ("reordered", "reordered"), ("delayed", "delayed"), ("in flight at stop", "in_flight"),
                 ("send errors", "send_errors"), ("unroutable", "unroutable"),
-                ("ignored (not vehicle)", "ignored")]
+                ("ignored (stranger)", "ignored")]
         lines = [f"relay stats after {self.elapsed_s:.1f} s (seed {self.seed})",
                  f"  {'':22}{'to vehicle':>12}{'to companion':>14}"]
         for label, field in rows:
@@ -253,97 +185,6 @@ class RelayStats:
 
 # ---------------------------------------------------------------------------------------------
 # one direction's faults, sans-I/O
-
-class FaultPipeline:
-    """Applies a `FaultSpec` to the datagrams of one direction.
-
-    `push(datagram, now)` returns the datagrams to send immediately; `pop_due(now)` returns
-    those whose deadline has come; `next_deadline()` says when to call it next. `now` is in
-    seconds on any monotonic clock, `t0` on the same clock (outage windows count from it).
-    """
-
-    def __init__(self, spec: FaultSpec, rng: random.Random, t0: float):
-        self.spec = spec
-        self._rng = rng
-        self._t0 = t0
-        self._delay_s = spec.delay_ms / 1000.0
-        self._jitter_s = spec.jitter_ms / 1000.0
-        self._hold_s = spec.reorder_hold_ms / 1000.0
-        self._heap: list[tuple[float, int, bytes]] = []
-        self._seq = 0
-        self._held: tuple[bytes, bool, float, float] | None = None   # data, dup, delay_s, until
-        self.received = 0
-        self.dropped_loss = 0
-        self.dropped_outage = 0
-        self.duplicated = 0
-        self.reordered = 0
-        self.delayed = 0
-
-    @property
-    def in_flight(self) -> int:
-        return len(self._heap) + (self._held is not None)
-
-    def next_deadline(self) -> float | None:
-        heap, held = self._heap, self._held
-        if held is None:
-            return heap[0][0] if heap else None
-        return min(heap[0][0], held[3]) if heap else held[3]
-
-    def push(self, data: bytes, now: float) -> list[bytes]:
-        self.received += 1
-        spec = self.spec
-        r = self._rng.random
-        u_loss, u_dup, u_reorder, u_delay = r(), r(), r(), r()   # always four: reproducible
-        if spec.outages_s:
-            elapsed = now - self._t0
-            for t0, t1 in spec.outages_s:
-                if t0 <= elapsed < t1:
-                    self.dropped_outage += 1
-                    return []
-        if u_loss < spec.loss:
-            self.dropped_loss += 1
-            return []
-        delay_s = self._delay_s
-        if self._jitter_s:
-            delay_s = max(0.0, delay_s + (2.0 * u_delay - 1.0) * self._jitter_s)
-        dup = u_dup < spec.duplicate
-        out: list[bytes] = []
-        held = self._held
-        if held is not None:
-            self._held = None
-            self.reordered += 1
-            self._release(data, dup, delay_s, now, out)
-            self._release(held[0], held[1], held[2], now, out)
-        elif u_reorder < spec.reorder:
-            self._held = (data, dup, delay_s, now + self._hold_s)
-        else:
-            self._release(data, dup, delay_s, now, out)
-        return out
-
-    def pop_due(self, now: float) -> list[bytes]:
-        out: list[bytes] = []
-        held = self._held
-        if held is not None and held[3] <= now:          # no partner came: send it in order
-            self._held = None
-            self._release(held[0], held[1], held[2], now, out)
-        heap = self._heap
-        while heap and heap[0][0] <= now:
-            out.append(heapq.heappop(heap)[2])
-        return out
-
-    def _release(self, data: bytes, dup: bool, delay_s: float, now: float, out: list) -> None:
-        if dup:
-            self.duplicated += 1
-        if delay_s <= 0.0:
-            out.append(data)
-            if dup:
-                out.append(data)
-            return
-        self.delayed += 1
-        deadline = now + delay_s
-        for _ in range(2 if dup else 1):
-            self._seq += 1
-            heapq.heappush(self._heap, (deadline, self._seq, data))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,6 +224,7 @@ class Relay:
         self._t0 = 0.0
         self._t_stop: float | None = None
         self._companion: tuple[str, int] | None = None
+        self._gate = DatagramGate(key=config.signing_key, move_quiet_s=config.move_quiet_s)
         self._io = {d: _IoCounts() for d in DIRECTIONS}
         self._pipes: dict[str, FaultPipeline] = {}
         self.listen_address: tuple[str, int] | None = None
@@ -463,6 +305,11 @@ class Relay:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    def pop_notices(self) -> list[tuple[str, str]]:
+        """(text, level) notices since the last call (the companion followed elsewhere)."""
+        out, self._gate.notices[:] = list(self._gate.notices), []
+        return out
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
@@ -488,6 +335,7 @@ class Relay:
                 send_errors=io.send_errors, unroutable=io.unroutable, ignored=io.ignored)
         return RelayStats(elapsed_s=(end - self._t0) if self._thread else 0.0, seed=self.seed,
                           listen=self.listen_address, companion=self._companion,
+                          companion_moves=self._gate.moves,
                           to_vehicle=per[TO_VEHICLE], to_companion=per[TO_COMPANION])
 
     # -- the loop -------------------------------------------------------------------------------
@@ -508,6 +356,8 @@ class Relay:
         recvfrom_l, recvfrom_v = lsock.recvfrom, vsock.recvfrom
         send_up, send_down = vsock.sendto, lsock.sendto
         select_ = select.select
+        gate = self._gate
+        gate_admit = gate.admit
 
         def to_vehicle(batch):
             for d in batch:
@@ -546,7 +396,10 @@ class Relay:
                             break
                         except OSError:          # e.g. ICMP-reported errors on some systems
                             break
-                        self._companion = addr
+                        if not gate_admit(data, addr, now):
+                            up_io.ignored += 1
+                            continue
+                        self._companion = gate.source
                         up_io.received += 1
                         if up_active:
                             out = up.push(data, now)
