@@ -599,3 +599,37 @@ def test_cli_port_in_use_exits_2(capsys):
         taken.close()
     assert status == 2
     assert "--listen" in err and "already in use" in err, err
+
+
+def test_cli_signing_key_binds_the_companion_to_a_signed_heartbeat(ends, tmp_path):
+    companion, vehicle = ends
+    key = os.urandom(32)
+    (tmp_path / "k.hex").write_text(key.hex() + "\n")
+    proc = _cli("--listen", f"{LOOPBACK}:0", "--to", "%s:%d" % vehicle.getsockname(), "--stats-interval",
+                "0", "--json", "--signing-key", str(tmp_path / "k.hex"))
+    try:
+        port = int(re.search(r"companion -> 127\.0\.0\.1:(\d+) ->", proc.stderr.readline()).group(1))
+        spoofer = udp()
+        spoofer.sendto(companion_heartbeat(), (LOOPBACK, port))         # unsigned: ignored
+        signed = mavlink2.MAVLink(None, srcSystem=245, srcComponent=191)
+        enable_signing(signed, key, link_id=0)
+        time.sleep(0.05)
+        companion.sendto(companion_heartbeat(signed), (LOOPBACK, port))
+        assert vehicle.recv(300)[0] == 0xFD
+        assert drain(vehicle, 0.1) == []
+        spoofer.close()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    import json
+    doc = json.loads(out)
+    assert doc["companion"] == list(companion.getsockname()) and doc["to_vehicle"]["ignored"] == 1
+
+
+def test_cli_bad_signing_key_exits_2_naming_the_flag(capsys, tmp_path):
+    status, err = run_cli(capsys, "--listen", f"{LOOPBACK}:0", "--to", f"{LOOPBACK}:9",
+                          "--signing-key", str(tmp_path / "missing.key"))
+    assert status == 2 and "argument --signing-key:" in err and "keygen" in err, err

@@ -1,4 +1,4 @@
-"""Hostile and malformed MAVLink input, on both receive paths (issue 5, point 1).
+"""Hostile and malformed MAVLink input, on both receive paths.
 
 Vehicle: real UDP datagrams into the bundled vehicle's API link (`UdpLink.receive`, then
 `SimVehicle.handle`, exactly what `VehicleServer.run` does with them). Companion: datagrams

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing against an attacker on the vehicle's own port (issue 5, point 3).
+"""MAVLink 2 signing against an attacker on the vehicle's own port.
 
 With `--signing-key`, the vehicle believes only correctly signed, fresh frames (HEARTBEAT and
 RADIO_STATUS may come unsigned, but such a frame must not redirect the link's replies).

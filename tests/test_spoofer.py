@@ -1,0 +1,144 @@
+"""A spoofer on the companion's own port can neither redirect nor fool it.
+
+The companion listens (`udpin`, as on PX4's offboard port 14540) and the bundled vehicle
+sends to it. A child process (tests/spoof_vehicle.py) sends 500 frames/s of plausible
+vehicle telemetry (system 1, component 1: armed in offboard, a wrong attitude and position,
+every command accepted) to the same port from another address. Before, the companion's
+replies followed the last sender, so its setpoints went to the spoofer: offboard was
+refused ("no setpoints") when the spoofer started before arming, and mid-flight the
+vehicle's offboard-loss failsafe fired. Now the link is bound to the vehicle it identified.
+
+Lockstep flights: the spoofer's frames are dropped by address, so they never stall the
+step handshake, and the flight is reproducible enough to compare its steady error with the
+same flight without the spoofer.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from quadlink.companion.mission import Outcome
+from quadlink.companion.offboard import Flight
+from quadlink.mavlink.signing import load_key
+
+from test_fly_support import ENV, REPO, fly_config, free_udp_port
+
+SPOOFER = Path(__file__).with_name("spoof_vehicle.py")
+DURATION_S = 6.0
+SCENARIO = "disturbed_unknown_drag"      # a steady error worth comparing (nominal's is ~0.5 mm)
+
+
+class Spoofer:
+    """tests/spoof_vehicle.py as a child process, started now or on a notice."""
+
+    def __init__(self, port: int, rate: float = 500.0):
+        self.port, self.rate = port, rate
+        self.proc = None
+        self.started = threading.Event()
+
+    def start(self) -> None:
+        if self.proc is not None:
+            return
+        self.proc = subprocess.Popen([sys.executable, str(SPOOFER), str(self.port), "--rate", str(self.rate)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env=ENV, cwd=REPO)
+        line = self.proc.stdout.readline()
+        assert line.startswith("spoofing from"), (line, self.proc.stderr.read())
+        self.started.set()
+
+    def stop(self) -> int:
+        """Frames sent."""
+        if self.proc is None:
+            return 0
+        self.proc.terminate()
+        out, err = self.proc.communicate(timeout=10)
+        m = re.search(r"sent (\d+)", out)
+        assert m, (out, err)
+        return int(m.group(1))
+
+
+def vehicle(key_file, companion_port: int):
+    from quadlink.cli.sim import make_server
+    dead = free_udp_port()
+    return make_server(None, SCENARIO, lockstep=True, signing_key_file=key_file and str(key_file),
+                       api_bind_port=0, gcs_bind_port=0, api_remote_port=companion_port,
+                       gcs_remote_port=dead)
+
+
+def flight(tmp_path, name, *, key_file=None, spoof=None):
+    """One lockstep flight with the companion on udpin; `spoof` None, "before" (the spoofer
+    runs before the companion even starts) or "mid" (from the start of the trajectory)."""
+    port = free_udp_port()
+    events = []
+    spoofer = Spoofer(port) if spoof else None
+
+    def notice(text, level="info"):
+        events.append((level, text))
+        if spoof == "mid" and text.startswith("offboard: flying"):
+            threading.Thread(target=spoofer.start, daemon=True).start()
+
+    cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=DURATION_S, url=f"udpin:127.0.0.1:{port}",
+                     signing_key=load_key(key_file) if key_file else None, notice=notice)
+    with vehicle(key_file, port) as server:
+        try:
+            if spoof == "before":
+                spoofer.start()
+            fl = Flight(cfg)
+            res = fl.run()
+        finally:
+            sent = spoofer.stop() if spoofer else 0
+        bad_sigs = server.links["api"].stats.bad_signatures
+    return res, fl.link.drops(), sent, events, bad_sigs
+
+
+def key(tmp_path):
+    path = tmp_path / "key.hex"
+    path.write_text(os.urandom(32).hex() + "\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def signed_clean(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("clean")
+    kf = key(tmp)
+    res, drops, _, _, _ = flight(tmp, "clean", key_file=kf)
+    assert res.outcome is Outcome.COMPLETED, res.reason
+    return kf, res.metrics["steady_rms_error_m"]
+
+
+def check_spoofed(res, drops, sent, clean_rms):
+    assert res.outcome is Outcome.COMPLETED and res.outcome.exit_code == 0, res.reason
+    rms = res.metrics["steady_rms_error_m"]
+    print(f"\nsteady RMS {1e3 * rms:.1f} mm (clean {1e3 * clean_rms:.1f} mm), spoofer sent {sent}, "
+          f"drops {drops}")
+    assert abs(rms - clean_rms) <= 0.10 * clean_rms, (rms, clean_rms)
+    assert sent > 200              # a lockstep flight is faster than real time: ~1 s of it
+    # Counted: by address once bound, as not believed before (the rest were sent after the
+    # companion closed its socket).
+    assert drops["dropped_source"] + drops["dropped_before_bind"] > 0.5 * sent
+    assert drops["dropped_source"] > 0
+    assert drops["moves"] == 0
+
+
+@pytest.mark.parametrize("when", ["before", "mid"])
+def test_spoofer_cannot_redirect_or_fool_a_signed_flight(tmp_path, signed_clean, when):
+    kf, clean_rms = signed_clean
+    res, drops, sent, events, bad_sigs = flight(tmp_path, when, key_file=kf, spoof=when)
+    check_spoofed(res, drops, sent, clean_rms)
+    assert bad_sigs == 0                # the spoofer never spoke to the vehicle
+
+
+def test_spoofer_from_another_address_cannot_take_an_unsigned_flight(tmp_path):
+    res0, _, _, events0, _ = flight(tmp_path, "clean")
+    assert res0.outcome is Outcome.COMPLETED, res0.reason
+    res, drops, sent, events, _ = flight(tmp_path, "spoofed", spoof="mid")
+    check_spoofed(res, drops, sent, res0.metrics["steady_rms_error_m"])
+    warnings = [t for lv, t in events if lv == "warn"]
+    assert any("not authenticated" in t and "--signing-key" in t for t in warnings), warnings
+    assert any("ignoring a heartbeat of the vehicle's system" in t for t in warnings), warnings
