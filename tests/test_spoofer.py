@@ -14,6 +14,7 @@ same flight without the spoofer.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import subprocess
@@ -27,7 +28,7 @@ from quadlink.companion.mission import Outcome
 from quadlink.companion.offboard import Flight
 from quadlink.mavlink.signing import load_key
 
-from test_fly_support import ENV, REPO, fly_config, free_udp_port
+from test_fly_support import ENV, REPO, fly_config, free_udp_port, offline_matched
 
 SPOOFER = Path(__file__).with_name("spoof_vehicle.py")
 DURATION_S = 6.0
@@ -63,7 +64,11 @@ class Spoofer:
         return int(m.group(1))
 
 
-def vehicle(key_file, companion_port: int):
+def vehicle(key_file, companion_port: int, lockstep: bool = True):
+    """The bundled vehicle sending to the companion's port: in this process for lockstep,
+    a child process in real time (so that it does not share the companion's interpreter)."""
+    if not lockstep:
+        return vehicle_process(key_file, companion_port)
     from quadlink.cli.sim import make_server
     dead = free_udp_port()
     return make_server(None, SCENARIO, lockstep=True, signing_key_file=key_file and str(key_file),
@@ -71,9 +76,33 @@ def vehicle(key_file, companion_port: int):
                        gcs_remote_port=dead)
 
 
-def flight(tmp_path, name, *, key_file=None, spoof=None):
-    """One lockstep flight with the companion on udpin; `spoof` None, "before" (the spoofer
-    runs before the companion even starts) or "mid" (from the start of the trajectory)."""
+@contextlib.contextmanager
+def vehicle_process(key_file, companion_port: int):
+    cmd = [sys.executable, "-m", "quadlink.cli.sim", "--api-port", "0", "--gcs-port", "0",
+           "--api-remote-port", str(companion_port), "--gcs-remote-port", str(free_udp_port()),
+           "--quiet", "--scenario", SCENARIO]
+    if key_file:
+        cmd += ["--signing-key", str(key_file)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=REPO)
+    try:
+        line = proc.stdout.readline()
+        assert "ready api=" in line, (line, proc.stderr.read() if proc.poll() is not None else "")
+        proc.links = None
+        yield proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+def flight(tmp_path, name, *, key_file=None, spoof=None, lockstep=True, duration_s=DURATION_S):
+    """One flight with the companion on udpin; `spoof` None, "before" (the spoofer runs
+    before the companion even starts) or "mid" (from the start of the trajectory)."""
     port = free_udp_port()
     events = []
     spoofer = Spoofer(port) if spoof else None
@@ -83,9 +112,10 @@ def flight(tmp_path, name, *, key_file=None, spoof=None):
         if spoof == "mid" and text.startswith("offboard: flying"):
             threading.Thread(target=spoofer.start, daemon=True).start()
 
-    cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=DURATION_S, url=f"udpin:127.0.0.1:{port}",
-                     signing_key=load_key(key_file) if key_file else None, notice=notice)
-    with vehicle(key_file, port) as server:
+    cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=duration_s, url=f"udpin:127.0.0.1:{port}",
+                     signing_key=load_key(key_file) if key_file else None, notice=notice,
+                     use_lockstep=lockstep)
+    with vehicle(key_file, port, lockstep) as server:
         try:
             if spoof == "before":
                 spoofer.start()
@@ -93,7 +123,7 @@ def flight(tmp_path, name, *, key_file=None, spoof=None):
             res = fl.run()
         finally:
             sent = spoofer.stop() if spoofer else 0
-        bad_sigs = server.links["api"].stats.bad_signatures
+        bad_sigs = server.links["api"].stats.bad_signatures if lockstep else None
     return res, fl.link.drops(), sent, events, bad_sigs
 
 
@@ -107,17 +137,31 @@ def key(tmp_path):
 def signed_clean(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("clean")
     kf = key(tmp)
-    res, drops, _, _, _ = flight(tmp, "clean", key_file=kf)
+    res, *_ = flight(tmp, "clean", key_file=kf)
     assert res.outcome is Outcome.COMPLETED, res.reason
-    return kf, res.metrics["steady_rms_error_m"]
+    return kf, res
 
 
-def check_spoofed(res, drops, sent, clean_rms):
+def matched_ratio(res, duration_s) -> float:
+    """Steady RMS over that of the offline run started from the same state at the same
+    disturbance time (test_fly_support.offline_matched). The vehicle's disturbance runs on
+    its own clock, and offboard starts at 2.5 or 3.5 s of it (the preflight advances on the
+    vehicle's 1 Hz heartbeat), which alone moves the steady error by 7 % (lockstep, 6 s) to
+    20 % (real time, 10 s), spoofer or not: the ratio compares like with like."""
+    off = offline_matched("absmc-ext", SCENARIO, res.log, rate_hz=100.0, duration_s=duration_s)
+    return res.metrics["steady_rms_error_m"] / off["steady_rms_error_m"]
+
+
+def check_spoofed(res, drops, sent, clean, duration_s=DURATION_S):
     assert res.outcome is Outcome.COMPLETED and res.outcome.exit_code == 0, res.reason
-    rms = res.metrics["steady_rms_error_m"]
-    print(f"\nsteady RMS {1e3 * rms:.1f} mm (clean {1e3 * clean_rms:.1f} mm), spoofer sent {sent}, "
-          f"drops {drops}")
-    assert abs(rms - clean_rms) <= 0.10 * clean_rms, (rms, clean_rms)
+    rms, rms0 = res.metrics["steady_rms_error_m"], clean.metrics["steady_rms_error_m"]
+    r, r0 = matched_ratio(res, duration_s), matched_ratio(clean, duration_s)
+    print(f"\nsteady RMS {1e3 * rms:.1f} mm (clean {1e3 * rms0:.1f} mm), over the matched offline run "
+          f"{r:.3f} (clean {r0:.3f}), offboard from t = {res.log['t_vehicle_s'][0]:.2f} s "
+          f"(clean {clean.log['t_vehicle_s'][0]:.2f} s); spoofer sent {sent}, drops {drops}")
+    assert abs(r - r0) <= 0.10 * r0, (r, r0)
+    if abs(res.log["t_vehicle_s"][0] - clean.log["t_vehicle_s"][0]) < 0.1:   # the same start
+        assert abs(rms - rms0) <= 0.10 * rms0, (rms, rms0)
     assert sent > 200              # a lockstep flight is faster than real time: ~1 s of it
     # Counted: by address once bound, as not believed before (the rest were sent after the
     # companion closed its socket).
@@ -128,9 +172,9 @@ def check_spoofed(res, drops, sent, clean_rms):
 
 @pytest.mark.parametrize("when", ["before", "mid"])
 def test_spoofer_cannot_redirect_or_fool_a_signed_flight(tmp_path, signed_clean, when):
-    kf, clean_rms = signed_clean
+    kf, clean = signed_clean
     res, drops, sent, events, bad_sigs = flight(tmp_path, when, key_file=kf, spoof=when)
-    check_spoofed(res, drops, sent, clean_rms)
+    check_spoofed(res, drops, sent, clean)
     assert bad_sigs == 0                # the spoofer never spoke to the vehicle
 
 
@@ -138,7 +182,20 @@ def test_spoofer_from_another_address_cannot_take_an_unsigned_flight(tmp_path):
     res0, _, _, events0, _ = flight(tmp_path, "clean")
     assert res0.outcome is Outcome.COMPLETED, res0.reason
     res, drops, sent, events, _ = flight(tmp_path, "spoofed", spoof="mid")
-    check_spoofed(res, drops, sent, res0.metrics["steady_rms_error_m"])
+    check_spoofed(res, drops, sent, res0)
     warnings = [t for lv, t in events if lv == "warn"]
     assert any("not authenticated" in t and "--signing-key" in t for t in warnings), warnings
     assert any("ignoring a heartbeat of the vehicle's system" in t for t in warnings), warnings
+
+
+@pytest.mark.soak
+@pytest.mark.parametrize("when", ["before", "mid"])
+def test_spoofer_against_a_real_time_signed_flight(tmp_path, when):
+    """The same in real time, where 500 frames/s is 500 frames per second of flight (lockstep
+    runs faster than real time): 10 s of trajectory, ~20 s of wall time each."""
+    kf = key(tmp_path)
+    res0, *_ = flight(tmp_path, "clean", key_file=kf, lockstep=False, duration_s=10.0)
+    assert res0.outcome is Outcome.COMPLETED, res0.reason
+    res, drops, sent, _, _ = flight(tmp_path, when, key_file=kf, spoof=when, lockstep=False, duration_s=10.0)
+    check_spoofed(res, drops, sent, res0, duration_s=10.0)
+    assert sent > 4000
