@@ -102,14 +102,16 @@ def vehicle_process(key_file, companion_port: int):
 
 def flight(tmp_path, name, *, key_file=None, spoof=None, lockstep=True, duration_s=DURATION_S):
     """One flight with the companion on udpin; `spoof` None, "before" (the spoofer runs
-    before the companion even starts) or "mid" (from the start of the trajectory)."""
+    before the companion even starts), "connected" (from when the companion has identified
+    the vehicle, before arming) or "mid" (from the start of the trajectory)."""
     port = free_udp_port()
     events = []
     spoofer = Spoofer(port) if spoof else None
 
     def notice(text, level="info"):
         events.append((level, text))
-        if spoof == "mid" and text.startswith("offboard: flying"):
+        if (spoof == "mid" and text.startswith("offboard: flying")
+                or spoof == "connected" and text.startswith("autopilot: ")):
             threading.Thread(target=spoofer.start, daemon=True).start()
 
     cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=duration_s, url=f"udpin:127.0.0.1:{port}",
@@ -178,10 +180,19 @@ def test_spoofer_cannot_redirect_or_fool_a_signed_flight(tmp_path, signed_clean,
     assert bad_sigs == 0                # the spoofer never spoke to the vehicle
 
 
-def test_spoofer_from_another_address_cannot_take_an_unsigned_flight(tmp_path):
-    res0, _, _, events0, _ = flight(tmp_path, "clean")
-    assert res0.outcome is Outcome.COMPLETED, res0.reason
-    res, drops, sent, events, _ = flight(tmp_path, "spoofed", spoof="mid")
+@pytest.fixture(scope="module")
+def unsigned_clean(tmp_path_factory):
+    res, *_ = flight(tmp_path_factory.mktemp("clean"), "clean")
+    assert res.outcome is Outcome.COMPLETED, res.reason
+    return res
+
+
+@pytest.mark.parametrize("when", ["connected", "mid"])
+def test_spoofer_from_another_address_cannot_take_an_unsigned_flight(tmp_path, unsigned_clean, when):
+    # Unsigned, whoever sends the first heartbeat is bound to (docs/reliability.md): so
+    # the spoofer starts once the companion has identified the vehicle, still before arming.
+    res0 = unsigned_clean
+    res, drops, sent, events, _ = flight(tmp_path, "spoofed", spoof=when)
     check_spoofed(res, drops, sent, res0)
     warnings = [t for lv, t in events if lv == "warn"]
     assert any("not authenticated" in t and "--signing-key" in t for t in warnings), warnings
