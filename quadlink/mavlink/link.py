@@ -2,11 +2,11 @@
 
 Layers, outermost first:
 
-- `Transport`: bytes in and out of one socket or serial port (udpin, udpout, tcp, serial),
-  non-blocking, with a file descriptor so the caller can `select` on it. No MAVLink here.
+- `Transport` (quadlink.mavlink.transport): bytes in and out of one socket or serial port
+  (udpin, udpout, tcp, serial), non-blocking, selectable. No MAVLink there.
 - `Link`: a transport plus a `pymavlink.dialects.v20.common.MAVLink` codec object (MAVLink 2,
   the `common` dialect, ARCHITECTURE.md). `send(msg)` packs and writes, `receive()` drains the
-  transport and returns every decoded message, so no blocking `recv_match` ever decides which
+  transport and returns every decoded message it believes, so no blocking `recv_match` ever decides which
   messages the program sees (STYLE.md habit 3). Every frame in both directions can be recorded
   to a `.tlog` (flightlog.TlogWriter).
 - `connect(url, ...)`: opens the transport and waits for an autopilot heartbeat, with a timeout
@@ -30,257 +30,21 @@ URLs (the pymavlink spellings):
 """
 from __future__ import annotations
 
-import errno
-import os
 import select
-import socket
 import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.mavlink.binding import SourceBinding, is_autopilot_heartbeat
+from quadlink.mavlink.binding import SourceBinding, is_autopilot_heartbeat  # noqa: F401 (re-exported)
 from quadlink.mavlink.signing import ACCEPT_SIGNED
+from quadlink.mavlink.transport import (BadUrl, ConnectError, Endpoint, LinkError,  # noqa: F401
+                                        SerialTransport, TcpTransport, Transport, UdpTransport,
+                                        open_transport, parse_url)
 
 COMPANION_SYSID = 245
 COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 DEFAULT_URL = "udpin:0.0.0.0:14540"
-
-
-class LinkError(RuntimeError):
-    """The MAVLink connection failed; the message says what was tried and what happened."""
-
-
-class ConnectError(LinkError):
-    """No usable autopilot at the given URL (nothing listening, wrong port, no heartbeat)."""
-
-
-class BadUrl(ValueError):
-    """A connection URL that cannot be parsed (a usage error, not a link failure)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Endpoint:
-    kind: str  # "udpin" | "udpout" | "tcp" | "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 57600
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
-
-
-def parse_url(url: str) -> Endpoint:
-    url = url.strip()
-    for prefix, kind in (("udpin:", "udpin"), ("udp:", "udpin"), ("udpout:", "udpout"),
-                         ("tcp:", "tcp")):
-        if url.startswith(prefix):
-            rest = url[len(prefix):]
-            host, sep, port = rest.rpartition(":")
-            if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
-                raise BadUrl(f"bad connection URL {url!r}: expected {prefix}HOST:PORT, e.g. {prefix}127.0.0.1:14540")
-            return Endpoint(kind, host, int(port))
-    if url.startswith("/dev/") or url.upper().startswith("COM"):
-        dev, sep, baud = url.partition(",")
-        if sep and not baud.isdigit():
-            raise BadUrl(f"bad serial URL {url!r}: expected DEVICE,BAUD, e.g. /dev/ttyACM0,57600")
-        return Endpoint("serial", device=dev, baud=int(baud) if sep else 57600)
-    raise BadUrl(f"bad connection URL {url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, "
-                 f"tcp:HOST:PORT or a serial DEVICE[,BAUD] (e.g. /dev/ttyACM0,57600)")
-
-
-# --------------------------------------------------------------------------- transports
-
-
-class Transport:
-    """Non-blocking bytes in, bytes out. `recv()` returns b"" when nothing is waiting."""
-
-    endpoint: Endpoint
-    refused = 0  # ICMP port-unreachable / connection-refused events seen (udpout, tcp)
-
-    def fileno(self) -> int:
-        raise NotImplementedError
-
-    def send(self, data: bytes) -> None:
-        raise NotImplementedError
-
-    def recv(self) -> bytes:
-        raise NotImplementedError
-
-    def recvfrom(self):
-        """(data, source address); the source is None on a point-to-point transport."""
-        return self.recv(), None
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-
-class UdpTransport(Transport):
-    """udpin: bind, and reply to the address the link bound to (`peer`, set by `Link`).
-    udpout: send to a fixed address from a connected socket, which the kernel lets hear
-    only that address; an ICMP port-unreachable (nothing listening there) is counted in
-    `refused`."""
-
-    def __init__(self, ep: Endpoint):
-        self.endpoint = ep
-        self.refused = 0
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
-        self._peer = None
-        try:
-            if ep.kind == "udpin":
-                self._sock.bind((ep.host, ep.port))
-            else:
-                self._sock.bind(("0.0.0.0", 0))
-                self._peer = (socket.gethostbyname(ep.host), ep.port)
-                self._sock.connect(self._peer)  # so ICMP errors come back to us
-        except OSError as e:
-            self._sock.close()
-            if e.errno == errno.EADDRINUSE:
-                raise ConnectError(f"cannot listen on {ep.host}:{ep.port}: the port is already in use "
-                                   f"(another quadlink, QGroundControl or MAVProxy listening?)") from None
-            raise ConnectError(f"cannot open {ep}: {e.strerror or e}") from None
-
-    def fileno(self) -> int:
-        return self._sock.fileno()
-
-    def send(self, data: bytes) -> None:
-        try:
-            if self.endpoint.kind == "udpout":
-                self._sock.send(data)
-            elif self._peer is not None:
-                self._sock.sendto(data, self._peer)
-        except ConnectionRefusedError:
-            self.refused += 1
-        except BlockingIOError:
-            pass  # kernel buffer full: a lost datagram, as on any UDP link
-
-    def recv(self) -> bytes:
-        return self.recvfrom()[0]
-
-    def recvfrom(self):
-        try:
-            data, addr = self._sock.recvfrom(65536)
-        except (BlockingIOError, InterruptedError):
-            return b"", None
-        except ConnectionRefusedError:
-            self.refused += 1
-            return b"", None
-        return data, (addr if self.endpoint.kind == "udpin" else None)
-
-    @property
-    def multi_sender(self) -> bool:
-        return self.endpoint.kind == "udpin"
-
-    @property
-    def peer(self):
-        return self._peer
-
-    @peer.setter
-    def peer(self, addr) -> None:
-        if self.endpoint.kind == "udpin":   # udpout's peer is the connected address, fixed
-            self._peer = addr
-
-    def close(self) -> None:
-        self._sock.close()
-
-
-class TcpTransport(Transport):
-    def __init__(self, ep: Endpoint, timeout_s: float):
-        self.endpoint = ep
-        self.refused = 0
-        try:
-            self._sock = socket.create_connection((ep.host, ep.port), timeout=max(0.1, timeout_s))
-        except ConnectionRefusedError:
-            raise ConnectError(f"nothing listening at tcp:{ep.host}:{ep.port} (connection refused): "
-                               f"is the autopilot running and is this its MAVLink TCP port?") from None
-        except (socket.timeout, TimeoutError):
-            raise ConnectError(f"no answer from tcp:{ep.host}:{ep.port} within {timeout_s:.1f} s "
-                               f"(host down or port filtered?)") from None
-        except OSError as e:
-            raise ConnectError(f"cannot connect to tcp:{ep.host}:{ep.port}: {e.strerror or e}") from None
-        self._sock.setblocking(False)
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.closed_by_peer = False
-
-    def fileno(self) -> int:
-        return self._sock.fileno()
-
-    def send(self, data: bytes) -> None:
-        try:
-            self._sock.sendall(data)
-        except (BlockingIOError, BrokenPipeError, ConnectionResetError):
-            pass
-
-    def recv(self) -> bytes:
-        try:
-            data = self._sock.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except ConnectionResetError:
-            self.closed_by_peer = True
-            return b""
-        if not data:
-            self.closed_by_peer = True
-        return data
-
-    def close(self) -> None:
-        self._sock.close()
-
-
-class SerialTransport(Transport):
-    """A serial port in raw mode through termios (no pyserial needed)."""
-
-    def __init__(self, ep: Endpoint):
-        import termios
-        import tty
-        self.endpoint = ep
-        self.refused = 0
-        baud_const = getattr(termios, f"B{ep.baud}", None)
-        if baud_const is None:
-            raise ConnectError(f"unsupported baud rate {ep.baud} for {ep.device}")
-        try:
-            self._fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError as e:
-            raise ConnectError(f"cannot open serial port {ep.device}: {e.strerror}") from None
-        try:
-            tty.setraw(self._fd)
-            attrs = termios.tcgetattr(self._fd)
-            attrs[4] = attrs[5] = baud_const
-            attrs[2] |= termios.CLOCAL | termios.CREAD
-            termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
-        except termios.error as e:
-            os.close(self._fd)
-            raise ConnectError(f"{ep.device} is not a serial port ({e})") from None
-
-    def fileno(self) -> int:
-        return self._fd
-
-    def send(self, data: bytes) -> None:
-        try:
-            os.write(self._fd, data)
-        except BlockingIOError:
-            pass
-
-    def recv(self) -> bytes:
-        try:
-            return os.read(self._fd, 4096)
-        except (BlockingIOError, InterruptedError):
-            return b""
-
-    def close(self) -> None:
-        os.close(self._fd)
-
-
-def open_transport(ep: Endpoint, timeout_s: float = 5.0) -> Transport:
-    if ep.kind in ("udpin", "udpout"):
-        return UdpTransport(ep)
-    if ep.kind == "tcp":
-        return TcpTransport(ep, timeout_s)
-    return SerialTransport(ep)
 
 
 # --------------------------------------------------------------------------- the link
@@ -438,12 +202,6 @@ def companion_heartbeat():
     return mavlink2.MAVLink_heartbeat_message(
         mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
         mavlink2.MAV_STATE_ACTIVE, 3)
-
-
-def is_autopilot_heartbeat(msg) -> bool:
-    return (msg.get_type() == "HEARTBEAT"
-            and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
-            and msg.type not in _NOT_AUTOPILOT_TYPES)
 
 
 def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | None = None,
