@@ -1,0 +1,54 @@
+"""Connecting to the autopilot and knowing who it is: the link (quadlink.mavlink.link), the
+profile chosen from its heartbeat, and the Mission configured from the flight's settings."""
+from __future__ import annotations
+
+from quadlink.companion.messages import Target
+from quadlink.companion.mission import Mission
+from quadlink.companion.missionconfig import MissionConfig
+from quadlink.companion.profiles import profile_for
+from quadlink.mavlink.link import connect
+
+
+def connect_autopilot(cfg, tlog, say):
+    """(link, identity, the messages heard while connecting); raises what `connect` raises."""
+    say(f"connecting to {cfg.url} (timeout {cfg.connect_timeout_s:g} s)")
+    link, ident, early = connect(cfg.url, timeout_s=cfg.connect_timeout_s, tlog=tlog,
+                                 signing_key=cfg.signing_key)
+    if cfg.signing_key is not None:
+        say("MAVLink 2 signing: outgoing frames signed, unsigned incoming frames ignored "
+            "(HEARTBEAT and RADIO_STATUS excepted)")
+    return link, ident, early
+
+
+def mission_for(cfg, ident, endpoint: str, say) -> Mission:
+    """The mission for this autopilot (raises UnsupportedAutopilot, or ConfigError for a
+    setpoint level it has no input for)."""
+    profile = profile_for(ident.autopilot, ident.vehicle_type)
+    say(f"autopilot: {ident.autopilot_name} {ident.type_name} (system {ident.sysid}, "
+        f"component {ident.compid}) via {endpoint}; profile {profile.name}")
+    if cfg.setpoint == "torque" and not profile.torque_setpoints:
+        from quadlink.base.config import ConfigError
+        raise ConfigError(f"--setpoint torque: {profile.name} has no SET_ACTUATOR_CONTROL_TARGET "
+                          f"input; use --setpoint rates or attitude")
+    hover_fb = cfg.hover_thrust_fallback
+    if hover_fb is None:
+        m = cfg.model
+        hover_fb = m.mass_kg * m.g_m_s2 / m.thrust_max_n
+    mc = MissionConfig(takeoff_alt_m=cfg.takeoff_alt_m, duration_s=cfg.duration_s,
+                       hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
+                       wait_for_loop=True, allow_param_write=cfg.allow_param_write,
+                       hover_thrust=hover_fb, offboard_loss_s=cfg.offboard_loss_fallback_s,
+                       **cfg.mission_overrides)
+    return Mission(profile, mc, Target(ident.sysid, ident.compid))
+
+
+def warn_if_signed(cfg, early, say) -> None:
+    if cfg.signing_key is None and any(is_signed_frame(m) for m in early):
+        say("the autopilot signs its messages (MAVLink 2 signing) and will probably ignore "
+            "unsigned commands: give its key with --signing-key FILE", "warn")
+
+
+def is_signed_frame(msg) -> bool:
+    """A MAVLink 2 frame with the signed flag (whether or not we can check the signature)."""
+    buf = msg.get_msgbuf()
+    return len(buf) > 2 and buf[0] == 0xFD and bool(buf[2] & 0x01)

@@ -1,0 +1,89 @@
+"""What a flight is asked to do (`FlyConfig`, built by `quadlink fly` or a test) and what it
+hands back (`FlightResult`)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from controllers.params import ModelParams
+
+from quadlink.companion.outcome import Outcome
+from quadlink.companion.predict import PredictConfig
+from quadlink.companion.setpoints import SETPOINT_LEVELS
+from quadlink.mavlink.link import DEFAULT_URL
+
+RATE_MIN_HZ, RATE_MAX_HZ = 10.0, 500.0
+
+
+@dataclass
+class FlyConfig:
+    """Everything `quadlink fly` needs; tests build one directly."""
+
+    trajectory: object
+    trajectory_name: str
+    model: ModelParams
+    url: str = DEFAULT_URL
+    controller: str = "absmc-ext"
+    scenario: object | None = None  # quadlink.offline.scenarios.Scenario, for metrics and the truth
+    setpoint: str = "rates"
+    rate_hz: float = 100.0
+    duration_s: float = 30.0
+    steady_from_s: float = 10.0
+    takeoff_alt_m: float = 1.0
+    hold_s: float = 2.0
+    log_dir: Path | None = None
+    connect_timeout_s: float = 5.0
+    signing_key: bytes | None = None
+    switch: str | None = None
+    gains_path: Path | None = None
+    use_lockstep: bool = True
+    allow_param_write: bool = False  # ArduPilot: set GUID_OPTIONS bit 3 (read back) instead of stopping
+    controller_obj: object | None = None  # a ready controller (tests' stand-ins)
+    hover_thrust_fallback: float | None = None  # None: m g / F_max of the model
+    offboard_loss_fallback_s: float = 1.0
+    stale_periods: float = 4.0
+    # Latency compensation (quadlink.companion.predict; docs/companion.md): real time only.
+    predict: PredictConfig = field(default_factory=PredictConfig)
+    # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
+    rate_limit_fallback_rad_s: float = math.radians(220.0)
+    status: object | None = None  # callable(dict) ~4 times a second of wall time
+    notice: object | None = None  # callable(text, level)
+    handle_signals: bool = True
+    mission_overrides: dict = field(default_factory=dict)
+    # Divergence guard: a tracking error above this in offboard aborts to hold and land (exit 7).
+    # The default is metrics.DIVERGED_ERROR_M, where a flight counts as diverged; inf: off.
+    max_error_m: float = 5.0
+
+    def __post_init__(self):
+        if not (self.max_error_m > 0):
+            raise ValueError(f"--max-error must be a positive number of metres, not {self.max_error_m!r}")
+        if self.setpoint not in SETPOINT_LEVELS:
+            raise ValueError(f"unknown setpoint level {self.setpoint!r}; valid: {', '.join(SETPOINT_LEVELS)}")
+        if not (RATE_MIN_HZ <= self.rate_hz <= RATE_MAX_HZ):
+            raise ValueError(f"--rate must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz, not {self.rate_hz:g}")
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ValueError(f"--duration must be a positive number of seconds, not {self.duration_s!r}")
+        if not (0.3 <= self.takeoff_alt_m <= 50.0):
+            raise ValueError(f"--takeoff-alt must be in [0.3, 50] m, not {self.takeoff_alt_m!r}")
+        if not (0.0 <= self.hold_s < math.inf):
+            raise ValueError(f"--hold must be a finite number of seconds >= 0, not {self.hold_s!r}")
+        if not (0.0 < self.connect_timeout_s < math.inf):
+            raise ValueError(f"--connect-timeout must be a finite number of seconds > 0, "
+                             f"not {self.connect_timeout_s!r}")
+
+
+@dataclass
+class FlightResult:
+    outcome: Outcome
+    reason: str
+    metrics: dict | None
+    log: dict | None
+    log_dir: Path | None
+    lockstep: bool
+    loop: dict
+    events: list
+
+    @property
+    def exit_code(self) -> int:
+        return self.outcome.exit_code

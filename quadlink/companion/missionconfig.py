@@ -1,0 +1,53 @@
+"""The mission's settings: timeouts, retries, rates and fallbacks (all in seconds, hertz, metres)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+TELEMETRY_MAX_HZ = 250.0
+# Parameters only the bundled vehicle serves (or, for QL_LOCKSTEP, may serve one day): asked
+# for once, without retries, and their absence is not worth a warning.
+OPTIONAL_PARAMS = ("QL_LOCKSTEP", "QL_LOCKSTEP_HZ", "QL_MASS_KG", "QL_ROT_MAX", "QL_KP", "QL_CD",
+                   "QL_ARM_M")
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    takeoff_alt_m: float = 1.0
+    duration_s: float = 30.0  # trajectory time flown in offboard
+    hold_s: float = 2.0
+    rate_hz: float = 100.0  # setpoint rate: message intervals and the lockstep step
+    priming_s: float = 0.5  # stream setpoints this long (and >= priming_min setpoints) first
+    priming_min: int = 10
+    want_lockstep: bool = True  # use lockstep when the vehicle offers it
+    param_retry_s: float = 0.3
+    param_attempts: int = 4
+    command_retry_s: float = 0.5
+    command_attempts: int = 5
+    preflight_timeout_s: float = 10.0
+    takeoff_timeout_s: float = 20.0
+    landing_timeout_s: float = 60.0
+    disarm_timeout_s: float = 5.0
+    telemetry_fresh_s: float = 0.5  # preflight: telemetry must be newer than this
+    # Fallbacks when the autopilot does not serve the parameter (the loop says which was used).
+    hover_thrust: float = math.nan
+    offboard_loss_s: float = 1.0
+    extra_params: tuple = OPTIONAL_PARAMS
+    # When True, preflight also waits for `Mission.loop_ready()`: the loop sets itself up
+    # (thrust scale, lockstep probe) from the parameters before anything is armed.
+    wait_for_loop: bool = False
+    # May the companion change the autopilot's parameters the flight depends on (ArduPilot:
+    # GUID_OPTIONS bit 3)? Each write is read back before anything is armed.
+    allow_param_write: bool = False
+
+    def __post_init__(self):
+        for name in ("takeoff_alt_m", "duration_s", "rate_hz"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be a positive number, not {v!r}")
+
+
+@dataclass
+class ParamValue:
+    value: float
+    source: str  # "autopilot" or "config"

@@ -1,0 +1,252 @@
+"""Autopilot profiles: everything the mission needs to know that differs between PX4 and
+ArduPilot (ArduCopter): mode numbers, the mode to arm in, how to take off, parameter names,
+what thrust means and what must be set for it, whether offboard needs a setpoint stream.
+`profile_for` picks one from the heartbeat.
+
+ArduCopter 4.2+: GUIDED is the offboard mode; SET_ATTITUDE_TARGET's thrust is a climb rate
+unless GUID_OPTIONS bit 3 is set, which preflight checks and, with `allow_param_write`, sets and
+reads back; otherwise the flight stops before arming with Outcome.NOT_CONFIGURED, naming the
+parameter.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from quadlink.companion.messages import command_long, param_set
+
+
+@dataclass(frozen=True)
+class PX4Profile:
+    """PX4: custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h); thrust in
+    SET_ATTITUDE_TARGET is normalized collective thrust in [0, 1]; takeoff altitude comes from
+    MIS_TAKEOFF_ALT (metres above home) when NAV_TAKEOFF's altitude is NaN."""
+
+    name: str = "PX4"
+    hover_thrust_param: str = "MPC_THR_HOVER"
+    offboard_loss_param: str = "COM_OF_LOSS_T"
+    takeoff_alt_param: str = "MIS_TAKEOFF_ALT"
+    thrust_semantics: str = "normalized collective thrust T in [0, 1], F = T * F_max"
+
+    MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+                  7: "STABILIZED", 8: "RATTITUDE"}
+    AUTO_NAMES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
+                  8: "FOLLOW_TARGET", 9: "PRECLAND"}
+    MAIN_AUTO, MAIN_OFFBOARD = 4, 6
+    SUB_TAKEOFF, SUB_LOITER, SUB_LAND = 2, 3, 6
+
+    @staticmethod
+    def _split(custom_mode: int) -> tuple[int, int]:
+        return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+    def mode_name(self, hb) -> str:
+        main, sub = self._split(hb.custom_mode)
+        name = self.MAIN_NAMES.get(main, f"MODE{main}")
+        if main == self.MAIN_AUTO:
+            name += "." + self.AUTO_NAMES.get(sub, str(sub))
+        return name
+
+    def is_offboard(self, hb) -> bool:
+        return self._split(hb.custom_mode)[0] == self.MAIN_OFFBOARD
+
+    def is_hold(self, hb) -> bool:
+        return self._split(hb.custom_mode) == (self.MAIN_AUTO, self.SUB_LOITER)
+
+    def is_takeoff(self, hb) -> bool:
+        return self._split(hb.custom_mode) == (self.MAIN_AUTO, self.SUB_TAKEOFF)
+
+    def _set_mode(self, target, main: int, sub: int = 0):
+        return command_long(target, mavlink2.MAV_CMD_DO_SET_MODE,
+                            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def set_offboard(self, target):
+        return self._set_mode(target, self.MAIN_OFFBOARD)
+
+    def set_hold(self, target):
+        return self._set_mode(target, self.MAIN_AUTO, self.SUB_LOITER)
+
+    def arm(self, target, arm: bool):
+        return command_long(target, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def takeoff_setup(self, target, alt_m: float) -> list:
+        """Messages to send once before the takeoff command (PX4: the takeoff altitude)."""
+        return [param_set(target, self.takeoff_alt_param, alt_m)]
+
+    def takeoff(self, target, alt_m: float):
+        nan = math.nan
+        return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, nan, nan, nan, nan)
+
+    def land(self, target):
+        nan = math.nan
+        return command_long(target, mavlink2.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, nan, nan, nan, nan)
+
+    # What differs from ArduPilot (see ArduPilotProfile)
+    config_params: tuple = ()  # read in preflight besides the hover-thrust and loss parameters
+    # PX4 refuses OFFBOARD without a setpoint stream and leaves it (failsafe) when the stream
+    # stops: stream before the request and until Hold is confirmed.
+    offboard_needs_stream: bool = True
+    torque_setpoints: bool = True  # SET_ACTUATOR_CONTROL_TARGET (the bundled vehicle; PX4 < 1.14)
+
+    def arm_mode(self, target):
+        """The mode request to make before arming, or None (PX4 arms in Hold and takes off from it)."""
+        return None
+
+    def is_arm_mode(self, hb) -> bool:
+        return True
+
+    def thrust_fix(self, params: dict):
+        """What must change before SET_ATTITUDE_TARGET's thrust means normalized thrust:
+        None (nothing), or a ParamFix. PX4's thrust is always thrust."""
+        return None
+
+    def thrust_angle_boost(self, params: dict) -> bool:
+        """Whether the autopilot divides the thrust by cos(tilt) before the motors."""
+        return False
+
+    def clock_setpoint(self, target):
+        """A message that advances a lockstep vehicle's clock without being a setpoint the
+        autopilot acts on, or None: PX4 takes neutral setpoints in any mode and tracks them in
+        OFFBOARD only, so the neutral setpoint does."""
+        return None
+
+
+PX4 = PX4Profile()
+
+
+@dataclass(frozen=True, slots=True)
+class ParamFix:
+    """A parameter the flight needs changed: `wanted` instead of `current` (None: not served)."""
+
+    name: str
+    current: float | None
+    wanted: float | None  # None: nothing the companion could write would fix it
+    message: str
+
+
+@dataclass(frozen=True)
+class ArduPilotProfile:
+    """ArduCopter 4.2+: custom_mode = the Copter mode number (ArduCopter/mode.h). GUIDED (4) is
+    the offboard mode (GUIDED_NOGPS, 20, counts too), entered before arming because ArduCopter
+    takes off only armed in GUIDED (NAV_TAKEOFF, param7 = metres above home); no setpoint
+    stream is needed to enter it. SET_ATTITUDE_TARGET's thrust is a climb rate (0.5 holds the
+    altitude) unless GUID_OPTIONS bit 3 (8) is set, and then it is divided by cos(tilt) unless
+    ATC_ANGLE_BOOST = 0 (GCS_Mavlink.cpp handle_message_set_attitude_target, mode_guided.cpp
+    angle_control_run). Setpoints older than GUID_TIMEOUT level the vehicle with zero climb
+    rate. Hold is LOITER (5), land is LAND (9): it disarms on touchdown."""
+
+    name: str = "ArduPilot"
+    hover_thrust_param: str = "MOT_THST_HOVER"
+    offboard_loss_param: str = "GUID_TIMEOUT"
+    thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
+                             "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
+    config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
+    offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT
+    torque_setpoints: bool = False
+
+    MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+                  6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
+                  15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
+                  20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG",
+                  25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
+    GUIDED, LOITER, LAND, GUIDED_NOGPS = 4, 5, 9, 20
+    THRUST_AS_THRUST = 8  # GUID_OPTIONS bit 3
+    # Copters: ArduPlane, Rover and Sub number their modes differently.
+    COPTER_TYPES = frozenset({mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_TYPE_HEXAROTOR,
+                              mavlink2.MAV_TYPE_OCTOROTOR, mavlink2.MAV_TYPE_TRICOPTER,
+                              mavlink2.MAV_TYPE_COAXIAL, mavlink2.MAV_TYPE_HELICOPTER,
+                              mavlink2.MAV_TYPE_DODECAROTOR, mavlink2.MAV_TYPE_DECAROTOR})
+
+    def mode_name(self, hb) -> str:
+        return self.MODE_NAMES.get(hb.custom_mode, f"MODE{hb.custom_mode}")
+
+    def is_offboard(self, hb) -> bool:
+        return hb.custom_mode in (self.GUIDED, self.GUIDED_NOGPS)
+
+    def is_hold(self, hb) -> bool:
+        return hb.custom_mode == self.LOITER
+
+    def is_takeoff(self, hb) -> bool:
+        # GUIDED's takeoff is not a mode of its own: the heartbeat cannot tell, the landed
+        # state (EXTENDED_SYS_STATE: TAKEOFF, then IN_AIR) can.
+        return hb.custom_mode == self.GUIDED
+
+    def _set_mode(self, target, number: int):
+        return command_long(target, mavlink2.MAV_CMD_DO_SET_MODE,
+                            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+
+    def set_offboard(self, target):
+        return self._set_mode(target, self.GUIDED)
+
+    def set_hold(self, target):
+        return self._set_mode(target, self.LOITER)
+
+    def arm_mode(self, target):
+        return self._set_mode(target, self.GUIDED)
+
+    def is_arm_mode(self, hb) -> bool:
+        return hb.custom_mode == self.GUIDED
+
+    def arm(self, target, arm: bool):
+        return command_long(target, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+    def takeoff_setup(self, target, alt_m: float) -> list:
+        return []
+
+    def takeoff(self, target, alt_m: float):
+        return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_m)
+
+    def land(self, target):
+        return command_long(target, mavlink2.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def thrust_fix(self, params: dict):
+        opts = params.get("GUID_OPTIONS")
+        if opts is None:
+            return ParamFix("GUID_OPTIONS", None, None,
+                            "the autopilot does not serve GUID_OPTIONS: this ArduPilot cannot take "
+                            "SET_ATTITUDE_TARGET thrust as thrust (ArduCopter 4.1 or newer can, with "
+                            "GUID_OPTIONS bit 3); not flying thrust as a climb rate")
+        value = int(round(opts))
+        if value & self.THRUST_AS_THRUST:
+            return None
+        wanted = value | self.THRUST_AS_THRUST
+        return ParamFix("GUID_OPTIONS", float(value), float(wanted),
+                        f"ArduPilot treats SET_ATTITUDE_TARGET thrust as a climb rate: set GUID_OPTIONS "
+                        f"bit 3 (value 8), e.g. param set GUID_OPTIONS {wanted}, or rerun with "
+                        f"--allow-param-write")
+
+    def thrust_angle_boost(self, params: dict) -> bool:
+        boost = params.get("ATC_ANGLE_BOOST")
+        return True if boost is None else boost >= 0.5  # ArduCopter's default is 1
+
+    def clock_setpoint(self, target):
+        # ArduPilot has no SET_ACTUATOR_CONTROL_TARGET input: it ignores it. (A neutral
+        # SET_ATTITUDE_TARGET would end GUIDED's takeoff, or take over its hold.)
+        return mavlink2.MAVLink_set_actuator_control_target_message(
+            0, 0, target.sysid, target.compid, [0.0] * 8)
+
+
+ARDUPILOT = ArduPilotProfile()
+
+
+def profile_for(autopilot: int, vehicle_type: int | None = None):
+    """The profile for a heartbeat's MAV_AUTOPILOT value (and MAV_TYPE: ArduPilot flies
+    copters only here). The bundled vehicle says PX4 or ArduPilot as it was started."""
+    if autopilot == mavlink2.MAV_AUTOPILOT_PX4:
+        return PX4
+    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        if vehicle_type is not None and vehicle_type not in ArduPilotProfile.COPTER_TYPES:
+            e = mavlink2.enums["MAV_TYPE"].get(vehicle_type)
+            raise UnsupportedAutopilot(
+                f"ArduPilot vehicle type {e.name if e else vehicle_type} is not supported: only "
+                f"ArduCopter (a multicopter) is, whose mode numbers the ArduPilot profile knows")
+        return ARDUPILOT
+    name = mavlink2.enums["MAV_AUTOPILOT"].get(autopilot)
+    raise UnsupportedAutopilot(
+        f"autopilot {name.name if name else autopilot} is not supported (PX4 and ArduPilot "
+        f"(ArduCopter) are)")
+
+
+class UnsupportedAutopilot(RuntimeError):
+    pass

@@ -1,0 +1,123 @@
+"""What a flight reports: the live status line, and at the end the FlightResult with its
+metrics (quadlink.base.metrics, as the offline simulation computes them) and the loop's own
+figures (ticks, lateness, stale telemetry, held setpoints, lockstep resends, prediction)."""
+from __future__ import annotations
+
+import time
+
+from quadlink.companion.flightlog import EVENTS_NAME, METRICS_NAME, write_json
+from quadlink.companion.flyconfig import FlightResult
+from quadlink.companion.outcome import Outcome
+
+
+def status(flight, now: float) -> None:
+    """The live status for `FlyConfig.status`, at most four times a second of wall time."""
+    if flight.cfg.status is None:
+        return
+    w = time.perf_counter()
+    if w - flight.last_status_wall < 0.25:
+        return
+    flight.last_status_wall = w
+    ms = flight.mission
+    hb = ms.tel.heartbeat
+    info = {"phase": ms.phase.value, "t_s": now,
+            "tau_s": flight.ref.tau(now) if flight.ref is not None else None,
+            "duration_s": flight.cfg.duration_s,
+            "err_m": flight.last_err,
+            "alt_m": ms.tel.alt_m,
+            "mode": ms.profile.mode_name(hb) if hb is not None else "?",
+            "lockstep": flight.lockstep,
+            "stale_ticks": flight.stale_ticks}
+    if not flight.lockstep and flight.sched is not None:
+        s = flight.sched
+        recent = s.timing.recent
+        info["late_p99_ms"] = 1e3 * sorted(recent)[int(0.99 * (len(recent) - 1))] if recent else None
+        info["misses"] = s.misses
+    elif flight.lockstep:
+        wall = time.monotonic() - flight.mono0 - flight.lock_base
+        info["realtime_factor"] = (now - flight.lock_base) / wall if wall > 0 else None
+    flight.cfg.status(info)
+
+
+def flight_result(flight) -> FlightResult:
+    """The outcome, the metrics and the loop's figures; metrics.json and events.log written."""
+    fin = flight.finished
+    if flight.link is not None and flight.link.signing_rejected and (fin is None or fin.outcome is not Outcome.COMPLETED):
+        flight.say(f"{flight.link.signing_rejected} incoming frames failed the signature check "
+                   f"(wrong --signing-key, or the autopilot does not sign?)", "warn")
+    outcome = fin.outcome if fin else Outcome.ABORTED
+    reason = fin.reason if fin else "the mission did not finish"
+    log = flight.csv.arrays() if len(flight.csv) else None
+    loop = loop_stats(flight)
+    metrics = flight_metrics(flight, log, outcome, reason, loop)
+    if flight.cfg.log_dir is not None:
+        d = flight.cfg.log_dir
+        d.mkdir(parents=True, exist_ok=True)
+        if metrics is not None:
+            write_json(d / METRICS_NAME, metrics)
+        with (d / EVENTS_NAME).open("w") as f:
+            for t, level, text in flight.events:
+                f.write(f"{t:10.3f} {level:<5} {text}\n")
+    return FlightResult(outcome, reason, metrics, log, flight.cfg.log_dir, flight.lockstep, loop,
+                        flight.events)
+
+
+def loop_stats(flight) -> dict:
+    if flight.sched is not None:
+        st = flight.sched.stats()
+    elif flight.wall_ticks is not None and flight.wall_ticks.n:
+        iv = flight.wall_ticks
+        jitter = iv.jitter_s
+        st = {"ticks": iv.n, "period_ms": 1e3 / flight.cfg.rate_hz, "deadline_misses": 0,
+              "achieved_hz": None, "lateness_p50_ms": None, "lateness_p99_ms": None,
+              "lateness_max_ms": None, "jitter_ms": None if jitter is None else 1e3 * jitter,
+              "wall_steps_hz": iv.rate_hz}
+    else:
+        st = {"ticks": 0}
+    st.update({"lockstep": flight.lockstep, "stale_ticks": flight.stale_ticks,
+               "nonfinite_setpoints_held": flight.nonfinite_total,
+               "lockstep_resends": flight.lockstep_resends,
+               "rate_saturations": flight.encoder.rate_saturations if flight.encoder else 0,
+               "telemetry_out_of_order": flight.out_of_order,
+               "predict_horizon_p50_ms": (1e3 * flight.horizons.quantile(0.5) if flight.horizons else None),
+               "predict_horizon_max_ms": 1e3 * flight.horizons.max if flight.horizons else None,
+               "timesync_rtt_min_ms": (1e3 * flight.round_trip.fastest_s if flight.round_trip.count
+                                       else None),
+               "rate_hz": flight.cfg.rate_hz})
+    if flight.lockstep and flight.lock_base is not None:
+        wall = time.monotonic() - flight.mono0 - flight.lock_base
+        st["sim_s"] = flight.lock_steps / flight.cfg.rate_hz
+        st["realtime_factor"] = st["sim_s"] / wall if wall > 0 else None
+    return st
+
+
+def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> dict | None:
+    from quadlink.base.metrics import compute_metrics
+    import numpy as np
+    cfg = flight.cfg
+    if log is None or len(log["t"]) == 0:
+        return None
+    moments = np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]])
+    met = compute_metrics(log["t"], log["err_m"], moments, log["thrust_n"],
+                          steady_from_s=cfg.steady_from_s, crashed=False)
+    d = flight.last_cmd.diag if flight.last_cmd is not None else None
+    truth = {}  # unknown: a real vehicle's drag is what the estimates are for
+    if cfg.scenario is not None:
+        from quadlink.base.metrics import true_drag_targets
+        truth = true_drag_targets(cfg.scenario)
+    dt = 1.0 / cfg.rate_hz
+    return {
+        "controller": cfg.controller,
+        "scenario": cfg.scenario.name if cfg.scenario is not None else cfg.trajectory_name,
+        "switch": getattr(getattr(flight.ctrl, "gains", None), "switch", None),
+        "duration_s": float(log["t"][-1] + dt),
+        **met,
+        "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
+                      "rho": list(d.rho) if d and d.rho else None},
+        "true_drag_over_inertia": truth,
+        "crash": None,
+        "wall_s": time.perf_counter() - flight.wall0,
+        "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,
+                   "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,
+                   "url": cfg.url, "loop": loop},
+    }

@@ -1,0 +1,220 @@
+"""Setpoints: a controller's Command as one MAVLink setpoint message, and the scales that the
+autopilot's parameters give it.
+
+Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
+  rates     SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): FRD body rates from the
+            attitude layer's virtual rate, normalized thrust T = F / F_max,
+            F_max = m g / hover thrust (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER; ArduPilot
+            only once GUID_OPTIONS bit 3 makes thrust thrust, and times cos(tilt) when
+            ATC_ANGLE_BOOST would divide it by that).
+  attitude  SET_ATTITUDE_TARGET, type_mask 7 (ignore body rates): the FRD->NED quaternion of the
+            desired attitude and the same T.
+  torque    SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] = FRD moments divided by
+            (kp l w_max^2, kp l w_max^2, 2 cd w_max^2), controls[3] = T: the paper's full
+            attitude laws in the companion. The bundled vehicle as PX4 only (PX4 ignores
+            group-0 actuator controls in offboard since v1.13; ArduPilot has no such input).
+
+Every float is checked: a non-finite one never leaves the process (NonFiniteSetpoint; the loop
+sends the last safe setpoint instead). Body rates are limited to the autopilot's
+QL_SP_RATE_MAX (counted: rate_saturations).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from controllers.types import Command
+
+from quadlink.base import frames
+from quadlink.companion.messages import Target
+
+SETPOINT_LEVELS = ("rates", "attitude", "torque")
+TYPEMASK_IGNORE_RATES = 0b0000_0111  # ATTITUDE_TARGET_TYPEMASK_BODY_{ROLL,PITCH,YAW}_RATE_IGNORE
+TYPEMASK_IGNORE_ATTITUDE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+
+class NonFiniteSetpoint(ValueError):
+    """A setpoint with NaN or infinity was about to be sent (it was not)."""
+
+
+@dataclass(frozen=True)
+class ThrustScale:
+    """How a collective force maps to the autopilot's normalized thrust."""
+
+    thrust_max_n: float  # F_max = m g / hover_thrust
+    hover_thrust: float
+
+    def normalize(self, thrust_n: float) -> float:
+        t = thrust_n / self.thrust_max_n
+        return 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+
+
+@dataclass(frozen=True)
+class TorqueScale:
+    """Divisors for FRD moments on the torque path: (kp l w^2, kp l w^2, 2 cd w^2) [N m]."""
+
+    roll_nm: float
+    pitch_nm: float
+    yaw_nm: float
+
+    @classmethod
+    def from_rotor(cls, kp_n_s2: float, cd_nm_s2: float, arm_m: float, rot_max_rad_s: float):
+        w2 = rot_max_rad_s ** 2
+        return cls(kp_n_s2 * arm_m * w2, kp_n_s2 * arm_m * w2, 2.0 * cd_nm_s2 * w2)
+
+
+def _check(values, what: str) -> None:
+    for v in values:
+        if not math.isfinite(v):
+            raise NonFiniteSetpoint(f"{what} setpoint has a non-finite value: {tuple(values)!r}")
+
+
+class SetpointEncoder:
+    """controllers.types.Command -> one MAVLink setpoint message, checking every float."""
+
+    def __init__(self, level: str, target: Target, thrust: ThrustScale,
+                 torque: TorqueScale | None = None, clock_ms=None, cancel_angle_boost: bool = False):
+        if level not in SETPOINT_LEVELS:
+            raise ValueError(f"unknown setpoint level {level!r}; valid: {', '.join(SETPOINT_LEVELS)}")
+        if level == "torque" and torque is None:
+            raise ValueError("torque setpoints need the vehicle's rotor constants (TorqueScale)")
+        _check((thrust.thrust_max_n, thrust.hover_thrust), "thrust scale")
+        self.level = level
+        self.target = target
+        self.thrust = thrust
+        self.torque = torque
+        self._clock_ms = clock_ms or (lambda: 0)
+        # The autopilot's body-rate limit (QL_SP_RATE_MAX, PX4 MC_*RATE_MAX): a documented
+        # limit on the controller's output, not on received input. Counted (rate_saturations).
+        self.rate_limit_rad_s = math.inf
+        self.rate_saturations = 0
+        # ArduCopter divides GUIDED thrust by cos(tilt of its attitude target) (ATC_ANGLE_BOOST):
+        # multiplying by the same cosine sends the collective the controller meant.
+        self.cancel_angle_boost = cancel_angle_boost
+
+    def encode(self, cmd: Command, euler_now_rad=None):
+        """Returns (message, values sent) or raises NonFiniteSetpoint. `euler_now_rad`: the
+        vehicle's attitude (NWU), the tilt an autopilot's angle boost sees under rate setpoints."""
+        T = cmd.thrust_n / self.thrust.thrust_max_n
+        _check((cmd.thrust_n, T), self.level + " thrust")
+        if self.cancel_angle_boost:
+            e = cmd.att_d_euler_rad if self.level == "attitude" or euler_now_rad is None else euler_now_rad
+            T *= max(0.1, math.cos(e[0]) * math.cos(e[1]))
+        T = 0.0 if T < 0.0 else 1.0 if T > 1.0 else T
+        ts = self.target
+        if self.level == "rates":
+            _check(cmd.rate_d_b_rad_s, "rates")
+            p, q, r = frames.flu_to_frd(cmd.rate_d_b_rad_s)
+            lim = self.rate_limit_rad_s
+            if abs(p) > lim or abs(q) > lim or abs(r) > lim:
+                self.rate_saturations += 1
+                p, q, r = (max(-lim, min(lim, v)) for v in (p, q, r))
+            msg = mavlink2.MAVLink_set_attitude_target_message(
+                self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0],
+                p, q, r, T)
+            return msg, (p, q, r, 0.0, T)
+        if self.level == "attitude":
+            _check(cmd.att_d_euler_rad, "attitude")
+            quat = frames.euler_to_quat(frames.euler_nwu_to_ned(cmd.att_d_euler_rad))
+            _check(quat, "attitude")
+            msg = mavlink2.MAVLink_set_attitude_target_message(
+                self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_RATES, list(quat),
+                0.0, 0.0, 0.0, T)
+            return msg, (*quat, T)
+        _check(cmd.moment_b_nm, "torque")
+        mx, my, mz = frames.flu_to_frd(cmd.moment_b_nm)
+        s = self.torque
+        c = (_clip1(mx / s.roll_nm), _clip1(my / s.pitch_nm), _clip1(mz / s.yaw_nm))
+        _check((mx, my, mz, *c), "torque")
+        msg = mavlink2.MAVLink_set_actuator_control_target_message(
+            self._ms() * 1000, 0, ts.sysid, ts.compid, [c[0], c[1], c[2], T, 0.0, 0.0, 0.0, 0.0])
+        return msg, (c[0], c[1], c[2], 0.0, T)
+
+    def neutral(self, yaw_nwu_rad: float = 0.0):
+        """Level, zero rates and moments, hover thrust: what is streamed before offboard."""
+        T = self.thrust.hover_thrust
+        ts = self.target
+        if self.level == "rates":
+            return mavlink2.MAVLink_set_attitude_target_message(
+                self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0],
+                0.0, 0.0, 0.0, T)
+        if self.level == "attitude":
+            quat = frames.euler_to_quat(frames.euler_nwu_to_ned((0.0, 0.0, yaw_nwu_rad)))
+            return mavlink2.MAVLink_set_attitude_target_message(
+                self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_RATES, list(quat), 0.0, 0.0, 0.0, T)
+        return mavlink2.MAVLink_set_actuator_control_target_message(
+            self._ms() * 1000, 0, ts.sysid, ts.compid, [0.0, 0.0, 0.0, T, 0.0, 0.0, 0.0, 0.0])
+
+    def _ms(self) -> int:
+        return int(self._clock_ms()) & 0xFFFFFFFF
+
+
+def _clip1(v: float) -> float:
+    return -1.0 if v < -1.0 else 1.0 if v > 1.0 else v
+
+
+@dataclass(frozen=True)
+class LoopSetup:
+    """What the loop needs from the autopilot's parameters before it streams anything."""
+
+    encoder: SetpointEncoder
+    thrust: ThrustScale
+    loss_s: float  # offboard-loss timeout: telemetry older than this is a lost link
+    clock_msg: object  # what keeps a lockstep vehicle's clock running (None: the neutral setpoint)
+    stale_s: float  # telemetry older than this: repeat the last safe setpoint
+
+
+def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
+    """Once the parameters are in: thrust and torque scales, the loss timeout, the rate limit.
+    `cfg` is the flight's FlyConfig, `say(text, level)` its notices."""
+    ms = mission
+    pr = ms.profile
+    hover = ms.params[pr.hover_thrust_param]
+    loss = ms.params[pr.offboard_loss_param]
+    m = cfg.model
+    if not (0.05 <= hover.value <= 0.95):
+        say(f"{pr.hover_thrust_param} = {hover.value:g} is not a plausible hover thrust: "
+            f"using {ms.cfg.hover_thrust:.4f} from config", "warn")
+        hover = type(hover)(ms.cfg.hover_thrust, "config")
+    thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover.value, hover.value)
+    loss_s = loss.value if loss.value > 0 else cfg.offboard_loss_fallback_s
+    say(f"hover thrust {hover.value:.4f} ({pr.hover_thrust_param}, from {hover.source}) "
+        f"-> F_max {thrust.thrust_max_n:.3f} N; offboard-loss timeout "
+        f"{loss_s:g} s ({pr.offboard_loss_param}, from {loss.source})")
+    torque = None
+    if cfg.setpoint == "torque":
+        names = ("QL_KP", "QL_CD", "QL_ARM_M", "QL_ROT_MAX")
+        vals = [ms.param(n) for n in names]
+        if all(v is not None and v > 0 for v in vals):
+            torque = TorqueScale.from_rotor(*vals)
+            src = "the vehicle's QL_KP, QL_CD, QL_ARM_M, QL_ROT_MAX"
+        else:
+            torque = TorqueScale.from_rotor(m.kp_n_s2, m.cd_nm_s2, m.arm_m, m.rotor_speed_max_rad_s)
+            src = "the controller's model (the vehicle does not serve QL_*: is it the bundled vehicle?)"
+            say("torque setpoints: the autopilot does not serve QL_KP/QL_CD/QL_ARM_M/QL_ROT_MAX; "
+                "only the bundled vehicle takes SET_ACTUATOR_CONTROL_TARGET torques", "warn")
+        say(f"torque normalisation from {src}: ({torque.roll_nm:.4g}, {torque.pitch_nm:.4g}, "
+            f"{torque.yaw_nm:.4g}) N m")
+    params = {k: v.value for k, v in ms.params.items() if v.source == "autopilot"}
+    boost = cfg.setpoint != "torque" and pr.thrust_angle_boost(params)
+    if boost:
+        served = ms.param("ATC_ANGLE_BOOST") is not None
+        say(f"ATC_ANGLE_BOOST = {'1' if served else 'not served (ArduCopter default 1)'}: "
+            f"{pr.name} divides the thrust by cos(tilt); the companion multiplies it by "
+            f"cos(tilt) so that the collective is the controller's")
+    encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, thrust, torque, clock_ms=clock_ms,
+                              cancel_angle_boost=boost)
+    lim = ms.param("QL_SP_RATE_MAX")
+    lim_src = "QL_SP_RATE_MAX"
+    if lim is None or not lim > 0:
+        lim, lim_src = cfg.rate_limit_fallback_rad_s, "config default (PX4 MC_ROLLRATE_MAX)"
+    encoder.rate_limit_rad_s = lim
+    if cfg.setpoint == "rates":
+        say(f"body-rate setpoints limited to +-{lim:g} rad/s ({lim_src})")
+    # What keeps a lockstep vehicle's clock running while no setpoint may reach the
+    # autopilot (ArduPilot: one would end GUIDED's takeoff); PX4: the neutral setpoint.
+    clock_msg = pr.clock_setpoint(ms.vehicle)
+    stale_s = max(cfg.stale_periods / cfg.rate_hz, 0.025)
+    return LoopSetup(encoder, thrust, loss_s, clock_msg, stale_s)
