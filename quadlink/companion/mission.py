@@ -23,11 +23,12 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from quadlink.companion.actions import (Finished, Notice, Send, SetpointMode, StartTrajectory,
                                         StopTrajectory)
-from quadlink.companion.commands import Commands, Pending
-from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_id,
-                                         param_request, param_set, result_name)
+from quadlink.companion.commands import Commands
+from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_request,
+                                         param_set, result_name)
 from quadlink.companion.missionconfig import OPTIONAL_PARAMS, TELEMETRY_MAX_HZ, MissionConfig, ParamValue
 from quadlink.companion.outcome import EXIT_CODES, EXIT_CONNECT_FAILED, EXIT_INTERNAL_ERROR, EXIT_USAGE, Outcome
+from quadlink.companion.params import Parameters
 from quadlink.companion.phases import AIRBORNE_ABORT, P, TRANSITIONS, IllegalTransition, Phase
 from quadlink.companion.profiles import (ARDUPILOT, PX4, ArduPilotProfile, ParamFix, PX4Profile,
                                          UnsupportedAutopilot, profile_for)
@@ -56,22 +57,16 @@ class Mission:
         self.reason = ""
         self.abort_outcome: Outcome | None = None  # the first reason to abort is the one reported
         self.abort_reason = ""
-        self.params: dict[str, ParamValue] = {}
+        self.prm = Parameters(config, profile, vehicle, self._emit)
+        self.params = self.prm.values  # name -> ParamValue (the autopilot's, or a config fallback)
         self.lockstep: bool | None = False  # None: the vehicle may be lockstep, probe it
-        self.lockstep_rate_ok = False
         self.history: list[tuple[float, Phase, str, Phase]] = []
         self._started = False
-        self._param_pending: dict[str, Pending] = {}
-        self._param_missing: set[str] = set()
         self.cmds = Commands(config.command_retry_s, config.command_attempts, self.tel, self._emit)
-        self._lockstep_pending = False
-        self._fix: ParamFix | None = None  # a parameter write in progress (allow_param_write)
-        self._fix_stage = ""  # "set": waiting for the echo, "verify": for the read-back
         self._arm_mode_pending = False
         self._setpoints_sent = 0
         self._first_setpoint_t = None
         self._tracked = False
-        self._params_resolved = False
         self._loop_ready = not config.wait_for_loop
         self._phase_hb_count = 0
         self._low_since = None
@@ -79,6 +74,14 @@ class Mission:
         self._out: list = []
 
     # Older names for the command protocol's answers (kept for callers that inspect them)
+    @property
+    def lockstep_rate_ok(self) -> bool:
+        return self.prm.lockstep_rate_ok
+
+    @lockstep_rate_ok.setter
+    def lockstep_rate_ok(self, ok: bool) -> None:
+        self.prm.lockstep_rate_ok = ok
+
     @property
     def _cmd_done(self) -> dict:
         return self.cmds.done
@@ -117,17 +120,12 @@ class Mission:
                 # Asking for a parameter that only the bundled vehicle has is expected to fail.
                 if not any(f"'{name}'" in text for name in OPTIONAL_PARAMS):
                     self._emit(Notice(f"autopilot: {text}", "warn"))
-                # The bundled vehicle says when it has no such parameter (PX4 stays silent):
-                # no need to ask again.
-                for name in list(self._param_pending):
-                    if f"unknown parameter '{name}'" in text and not (self._lockstep_pending and name == "QL_LOCKSTEP_HZ"):
-                        del self._param_pending[name]
-                        self._param_missing.add(name)
+                self.prm.on_text(text)
         elif msg.get_srcSystem() == self.vehicle.sysid:
             if kind == "COMMAND_ACK":
                 self.cmds.on_ack(msg, now)
             elif kind == "PARAM_VALUE":
-                self._on_param(msg, now)
+                self.prm.on_value(msg, now)
         return self._step(now)
 
     def tick(self, now: float) -> list:
@@ -166,7 +164,7 @@ class Mission:
     @property
     def params_done(self) -> bool:
         """Every parameter read (or given up on) and the lockstep rate settled."""
-        return self._params_resolved and not self._param_pending and not self._lockstep_pending
+        return self.prm.done
 
     def loop_ready(self, now: float) -> list:
         self._loop_ready = True
@@ -226,71 +224,9 @@ class Mission:
         hb = self.tel.heartbeat
         return hb is not None and self.profile.is_offboard(hb)
 
-    def _on_param(self, msg, now: float) -> None:
-        name = param_id(msg)
-        self.params[name] = ParamValue(float(msg.param_value), "autopilot")
-        fix = self._fix
-        if fix is not None and name == fix.name:
-            self._on_fix_value(float(msg.param_value), now)
-            return
-        if self._lockstep_pending and name == "QL_LOCKSTEP_HZ":
-            # The echo of our PARAM_SET; an unchanged value is a refusal: keep retrying it
-            # (a late answer to an earlier read looks the same) until the attempts run out.
-            if abs(msg.param_value - self.cfg.rate_hz) < 1e-3:
-                self._lockstep_pending = False
-                self.lockstep_rate_ok = True
-                self._param_pending.pop(name, None)
-            return
-        self._param_pending.pop(name, None)
-
-    def _on_fix_value(self, value: float, now: float) -> None:
-        """The echo of our PARAM_SET, then the answer to the read-back. An unchanged echo is
-        kept waiting for (a late answer to an earlier read looks the same) until the
-        attempts run out."""
-        fix = self._fix
-        if abs(value - fix.wanted) > 1e-3:
-            return
-        if self._fix_stage == "set":
-            self._fix_stage = "verify"
-            msg = param_request(self.vehicle, fix.name)
-            self._param_pending[fix.name] = Pending(fix.name, msg, now)
-            self._emit(Send(msg))
-            return
-        self._param_pending.pop(fix.name, None)
-        self._fix = None
-        cur = "not set" if fix.current is None else f"{fix.current:g}"
-        self._emit(Notice(f"{fix.name} set to {fix.wanted:g} (was {cur}) and read back: "
-                          f"{self.profile.name} now takes SET_ATTITUDE_TARGET thrust as thrust"))
-
-    def _thrust_setup(self, now: float) -> bool:
-        """Preflight, once the parameters are in: does the autopilot read thrust as thrust?
-        False if the flight must stop (it has been finished)."""
-        fix = self.profile.thrust_fix({k: v.value for k, v in self.params.items() if v.source == "autopilot"})
-        if fix is None:
-            return True
-        if fix.wanted is None or not self.cfg.allow_param_write:
-            self._finish(now, "abort", Outcome.NOT_CONFIGURED, fix.message)
-            return False
-        self._fix, self._fix_stage = fix, "set"
-        self._param_missing.discard(fix.name)
-        msg = param_set(self.vehicle, fix.name, fix.wanted)
-        self._param_pending[fix.name] = Pending(fix.name, msg, now)
-        self._emit(Notice(f"{fix.name} is {fix.current:g}: setting it to {fix.wanted:g} (--allow-param-write) "
-                          f"so that SET_ATTITUDE_TARGET thrust is thrust, not a climb rate"))
-        self._emit(Send(msg))
-        return True
-
     def _resend(self, now: float) -> None:
         self.cmds.resend(now)
-        for name, p in list(self._param_pending.items()):
-            if now - p.last_sent >= self.cfg.param_retry_s:
-                if p.attempts >= self.cfg.param_attempts:
-                    del self._param_pending[name]
-                    self._param_missing.add(name)
-                    continue
-                p.attempts += 1
-                p.last_sent = now
-                self._emit(Send(p.msg))
+        self.prm.resend(now)
 
     def _enter(self, now: float, prev: Phase) -> None:
         v, pr, cfg = self.vehicle, self.profile, self.cfg
@@ -333,17 +269,7 @@ class Mission:
                            (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
                            (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)):
             self._emit(Send(message_interval(v, msg_id, hz)))
-        names = (self.profile.hover_thrust_param, self.profile.offboard_loss_param,
-                 *self.profile.config_params, *cfg.extra_params)
-        for name in names:
-            if name in self.params:
-                continue
-            msg = param_request(v, name)
-            # optional ones are asked once more only (a vehicle that lacks them stays quiet or
-            # says so; either way a second silence is an answer)
-            self._param_pending[name] = Pending(name, msg, now,
-                                                 attempts=cfg.param_attempts - 1 if name in OPTIONAL_PARAMS else 1)
-            self._emit(Send(msg))
+        self.prm.request_all(now)
 
     def _preflight_problems(self, now: float) -> list[str]:
         t, cfg = self.tel, self.cfg
@@ -353,12 +279,7 @@ class Mission:
         elif t.heartbeat.system_status in (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY,
                                            mavlink2.MAV_STATE_FLIGHT_TERMINATION):
             problems.append(f"autopilot reports system status {t.heartbeat.system_status} (critical)")
-        if self._param_pending:
-            problems.append("parameters not read yet: " + ", ".join(sorted(self._param_pending)))
-        if self._lockstep_pending:
-            problems.append(f"lockstep rate QL_LOCKSTEP_HZ={cfg.rate_hz:g} not confirmed")
-        if self._fix is not None:
-            problems.append(f"{self._fix.name}={self._fix.wanted:g} not confirmed yet")
+        problems += self.prm.problems()
         if not self._loop_ready:
             problems.append("the setpoint loop is not set up")
         if now - t.attitude_t > cfg.telemetry_fresh_s:
@@ -371,34 +292,8 @@ class Mission:
             problems.append("position estimate is not finite")
         return problems
 
-    def _resolve_params(self) -> None:
-        """After all reads have finished: fallbacks, lockstep request."""
-        cfg, pr = self.cfg, self.profile
-        for name, fallback in ((pr.hover_thrust_param, cfg.hover_thrust),
-                               (pr.offboard_loss_param, cfg.offboard_loss_s)):
-            if name not in self.params:
-                self.params[name] = ParamValue(float(fallback), "config")
-                self._emit(Notice(f"{name} not served by the autopilot: using {fallback:g} from config",
-                                  "warn"))
-
-    def _lockstep_setup(self, now: float) -> None:
-        """Lockstep (ARCHITECTURE.md): a vehicle serving QL_LOCKSTEP_HZ can step by 1/rate
-        per setpoint. Whether it does is QL_LOCKSTEP (1: lockstep, 0: real time) when served;
-        otherwise `lockstep` stays None and the loop probes (quadlink.companion.offboard)."""
-        cfg = self.cfg
-        flag = self.param("QL_LOCKSTEP")
-        if not cfg.want_lockstep or self.param("QL_LOCKSTEP_HZ") is None or (flag is not None and flag < 0.5):
-            self.lockstep = False
-            return
-        self.lockstep = True if flag is not None else None
-        self._lockstep_pending = True
-        msg = param_set(self.vehicle, "QL_LOCKSTEP_HZ", cfg.rate_hz)
-        self._param_pending["QL_LOCKSTEP_HZ"] = Pending("QL_LOCKSTEP_HZ", msg, now)
-        self._emit(Send(msg))
-
     def param(self, name: str) -> float | None:
-        p = self.params.get(name)
-        return p.value if p is not None else None
+        return self.prm.value(name)
 
     def _step(self, now: float) -> list:
         if not self._started:
@@ -410,23 +305,19 @@ class Mission:
         age = now - self.phase_t
 
         if ph is P.PREFLIGHT:
-            if not self._param_pending and not self._params_resolved:
-                self._params_resolved = True
-                self._resolve_params()
-                self._lockstep_setup(now)
-                if not self._thrust_setup(now):
+            prm = self.prm
+            if not prm.pending and not prm.resolved:
+                prm.resolve()
+                self.lockstep = prm.start_lockstep(now)
+                why = prm.start_thrust_fix(now)
+                if why is not None:
+                    self._finish(now, "abort", Outcome.NOT_CONFIGURED, why)
                     return self._drain()
-            if self._fix is not None and self._fix.name in self._param_missing:
-                fix, stage = self._fix, self._fix_stage
-                got = self.param(fix.name)
-                now_is = f"it reports {got:g}" if got is not None else "no answer"
-                self._finish(now, "abort", Outcome.REFUSED,
-                             f"{fix.name}={fix.wanted:g} was not {'accepted' if stage == 'set' else 'read back'} "
-                             f"({now_is}): set it on the autopilot (param set {fix.name} {fix.wanted:g}); "
-                             f"not flying thrust as a climb rate")
+            why = prm.fix_failed()
+            if why is not None:
+                self._finish(now, "abort", Outcome.REFUSED, why)
                 return self._drain()
-            if self._lockstep_pending and "QL_LOCKSTEP_HZ" in self._param_missing:
-                self._lockstep_pending = False
+            if prm.lockstep_refused():
                 if self.lockstep:
                     self._finish(now, "abort", Outcome.ABORTED,
                                  f"preflight failed: the lockstep vehicle refused QL_LOCKSTEP_HZ="
