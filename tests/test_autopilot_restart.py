@@ -104,10 +104,11 @@ def test_brownout_mid_flight_is_a_telemetry_loss_naming_the_restart(tmp_path):
     assert res.outcome is Outcome.LINK_LOST and res.outcome.exit_code == 4, res.reason
     assert "autopilot restarted" in res.reason and "boot clock went back" in res.reason, res.reason
     assert took < 20.0
-    # No controller step across the restart: the logged vehicle time only ever grows and
-    # none of it is from the new boot (which starts at 0 ms; the old one was seconds in).
+    # No controller step across the restart: the logged vehicle time never goes back (the
+    # stand-in's 50 Hz telemetry serves two 100 Hz ticks) and none of it is from the new
+    # boot (which starts at 0 ms; the old one was seconds in).
     t_veh = np.asarray(res.log["t_vehicle_s"])
-    assert np.all(np.diff(t_veh) > 0)
+    assert np.all(np.diff(t_veh) >= 0)
     assert t_veh.min() > 1.0 and t_veh.max() <= veh.last_ms_before / 1000.0 + 0.05
     # and the controller stopped being called while the autopilot was dark: at most the
     # ticks before the silence was noticed as stale

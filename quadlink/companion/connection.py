@@ -14,6 +14,8 @@ def connect_autopilot(cfg, tlog, say):
     say(f"connecting to {cfg.url} (timeout {cfg.connect_timeout_s:g} s)")
     link, ident, early = connect(cfg.url, timeout_s=cfg.connect_timeout_s, tlog=tlog,
                                  signing_key=cfg.signing_key)
+    for text, level in link.pop_notices():      # bound to whom; unsigned: not authenticated
+        say(text, level)
     if cfg.signing_key is not None:
         say("MAVLink 2 signing: outgoing frames signed, unsigned incoming frames ignored "
             "(HEARTBEAT and RADIO_STATUS excepted)")

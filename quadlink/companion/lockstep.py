@@ -133,7 +133,8 @@ def run_lockstep(flight) -> None:
 
 def _drain_lockstep(flight) -> None:
     # Messages of the step being waited for belong to the step's end time.
-    for m in flight.link.receive():
+    for m in flight.received():
         if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED") and m.get_srcSystem() == flight.mission.vehicle.sysid:
             flight.telemetry_wall = time.monotonic()
         flight.execute(flight.mission.handle(m, flight.now() + 1.0 / flight.cfg.rate_hz))
+    flight.check_restart()

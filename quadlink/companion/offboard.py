@@ -46,6 +46,7 @@ from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, Se
                                           TorqueScale, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
 from quadlink.companion.timing import LoopTiming, Scheduler, SpinTuner, fine_timer_slack, wait_until
+from quadlink.mavlink.boot import BootWatch
 from quadlink.mavlink.link import Link, companion_heartbeat
 
 # Importers of quadlink.companion.offboard find the flight's parts here too.
@@ -88,6 +89,7 @@ class Flight:
         self.ctrl = None
         self.link: Link | None = None
         self.mission: Mission | None = None
+        self.boot: BootWatch | None = None  # the autopilot's clock, watched for a restart
         self.telemetry_wall = None  # wall time of the newest ATTITUDE or LOCAL_POSITION_NED
         self.clock_offset = ClockOffset(cfg.predict.window_s)
         self.round_trip = RoundTrip(cfg.predict.rtt_window_s)
@@ -155,9 +157,11 @@ class Flight:
         cfg = self.cfg
         self.link, ident, early = connect_autopilot(cfg, self.tlog, self.say)
         self.mission = mission_for(cfg, ident, self.link.endpoint, self.say)
+        self.boot = BootWatch(ident.sysid)
         now = self.now()
         for m in early:
-            self.execute(self.mission.handle(m, now))
+            for b in self.boot.feed(m, time.monotonic()):
+                self.execute(self.mission.handle(b, now))
         warn_if_signed(cfg, early, self.say)
 
     # -------------------------------------------------------------- the loop
@@ -168,7 +172,7 @@ class Flight:
             tel = self.mission.tel
             held = tel.attitude if kind == "ATTITUDE" else tel.position
             # A jittery link reorders: an older sample must not replace a newer one (a jump
-            # back of more than 1 s is a vehicle reboot and is taken).
+            # back further is a restart, and BootWatch has stopped it before here).
             if held is not None and 0 < held.time_boot_ms - msg.time_boot_ms < 1000:
                 self.out_of_order += 1
                 return
@@ -179,8 +183,24 @@ class Flight:
         self.execute(self.mission.handle(msg, self.now()))
 
     def drain(self) -> None:
-        for m in self.link.receive():
+        for m in self.received():
             self._on_message(m)
+        self.check_restart()
+
+    def received(self) -> list:
+        """What the link believes, less anything from after an autopilot restart."""
+        msgs = self.link.receive()
+        if self.link.notices:
+            for text, level in self.link.pop_notices():
+                self.say(text, level)
+        now = time.monotonic()
+        return [b for m in msgs for b in self.boot.feed(m, now)]
+
+    def check_restart(self) -> None:
+        """An autopilot restart ends the flight as a telemetry loss: its state now is not
+        the one the flight was built on, and its clock is a new timeline."""
+        if self.boot.restart is not None and not self.mission.done:
+            self.execute(self.mission.link_lost(self.now(), self.boot.restart.reason))
 
     def execute(self, actions) -> None:
         for a in actions:

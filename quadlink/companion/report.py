@@ -119,5 +119,6 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         "wall_s": time.perf_counter() - flight.wall0,
         "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,
                    "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,
-                   "url": cfg.url, "loop": loop},
+                   "url": cfg.url, "loop": loop,
+                   "link": flight.link.drops() if flight.link is not None else None},
     }
