@@ -113,3 +113,37 @@ def test_brownout_mid_flight_is_a_telemetry_loss_naming_the_restart(tmp_path):
     # and the controller stopped being called while the autopilot was dark: at most the
     # ticks before the silence was noticed as stale
     assert ctrl.calls <= calls_at["t"] + 10, (ctrl.calls, calls_at["t"])
+
+
+def test_bundled_vehicle_brownout_mid_flight_is_a_telemetry_loss_naming_the_restart(tmp_path):
+    """The same against the bundled vehicle's brown-out hook (sim_bridge.server.brownout): in
+    real time, since the outage is what the vehicle's clock does and lockstep would stall on
+    it; 0.3 s of silence, then a new boot disarmed wherever the vehicle is (falling)."""
+    from test_fly_support import fly_config, sim_config_file, vehicle_thread
+    cfg_file = sim_config_file(tmp_path, outage_s=0.3)
+    with vehicle_thread("nominal", lockstep=False, config=cfg_file) as server:
+        fired = {}
+
+        def notice(text, level):
+            if text.startswith("offboard: flying") and not fired:
+                fired["armed"] = True
+
+                def later():
+                    time.sleep(1.5)
+                    fired["t_boot_s"] = server.vehicle.now
+                    server.brownout()
+                threading.Thread(target=later, daemon=True).start()
+
+        cfg = fly_config(server.ports["api"], tmp_path / "log", duration_s=8.0, use_lockstep=False,
+                         notice=notice)
+        t0 = time.monotonic()
+        res = fly(cfg)
+        took = time.monotonic() - t0
+        boots = server.vehicle.boots
+    assert boots == 1 and "t_boot_s" in fired
+    assert res.outcome is Outcome.LINK_LOST and res.outcome.exit_code == 4, res.reason
+    assert "autopilot restarted" in res.reason, res.reason
+    assert took < 15.0
+    t_veh = np.asarray(res.log["t_vehicle_s"])
+    assert np.all(np.diff(t_veh) >= 0) and t_veh.max() <= fired["t_boot_s"] + 0.05
+    assert res.metrics["flight"]["exit_code"] == 4
