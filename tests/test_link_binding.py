@@ -106,12 +106,21 @@ def test_only_heartbeats_from_a_foreign_address_are_worth_a_signature_check():
 
 def test_point_to_point_links_filter_systems_only():
     b = SourceBinding(None)
+    assert b.checks(None, att())                                  # every frame is checked
     early = att(2)
     assert b.admit(None, [(early, False)], 0.0) == [early]       # only the peer can be talking
     h, a = hb(1), att()
     assert b.admit(None, [(a, False), (h, False)], 0.0) == [a, h]
     assert b.admit(None, [(a, False), (att(3), False)], 0.1) == [a]
     assert b.stats().dropped_system == 1 and b.stats().dropped_source == 0
+
+
+def test_point_to_point_with_a_key_believes_only_checked_frames_before_the_heartbeat():
+    # The signature check runs on every frame of a point-to-point link; the policy drops the
+    # unsigned ones before the binding sees them, and nothing unchecked is ever believed.
+    b = SourceBinding(None, need_signed=True)
+    a = att()
+    assert b.admit(None, [(a, True), (att(), None)], 0.0) == [a]
 
 
 def test_foreign_senders_are_noted_a_few_times_then_only_counted():
@@ -251,3 +260,76 @@ def test_connect_with_a_key_and_only_unsigned_heartbeats_names_the_key():
         stop.set()
         th.join()
         spoofer.close()
+
+
+# --------------------------------------------------------------------------- property
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+ADDRS = [VEH, SPOOF, NEW, ("10.0.0.9", 14580)]
+_FRAMES = {
+    "hb1": lambda: hb(1), "hb2": lambda: hb(2), "att1": lambda: att(1), "att2": lambda: att(2),
+    "gcs": lambda: hb(255, mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID),
+}
+datagram = st.tuples(
+    st.sampled_from(ADDRS),
+    st.lists(st.tuples(st.sampled_from(sorted(_FRAMES)), st.sampled_from([True, False, None])),
+             min_size=1, max_size=4),
+    st.floats(0.0, 0.8))
+
+
+@settings(max_examples=300, deadline=None)
+@given(need_signed=st.booleans(), target=st.sampled_from([None, 1]),
+       datagrams=st.lists(datagram, min_size=1, max_size=30))
+def test_only_the_bound_vehicle_is_believed_and_it_moves_only_by_the_rule(need_signed, target, datagrams):
+    b = SourceBinding(target, need_signed=need_signed, move_quiet_s=1.0)
+    now, last_believed, total, believed_n = 0.0, None, 0, 0
+    for source, spec, dt in datagrams:
+        now += dt
+        frames = [(_FRAMES[name](), signed) for name, signed in spec]
+        before = (b.source, b.sysid)
+        out = b.admit(source, frames, now)
+        total += len(frames)
+        believed_n += len(out)
+        valid_hb = [m for m, s in frames if m.get_type() == "HEARTBEAT" and s is not None
+                    and m.type != mavlink2.MAV_TYPE_GCS and (s or not need_signed)]
+        if before[1] is None:
+            if b.sysid is not None:       # bound now: by a valid heartbeat of the target
+                assert b.source == source
+                assert any(target is None or m.get_srcSystem() == target for m in valid_hb)
+        elif b.source != before[0]:       # moved: quiet, then a valid heartbeat of the system
+            assert b.source == source and b.sysid == before[1]
+            assert last_believed is not None and now - last_believed >= 1.0
+            assert any(m.get_srcSystem() == before[1] for m in valid_hb)
+        for m in out:                     # believed: the bound system, from the bound address
+            assert source == b.source and m.get_srcSystem() == b.sysid
+        assert all(s is not None for m, s in frames if any(m is o for o in out))
+        if out:
+            last_believed = now
+    st_ = b.stats()
+    assert st_.dropped_source + st_.dropped_system + st_.before_bind + believed_n == total
+
+
+def test_udpout_with_a_key_checks_every_frame_before_and_after_identification():
+    key = os.urandom(32)
+    vehicle = udp()
+    link = Link(UdpTransport(Endpoint("udpout", "127.0.0.1", vehicle.getsockname()[1])))
+    link.set_signing_key(key)
+    signed = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    enable_signing(signed, key, link_id=0)
+    unsigned = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    try:
+        link.send(mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3))
+        _, addr = vehicle.recvfrom(300)                      # where the link listens
+        spoofed = mavlink2.MAVLink_attitude_message(1, 1.0, 0, 0, 0, 0, 0)
+        vehicle.sendto(pack(spoofed, unsigned), addr)        # before the heartbeat
+        vehicle.sendto(pack(heartbeat_msg(), signed), addr)
+        vehicle.sendto(pack(spoofed, unsigned), addr)        # after it
+        genuine = mavlink2.MAVLink_attitude_message(2, 0.1, 0, 0, 0, 0, 0)
+        vehicle.sendto(pack(genuine, signed), addr)
+        got = pump(link, lambda out: len(out) >= 2)
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "ATTITUDE"] and got[1].time_boot_ms == 2
+        assert link.drops()["dropped_signature"] == 2
+    finally:
+        link.close()
+        vehicle.close()

@@ -89,10 +89,12 @@ class SourceBinding:
         return self.sysid is not None
 
     def checks(self, source, msg) -> bool:
-        """Whether a frame from `source` is worth a signature check. Only heartbeats are,
-        from an address that is not the bound one: the rest is dropped unread, so a forged or
-        forwarded frame from elsewhere never touches the signing state (its replay table)."""
-        return (self.sysid is not None and source == self.source) or msg.get_type() == "HEARTBEAT"
+        """Whether a frame from `source` is worth a signature check. From an address that is
+        not the bound one only heartbeats are: the rest is dropped unread, so a forged or
+        forwarded frame from elsewhere never touches the signing state (its replay table).
+        On a point-to-point link (`source` None) every frame is."""
+        return (source is None or (self.sysid is not None and source == self.source)
+                or msg.get_type() == "HEARTBEAT")
 
     def stats(self) -> BindingStats:
         return BindingStats(**self._counts)
@@ -107,7 +109,7 @@ class SourceBinding:
                 # Point to point: only the peer can be speaking, so nothing to bind yet; its
                 # frames before the first heartbeat are believed, as they always were.
                 self._note_heard(frames)
-                return [m for m, _signed in frames]
+                return [m for m, signed in frames if signed is not None]
             if hb is None:
                 self._note_heard(frames)
                 self._counts["before_bind"] += len(frames)
@@ -132,8 +134,10 @@ class SourceBinding:
                                  f"{'signed ' if self.need_signed else ''}heartbeat from the new "
                                  f"address): following it", "warn"))
         out = []
-        for m, _signed in frames:
-            if m.get_srcSystem() == self.sysid:
+        for m, signed in frames:
+            if signed is None:            # read as from a stranger: never believed
+                self._counts["dropped_source"] += 1
+            elif m.get_srcSystem() == self.sysid:
                 out.append(m)
             else:
                 self._counts["dropped_system"] += 1
