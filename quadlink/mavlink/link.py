@@ -220,7 +220,7 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
     if signing_key is not None:
         link.set_signing_key(signing_key)  # before the first frame leaves
     else:
-        link.notices.append((UNSIGNED_WARNING, "warn"))
+        link.notices.append((unsigned_warning(ep), "warn"))
     seen = []
     next_hb = t0
     try:
@@ -252,10 +252,15 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
         raise
 
 
-UNSIGNED_WARNING = ("unsigned MAVLink link: frames are not authenticated. Frames from any other "
-                    "address than the vehicle's are ignored, but a sender that owns the vehicle's "
-                    "own address and port cannot be told apart; sign the link (--signing-key) "
-                    "where that matters")
+def unsigned_warning(ep: Endpoint) -> str:
+    """What an unsigned link cannot tell apart, said once at connect."""
+    if ep.kind == "udpin":
+        who = ("frames from any other address than the vehicle's are ignored, but a sender that "
+               "owns the vehicle's own address and port cannot be told apart from it")
+    else:
+        who = "anything that can send on this link can pose as the vehicle"
+    return (f"unsigned MAVLink link: frames are not authenticated ({who}); sign the link "
+            f"(--signing-key) where that matters")
 
 
 def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float) -> str:
