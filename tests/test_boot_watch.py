@@ -7,16 +7,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from quadlink.mavlink.boot import BootWatch
 
-_CODEC = {s: mavlink2.MAVLink(None, srcSystem=s, srcComponent=1) for s in (1, 2)}
+_CODEC = {(s, c): mavlink2.MAVLink(None, srcSystem=s, srcComponent=c) for s in (1, 2) for c in (1, 100)}
 
 
-def decoded(msg, sysid=1):
-    c = _CODEC[sysid]
+def decoded(msg, sysid=1, compid=1):
+    c = _CODEC[(sysid, compid)]
     return c.decode(bytearray(msg.pack(c)))
 
 
-def att(t_ms, sysid=1):
-    return decoded(mavlink2.MAVLink_attitude_message(t_ms, 0, 0, 0, 0, 0, 0), sysid)
+def att(t_ms, sysid=1, compid=1):
+    return decoded(mavlink2.MAVLink_attitude_message(t_ms, 0, 0, 0, 0, 0, 0), sysid, compid)
 
 
 def hb(armed=True):
@@ -91,3 +91,13 @@ def test_the_uint32_wrap_is_not_a_restart():
     assert w.feed(att(25), 0.06) and w.restart is None
     assert w.feed(att(10), 0.07) and w.restart is None
     assert w.feed(att(1_000_000), 0.08) and w.feed(att(50), 0.09) == [] and w.restart is not None
+
+
+def test_another_component_of_the_system_has_its_own_clock():
+    w = BootWatch(1, 1)
+    assert w.feed(att(30_000), 0.0)
+    camera = att(5, compid=100)                      # a camera booted later: not a restart
+    assert w.feed(camera, 0.01) == [camera] and w.restart is None
+    assert w.feed(att(30_010), 0.02) and w.restart is None
+    assert w.feed(att(3), 0.03) == [] and w.restart is not None
+    assert w.feed(att(6, compid=100), 0.04) == []    # and nothing of the system after it

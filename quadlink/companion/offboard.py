@@ -157,7 +157,7 @@ class Flight:
         cfg = self.cfg
         self.link, ident, early = connect_autopilot(cfg, self.tlog, self.say)
         self.mission = mission_for(cfg, ident, self.link.endpoint, self.say)
-        self.boot = BootWatch(ident.sysid)
+        self.boot = BootWatch(ident.sysid, ident.compid)
         now = self.now()
         for m in early:
             for b in self.boot.feed(m, time.monotonic()):

@@ -1,5 +1,7 @@
 """The autopilot's boot clock, watched for a restart. Sans-I/O: messages and `now` in.
 
+Only the autopilot's component is watched (each component of a system has its own clock).
+
 After a brown-out an autopilot's heartbeats stop, then come back with `time_boot_ms` counting
 from zero again. Telemetry from before and after that is not one timeline: a controller fed
 both would differentiate across the jump, and the autopilot behind the new samples is
@@ -53,9 +55,11 @@ class Restart:
 class BootWatch:
     """Feed every message of the link (`feed(msg, now)`); believe what it returns."""
 
-    def __init__(self, sysid: int, *, reorder_window_ms: int = REORDER_WINDOW_MS,
-                 silence_s: float = SILENCE_S, hold_max_s: float = HOLD_MAX_S):
+    def __init__(self, sysid: int, compid: int | None = None, *,
+                 reorder_window_ms: int = REORDER_WINDOW_MS, silence_s: float = SILENCE_S,
+                 hold_max_s: float = HOLD_MAX_S):
         self.sysid = sysid
+        self.compid = compid        # None: every component of the system (one clock)
         self.reorder_window_ms = int(reorder_window_ms)
         self.silence_s = float(silence_s)
         self.hold_max_s = float(hold_max_s)
@@ -71,6 +75,13 @@ class BootWatch:
         """The messages to believe now, in order: `msg` and any heartbeat released by it;
         nothing while a heartbeat waits, or once the autopilot has restarted."""
         if msg.get_srcSystem() != self.sysid:
+            return [msg]
+        if self.compid is not None and msg.get_srcComponent() != self.compid:
+            # Another component (a camera, a gimbal) boots on its own clock: not watched, and
+            # not believed once the autopilot it belongs with has restarted.
+            if self.restart is not None:
+                self.dropped += 1
+                return []
             return [msg]
         if self.restart is not None:
             self.dropped += 1
