@@ -1,10 +1,12 @@
 """A spoofer for the link tests: plausible, unsigned vehicle telemetry (system 1, component 1)
 sent as real pymavlink-encoded UDP datagrams to a companion's port from another address.
 
-    python tests/spoof_vehicle.py PORT [--rate 500] [--duration S]
+    python tests/spoof_vehicle.py PORT [--rate 500] [--duration S] [--wait]
 
-Prints "spoofing from PORT" once its socket is open, and on SIGTERM (or at the end of
---duration) "sent N" and exits 0. Not a test module (no test_ prefix).
+Prints "spoofing from PORT" once its socket is open (with --wait, then waits for a line on
+stdin before the first frame, so that a test can start it at an exact moment without the
+interpreter's start-up delay), and on SIGTERM (or at the end of --duration) "sent N" and
+exits 0. Not a test module (no test_ prefix).
 
 What it claims, so a companion that believed it would fly badly or not at all: armed in
 OFFBOARD (heartbeat), rolled 0.3 rad and pitched -0.2 rad, 2 m north of and 3 m above where
@@ -48,6 +50,7 @@ def main(argv=None) -> int:
     ap.add_argument("port", type=int)
     ap.add_argument("--rate", type=float, default=500.0, help="frames per second")
     ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--wait", action="store_true", help="wait for a line on stdin before sending")
     args = ap.parse_args(argv)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -55,6 +58,8 @@ def main(argv=None) -> int:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     print(f"spoofing from {sock.getsockname()[1]}", flush=True)
+    if args.wait and not sys.stdin.readline():
+        return 0
     t0 = time.monotonic()
     sent, k = 0, 0
     per_batch = max(1, round(args.rate * BATCH_S))

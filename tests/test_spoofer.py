@@ -15,11 +15,11 @@ same flight without the spoofer.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pytest
@@ -36,27 +36,30 @@ SCENARIO = "disturbed_unknown_drag"      # a steady error worth comparing (nomin
 
 
 class Spoofer:
-    """tests/spoof_vehicle.py as a child process, started now or on a notice."""
+    """tests/spoof_vehicle.py as a child process, spawned ready (`spawn`) and set going
+    (`go`) on a notice without the interpreter's start-up delay."""
 
     def __init__(self, port: int, rate: float = 500.0):
         self.port, self.rate = port, rate
         self.proc = None
-        self.started = threading.Event()
 
-    def start(self) -> None:
-        if self.proc is not None:
-            return
-        self.proc = subprocess.Popen([sys.executable, str(SPOOFER), str(self.port), "--rate", str(self.rate)],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env=ENV, cwd=REPO)
+    def spawn(self) -> "Spoofer":
+        self.proc = subprocess.Popen([sys.executable, str(SPOOFER), str(self.port), "--rate", str(self.rate),
+                                      "--wait"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env=ENV, cwd=REPO)
         line = self.proc.stdout.readline()
         assert line.startswith("spoofing from"), (line, self.proc.stderr.read())
-        self.started.set()
+        return self
+
+    def go(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.write("go\n")
+            self.proc.stdin.close()
+            self.proc.stdin = None      # communicate() must not flush it
 
     def stop(self) -> int:
         """Frames sent."""
-        if self.proc is None:
-            return 0
+        self.go()                       # a spoofer never set going sends nothing and exits
         self.proc.terminate()
         out, err = self.proc.communicate(timeout=10)
         m = re.search(r"sent (\d+)", out)
@@ -112,21 +115,26 @@ def flight(tmp_path, name, *, key_file=None, spoof=None, lockstep=True, duration
         events.append((level, text))
         if (spoof == "mid" and text.startswith("offboard: flying")
                 or spoof == "connected" and text.startswith("autopilot: ")):
-            threading.Thread(target=spoofer.start, daemon=True).start()
+            spoofer.go()
 
     cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=duration_s, url=f"udpin:127.0.0.1:{port}",
                      signing_key=load_key(key_file) if key_file else None, notice=notice,
                      use_lockstep=lockstep)
     with vehicle(key_file, port, lockstep) as server:
         try:
+            if spoofer is not None:
+                spoofer.spawn()
             if spoof == "before":
-                spoofer.start()
+                spoofer.go()
             fl = Flight(cfg)
             res = fl.run()
         finally:
-            sent = spoofer.stop() if spoofer else 0
+            sent = spoofer.stop() if spoofer is not None and spoofer.proc is not None else 0
         bad_sigs = server.links["api"].stats.bad_signatures if lockstep else None
-    return res, fl.link.drops(), sent, events, bad_sigs
+    # The counters as the flight's JSON carries them (metrics.json, `quadlink fly --json`).
+    drops = json.loads((tmp_path / name / "metrics.json").read_text())["flight"]["link"]
+    assert drops == {**fl.link.drops(), "bound_to": drops["bound_to"]}
+    return res, drops, sent, events, bad_sigs
 
 
 def key(tmp_path):
