@@ -2,7 +2,8 @@
 
 Vehicle: real UDP datagrams into the bundled vehicle's API link (`UdpLink.receive`, then
 `SimVehicle.handle`, exactly what `VehicleServer.run` does with them). Companion: datagrams
-through `quadlink.mavlink.link.Link.receive` (fed from an in-memory transport) into
+through `quadlink.mavlink.link.Link.receive` (fed from an in-memory listening transport, each
+datagram from a random source address: the vehicle's or anyone else's) into
 `quadlink.companion.mission.Mission.handle`. Either side must not raise, must not stall, and must not
 change state (armed, mode, parameters, the applied setpoint, the mission's phase); every
 rejection must show in a counter.
