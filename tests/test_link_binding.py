@@ -333,3 +333,20 @@ def test_udpout_with_a_key_checks_every_frame_before_and_after_identification():
     finally:
         link.close()
         vehicle.close()
+
+
+def test_fly_json_carries_the_link_counters_even_without_metrics():
+    """`quadlink fly --json` for a flight that never tracked (no metrics): the counters are
+    still there."""
+    import argparse
+    import io
+    import json
+    from quadlink.cli.fly import report
+    from quadlink.companion.flyconfig import FlightResult
+    from quadlink.companion.outcome import Outcome
+    link = {"dropped_source": 7, "dropped_signature": 1, "dropped_system": 0}
+    res = FlightResult(Outcome.REFUSED, "refused", None, None, None, False, {"ticks": 0}, [], link)
+    cfg = argparse.Namespace(controller="absmc-ext", scenario=None, trajectory_name="helix", log_dir=None)
+    out = io.StringIO()
+    report(res, cfg, argparse.Namespace(json=True, plot=False), out=out)
+    assert json.loads(out.getvalue())["flight"]["link"] == link

@@ -133,7 +133,7 @@ def flight(tmp_path, name, *, key_file=None, spoof=None, lockstep=True, duration
         bad_sigs = server.links["api"].stats.bad_signatures if lockstep else None
     # The counters as the flight's JSON carries them (metrics.json, `quadlink fly --json`).
     drops = json.loads((tmp_path / name / "metrics.json").read_text())["flight"]["link"]
-    assert drops == {**fl.link.drops(), "bound_to": drops["bound_to"]}
+    assert drops == {**fl.link.drops(), "bound_to": drops["bound_to"]} == {**res.link, "bound_to": drops["bound_to"]}
     return res, drops, sent, events, bad_sigs
 
 

@@ -224,7 +224,7 @@ def report(res, cfg, args, out=None) -> None:
         obj = res.metrics if res.metrics is not None else {
             "controller": cfg.controller, "scenario": cfg.scenario.name if cfg.scenario else cfg.trajectory_name,
             "flight": {"outcome": res.outcome.name.lower(), "exit_code": res.exit_code, "reason": res.reason,
-                       "loop": res.loop}}
+                       "loop": res.loop, "link": res.link}}
         print(json.dumps(obj, default=_json_default), file=out)
         return
     if res.metrics is not None:

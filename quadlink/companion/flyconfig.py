@@ -83,6 +83,7 @@ class FlightResult:
     lockstep: bool
     loop: dict
     events: list
+    link: dict | None = None  # frames not believed, by cause (quadlink.mavlink.link.Link.drops)
 
     @property
     def exit_code(self) -> int:

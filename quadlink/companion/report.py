@@ -59,7 +59,7 @@ def flight_result(flight) -> FlightResult:
             for t, level, text in flight.events:
                 f.write(f"{t:10.3f} {level:<5} {text}\n")
     return FlightResult(outcome, reason, metrics, log, flight.cfg.log_dir, flight.lockstep, loop,
-                        flight.events)
+                        flight.events, flight.link.drops() if flight.link is not None else None)
 
 
 def loop_stats(flight) -> dict:
