@@ -93,8 +93,11 @@ def add_parser(sub):
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Forward UDP datagrams between a companion and a vehicle, injecting loss, "
                     "delay, jitter, duplication, reordering and outages.",
-        epilog="Whoever sends to --listen is the companion: point it at the relay (e.g. "
-               "udpout:127.0.0.1:PORT) and\nthe relay at the vehicle's API port with --to. Faults "
+        epilog="The first sender to --listen is the companion (with --signing-key: the first "
+               "whose HEARTBEAT is signed);\nothers are ignored, and a move is followed only after "
+               "1 s of quiet and a heartbeat from the new\naddress. Point the companion at the "
+               "relay (e.g. udpout:127.0.0.1:PORT) and the relay at the\nvehicle's API port with "
+               "--to. Faults "
                "are drawn independently per direction\nfrom --seed. Progress goes to stderr; "
                "Ctrl-C prints the counters and exits 0.\n\n"
                "example:\n  quadlink relay --listen 127.0.0.1:14541 --to 127.0.0.1:14580 "
