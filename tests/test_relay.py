@@ -253,26 +253,6 @@ def test_datagrams_queued_before_an_outage_still_go_out():
 # ---------------------------------------------------------------------------------------------
 # over real UDP
 
-def test_forwards_both_ways_and_replies_to_the_last_companion(ends):
-    companion, vehicle = ends
-    other = udp()
-    with relay_to(vehicle) as relay:
-        companion.sendto(b"hello vehicle", relay.listen_address)
-        data, side = vehicle.recvfrom(100)
-        assert data == b"hello vehicle" and side == relay.vehicle_side_address
-        vehicle.sendto(b"hello companion", side)
-        assert companion.recv(100) == b"hello companion"
-        other.sendto(b"new companion", relay.listen_address)       # a new port speaks
-        assert vehicle.recv(100) == b"new companion"
-        vehicle.sendto(b"to the new one", side)
-        assert other.recv(100) == b"to the new one"
-        stats = relay.stop()
-    assert stats.companion == other.getsockname()
-    other.close()
-    assert (stats.to_vehicle.received, stats.to_vehicle.forwarded) == (2, 2)
-    assert (stats.to_companion.received, stats.to_companion.forwarded) == (2, 2)
-
-
 def test_ignores_strangers_and_holds_nothing_for_an_unknown_companion(ends):
     companion, vehicle = ends
     stranger = udp()

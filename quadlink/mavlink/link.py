@@ -2,11 +2,11 @@
 
 Layers, outermost first:
 
-- `Transport`: bytes in and out of one socket or serial port (udpin, udpout, tcp, serial),
-  non-blocking, with a file descriptor so the caller can `select` on it. No MAVLink here.
+- `Transport` (quadlink.mavlink.transport): bytes in and out of one socket or serial port
+  (udpin, udpout, tcp, serial), non-blocking, selectable. No MAVLink there.
 - `Link`: a transport plus a `pymavlink.dialects.v20.common.MAVLink` codec object (MAVLink 2,
   the `common` dialect, ARCHITECTURE.md). `send(msg)` packs and writes, `receive()` drains the
-  transport and returns every decoded message, so no blocking `recv_match` ever decides which
+  transport and returns every decoded message it believes, so no blocking `recv_match` ever decides which
   messages the program sees (STYLE.md habit 3). Every frame in both directions can be recorded
   to a `.tlog` (flightlog.TlogWriter).
 - `connect(url, ...)`: opens the transport and waits for an autopilot heartbeat, with a timeout
@@ -15,9 +15,14 @@ Layers, outermost first:
 The codec is created directly from the v20 dialect module, so the protocol version does not
 depend on the process-wide MAVLINK20 environment variable (which mavutil reads at import time).
 
+Whom the link believes (`quadlink.mavlink.binding`): the vehicle it identified, bound to the
+address its first valid (with a key: signed) heartbeat came from; frames from elsewhere or
+from another system are dropped and counted (`Link.drops()`).
+
 URLs (the pymavlink spellings):
     udpin:HOST:PORT   listen (default udpin:0.0.0.0:14540, PX4 SITL's offboard API port);
-                      replies go to whoever last sent to us
+                      replies go to the bound vehicle (not, as in pymavlink, to whoever
+                      sent last)
     udpout:HOST:PORT  send to HOST:PORT (we speak first: a heartbeat), listen on the reply
     udp:HOST:PORT     same as udpin
     tcp:HOST:PORT     TCP client
@@ -25,243 +30,21 @@ URLs (the pymavlink spellings):
 """
 from __future__ import annotations
 
-import errno
-import os
 import select
-import socket
 import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from quadlink.mavlink.binding import SourceBinding, is_autopilot_heartbeat  # noqa: F401 (re-exported)
+from quadlink.mavlink.signing import ACCEPT_SIGNED
+from quadlink.mavlink.transport import (BadUrl, ConnectError, Endpoint, LinkError,  # noqa: F401
+                                        SerialTransport, TcpTransport, Transport, UdpTransport,
+                                        open_transport, parse_url)
+
 COMPANION_SYSID = 245
 COMPANION_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 DEFAULT_URL = "udpin:0.0.0.0:14540"
-
-# Heartbeats from these are not an autopilot (GCS, other companions, gimbals, ...).
-_NOT_AUTOPILOT_TYPES = {mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-                        mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_TYPE_ADSB,
-                        mavlink2.MAV_TYPE_CAMERA}
-
-
-class LinkError(RuntimeError):
-    """The MAVLink connection failed; the message says what was tried and what happened."""
-
-
-class ConnectError(LinkError):
-    """No usable autopilot at the given URL (nothing listening, wrong port, no heartbeat)."""
-
-
-class BadUrl(ValueError):
-    """A connection URL that cannot be parsed (a usage error, not a link failure)."""
-
-
-@dataclass(frozen=True, slots=True)
-class Endpoint:
-    kind: str  # "udpin" | "udpout" | "tcp" | "serial"
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 57600
-
-    def __str__(self) -> str:
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
-
-
-def parse_url(url: str) -> Endpoint:
-    url = url.strip()
-    for prefix, kind in (("udpin:", "udpin"), ("udp:", "udpin"), ("udpout:", "udpout"),
-                         ("tcp:", "tcp")):
-        if url.startswith(prefix):
-            rest = url[len(prefix):]
-            host, sep, port = rest.rpartition(":")
-            if not sep or not host or not port.isdigit() or not (0 < int(port) < 65536):
-                raise BadUrl(f"bad connection URL {url!r}: expected {prefix}HOST:PORT, e.g. {prefix}127.0.0.1:14540")
-            return Endpoint(kind, host, int(port))
-    if url.startswith("/dev/") or url.upper().startswith("COM"):
-        dev, sep, baud = url.partition(",")
-        if sep and not baud.isdigit():
-            raise BadUrl(f"bad serial URL {url!r}: expected DEVICE,BAUD, e.g. /dev/ttyACM0,57600")
-        return Endpoint("serial", device=dev, baud=int(baud) if sep else 57600)
-    raise BadUrl(f"bad connection URL {url!r}: use udpin:HOST:PORT, udpout:HOST:PORT, "
-                 f"tcp:HOST:PORT or a serial DEVICE[,BAUD] (e.g. /dev/ttyACM0,57600)")
-
-
-# --------------------------------------------------------------------------- transports
-
-
-class Transport:
-    """Non-blocking bytes in, bytes out. `recv()` returns b"" when nothing is waiting."""
-
-    endpoint: Endpoint
-    refused = 0  # ICMP port-unreachable / connection-refused events seen (udpout, tcp)
-
-    def fileno(self) -> int:
-        raise NotImplementedError
-
-    def send(self, data: bytes) -> None:
-        raise NotImplementedError
-
-    def recv(self) -> bytes:
-        raise NotImplementedError
-
-    def close(self) -> None:
-        raise NotImplementedError
-
-
-class UdpTransport(Transport):
-    """udpin: bind and reply to the last sender. udpout: send to a fixed address; an ICMP
-    port-unreachable (nothing listening there) is counted in `refused`."""
-
-    def __init__(self, ep: Endpoint):
-        self.endpoint = ep
-        self.refused = 0
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.setblocking(False)
-        self._peer = None
-        try:
-            if ep.kind == "udpin":
-                self._sock.bind((ep.host, ep.port))
-            else:
-                self._sock.bind(("0.0.0.0", 0))
-                self._peer = (socket.gethostbyname(ep.host), ep.port)
-                self._sock.connect(self._peer)  # so ICMP errors come back to us
-        except OSError as e:
-            self._sock.close()
-            if e.errno == errno.EADDRINUSE:
-                raise ConnectError(f"cannot listen on {ep.host}:{ep.port}: the port is already in use "
-                                   f"(another quadlink, QGroundControl or MAVProxy listening?)") from None
-            raise ConnectError(f"cannot open {ep}: {e.strerror or e}") from None
-
-    def fileno(self) -> int:
-        return self._sock.fileno()
-
-    def send(self, data: bytes) -> None:
-        try:
-            if self.endpoint.kind == "udpout":
-                self._sock.send(data)
-            elif self._peer is not None:
-                self._sock.sendto(data, self._peer)
-        except ConnectionRefusedError:
-            self.refused += 1
-        except BlockingIOError:
-            pass  # kernel buffer full: a lost datagram, as on any UDP link
-
-    def recv(self) -> bytes:
-        try:
-            data, addr = self._sock.recvfrom(65536)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except ConnectionRefusedError:
-            self.refused += 1
-            return b""
-        if self.endpoint.kind == "udpin":
-            self._peer = addr
-        return data
-
-    @property
-    def peer(self):
-        return self._peer
-
-    def close(self) -> None:
-        self._sock.close()
-
-
-class TcpTransport(Transport):
-    def __init__(self, ep: Endpoint, timeout_s: float):
-        self.endpoint = ep
-        self.refused = 0
-        try:
-            self._sock = socket.create_connection((ep.host, ep.port), timeout=max(0.1, timeout_s))
-        except ConnectionRefusedError:
-            raise ConnectError(f"nothing listening at tcp:{ep.host}:{ep.port} (connection refused): "
-                               f"is the autopilot running and is this its MAVLink TCP port?") from None
-        except (socket.timeout, TimeoutError):
-            raise ConnectError(f"no answer from tcp:{ep.host}:{ep.port} within {timeout_s:.1f} s "
-                               f"(host down or port filtered?)") from None
-        except OSError as e:
-            raise ConnectError(f"cannot connect to tcp:{ep.host}:{ep.port}: {e.strerror or e}") from None
-        self._sock.setblocking(False)
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.closed_by_peer = False
-
-    def fileno(self) -> int:
-        return self._sock.fileno()
-
-    def send(self, data: bytes) -> None:
-        try:
-            self._sock.sendall(data)
-        except (BlockingIOError, BrokenPipeError, ConnectionResetError):
-            pass
-
-    def recv(self) -> bytes:
-        try:
-            data = self._sock.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return b""
-        except ConnectionResetError:
-            self.closed_by_peer = True
-            return b""
-        if not data:
-            self.closed_by_peer = True
-        return data
-
-    def close(self) -> None:
-        self._sock.close()
-
-
-class SerialTransport(Transport):
-    """A serial port in raw mode through termios (no pyserial needed)."""
-
-    def __init__(self, ep: Endpoint):
-        import termios
-        import tty
-        self.endpoint = ep
-        self.refused = 0
-        baud_const = getattr(termios, f"B{ep.baud}", None)
-        if baud_const is None:
-            raise ConnectError(f"unsupported baud rate {ep.baud} for {ep.device}")
-        try:
-            self._fd = os.open(ep.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError as e:
-            raise ConnectError(f"cannot open serial port {ep.device}: {e.strerror}") from None
-        try:
-            tty.setraw(self._fd)
-            attrs = termios.tcgetattr(self._fd)
-            attrs[4] = attrs[5] = baud_const
-            attrs[2] |= termios.CLOCAL | termios.CREAD
-            termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
-        except termios.error as e:
-            os.close(self._fd)
-            raise ConnectError(f"{ep.device} is not a serial port ({e})") from None
-
-    def fileno(self) -> int:
-        return self._fd
-
-    def send(self, data: bytes) -> None:
-        try:
-            os.write(self._fd, data)
-        except BlockingIOError:
-            pass
-
-    def recv(self) -> bytes:
-        try:
-            return os.read(self._fd, 4096)
-        except (BlockingIOError, InterruptedError):
-            return b""
-
-    def close(self) -> None:
-        os.close(self._fd)
-
-
-def open_transport(ep: Endpoint, timeout_s: float = 5.0) -> Transport:
-    if ep.kind in ("udpin", "udpout"):
-        return UdpTransport(ep)
-    if ep.kind == "tcp":
-        return TcpTransport(ep, timeout_s)
-    return SerialTransport(ep)
 
 
 # --------------------------------------------------------------------------- the link
@@ -270,22 +53,31 @@ def open_transport(ep: Endpoint, timeout_s: float = 5.0) -> Transport:
 @dataclass
 class LinkStats:
     tx_msgs: int = 0
-    rx_msgs: int = 0
+    rx_msgs: int = 0        # frames believed (passed every check, from the bound vehicle)
+    rx_frames: int = 0      # frames decoded with a good CRC, believed or not
     rx_bytes: int = 0
     bad_frames: int = 0
 
 
 class Link:
-    """A transport and a MAVLink 2 codec. Records every frame to `tlog` when one is given."""
+    """A transport and a MAVLink 2 codec. Records every frame to `tlog` when one is given.
+
+    `binding` (a SourceBinding for `target_sysid`) decides which decoded frames are
+    believed and, on udpin, where replies go. Its notices (bound, moved, a foreign sender
+    ignored) and the unsigned-link warning collect in `notices` (text, level)."""
 
     def __init__(self, transport: Transport, *, sysid: int = COMPANION_SYSID,
-                 compid: int = COMPANION_COMPID, tlog=None, clock=time.time):
+                 compid: int = COMPANION_COMPID, tlog=None, clock=time.time,
+                 target_sysid: int | None = None, monotonic=time.monotonic):
         self.transport = transport
         self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.tlog = tlog
         self.stats = LinkStats()
         self._clock = clock
+        self._monotonic = monotonic
+        self.binding = SourceBinding(target_sysid)
+        self.notices = self.binding.notices
 
     @property
     def endpoint(self) -> Endpoint:
@@ -298,12 +90,26 @@ class Link:
         from quadlink.mavlink.signing import SigningPolicy
         self.policy = SigningPolicy(secret_key)
         self.policy.attach(self.mav, link_id=link_id)
+        self.binding.need_signed = True
 
     policy = None
 
     @property
     def signing_rejected(self) -> int:
         return self.policy.stats().rejected if self.policy is not None else 0
+
+    def drops(self) -> dict:
+        """Frames not believed, by cause (the flight's JSON carries this)."""
+        b = self.binding.stats()
+        return {"dropped_source": b.dropped_source, "dropped_signature": self.signing_rejected,
+                "dropped_system": b.dropped_system, "dropped_before_bind": b.before_bind,
+                "bad_frames": self.stats.bad_frames, "moves": b.moves,
+                "bound_to": None if self.binding.source is None else list(self.binding.source)}
+
+    def pop_notices(self) -> list[tuple[str, str]]:
+        out = list(self.notices)
+        self.notices.clear()
+        return out
 
     def send(self, msg) -> bytes:
         buf = msg.pack(self.mav)
@@ -314,10 +120,11 @@ class Link:
         return buf
 
     def receive(self) -> list:
-        """Everything that has arrived, decoded, oldest first. Never blocks."""
+        """Everything that has arrived and is believed, decoded, oldest first. Never blocks."""
         out = []
+        binding, policy = self.binding, self.policy
         while True:
-            data = self.transport.recv()
+            data, source = self.transport.recvfrom()
             if not data:
                 return out
             self.stats.rx_bytes += len(data)
@@ -331,12 +138,24 @@ class Link:
                 self.stats.bad_frames += 1
             if not msgs:
                 continue
+            frames = []
             for m in msgs:
                 if m.get_type() == "BAD_DATA" or isinstance(m, mavlink2.MAVLink_unknown):  # unknown id: CRC uncheckable
                     self.stats.bad_frames += 1
                     continue
-                if self.policy is not None and not self.policy.accept(m, time.time()):
-                    continue
+                self.stats.rx_frames += 1
+                if not binding.checks(source, m):
+                    frames.append((m, None))
+                elif policy is None:
+                    frames.append((m, False))
+                else:
+                    verdict = policy.accept(m, time.time())
+                    if verdict:
+                        frames.append((m, verdict.reason == ACCEPT_SIGNED))
+            believed = binding.admit(source, frames, self._monotonic())
+            if getattr(self.transport, "multi_sender", False):
+                self.transport.peer = binding.source
+            for m in believed:
                 self.stats.rx_msgs += 1
                 if self.tlog is not None:
                     self.tlog.write(m.get_msgbuf(), self._clock())
@@ -385,12 +204,6 @@ def companion_heartbeat():
         mavlink2.MAV_STATE_ACTIVE, 3)
 
 
-def is_autopilot_heartbeat(msg) -> bool:
-    return (msg.get_type() == "HEARTBEAT"
-            and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
-            and msg.type not in _NOT_AUTOPILOT_TYPES)
-
-
 def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | None = None,
             on_message=None, signing_key: bytes | None = None,
             clock=time.monotonic) -> tuple[Link, VehicleIdentity, list]:
@@ -403,10 +216,11 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
     ep = parse_url(url)
     t0 = clock()
     transport = open_transport(ep, timeout_s)
-    link = Link(transport, tlog=tlog)
+    link = Link(transport, tlog=tlog, target_sysid=target_sysid)
     if signing_key is not None:
         link.set_signing_key(signing_key)  # before the first frame leaves
-    heard_systems: dict[int, str] = {}
+    else:
+        link.notices.append((unsigned_warning(ep), "warn"))
     seen = []
     next_hb = t0
     try:
@@ -424,20 +238,29 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
                 seen.append(m)
                 if on_message is not None:
                     on_message(m)
-                if m.get_type() == "HEARTBEAT":
-                    sysid = m.get_srcSystem()
-                    if is_autopilot_heartbeat(m) and (target_sysid is None or sysid == target_sysid):
-                        ident = VehicleIdentity(sysid, m.get_srcComponent(), m.autopilot, m.type)
-                        return link, ident, seen
-                    heard_systems.setdefault(sysid, f"system {sysid} (type {m.type}, autopilot {m.autopilot})")
+            hb = link.binding.heartbeat
+            if hb is not None:
+                ident = VehicleIdentity(hb.get_srcSystem(), hb.get_srcComponent(), hb.autopilot, hb.type)
+                return link, ident, seen
             if isinstance(transport, TcpTransport) and transport.closed_by_peer:
                 raise ConnectError(f"tcp:{ep.host}:{ep.port} closed the connection before any autopilot heartbeat")
             if now - t0 >= timeout_s:
-                raise ConnectError(_no_heartbeat_reason(ep, link, heard_systems, timeout_s))
+                raise ConnectError(_no_heartbeat_reason(ep, link, link.binding.heard, timeout_s))
             link.wait(min(0.05, max(0.0, next_hb - now), max(0.0, t0 + timeout_s - now)))
     except BaseException:
         link.close()
         raise
+
+
+def unsigned_warning(ep: Endpoint) -> str:
+    """What an unsigned link cannot tell apart, said once at connect."""
+    if ep.kind == "udpin":
+        who = ("frames from any other address than the vehicle's are ignored, but a sender that "
+               "owns the vehicle's own address and port cannot be told apart from it")
+    else:
+        who = "anything that can send on this link can pose as the vehicle"
+    return (f"unsigned MAVLink link: frames are not authenticated ({who}); sign the link "
+            f"(--signing-key) where that matters")
 
 
 def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float) -> str:
@@ -454,9 +277,13 @@ def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float
                     f"udpout:HOST:PORT.")
         return (f"no data from {ep} {within}: is the autopilot running and is this its MAVLink port? "
                 f"(a vehicle that signs does not answer unsigned frames: --signing-key)")
-    if st.rx_msgs == 0:
+    if st.rx_frames == 0:
         return (f"received {st.rx_bytes} bytes on {ep} {within} but no valid MAVLink 2 frame "
                 f"({st.bad_frames} bad): wrong baud rate, wrong protocol, or not a MAVLink port?")
+    if link.policy is not None and (link.signing_rejected or any("unsigned" in h for h in heard.values())):
+        return (f"no correctly signed autopilot heartbeat on {ep} {within} ({link.signing_rejected} "
+                f"frames failed the signature check; heard {', '.join(heard.values()) or 'no heartbeat'}): "
+                f"wrong --signing-key, or the autopilot does not sign?")
     if heard:
         return (f"heard MAVLink on {ep} from {', '.join(heard.values())} but no autopilot "
                 f"heartbeat {within}")
