@@ -35,13 +35,18 @@ grows for ever and its bound c1_max decides the boundary-layer gain c1_hat / eps
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from math import atan, cos, isfinite, pi, sin, sqrt, tanh
+from math import cos, isfinite, sin, tanh
 
-from .common import (DT_MAX_S, DT_MIN_S, SWITCHES, ControllerBase, ControllerStatus, new_command,
-                     new_diagnostics, thrust_and_angles, wrap_pi)
-from .params import ModelParams
-from .types import Command, Reference, State
+from numba import njit
+
+from .common import SWITCHES, ControllerStatus, new_command, new_diagnostics
+from .kernel import (G_CG1, G_CG2, G_CG3, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
+                     HELD_COMMAND, HELD_INPUT, M_LAW, M_WR, N_INP, O_C1, O_RHO, O_SLIDING,
+                     clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape,
+                     thrust_and_angles, wrap_pi)
+from .wrapper import ControllerBase
 
 
 def c1_hat_dot(r: float, s: float) -> float:
@@ -139,312 +144,228 @@ class AbsmcExtGains(AbsmcGains):
                 raise ValueError(f"need finite {lo} < {hi}, not {a!r}, {b!r}")
 
 
+# gains after the model block: c0[6], 1/eps[6], r[6], c1_max[6], sign_att, sign_pos, extended,
+# -gamma[6], rho bounds (pos lo, pos hi, att lo, att hi)
+A_C0, A_IEPS, A_R, A_CMAX = G_LAW, G_LAW + 6, G_LAW + 12, G_LAW + 18
+A_SIGN_ATT, A_SIGN_POS, A_EXT, A_NGAM, A_RB = G_LAW + 24, G_LAW + 25, G_LAW + 26, G_LAW + 27, G_LAW + 33
+# memory after the common block: c1_hat[6], its derivative[6], rho[6], its derivative[6], adapting
+B_C1, B_C1DOT, B_RHO, B_RHODOT, B_ADAPT = M_LAW, M_LAW + 6, M_LAW + 12, M_LAW + 18, M_LAW + 24
+N_MEM = 25
+
+
+@njit(cache=True)
+def _sw(s, ieps, sign):
+    if sign:
+        return 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
+    return tanh(s * ieps)
+
+
+@njit(cache=True)
+def absmc_law(inp, dt, g, mem, out):
+    """One ABSMC / extended ABSMC step over flat arrays (controllers.kernel): eqs. 26-38."""
+    if not inputs_finite(inp):
+        return hold(mem, out, HELD_INPUT)
+    dt = clamp_dt(dt)
+    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
+    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
+    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
+    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
+    ext = g[A_EXT] != 0.0
+
+    # advance the estimates over the last interval (forward Euler), then project
+    c1 = mem[B_C1:B_C1 + 6].copy()
+    rho = mem[B_RHO:B_RHO + 6].copy()
+    if mem[B_ADAPT] != 0.0:
+        for i in range(6):  # c1_hat only grows (r |S| >= 0), so only its upper bound can act
+            c = c1[i] + dt * mem[B_C1DOT + i]
+            mx = g[A_CMAX + i]
+            c1[i] = mx if c > mx else c
+        if ext:
+            for i in range(6):
+                lo = g[A_RB] if i < 3 else g[A_RB + 2]
+                hi = g[A_RB + 1] if i < 3 else g[A_RB + 3]
+                v = rho[i] + dt * mem[B_RHODOT + i]
+                rho[i] = lo if v < lo else hi if v > hi else v
+    c1x, c1y, c1z, c1f, c1t, c1s = c1[0], c1[1], c1[2], c1[3], c1[4], c1[5]
+    rx, ry, rz, rf_, rt_, rs_ = rho[0], rho[1], rho[2], rho[3], rho[4], rho[5]
+    c0x, c0y, c0z, c0f, c0t, c0s = (g[A_C0], g[A_C0 + 1], g[A_C0 + 2], g[A_C0 + 3], g[A_C0 + 4],
+                                    g[A_C0 + 5])
+    sign_pos = g[A_SIGN_POS] != 0.0
+    sign_att = g[A_SIGN_ATT] != 0.0
+
+    # position layer: S = c0 e + e', nu = -e - c0 e' + q_dd_d - c1_hat sw(S)   (eqs. 26, 28)
+    ex = x - xd
+    ey = y - yd
+    ez = z - zd
+    dex = vx - vxd
+    dey = vy - vyd
+    dez = vz - vzd
+    sx = c0x * ex + dex
+    sy = c0y * ey + dey
+    sz = c0z * ez + dez
+    wx = _sw(sx, g[A_IEPS], sign_pos)
+    wy = _sw(sy, g[A_IEPS + 1], sign_pos)
+    wz = _sw(sz, g[A_IEPS + 2], sign_pos)
+    v1 = -ex - c0x * dex + axd - c1x * wx + rx * vx
+    v2 = -ey - c0y * dey + ayd - c1y * wy + ry * vy
+    v3 = -ez - c0z * dez + azd - c1z * wz + rz * vz
+    u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, g)
+    phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+
+    # attitude layer (eqs. 31, 38): u = I (nu - f), the drag part of f from rho
+    ef = phi - phid
+    et = th - thd
+    es = wrap_pi(psi - psid)
+    def_ = dphi - dphid
+    det = dth - dthd
+    des = dpsi - dpsid
+    sf_ = c0f * ef + def_
+    st_ = c0t * et + det
+    ss_ = c0s * es + des
+    wf = _sw(sf_, g[A_IEPS + 3], sign_att)
+    wt = _sw(st_, g[A_IEPS + 4], sign_att)
+    ws = _sw(ss_, g[A_IEPS + 5], sign_att)
+    gf = dphi * abs(dphi)
+    gt = dth * abs(dth)
+    gs = dpsi * abs(dpsi)
+    wr = mem[M_WR]
+    u2 = g[G_IX] * (-ef - c0f * def_ + ddphid - c1f * wf - g[G_CG1] * dth * dpsi
+                    + g[G_JR1] * dth * wr + rf_ * gf)
+    u3 = g[G_IY] * (-et - c0t * det + ddthd - c1t * wt - g[G_CG2] * dphi * dpsi
+                    - g[G_JR2] * dphi * wr + rt_ * gt)
+    u4 = g[G_IZ] * (-es - c0s * des + ddpsid - c1s * ws - g[G_CG3] * dphi * dth + rs_ * gs)
+
+    # rate setpoint: eta_dot_d - c0 e (the virtual rate that makes S = 0), through W(eta)
+    pf = dphid - c0f * ef
+    pt = dthd - c0t * et
+    ps = dpsid - c0s * es
+    snf = sin(phi)
+    csf = cos(phi)
+    snt = sin(th)
+    cst = cos(th)
+    p = pf - snt * ps
+    q = csf * pt + snf * cst * ps
+    r = csf * cst * ps - snf * pt
+
+    if not math.isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
+        return hold(mem, out, HELD_COMMAND)  # finite but absurd inputs overflowed
+    u4, wr, sat = rotor_shape(u1, u2, u3, u4, g, sat)
+    if not math.isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
+        return hold(mem, out, HELD_COMMAND)
+
+    # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
+    # while the vehicle cannot follow the command)
+    s6 = (sx, sy, sz, sf_, st_, ss_)
+    reg = (vx, vy, vz, gf, gt, gs)
+    if sat:
+        mem[B_ADAPT] = 0.0
+    else:
+        mem[B_ADAPT] = 1.0
+        for i in range(6):
+            mem[B_C1DOT + i] = g[A_R + i] * abs(s6[i])
+            if ext:  # -gamma: drho/dt = -gamma S w
+                mem[B_RHODOT + i] = g[A_NGAM + i] * s6[i] * reg[i]
+    for i in range(6):
+        out[O_SLIDING + i] = s6[i]
+        out[O_C1 + i] = c1[i]
+        mem[B_C1 + i] = c1[i]
+        if ext:
+            out[O_RHO + i] = rho[i]
+            mem[B_RHO + i] = rho[i]
+        else:
+            out[O_RHO + i] = math.nan
+    return commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt)
+
+
+@njit(cache=True)
+def absmc_call(inp, dt, g, mem, scr, out):
+    """absmc_law from Python: inputs as a tuple, the command back as a tuple."""
+    for i in range(N_INP):
+        scr[i] = inp[i]
+    code = absmc_law(scr, dt, g, mem, out)
+    return (code, out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
+            out[9], out[10], out[11], out[12], out[13], out[14], out[15], out[16], out[17],
+            out[18], out[19], out[20], out[21], out[22], out[23], out[24], out[25], out[26],
+            out[27], out[28])
+
+
 class ABSMC(ControllerBase):
     """Adaptive backstepping sliding-mode controller (eqs. 26-31), drag known."""
 
     name = "absmc"
     _gains_cls = AbsmcGains
     _extended = False
+    _call = staticmethod(absmc_call)
+    _n_mem = N_MEM
 
-    def __init__(self, model: ModelParams, gains: AbsmcGains | None = None):
-        gains = self._gains_cls() if gains is None else gains
-        if type(gains) is not self._gains_cls:
-            raise TypeError(f"{type(self).__name__} needs {self._gains_cls.__name__}, not {type(gains).__name__}")
-        super().__init__(model, gains)
-        self.set_gains(gains)
-        self._reset_law()
+    def _law_gains(self, g: AbsmcGains) -> list:
+        sign_att = g.switch == "sign"
+        out = [*g.c0_pos_1_s, *g.c0_att_1_s, *(1.0 / e for e in g.eps_pos_m_s + g.eps_att_rad_s),
+               *g.r_pos_1_s2, *g.r_att_1_s2, *g.c1_max_pos_m_s2, *g.c1_max_att_rad_s2,
+               float(sign_att), float(sign_att and g.sign_in_position), float(self._extended)]
+        if self._extended:
+            out += [-v for v in g.gamma_pos_1_m2 + g.gamma_att_s2_rad4]
+            out += [g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad, g.rho_max_att_1_rad]
+        else:
+            out += [0.0] * 10
+        return out
 
     def set_gains(self, gains: AbsmcGains) -> None:
         """Swap gains (PX4 style setter). Estimates are kept, projected onto the new bounds.
         The command filter's frequency is fixed at construction."""
-        if type(gains) is not self._gains_cls:
-            raise TypeError(f"{type(self).__name__} needs {self._gains_cls.__name__}, not {type(gains).__name__}")
-        self.gains = g = gains
-        self._c0 = g.c0_pos_1_s + g.c0_att_1_s
-        self._ieps = tuple(1.0 / e for e in g.eps_pos_m_s + g.eps_att_rad_s)
-        self._r = g.r_pos_1_s2 + g.r_att_1_s2
-        self._cmax = g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2
-        self._sign_att = g.switch == "sign"
-        self._ext = self._extended  # an instance attribute: loads faster than the class's
-        self._sign_pos = self._sign_att and g.sign_in_position
-        if self._extended:
-            self._ngam = tuple(-v for v in g.gamma_pos_1_m2 + g.gamma_att_s2_rad4)  # -gamma
-            self._rbounds = (g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad,
-                             g.rho_max_att_1_rad)
-        if hasattr(self, "_c1"):  # a swap, not the construction: project what we have
-            self._c1 = tuple(hi if c > hi else c for c, hi in zip(self._c1, self._cmax))
-            if self._extended:
-                lp, hp, la, ha = self._rbounds
-                self._rho = tuple(max(lo, min(v, hi)) for v, lo, hi in
-                                  zip(self._rho, (lp,) * 3 + (la,) * 3, (hp,) * 3 + (ha,) * 3))
+        had = hasattr(self, "gains")
+        super().set_gains(gains)
+        if had:  # a swap, not the construction: project what we have
+            m, g = self._mem, self._g
+            for i in range(6):
+                m[B_C1 + i] = min(m[B_C1 + i], g[A_CMAX + i])
+                if self._extended:
+                    lo, hi = (g[A_RB], g[A_RB + 1]) if i < 3 else (g[A_RB + 2], g[A_RB + 3])
+                    m[B_RHO + i] = max(lo, min(m[B_RHO + i], hi))
 
     def _initial_rho(self) -> tuple:
-        raw = self._kfm + self._kai
+        raw = self.model.drag_over_mass() + self.model.drag_over_inertia()
         if not self._extended:
             return raw
-        lp, hp, la, ha = self._rbounds
+        g = self.gains
+        lp, hp, la, ha = g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad, g.rho_max_att_1_rad
         return tuple(max(lo, min(v, hi)) for v, lo, hi in zip(raw, (lp,) * 3 + (la,) * 3, (hp,) * 3 + (ha,) * 3))
 
     def _reset_law(self) -> None:
         g = self.gains
-        self._c1 = g.c1_init_pos_m_s2 + g.c1_init_att_rad_s2
-        self._c1dot = (0.0,) * 6
-        self._rho = self._initial_rho()
-        self._rhodot = (0.0,) * 6
-        self._adapting = False
+        m = self._mem
+        m[B_C1:B_C1 + 6] = g.c1_init_pos_m_s2 + g.c1_init_att_rad_s2
+        m[B_C1DOT:B_C1DOT + 6] = 0.0
+        m[B_RHO:B_RHO + 6] = self._initial_rho()
+        m[B_RHODOT:B_RHODOT + 6] = 0.0
+        m[B_ADAPT] = 0.0
+
+    def _command(self, res):
+        return new_command(res[1], (res[2], res[3], res[4]), (res[5], res[6], res[7]),
+                           (res[8], res[9], res[10]),
+                           new_diagnostics(res[12:18], res[18:24], res[24:30] if self._extended else None,
+                                           bool(res[11]), False))
 
     @property
     def c1_hat(self) -> tuple:
-        return self._c1
+        return tuple(self._mem[B_C1:B_C1 + 6].tolist())
 
     @property
     def rho(self) -> tuple:
         """Drag coefficients in use: estimates (extended) or the model's (plain ABSMC)."""
-        return self._rho
+        return tuple(self._mem[B_RHO:B_RHO + 6].tolist())
 
     @property
     def status(self) -> ControllerStatus:
         z6 = (0.0,) * 6
-        return ControllerStatus(**self._status_common(), c1_hat=self._c1,
-                                c1_hat_dot=self._c1dot if self._adapting else z6,
-                                rho=self._rho if self._extended else None,
-                                rho_dot=(self._rhodot if self._adapting else z6) if self._extended else None)
-
-    def update(self, state: State, reference: Reference, dt: float) -> Command:
-        """One control step: state and reference at this instant, dt [s] since the last."""
-        x, y, z = state.pos_w_m
-        vx, vy, vz = state.vel_w_m_s
-        phi, th, psi = state.euler_rad
-        dphi, dth, dpsi = state.euler_rate_rad_s
-        xd, yd, zd = reference.pos_w_m
-        vxd, vyd, vzd = reference.vel_w_m_s
-        axd, ayd, azd = reference.acc_w_m_s2
-        psid = reference.yaw_rad
-        dpsid = reference.yaw_rate_rad_s
-        ddpsid = reference.yaw_acc_rad_s2
-        if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
-                        + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
-            return self._hold(state, reference)
-        if not dt >= DT_MIN_S:  # clamp_dt, written out (as are the common cases of
-            dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
-        elif dt > DT_MAX_S:
-            dt = DT_MAX_S
-        ext = self._ext
-
-        # advance the estimates over the last interval (forward Euler), then project
-        c1x, c1y, c1z, c1f, c1t, c1s = self._c1
-        rx, ry, rz, rf_, rt_, rs_ = self._rho
-        if self._adapting:
-            # (conditionals, not min/max: those builtins cost ~0.25 us each here)
-            dx_, dy_, dz_, df_, dt_, ds_ = self._c1dot
-            mx, my, mz, mf, mt, ms = self._cmax
-            c1x += dt * dx_  # c1_hat only grows (r |S| >= 0), so only its upper bound can act
-            if c1x > mx:
-                c1x = mx
-            c1y += dt * dy_
-            if c1y > my:
-                c1y = my
-            c1z += dt * dz_
-            if c1z > mz:
-                c1z = mz
-            c1f += dt * df_
-            if c1f > mf:
-                c1f = mf
-            c1t += dt * dt_
-            if c1t > mt:
-                c1t = mt
-            c1s += dt * ds_
-            if c1s > ms:
-                c1s = ms
-            if ext:
-                dx_, dy_, dz_, df_, dt_, ds_ = self._rhodot
-                lp, hp, la, ha = self._rbounds
-                rx += dt * dx_
-                rx = lp if rx < lp else hp if rx > hp else rx
-                ry += dt * dy_
-                ry = lp if ry < lp else hp if ry > hp else ry
-                rz += dt * dz_
-                rz = lp if rz < lp else hp if rz > hp else rz
-                rf_ += dt * df_
-                rf_ = la if rf_ < la else ha if rf_ > ha else rf_
-                rt_ += dt * dt_
-                rt_ = la if rt_ < la else ha if rt_ > ha else rt_
-                rs_ += dt * ds_
-                rs_ = la if rs_ < la else ha if rs_ > ha else rs_
-
-        c0x, c0y, c0z, c0f, c0t, c0s = self._c0
-        iex, iey, iez, ief, iet, ies = self._ieps
-
-        # position layer: S = c0 e + e', nu = -e - c0 e' + q_dd_d - c1_hat sw(S)   (eqs. 26, 28)
-        ex = x - xd
-        ey = y - yd
-        ez = z - zd
-        dex = vx - vxd
-        dey = vy - vyd
-        dez = vz - vzd
-        sx = c0x * ex + dex
-        sy = c0y * ey + dey
-        sz = c0z * ez + dez
-        if self._sign_pos:
-            wx = (sx > 0.0) - (sx < 0.0)
-            wy = (sy > 0.0) - (sy < 0.0)
-            wz = (sz > 0.0) - (sz < 0.0)
-        else:
-            wx = tanh(sx * iex)
-            wy = tanh(sy * iey)
-            wz = tanh(sz * iez)
-        m, g, tmax, ttilt, ix, iy, iz, cg1, cg2, cg3, jr1, jr2 = self._k
-        v1 = -ex - c0x * dex + axd - c1x * wx + rx * vx
-        v2 = -ey - c0y * dey + ayd - c1y * wy + ry * vy
-        v3 = -ez - c0z * dez + azd - c1z * wz + rz * vz
-        w_min, a2_max = self._limits
-        w = v3 + g
-        h2 = v1 * v1 + v2 * v2
-        h_max = w * ttilt
-        a2 = h2 + w * w
-        if w < w_min or h2 > h_max * h_max or a2 > a2_max:
-            u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, m, g, tmax, ttilt)
-        else:  # no limit acts: thrust_and_angles' own arithmetic
-            sat = False
-            cp = cos(psid)
-            sp = sin(psid)
-            th_r = atan((v1 * cp + v2 * sp) / w)
-            phi_r = atan(cos(th_r) * (v1 * sp - v2 * cp) / w)
-            u1 = m * sqrt(a2)
-        # command filter on (phi_d, theta_d): CommandFilter.update written out; its new state
-        # is stored only once the command is known to be finite (no undo needed)
-        fs = self._fs
-        if fs is None:  # first sample: at rest on its input
-            phid, dphid, ddphid, thd, dthd, ddthd = phi_r, 0.0, 0.0, th_r, 0.0, 0.0
-        else:
-            fdt, ewt, wdt, wn, nwn = self._fk
-            if dt != fdt:
-                ewt, wdt = self._filter_constants(dt)
-            xp, vp, xt, vt = fs
-            e0 = xp - phi_r
-            b = vp + wn * e0
-            e1 = (e0 + b * dt) * ewt
-            dphid = (vp - wdt * b) * ewt
-            e0 = xt - th_r
-            b = vt + wn * e0
-            e2 = (e0 + b * dt) * ewt
-            dthd = (vt - wdt * b) * ewt
-            phid = phi_r + e1
-            thd = th_r + e2
-            ddphid = nwn * (wn * e1 + 2.0 * dphid)
-            ddthd = nwn * (wn * e2 + 2.0 * dthd)
-
-        # attitude layer (eqs. 31, 38): u = I (nu - f), the drag part of f from rho
-        ef = phi - phid
-        et = th - thd
-        es = psi - psid
-        if not -pi <= es < pi:
-            es = wrap_pi(es)
-        def_ = dphi - dphid
-        det = dth - dthd
-        des = dpsi - dpsid
-        sf_ = c0f * ef + def_
-        st_ = c0t * et + det
-        ss_ = c0s * es + des
-        if self._sign_att:
-            wf = (sf_ > 0.0) - (sf_ < 0.0)
-            wt = (st_ > 0.0) - (st_ < 0.0)
-            ws = (ss_ > 0.0) - (ss_ < 0.0)
-        else:
-            wf = tanh(sf_ * ief)
-            wt = tanh(st_ * iet)
-            ws = tanh(ss_ * ies)
-        gf = dphi * abs(dphi)
-        gt = dth * abs(dth)
-        gs = dpsi * abs(dpsi)
-        wr = self._wr
-        u2 = ix * (-ef - c0f * def_ + ddphid - c1f * wf - cg1 * dth * dpsi + jr1 * dth * wr + rf_ * gf)
-        u3 = iy * (-et - c0t * det + ddthd - c1t * wt - cg2 * dphi * dpsi - jr2 * dphi * wr + rt_ * gt)
-        u4 = iz * (-es - c0s * des + ddpsid - c1s * ws - cg3 * dphi * dth + rs_ * gs)
-
-        # rate setpoint: eta_dot_d - c0 e (the virtual rate that makes S = 0), through W(eta)
-        pf = dphid - c0f * ef
-        pt = dthd - c0t * et
-        ps = dpsid - c0s * es
-        snf = sin(phi)
-        csf = cos(phi)
-        snt = sin(th)
-        cst = cos(th)
-        p = pf - snt * ps
-        q = csf * pt + snf * cst * ps
-        r = csf * cst * ps - snf * pt
-
-        if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
-            return self._hold(state, reference, "command")  # finite but absurd inputs overflowed
-
-        # yaw gives way first, then omega_r for the next update: RotorModel.shape written out
-        ikp, ikl, icd, top, top4 = self._rk
-        a = u1 * ikp
-        b = u2 * ikl
-        c = u3 * ikl
-        d = u4 * icd
-        ab2 = 2.0 * (b if b > 0.0 else -b)
-        ac2 = 2.0 * (c if c > 0.0 else -c)
-        lo = a + ac2 - top4
-        lo2 = ab2 - a
-        if lo2 > lo:
-            lo = lo2
-        hi = a - ac2
-        hi2 = top4 - a - ab2
-        if hi2 < hi:
-            hi = hi2
-        if not lo <= d <= hi:
-            sat = True
-            d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
-            u4 = d / icd
-        s24 = 0.5 * (a + d)
-        s13 = 0.5 * (a - d)
-        w1 = 0.5 * (s13 - c)
-        w2 = 0.5 * (s24 - b)
-        w3 = 0.5 * (s13 + c)
-        w4 = 0.5 * (s24 + b)
-        if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
-                or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
-            sat = True  # a rotor out of range: clipped as the vehicle's mixer does
-            w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
-            w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
-            w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
-            w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
-        wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
-        if not isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
-            return self._hold(state, reference, "command")
-
-        # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
-        # while the vehicle cannot follow the command)
-        s6 = (sx, sy, sz, sf_, st_, ss_)
-        if sat:
-            self._adapting = False
-        else:
-            self._adapting = True
-            r0, r1, r2, r3, r4, r5 = self._r
-            self._c1dot = (r0 * abs(sx), r1 * abs(sy), r2 * abs(sz),
-                           r3 * abs(sf_), r4 * abs(st_), r5 * abs(ss_))
-            if ext:
-                g0, g1, g2, g3, g4, g5 = self._ngam  # -gamma: drho/dt = -gamma S w
-                self._rhodot = (g0 * sx * vx, g1 * sy * vy, g2 * sz * vz,
-                                g3 * sf_ * gf, g4 * st_ * gt, g5 * ss_ * gs)
-        c1 = (c1x, c1y, c1z, c1f, c1t, c1s)
-        if ext:
-            rho = (rx, ry, rz, rf_, rt_, rs_)
-            self._rho = rho
-        else:
-            rho = None
-        cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r),
-                          new_diagnostics(s6, c1, rho, sat, False))
-        self._c1 = c1
-        self._fs = (phid, dphid, thd, dthd)
-        self._wr = wr
-        self._last = cmd
-        self._sat = sat
-        self._held = False
-        self._dt = dt
-        self._updates += 1
-        return cmd
+        m = self._mem
+        adapting = m[B_ADAPT] != 0.0
+        c1dot = tuple(m[B_C1DOT:B_C1DOT + 6].tolist())
+        rhodot = tuple(m[B_RHODOT:B_RHODOT + 6].tolist())
+        return ControllerStatus(**self._status_common(), c1_hat=self.c1_hat,
+                                c1_hat_dot=c1dot if adapting else z6,
+                                rho=self.rho if self._extended else None,
+                                rho_dot=(rhodot if adapting else z6) if self._extended else None)
 
 
 class ABSMCExt(ABSMC):

@@ -18,13 +18,17 @@ the reference's psi_d. The reference's jerk is not used (the filter supplies the
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from math import atan, cos, isfinite, pi, sin, sqrt
+from math import cos, isfinite, sin
 
-from .common import (DIAG_OK, DIAG_SAT, DT_MAX_S, DT_MIN_S, ControllerBase, new_command,
-                     thrust_and_angles, wrap_pi)
+from numba import njit
+
+from .kernel import (G_IX, G_IY, G_IZ, G_CG1, G_CG2, G_CG3, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
+                     HELD_COMMAND, HELD_INPUT, M_WR, N_INP, NOUT, O_SLIDING, clamp_dt, command_filter,
+                     commit, hold, inputs_finite, rotor_shape, thrust_and_angles, wrap_pi)
 from .params import ModelParams
-from .types import Command, Reference, State
+from .wrapper import ControllerBase
 
 
 def _positive3(name: str, v) -> None:
@@ -50,170 +54,88 @@ class BscGains:
             raise ValueError(f"filter_wn_rad_s must be > 0, not {self.filter_wn_rad_s!r}")
 
 
+@njit(cache=True)
+def bsc_law(inp, dt, g, mem, out):
+    """One BSC step over flat arrays (controllers.kernel): eqs. 10, 19, 20, 23."""
+    if not inputs_finite(inp):
+        return hold(mem, out, HELD_INPUT)
+    dt = clamp_dt(dt)
+    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
+    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
+    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
+    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
+    k = G_LAW
+    a0x, a0y, a0z, a1x, a1y, a1z = g[k], g[k + 1], g[k + 2], g[k + 3], g[k + 4], g[k + 5]
+    a0f, a0t, a0s, a1f, a1t, a1s = g[k + 6], g[k + 7], g[k + 8], g[k + 9], g[k + 10], g[k + 11]
+    kfx, kfy, kfz = g[G_KFM], g[G_KFM + 1], g[G_KFM + 2]
+    kax, kay, kaz = g[G_KAI], g[G_KAI + 1], g[G_KAI + 2]
+
+    # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
+    ex = x - xd
+    ey = y - yd
+    ez = z - zd
+    dex = vx - vxd
+    dey = vy - vyd
+    dez = vz - vzd
+    v1 = -ex - a0x * dex + axd - a1x * (dex + a0x * ex) + kfx * vx
+    v2 = -ey - a0y * dey + ayd - a1y * (dey + a0y * ey) + kfy * vy
+    v3 = -ez - a0z * dez + azd - a1z * (dez + a0z * ez) + kfz * vz
+    u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, g)
+    phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+
+    # attitude layer, eq. 23 with departure 5: u = I (nu - f)
+    wr = mem[M_WR]
+    ef = phi - phid
+    et = th - thd
+    es = wrap_pi(psi - psid)
+    def_ = dphi - dphid
+    det = dth - dthd
+    des = dpsi - dpsid
+    u2 = g[G_IX] * (-ef - a0f * def_ + ddphid - a1f * (def_ + a0f * ef)
+                    - g[G_CG1] * dth * dpsi + g[G_JR1] * dth * wr + kax * dphi * abs(dphi))
+    u3 = g[G_IY] * (-et - a0t * det + ddthd - a1t * (det + a0t * et)
+                    - g[G_CG2] * dphi * dpsi - g[G_JR2] * dphi * wr + kay * dth * abs(dth))
+    u4 = g[G_IZ] * (-es - a0s * des + ddpsid - a1s * (des + a0s * es)
+                    - g[G_CG3] * dphi * dth + kaz * dpsi * abs(dpsi))
+
+    # rate setpoint: the virtual rate eta_dot_d - a0 e, through W(eta)
+    rf = dphid - a0f * ef
+    rt = dthd - a0t * et
+    rs = dpsid - a0s * es
+    sf = sin(phi)
+    cf = cos(phi)
+    st = sin(th)
+    ct = cos(th)
+    p = rf - st * rs
+    q = cf * rt + sf * ct * rs
+    r = cf * ct * rs - sf * rt
+
+    if not math.isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
+        return hold(mem, out, HELD_COMMAND)  # finite but absurd inputs overflowed
+    u4, wr, sat = rotor_shape(u1, u2, u3, u4, g, sat)
+    if not math.isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
+        return hold(mem, out, HELD_COMMAND)
+    for i in range(O_SLIDING, NOUT):
+        out[i] = math.nan  # no sliding surface or estimates
+    return commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt)
+
+
+@njit(cache=True)
+def bsc_call(inp, dt, g, mem, scr, out):
+    """bsc_law from Python: inputs as a tuple, the command back as a tuple."""
+    for i in range(N_INP):
+        scr[i] = inp[i]
+    code = bsc_law(scr, dt, g, mem, out)
+    return (code, out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
+            out[9], out[10])
+
+
 class BSC(ControllerBase):
     """Backstepping controller (Lemma 1; eqs. 10, 19, 20, 23). No internal estimates."""
 
     name = "bsc"
+    _gains_cls = BscGains
+    _call = staticmethod(bsc_call)
 
-    def __init__(self, model: ModelParams, gains: BscGains | None = None):
-        gains = BscGains() if gains is None else gains
-        if not isinstance(gains, BscGains):
-            raise TypeError(f"BSC needs BscGains, not {type(gains).__name__}")
-        super().__init__(model, gains)
-        self.set_gains(gains)
-
-    def set_gains(self, gains: BscGains) -> None:
-        """Swap gains (PX4 style setter). The filter frequency is fixed at construction."""
-        if not isinstance(gains, BscGains):
-            raise TypeError(f"BSC needs BscGains, not {type(gains).__name__}")
-        self.gains = gains
-        self._gk = gains.a0_pos_1_s + gains.a1_pos_1_s + gains.a0_att_1_s + gains.a1_att_1_s
-        self._drag = self._kfm + self._kai
-
-    def update(self, state: State, reference: Reference, dt: float) -> Command:
-        """One control step: state and reference at this instant, dt [s] since the last."""
-        x, y, z = state.pos_w_m
-        vx, vy, vz = state.vel_w_m_s
-        phi, th, psi = state.euler_rad
-        dphi, dth, dpsi = state.euler_rate_rad_s
-        xd, yd, zd = reference.pos_w_m
-        vxd, vyd, vzd = reference.vel_w_m_s
-        axd, ayd, azd = reference.acc_w_m_s2
-        psid = reference.yaw_rad
-        dpsid = reference.yaw_rate_rad_s
-        ddpsid = reference.yaw_acc_rad_s2
-        if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
-                        + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
-            return self._hold(state, reference)
-        if not dt >= DT_MIN_S:  # clamp_dt, written out (as are the common cases of
-            dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
-        elif dt > DT_MAX_S:
-            dt = DT_MAX_S
-
-        # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
-        a0x, a0y, a0z, a1x, a1y, a1z, a0f, a0t, a0s, a1f, a1t, a1s = self._gk
-        kfx, kfy, kfz, kax, kay, kaz = self._drag
-        m, g, tmax, ttilt, ix, iy, iz, cg1, cg2, cg3, jr1, jr2 = self._k
-        ex = x - xd
-        ey = y - yd
-        ez = z - zd
-        dex = vx - vxd
-        dey = vy - vyd
-        dez = vz - vzd
-        v1 = -ex - a0x * dex + axd - a1x * (dex + a0x * ex) + kfx * vx
-        v2 = -ey - a0y * dey + ayd - a1y * (dey + a0y * ey) + kfy * vy
-        v3 = -ez - a0z * dez + azd - a1z * (dez + a0z * ez) + kfz * vz
-        w_min, a2_max = self._limits
-        w = v3 + g
-        h2 = v1 * v1 + v2 * v2
-        h_max = w * ttilt
-        a2 = h2 + w * w
-        if w < w_min or h2 > h_max * h_max or a2 > a2_max:
-            u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, m, g, tmax, ttilt)
-        else:  # no limit acts: thrust_and_angles' own arithmetic
-            sat = False
-            cp = cos(psid)
-            sp = sin(psid)
-            th_r = atan((v1 * cp + v2 * sp) / w)
-            phi_r = atan(cos(th_r) * (v1 * sp - v2 * cp) / w)
-            u1 = m * sqrt(a2)
-        # command filter on (phi_d, theta_d): CommandFilter.update written out; its new state
-        # is stored only once the command is known to be finite (no undo needed)
-        fs = self._fs
-        if fs is None:  # first sample: at rest on its input
-            phid, dphid, ddphid, thd, dthd, ddthd = phi_r, 0.0, 0.0, th_r, 0.0, 0.0
-        else:
-            fdt, ewt, wdt, wn, nwn = self._fk
-            if dt != fdt:
-                ewt, wdt = self._filter_constants(dt)
-            xp, vp, xt, vt = fs
-            e0 = xp - phi_r
-            b = vp + wn * e0
-            e1 = (e0 + b * dt) * ewt
-            dphid = (vp - wdt * b) * ewt
-            e0 = xt - th_r
-            b = vt + wn * e0
-            e2 = (e0 + b * dt) * ewt
-            dthd = (vt - wdt * b) * ewt
-            phid = phi_r + e1
-            thd = th_r + e2
-            ddphid = nwn * (wn * e1 + 2.0 * dphid)
-            ddthd = nwn * (wn * e2 + 2.0 * dthd)
-
-        # attitude layer, eq. 23 with departure 5: u = I (nu - f)
-        wr = self._wr
-        ef = phi - phid
-        et = th - thd
-        es = psi - psid
-        if not -pi <= es < pi:
-            es = wrap_pi(es)
-        def_ = dphi - dphid
-        det = dth - dthd
-        des = dpsi - dpsid
-        u2 = ix * (-ef - a0f * def_ + ddphid - a1f * (def_ + a0f * ef)
-                   - cg1 * dth * dpsi + jr1 * dth * wr + kax * dphi * abs(dphi))
-        u3 = iy * (-et - a0t * det + ddthd - a1t * (det + a0t * et)
-                   - cg2 * dphi * dpsi - jr2 * dphi * wr + kay * dth * abs(dth))
-        u4 = iz * (-es - a0s * des + ddpsid - a1s * (des + a0s * es)
-                   - cg3 * dphi * dth + kaz * dpsi * abs(dpsi))
-
-        # rate setpoint: the virtual rate eta_dot_d - a0 e, through W(eta)
-        rf = dphid - a0f * ef
-        rt = dthd - a0t * et
-        rs = dpsid - a0s * es
-        sf = sin(phi)
-        cf = cos(phi)
-        st = sin(th)
-        ct = cos(th)
-        p = rf - st * rs
-        q = cf * rt + sf * ct * rs
-        r = cf * ct * rs - sf * rt
-
-        if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
-            return self._hold(state, reference, "command")  # finite but absurd inputs overflowed
-
-        # yaw gives way first, then omega_r for the next update: RotorModel.shape written out
-        ikp, ikl, icd, top, top4 = self._rk
-        a = u1 * ikp
-        b = u2 * ikl
-        c = u3 * ikl
-        d = u4 * icd
-        ab2 = 2.0 * (b if b > 0.0 else -b)
-        ac2 = 2.0 * (c if c > 0.0 else -c)
-        lo = a + ac2 - top4
-        lo2 = ab2 - a
-        if lo2 > lo:
-            lo = lo2
-        hi = a - ac2
-        hi2 = top4 - a - ab2
-        if hi2 < hi:
-            hi = hi2
-        if not lo <= d <= hi:
-            sat = True
-            d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
-            u4 = d / icd
-        s24 = 0.5 * (a + d)
-        s13 = 0.5 * (a - d)
-        w1 = 0.5 * (s13 - c)
-        w2 = 0.5 * (s24 - b)
-        w3 = 0.5 * (s13 + c)
-        w4 = 0.5 * (s24 + b)
-        if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
-                or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
-            sat = True  # a rotor out of range: clipped as the vehicle's mixer does
-            w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
-            w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
-            w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
-            w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
-        wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
-        if not isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
-            return self._hold(state, reference, "command")
-        cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
-        self._fs = (phid, dphid, thd, dthd)
-        self._wr = wr
-        self._last = cmd
-        self._sat = sat
-        self._held = False
-        self._dt = dt
-        self._updates += 1
-        return cmd
+    def _law_gains(self, gains: BscGains) -> list:
+        return [*gains.a0_pos_1_s, *gains.a1_pos_1_s, *gains.a0_att_1_s, *gains.a1_att_1_s]

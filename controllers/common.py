@@ -8,7 +8,8 @@ Beyond SPEC.md (said here as it asks): the yaw moment is cut, PX4-mixer style, t
 rotors can give beside the commanded thrust and roll/pitch moments (`RotorModel.shape`);
 "saturated" (which freezes adaptation and integrators) also covers that cut and rotor range.
 
-Everything here is plain floats and `math`: on 3-vectors numpy costs 10-20x (PERF_NOTES.md).
+Everything here is plain floats and `math`: the plain building blocks of the reference laws
+(tests/test_controllers_reference.py) that pin the compiled ones (controllers.kernel).
 Frames as in `controllers.types`: world NWU, body FLU, ZYX Euler angles, Euler-angle rates.
 """
 from __future__ import annotations
@@ -129,8 +130,8 @@ class CommandFilter:
     - ...): an input that jumps every tick (sign switching in the position layer) reaches the
     moments at wn^2 times the jump.
 
-    The controllers write `update` out in their own update methods (state in
-    `ControllerBase._fs`); tests/test_controllers.py checks they give what this class gives.
+    The compiled laws use controllers.kernel.command_filter, the same arithmetic;
+    tests/test_controllers_reference.py pins the two.
     """
 
     __slots__ = ("wn", "_s", "_prev", "_dt", "_ewt")
@@ -202,8 +203,8 @@ class RotorModel:
     is cut to the range that keeps every rotor within [0, w_max^2] for the commanded thrust
     and roll/pitch moments.
 
-    The controllers write `shape` out in their own update methods; tests/test_controllers.py
-    checks they give what this class gives."""
+    The compiled laws use controllers.kernel.rotor_shape, the same arithmetic;
+    tests/test_controllers_reference.py pins the two."""
 
     __slots__ = ("inv_kp", "inv_kl", "inv_cd", "w2_max")
 
@@ -414,104 +415,3 @@ def new_reference(pos_w_m, vel_w_m_s, acc_w_m_s2, jerk_w_m_s3, yaw_rad, yaw_rate
     r.yaw_acc_rad_s2 = yaw_acc_rad_s2
     r.__class__ = _cls
     return r
-
-
-class ControllerBase:
-    """What every controller shares: model constants, the command filter, the rotor model,
-    the last safe output and the hold/raise policy on non-finite input (SPEC departure 8).
-
-    Policy: if any used input (state, or reference position, velocity, acceleration, yaw and
-    its derivatives) is NaN or infinite, or the computed command is, the controller changes
-    none of its state and returns its last safe command with diag.held = True; if it has no
-    earlier command (first update, or after reset()) it raises controllers.types.NonFiniteInput
-    naming the offending fields. The check sums the inputs: a sum that overflows (inputs near
-    1e308) counts as non-finite too.
-    """
-
-    name = "base"
-
-    def __init__(self, model: ModelParams, gains):
-        if not isinstance(model, ModelParams):
-            raise TypeError(f"model must be a controllers.params.ModelParams, not {type(model).__name__}")
-        self.model = model
-        self.gains = gains
-        m = model
-        self._m = m.mass_kg
-        self._g = m.g_m_s2
-        self._thrust_max = m.thrust_max_n
-        self._tan_tilt = math.tan(m.tilt_max_rad)
-        self._ix, self._iy, self._iz = m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2
-        # attitude drift f_j (SPEC eq. 8 without u and d), split into its coefficients
-        self._cg1 = (m.iyy_kg_m2 - m.izz_kg_m2) / m.ixx_kg_m2
-        self._cg2 = (m.izz_kg_m2 - m.ixx_kg_m2) / m.iyy_kg_m2
-        self._cg3 = (m.ixx_kg_m2 - m.iyy_kg_m2) / m.izz_kg_m2
-        self._jr1 = m.jr_kg_m2 / m.ixx_kg_m2
-        self._jr2 = m.jr_kg_m2 / m.iyy_kg_m2
-        # everything the update path needs from the model, unpacked in one go
-        self._k = (self._m, self._g, self._thrust_max, self._tan_tilt, self._ix, self._iy,
-                   self._iz, self._cg1, self._cg2, self._cg3, self._jr1, self._jr2)
-        # limits of thrust_and_angles, for the controllers' test "does any limit act?"
-        a_max = self._thrust_max / self._m
-        self._limits = (LIFT_MIN_FRACTION * self._g, a_max * a_max)
-        self._kfm = m.drag_over_mass()
-        self._kai = m.drag_over_inertia()
-        # The update methods write out the command filter's step (CommandFilter.update) and
-        # the rotor model's yaw priority (RotorModel.shape): as calls they cost ~0.6 us of a
-        # 9-13 us update. tests/test_controllers_reference.py pins them to these two classes.
-        r = RotorModel(m)
-        self._rk = (r.inv_kp, r.inv_kl, r.inv_cd, r.w2_max, 4.0 * r.w2_max)
-        wn = CommandFilter(gains.filter_wn_rad_s).wn  # (which checks wn)
-        self._fk = (-1.0, 0.0, 0.0, wn, -wn)  # dt, exp(-wn dt), wn dt, wn, -wn: _filter_constants
-        self._fs = None  # filter state (phi, phi_dot, theta, theta_dot); None before the first sample
-        self._last: Command | None = None
-        self._wr = 0.0
-        self._updates = 0
-        self._dt = 0.0
-        self._held = False
-        self._sat = False
-
-    def reset(self) -> None:
-        """Back to the just-constructed state: filter at rest, estimates and integrators at
-        their initial values, no last output (so a NaN input raises again)."""
-        self._fs = None
-        self._last = None
-        self._wr = 0.0
-        self._updates = 0
-        self._dt = 0.0
-        self._held = False
-        self._sat = False
-        self._reset_law()
-
-    def _reset_law(self) -> None:  # estimates / integrators of the concrete law
-        pass
-
-    def _filter_constants(self, dt: float):
-        """The command filter's per-dt constants (exp(-wn dt), wn dt), cached in self._fk."""
-        wn = self._fk[3]
-        ewt, wdt = exp(-wn * dt), wn * dt
-        self._fk = (dt, ewt, wdt, wn, -wn)
-        return ewt, wdt
-
-    def _hold(self, state: State, reference: Reference, why: str = "input") -> Command:
-        last = self._last
-        if last is None:
-            bad = nonfinite_fields(state, reference)
-            detail = ", ".join(bad) if bad else "the computed command was non-finite"
-            raise NonFiniteInput(
-                f"{self.name}: non-finite {why} ({detail}) on the first update since construction "
-                f"or reset(); there is no earlier safe command to hold")
-        self._held = True
-        if not last.diag.held:
-            last = dataclasses.replace(last, diag=dataclasses.replace(last.diag, held=True))
-            self._last = last
-        return last
-
-    def _status_common(self) -> dict:
-        xp, vp, xt, vt = self._fs or (0.0, 0.0, 0.0, 0.0)
-        return dict(name=self.name, updates=self._updates, dt_s=self._dt, saturated=self._sat,
-                    held=self._held, omega_r_est_rad_s=self._wr,
-                    filter_euler_rad=(xp, xt), filter_rate_rad_s=(vp, vt))
-
-    @property
-    def status(self) -> ControllerStatus:
-        return ControllerStatus(**self._status_common())

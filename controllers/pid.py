@@ -19,13 +19,18 @@ Gains are in physical units: velocity and rate P are bandwidths [1/s], I in [1/s
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from math import atan, cos, exp, isfinite, pi, sin, sqrt
+from math import cos, exp, isfinite, pi, sin, sqrt
 
-from .common import (DIAG_OK, DIAG_SAT, DT_MAX_S, DT_MIN_S, ControllerBase, ControllerStatus,
-                     new_command, thrust_and_angles, wrap_pi)
-from .params import ModelParams
-from .types import Command, Reference, State
+import numpy as np
+from numba import njit
+
+from .common import ControllerStatus
+from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, N_INP, NOUT,
+                     O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape,
+                     thrust_and_angles, wrap_pi)
+from .wrapper import ControllerBase
 
 
 def _check3(name: str, v, allow_zero: bool) -> None:
@@ -69,235 +74,142 @@ class PidGains:
                 raise ValueError(f"{n} must be a positive finite number, not {v!r}")
 
 
+# gains after the model block: position P[3], velocity P[3], velocity D[3], v_z max, -v_z max,
+# v_xy max, its square; attitude P[3], rate max[3], -rate max[3], rate P[3], rate D[3], rate
+# FF[3]; velocity I[3], its limit, -limit; rate I[3], its limit, -limit; -2 pi f_lpf
+P_POS, P_VEL, P_VD, P_VLIM = G_LAW, G_LAW + 3, G_LAW + 6, G_LAW + 9
+P_ATT, P_RMAX, P_NRMAX, P_RP, P_RD, P_RFF = (G_LAW + 13, G_LAW + 16, G_LAW + 19, G_LAW + 22,
+                                             G_LAW + 25, G_LAW + 28)
+P_VI, P_RI, P_LPF = G_LAW + 31, G_LAW + 36, G_LAW + 41
+# memory after the common block: velocity integrators[3], rate integrators[3], has previous,
+# previous (v, omega)[6], low-passed derivatives[6]
+B_VI, B_RI, B_HAS_PREV, B_PREV, B_DV = M_LAW, M_LAW + 3, M_LAW + 6, M_LAW + 7, M_LAW + 13
+N_MEM = 19
+
+
+@njit(cache=True)
+def _lim(v, lo, hi):
+    return lo if v < lo else hi if v > hi else v
+
+
+@njit(cache=True)
+def pid_law(inp, dt, g, mem, out):
+    """One step of the PX4-style cascade over flat arrays (controllers.kernel)."""
+    if not inputs_finite(inp):
+        return hold(mem, out, HELD_INPUT)
+    dt = clamp_dt(dt)
+    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
+    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
+    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
+    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
+
+    # measured body rates omega = W(eta) eta_dot
+    sf, cf = sin(phi), cos(phi)
+    st, ct = sin(th), cos(th)
+    wp = dphi - st * dpsi
+    wq = cf * dth + sf * ct * dpsi
+    wrr = -sf * dth + cf * ct * dpsi
+    meas = (vx, vy, vz, wp, wq, wrr)
+
+    # low-passed measured derivatives for the D terms
+    a = exp(g[P_LPF] * dt)
+    b = (1.0 - a) / dt
+    dv = np.zeros(6)
+    if mem[B_HAS_PREV] != 0.0:
+        for i in range(6):
+            dv[i] = a * mem[B_DV + i] + b * (meas[i] - mem[B_PREV + i])
+
+    # position P -> velocity setpoint (PX4: feed-forward plus P, then limited)
+    vsx = vxd + g[P_POS] * (xd - x)
+    vsy = vyd + g[P_POS + 1] * (yd - y)
+    vsz = _lim(vzd + g[P_POS + 2] * (zd - z), g[P_VLIM + 1], g[P_VLIM])
+    h2 = vsx * vsx + vsy * vsy
+    if h2 > g[P_VLIM + 3]:
+        k = g[P_VLIM + 2] / sqrt(h2)
+        vsx *= k
+        vsy *= k
+
+    # velocity PID with acceleration feed-forward
+    evx, evy, evz = vsx - vx, vsy - vy, vsz - vz
+    vix, viy, viz = mem[B_VI], mem[B_VI + 1], mem[B_VI + 2]
+    asx = axd + g[P_VEL] * evx + vix - g[P_VD] * dv[0]
+    asy = ayd + g[P_VEL + 1] * evy + viy - g[P_VD + 1] * dv[1]
+    asz = azd + g[P_VEL + 2] * evz + viz - g[P_VD + 2] * dv[2]
+    u1, phi_r, th_r, sat = thrust_and_angles(asx, asy, asz, psid, g)
+    phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+
+    # attitude P -> body-rate setpoint
+    ef = phid - phi
+    et = thd - th
+    es = wrap_pi(psid - psi)
+    rf = dphid + g[P_ATT] * ef
+    rt = dthd + g[P_ATT + 1] * et
+    rs = dpsid + g[P_ATT + 2] * es
+    p = _lim(rf - st * rs, g[P_NRMAX], g[P_RMAX])
+    q = _lim(cf * rt + sf * ct * rs, g[P_NRMAX + 1], g[P_RMAX + 1])
+    r = _lim(cf * ct * rs - sf * rt, g[P_NRMAX + 2], g[P_RMAX + 2])
+    # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
+    fp = ddphid - st * ddpsid
+    fq = cf * ddthd + sf * ct * ddpsid
+    fr = -sf * ddthd + cf * ct * ddpsid
+
+    # rate PID + feed-forward -> moments
+    rip, riq, rir = mem[B_RI], mem[B_RI + 1], mem[B_RI + 2]
+    ep, eq, er = p - wp, q - wq, r - wrr
+    u2 = g[G_IX] * (g[P_RP] * ep + rip - g[P_RD] * dv[3] + g[P_RFF] * fp)
+    u3 = g[G_IY] * (g[P_RP + 1] * eq + riq - g[P_RD + 1] * dv[4] + g[P_RFF + 1] * fq)
+    u4 = g[G_IZ] * (g[P_RP + 2] * er + rir - g[P_RD + 2] * dv[5] + g[P_RFF + 2] * fr)
+
+    if not math.isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
+        return hold(mem, out, HELD_COMMAND)  # finite but absurd inputs overflowed
+    u4, wr, sat = rotor_shape(u1, u2, u3, u4, g, sat)
+    if not math.isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
+        return hold(mem, out, HELD_COMMAND)
+    if not sat:  # anti-windup: integrate only on commands the vehicle can follow
+        vlim, nvlim = g[P_VI + 3], g[P_VI + 4]
+        mem[B_VI] = _lim(vix + g[P_VI] * evx * dt, nvlim, vlim)
+        mem[B_VI + 1] = _lim(viy + g[P_VI + 1] * evy * dt, nvlim, vlim)
+        mem[B_VI + 2] = _lim(viz + g[P_VI + 2] * evz * dt, nvlim, vlim)
+        rlim, nrlim = g[P_RI + 3], g[P_RI + 4]
+        mem[B_RI] = _lim(rip + g[P_RI] * ep * dt, nrlim, rlim)
+        mem[B_RI + 1] = _lim(riq + g[P_RI + 1] * eq * dt, nrlim, rlim)
+        mem[B_RI + 2] = _lim(rir + g[P_RI + 2] * er * dt, nrlim, rlim)
+    for i in range(6):
+        mem[B_DV + i] = dv[i]
+        mem[B_PREV + i] = meas[i]
+    mem[B_HAS_PREV] = 1.0
+    for i in range(O_SLIDING, NOUT):
+        out[i] = math.nan  # no sliding surface or estimates
+    return commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt)
+
+
+@njit(cache=True)
+def pid_call(inp, dt, g, mem, scr, out):
+    """pid_law from Python: inputs as a tuple, the command back as a tuple."""
+    for i in range(N_INP):
+        scr[i] = inp[i]
+    code = pid_law(scr, dt, g, mem, out)
+    return (code, out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
+            out[9], out[10])
+
+
 class PID(ControllerBase):
     """Cascaded P / PID / P / PID controller in PX4's structure (see module docstring)."""
 
     name = "pid"
+    _gains_cls = PidGains
+    _call = staticmethod(pid_call)
+    _n_mem = N_MEM
 
-    def __init__(self, model: ModelParams, gains: PidGains | None = None):
-        gains = PidGains() if gains is None else gains
-        if not isinstance(gains, PidGains):
-            raise TypeError(f"PID needs PidGains, not {type(gains).__name__}")
-        super().__init__(model, gains)
-        self.set_gains(gains)
-        self._reset_law()
-
-    def set_gains(self, gains: PidGains) -> None:
-        """Swap gains (PX4 style setter); integrators are kept. The command filter's frequency
-        is fixed at construction."""
-        if not isinstance(gains, PidGains):
-            raise TypeError(f"PID needs PidGains, not {type(gains).__name__}")
-        self.gains = g = gains
-        # the gains as the update path uses them, unpacked in one go (negated limits included)
+    def _law_gains(self, g: PidGains) -> list:
         zmax, xymax = g.vel_max_z_m_s, g.vel_max_xy_m_s
-        self._pv = g.pos_p_1_s + g.vel_p_1_s + g.vel_d + (zmax, -zmax, xymax, xymax * xymax)
-        self._pa = g.att_p_1_s + g.rate_max_rad_s + tuple(-v for v in g.rate_max_rad_s) + \
-            g.rate_p_1_s + g.rate_d + g.rate_ff
         vlim, rlim = g.vel_int_max_m_s2, g.rate_int_max_rad_s2
-        self._pi = g.vel_i_1_s2 + (vlim, -vlim) + g.rate_i_1_s2 + (rlim, -rlim)
-        self._lpf = (-1.0, 0.0, 0.0, -2.0 * pi * g.d_lpf_hz)  # dt, alpha, (1 - alpha) / dt, -2 pi f
-
-    def _reset_law(self) -> None:
-        self._vi = (0.0, 0.0, 0.0)  # velocity integrators [m/s^2]
-        self._ri = (0.0, 0.0, 0.0)  # rate integrators [rad/s^2]
-        self._prev = None  # (vx, vy, vz, p, q, r) at the last update
-        self._dv = (0.0,) * 6  # low-passed (dv/dt, domega/dt)
+        return [*g.pos_p_1_s, *g.vel_p_1_s, *g.vel_d, zmax, -zmax, xymax, xymax * xymax,
+                *g.att_p_1_s, *g.rate_max_rad_s, *(-v for v in g.rate_max_rad_s), *g.rate_p_1_s,
+                *g.rate_d, *g.rate_ff, *g.vel_i_1_s2, vlim, -vlim, *g.rate_i_1_s2, rlim, -rlim,
+                -2.0 * pi * g.d_lpf_hz]
 
     @property
     def status(self) -> ControllerStatus:
-        return ControllerStatus(**self._status_common(), integrators=tuple(self._vi) + tuple(self._ri))
-
-    def update(self, state: State, reference: Reference, dt: float) -> Command:
-        """One control step: state and reference at this instant, dt [s] since the last."""
-        x, y, z = state.pos_w_m
-        vx, vy, vz = state.vel_w_m_s
-        phi, th, psi = state.euler_rad
-        dphi, dth, dpsi = state.euler_rate_rad_s
-        xd, yd, zd = reference.pos_w_m
-        vxd, vyd, vzd = reference.vel_w_m_s
-        axd, ayd, azd = reference.acc_w_m_s2
-        psid = reference.yaw_rad
-        dpsid = reference.yaw_rate_rad_s
-        ddpsid = reference.yaw_acc_rad_s2
-        if not isfinite(x + y + z + vx + vy + vz + phi + th + psi + dphi + dth + dpsi + xd + yd + zd
-                        + vxd + vyd + vzd + axd + ayd + azd + psid + dpsid + ddpsid):
-            return self._hold(state, reference)
-        if not dt >= DT_MIN_S:  # clamp_dt, written out (as are the common cases of
-            dt = DT_MIN_S       # thrust_and_angles and wrap_pi below: calls cost here)
-        elif dt > DT_MAX_S:
-            dt = DT_MAX_S
-
-        # measured body rates omega = W(eta) eta_dot
-        sf, cf = sin(phi), cos(phi)
-        st, ct = sin(th), cos(th)
-        wp = dphi - st * dpsi
-        wq = cf * dth + sf * ct * dpsi
-        wrr = -sf * dth + cf * ct * dpsi
-
-        # low-passed measured derivatives for the D terms
-        lpf_dt, a, b, w2pi = self._lpf
-        if dt != lpf_dt:
-            a = exp(w2pi * dt)
-            b = (1.0 - a) / dt
-            self._lpf = (dt, a, b, w2pi)
-        prev = self._prev
-        if prev is None:
-            dvx = dvy = dvz = dwp = dwq = dwr = 0.0
-        else:
-            ox, oy, oz, op, oq, orr = prev
-            fx, fy, fz, fp_, fq_, fr_ = self._dv
-            dvx = a * fx + b * (vx - ox)
-            dvy = a * fy + b * (vy - oy)
-            dvz = a * fz + b * (vz - oz)
-            dwp = a * fp_ + b * (wp - op)
-            dwq = a * fq_ + b * (wq - oq)
-            dwr = a * fr_ + b * (wrr - orr)
-
-        # position P -> velocity setpoint (PX4: feed-forward plus P, then limited)
-        kpx, kpy, kpz, kvx, kvy, kvz, kdx, kdy, kdz, zmax, nzmax, xymax, xymax2 = self._pv
-        vsx = vxd + kpx * (xd - x)
-        vsy = vyd + kpy * (yd - y)
-        vsz = vzd + kpz * (zd - z)
-        vsz = nzmax if vsz < nzmax else zmax if vsz > zmax else vsz
-        h2 = vsx * vsx + vsy * vsy
-        if h2 > xymax2:
-            k = xymax / sqrt(h2)
-            vsx *= k
-            vsy *= k
-
-        # velocity PID with acceleration feed-forward
-        evx, evy, evz = vsx - vx, vsy - vy, vsz - vz
-        vix, viy, viz = self._vi
-        asx = axd + kvx * evx + vix - kdx * dvx
-        asy = ayd + kvy * evy + viy - kdy * dvy
-        asz = azd + kvz * evz + viz - kdz * dvz
-        m, g_, tmax, ttilt, ix, iy, iz, _, _, _, _, _ = self._k  # (no drift terms in PID)
-        w_min, a2_max = self._limits
-        w = asz + g_
-        h2 = asx * asx + asy * asy
-        h_max = w * ttilt
-        a2 = h2 + w * w
-        if w < w_min or h2 > h_max * h_max or a2 > a2_max:
-            u1, phi_r, th_r, sat = thrust_and_angles(asx, asy, asz, psid, m, g_, tmax, ttilt)
-        else:  # no limit acts: thrust_and_angles' own arithmetic
-            sat = False
-            cp = cos(psid)
-            sp = sin(psid)
-            th_r = atan((asx * cp + asy * sp) / w)
-            phi_r = atan(cos(th_r) * (asx * sp - asy * cp) / w)
-            u1 = m * sqrt(a2)
-        # command filter on (phi_d, theta_d): CommandFilter.update written out; its new state
-        # is stored only once the command is known to be finite (no undo needed)
-        fs = self._fs
-        if fs is None:  # first sample: at rest on its input
-            phid, dphid, ddphid, thd, dthd, ddthd = phi_r, 0.0, 0.0, th_r, 0.0, 0.0
-        else:
-            fdt, ewt, wdt, wn, nwn = self._fk
-            if dt != fdt:
-                ewt, wdt = self._filter_constants(dt)
-            xp, vp, xt, vt = fs
-            e0 = xp - phi_r
-            b = vp + wn * e0
-            e1 = (e0 + b * dt) * ewt
-            dphid = (vp - wdt * b) * ewt
-            e0 = xt - th_r
-            b = vt + wn * e0
-            e2 = (e0 + b * dt) * ewt
-            dthd = (vt - wdt * b) * ewt
-            phid = phi_r + e1
-            thd = th_r + e2
-            ddphid = nwn * (wn * e1 + 2.0 * dphid)
-            ddthd = nwn * (wn * e2 + 2.0 * dthd)
-
-        # attitude P -> body-rate setpoint
-        kaf, kat, kas, lp, lq, lr, nlp, nlq, nlr, kp_, kq_, kr_, dp_, dq_, dr_, ffp, ffq, ffr = self._pa
-        ef = phid - phi
-        et = thd - th
-        es = psid - psi
-        if not -pi <= es < pi:
-            es = wrap_pi(es)
-        rf = dphid + kaf * ef
-        rt = dthd + kat * et
-        rs = dpsid + kas * es
-        p = rf - st * rs
-        p = nlp if p < nlp else lp if p > lp else p
-        q = cf * rt + sf * ct * rs
-        q = nlq if q < nlq else lq if q > lq else q
-        r = cf * ct * rs - sf * rt
-        r = nlr if r < nlr else lr if r > lr else r
-        # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
-        fp = ddphid - st * ddpsid
-        fq = cf * ddthd + sf * ct * ddpsid
-        fr = -sf * ddthd + cf * ct * ddpsid
-
-        # rate PID + feed-forward -> moments
-        rip, riq, rir = self._ri
-        ep, eq, er = p - wp, q - wq, r - wrr
-        u2 = ix * (kp_ * ep + rip - dp_ * dwp + ffp * fp)
-        u3 = iy * (kq_ * eq + riq - dq_ * dwq + ffq * fq)
-        u4 = iz * (kr_ * er + rir - dr_ * dwr + ffr * fr)
-
-        if not isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
-            return self._hold(state, reference, "command")  # finite but absurd inputs overflowed
-
-        # yaw gives way first, then omega_r for the next update: RotorModel.shape written out
-        ikp, ikl, icd, top, top4 = self._rk
-        a = u1 * ikp
-        b = u2 * ikl
-        c = u3 * ikl
-        d = u4 * icd
-        ab2 = 2.0 * (b if b > 0.0 else -b)
-        ac2 = 2.0 * (c if c > 0.0 else -c)
-        lo = a + ac2 - top4
-        lo2 = ab2 - a
-        if lo2 > lo:
-            lo = lo2
-        hi = a - ac2
-        hi2 = top4 - a - ab2
-        if hi2 < hi:
-            hi = hi2
-        if not lo <= d <= hi:
-            sat = True
-            d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
-            u4 = d / icd
-        s24 = 0.5 * (a + d)
-        s13 = 0.5 * (a - d)
-        w1 = 0.5 * (s13 - c)
-        w2 = 0.5 * (s24 - b)
-        w3 = 0.5 * (s13 + c)
-        w4 = 0.5 * (s24 + b)
-        if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
-                or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
-            sat = True  # a rotor out of range: clipped as the vehicle's mixer does
-            w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
-            w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
-            w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
-            w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
-        wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
-        if not isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
-            return self._hold(state, reference, "command")
-        if not sat:  # anti-windup: integrate only on commands the vehicle can follow
-            ivx, ivy, ivz, vlim, nvlim, irp, irq, irr, rlim, nrlim = self._pi
-            vix += ivx * evx * dt
-            viy += ivy * evy * dt
-            viz += ivz * evz * dt
-            self._vi = (nvlim if vix < nvlim else vlim if vix > vlim else vix,
-                        nvlim if viy < nvlim else vlim if viy > vlim else viy,
-                        nvlim if viz < nvlim else vlim if viz > vlim else viz)
-            rip += irp * ep * dt
-            riq += irq * eq * dt
-            rir += irr * er * dt
-            self._ri = (nrlim if rip < nrlim else rlim if rip > rlim else rip,
-                        nrlim if riq < nrlim else rlim if riq > rlim else riq,
-                        nrlim if rir < nrlim else rlim if rir > rlim else rir)
-        self._dv = (dvx, dvy, dvz, dwp, dwq, dwr)
-        self._prev = (vx, vy, vz, wp, wq, wrr)
-        cmd = new_command(u1, (u2, u3, u4), (phid, thd, psid), (p, q, r), DIAG_SAT if sat else DIAG_OK)
-        self._fs = (phid, dphid, thd, dthd)
-        self._wr = wr
-        self._last = cmd
-        self._sat = sat
-        self._held = False
-        self._dt = dt
-        self._updates += 1
-        return cmd
+        m = self._mem
+        return ControllerStatus(**self._status_common(), integrators=tuple(m[B_VI:B_VI + 6].tolist()))

@@ -1,0 +1,252 @@
+"""The compiled building blocks every control law shares, and the flat-array layout of a law.
+
+Each law (controllers/bsc.py, absmc.py, pid.py) is written once, as a numba function over flat
+float64 arrays, and called from three places: its thin Python class (`update(state, reference,
+dt) -> Command`, the companion's path), the compiled offline flight loop
+(quadlink.offline.engine) and, through it, the sweep. The plain Python laws of
+tests/test_controllers_reference.py, built from controllers.common's building blocks, pin
+every compiled law bit for bit.
+
+Arrays of a law:
+    inp[24]  state (pos, vel, euler, euler rates: 12) then reference (pos, vel, acc: 9,
+             yaw, yaw rate, yaw acceleration)
+    g[]      gains: the model block (G_*, from `model_block`) then the law's own gains
+    mem[]    memory: the common block (M_*: command filter, omega_r, last output, counters)
+             then the law's own estimates or integrators
+    out[NOUT] the command (O_*)
+A law returns OK, or HELD_INPUT / HELD_COMMAND (non-finite input, or a command that overflowed:
+out holds the last safe command, memory unchanged but M_HELD), or RAISE_INPUT / RAISE_COMMAND
+when there is no earlier command to hold (the caller raises NonFiniteInput or ends the flight).
+
+numba compiles each function on first use and caches the machine code (cache=True); see
+docs/performance.md for what the first run costs.
+"""
+from __future__ import annotations
+
+import math
+from math import atan, cos, exp, sin, sqrt
+
+from numba import njit
+
+from .params import ModelParams
+
+LIFT_MIN_FRACTION = 0.1  # controllers.common.LIFT_MIN_FRACTION (test pinned)
+DT_MIN_S = 1.25e-4
+DT_MAX_S = 0.02
+
+# return codes
+OK, HELD_INPUT, HELD_COMMAND, RAISE_INPUT, RAISE_COMMAND = 0, 1, 2, 3, 4
+
+# inp
+I_STATE, I_REF = 0, 12
+N_INP = 24
+
+# out
+O_U1, O_U2, O_U3, O_U4, O_PHID, O_THD, O_PSID, O_P, O_Q, O_R, O_SAT = range(11)
+O_SLIDING, O_C1, O_RHO = 11, 17, 23
+NOUT = 29
+
+# model block of g
+(G_M, G_G, G_TMAX, G_TTILT, G_IX, G_IY, G_IZ, G_CG1, G_CG2, G_CG3, G_JR1, G_JR2, G_WMIN,
+ G_A2MAX, G_IKP, G_IKL, G_ICD, G_TOP, G_TOP4, G_WN, G_NWN) = range(21)
+G_KFM, G_KAI = 21, 24
+G_LAW = 27
+
+# common block of mem
+M_HAS_FS, M_FS, M_WR, M_UPDATES, M_DT, M_HELD, M_SAT, M_HAS_LAST = 0, 1, 5, 6, 7, 8, 9, 10
+M_LAST = 11
+M_LAW = M_LAST + NOUT
+
+
+def model_block(model: ModelParams) -> list:
+    """The model constants a law uses, computed as the Python laws always did (same floats)."""
+    m = model
+    thrust_max = m.thrust_max_n
+    a_max = thrust_max / m.mass_kg
+    w2_max = m.rotor_speed_max_rad_s ** 2
+    ix, iy, iz = m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2
+    return [m.mass_kg, m.g_m_s2, thrust_max, math.tan(m.tilt_max_rad), ix, iy, iz,
+            (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz, m.jr_kg_m2 / ix, m.jr_kg_m2 / iy,
+            LIFT_MIN_FRACTION * m.g_m_s2, a_max * a_max,
+            1.0 / m.kp_n_s2, 1.0 / (m.kp_n_s2 * m.arm_m), 1.0 / m.cd_nm_s2, w2_max, 4.0 * w2_max,
+            0.0, 0.0, *m.drag_over_mass(), *m.drag_over_inertia()]
+
+
+@njit(cache=True)
+def clamp_dt(dt):
+    if not dt >= DT_MIN_S:  # also NaN
+        return DT_MIN_S
+    if dt > DT_MAX_S:
+        return DT_MAX_S
+    return dt
+
+
+@njit(cache=True)
+def wrap_pi(a):
+    if -math.pi <= a < math.pi:
+        return a
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def inputs_finite(inp):
+    """The sum of the 24 inputs, in the Python laws' order (an overflowing sum counts too)."""
+    s = inp[0]
+    for i in range(1, N_INP):
+        s = s + inp[i]
+    return math.isfinite(s)
+
+
+@njit(cache=True)
+def thrust_and_angles(v1, v2, v3, psid, g):
+    """Paper eqs. 10 and 20 with SPEC departure 8's limits (controllers.common.thrust_and_angles,
+    which documents them). Returns (u1 [N], phi_d, theta_d [rad], saturated)."""
+    m = g[G_M]
+    w = v3 + g[G_G]
+    h2 = v1 * v1 + v2 * v2
+    h_max = w * g[G_TTILT]
+    a2 = h2 + w * w
+    if not (w < g[G_WMIN] or h2 > h_max * h_max or a2 > g[G_A2MAX]):  # no limit acts
+        cp = cos(psid)
+        sp = sin(psid)
+        th_r = atan((v1 * cp + v2 * sp) / w)
+        phi_r = atan(cos(th_r) * (v1 * sp - v2 * cp) / w)
+        return m * sqrt(a2), phi_r, th_r, False
+    sat = False
+    w = v3 + g[G_G]
+    w_min = LIFT_MIN_FRACTION * g[G_G]
+    if w < w_min:
+        w = w_min
+        sat = True
+    h2 = v1 * v1 + v2 * v2
+    h_max = w * g[G_TTILT]
+    if h2 > h_max * h_max:
+        k = h_max / sqrt(h2)
+        v1 *= k
+        v2 *= k
+        h2 = h_max * h_max
+        sat = True
+    a_max = g[G_TMAX] / m
+    a2 = h2 + w * w
+    if a2 > a_max * a_max:
+        sat = True
+        if w >= a_max:
+            w = a_max
+            v1 = 0.0
+            v2 = 0.0
+        else:
+            k = sqrt(a_max * a_max - w * w) / sqrt(h2)
+            v1 *= k
+            v2 *= k
+        a2 = a_max * a_max
+    cp, sp = cos(psid), sin(psid)
+    theta_d = atan((v1 * cp + v2 * sp) / w)
+    phi_d = atan(cos(theta_d) * (v1 * sp - v2 * cp) / w)
+    return m * sqrt(a2), phi_d, theta_d, sat
+
+
+@njit(cache=True)
+def command_filter(mem, phi_r, th_r, dt, g):
+    """The critically damped filter on (phi_d, theta_d) (controllers.common.CommandFilter):
+    returns (phi, phi_dot, phi_ddot, theta, theta_dot, theta_ddot); `commit` stores it."""
+    if mem[M_HAS_FS] == 0.0:  # first sample: at rest on its input
+        return phi_r, 0.0, 0.0, th_r, 0.0, 0.0
+    wn = g[G_WN]
+    nwn = g[G_NWN]
+    ewt = exp(-wn * dt)
+    wdt = wn * dt
+    xp, vp, xt, vt = mem[M_FS], mem[M_FS + 1], mem[M_FS + 2], mem[M_FS + 3]
+    e0 = xp - phi_r
+    b = vp + wn * e0
+    e1 = (e0 + b * dt) * ewt
+    dphid = (vp - wdt * b) * ewt
+    e0 = xt - th_r
+    b = vt + wn * e0
+    e2 = (e0 + b * dt) * ewt
+    dthd = (vt - wdt * b) * ewt
+    return (phi_r + e1, dphid, nwn * (wn * e1 + 2.0 * dphid),
+            th_r + e2, dthd, nwn * (wn * e2 + 2.0 * dthd))
+
+
+@njit(cache=True)
+def rotor_shape(u1, u2, u3, u4, g, sat):
+    """Yaw gives way first, then omega_r from the clipped rotor speeds (RotorModel.shape).
+    Returns (u4, omega_r, saturated)."""
+    icd = g[G_ICD]
+    top = g[G_TOP]
+    top4 = g[G_TOP4]
+    a = u1 * g[G_IKP]
+    b = u2 * g[G_IKL]
+    c = u3 * g[G_IKL]
+    d = u4 * icd
+    ab2 = 2.0 * (b if b > 0.0 else -b)
+    ac2 = 2.0 * (c if c > 0.0 else -c)
+    lo = a + ac2 - top4
+    lo2 = ab2 - a
+    if lo2 > lo:
+        lo = lo2
+    hi = a - ac2
+    hi2 = top4 - a - ab2
+    if hi2 < hi:
+        hi = hi2
+    if not lo <= d <= hi:
+        sat = True
+        d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
+        u4 = d / icd
+    s24 = 0.5 * (a + d)
+    s13 = 0.5 * (a - d)
+    w1 = 0.5 * (s13 - c)
+    w2 = 0.5 * (s24 - b)
+    w3 = 0.5 * (s13 + c)
+    w4 = 0.5 * (s24 + b)
+    if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
+            or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
+        sat = True  # a rotor out of range: clipped as the vehicle's mixer does
+        w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
+        w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
+        w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3
+        w4 = 0.0 if w4 < 0.0 else top if w4 > top else w4
+    return u4, sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
+
+
+@njit(cache=True)
+def hold(mem, out, code):
+    """Non-finite input or command: the last safe command again (memory unchanged), or the
+    RAISE_* code when there is none."""
+    if mem[M_HAS_LAST] == 0.0:
+        return code + 2
+    for i in range(NOUT):
+        out[i] = mem[M_LAST + i]
+    mem[M_HELD] = 1.0
+    return code
+
+
+@njit(cache=True)
+def commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt):
+    """A finite command: written to out (and kept as the last safe one), filter and omega_r
+    stored, counters advanced. The law fills its diagnostics in out first."""
+    out[O_U1] = u1
+    out[O_U2] = u2
+    out[O_U3] = u3
+    out[O_U4] = u4
+    out[O_PHID] = phid
+    out[O_THD] = thd
+    out[O_PSID] = psid
+    out[O_P] = p
+    out[O_Q] = q
+    out[O_R] = r
+    out[O_SAT] = 1.0 if sat else 0.0
+    for i in range(NOUT):
+        mem[M_LAST + i] = out[i]
+    mem[M_HAS_LAST] = 1.0
+    mem[M_HAS_FS] = 1.0
+    mem[M_FS] = phid
+    mem[M_FS + 1] = dphid
+    mem[M_FS + 2] = thd
+    mem[M_FS + 3] = dthd
+    mem[M_WR] = wr
+    mem[M_SAT] = 1.0 if sat else 0.0
+    mem[M_HELD] = 0.0
+    mem[M_DT] = dt
+    mem[M_UPDATES] += 1.0
+    return OK
