@@ -173,8 +173,11 @@ def absmc_law(inp, dt, g, mem, out):
     ext = g[A_EXT] != 0.0
 
     # advance the estimates over the last interval (forward Euler), then project
-    c1 = mem[B_C1:B_C1 + 6].copy()
-    rho = mem[B_RHO:B_RHO + 6].copy()
+    c1 = out[O_C1:O_C1 + 6]  # (out as scratch: a hold overwrites it whole)
+    rho = out[O_RHO:O_RHO + 6]
+    for i in range(6):
+        c1[i] = mem[B_C1 + i]
+        rho[i] = mem[B_RHO + i]
     if mem[B_ADAPT] != 0.0:
         for i in range(6):  # c1_hat only grows (r |S| >= 0), so only its upper bound can act
             c = c1[i] + dt * mem[B_C1DOT + i]
@@ -267,13 +270,11 @@ def absmc_law(inp, dt, g, mem, out):
                 mem[B_RHODOT + i] = g[A_NGAM + i] * s6[i] * reg[i]
     for i in range(6):
         out[O_SLIDING + i] = s6[i]
-        out[O_C1 + i] = c1[i]
         mem[B_C1 + i] = c1[i]
         if ext:
-            out[O_RHO + i] = rho[i]
             mem[B_RHO + i] = rho[i]
         else:
-            out[O_RHO + i] = math.nan
+            rho[i] = math.nan
     return commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt)
 
 

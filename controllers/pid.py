@@ -23,7 +23,6 @@ import math
 from dataclasses import dataclass
 from math import cos, exp, isfinite, pi, sin, sqrt
 
-import numpy as np
 from numba import njit
 
 from .common import ControllerStatus
@@ -114,10 +113,9 @@ def pid_law(inp, dt, g, mem, out):
     # low-passed measured derivatives for the D terms
     a = exp(g[P_LPF] * dt)
     b = (1.0 - a) / dt
-    dv = np.zeros(6)
-    if mem[B_HAS_PREV] != 0.0:
-        for i in range(6):
-            dv[i] = a * mem[B_DV + i] + b * (meas[i] - mem[B_PREV + i])
+    dv = out[O_SLIDING:O_SLIDING + 6]  # (out as scratch: set to NaN or overwritten by a hold)
+    for i in range(6):
+        dv[i] = a * mem[B_DV + i] + b * (meas[i] - mem[B_PREV + i]) if mem[B_HAS_PREV] != 0.0 else 0.0
 
     # position P -> velocity setpoint (PX4: feed-forward plus P, then limited)
     vsx = vxd + g[P_POS] * (xd - x)

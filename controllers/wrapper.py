@@ -93,6 +93,18 @@ class ControllerBase:
         """(g, mem): the law's gains and memory, for a compiled caller (the offline engine)."""
         return self._g, self._mem
 
+    def sync(self) -> None:
+        """After a compiled caller (the offline engine) moved the memory on: the last safe
+        command as a Command again, for the hold policy."""
+        m = self._mem
+        if not m[K.M_HAS_LAST]:
+            self._last = None
+            return
+        last = self._command((0, *m[K.M_LAST:K.M_LAST + K.NOUT].tolist()))
+        if m[K.M_HELD]:
+            last = dataclasses.replace(last, diag=dataclasses.replace(last.diag, held=True))
+        self._last = last
+
     def update(self, state: State, reference: Reference, dt: float) -> Command:
         """One control step: state and reference at this instant, dt [s] since the last."""
         r = reference

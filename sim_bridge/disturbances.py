@@ -157,3 +157,50 @@ def from_config(table: dict | None, where: str = "disturbance"):
             axis_terms.append((amp, w, ph))
         terms.append(tuple(axis_terms))
     return SineSum(_vec6(table, "offset", where), tuple(terms))
+
+
+def _parts(d) -> list | None:
+    """(kind, value[6], t_start, t_end, terms per axis) for each summed part, or None when d
+    is not one of the models above."""
+    if d is None or isinstance(d, NoDisturbance):
+        return []
+    if isinstance(d, Sum):
+        # the sum of sums is the sum of their parts, in order: 0 + a + b + c either way
+        out = []
+        for part in d.parts:
+            sub = _parts(part)
+            if sub is None:
+                return None
+            out += sub
+        return out
+    if type(d) is Constant:
+        return [(0, tuple(d.value), 0.0, 0.0, ((),) * 6)]
+    if type(d) is SineSum:
+        return [(0, tuple(d.offset), 0.0, 0.0, tuple(tuple(t) for t in d.terms))]
+    if type(d) is StepGust:
+        return [(1, tuple(d.value), d.t_start_s, d.t_end_s, ((),) * 6)]
+    if type(d) is BandLimitedRandom:
+        return [(0, ZERO6, 0.0, 0.0, d._terms)]
+    return None
+
+
+def compile_disturbance(d):
+    """The model d as arrays for the compiled physics (sim_bridge.kernel.disturbance):
+    (parts, idx, terms), or None when d is some other callable (then it is called)."""
+    import numpy as np
+    parts = _parts(d)
+    if parts is None:
+        return None
+    rows = np.zeros((len(parts), 9))
+    idx = [0]
+    terms = []
+    for p, (kind, value, t0, t1, axis_terms) in enumerate(parts):
+        if len(value) != 6 or len(axis_terms) != 6:
+            return None
+        rows[p, 0] = kind
+        rows[p, 1:7] = value
+        rows[p, 7], rows[p, 8] = t0, t1
+        for axis in axis_terms:
+            terms += [(float(a), float(w), float(ph)) for a, w, ph in axis]
+            idx.append(len(terms))
+    return rows, np.array(idx, dtype=np.int64), np.array(terms, dtype=np.float64).reshape(-1, 3)

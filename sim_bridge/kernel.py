@@ -28,6 +28,7 @@ N_VEHICLE = 25
 # physics state: x[12], t, landed, crash code, crash t, crash value, applied (u1..u4, omega_r), saturated
 S_X, S_T, S_LANDED, S_CRASH, S_CRASH_T, S_CRASH_V, S_U, S_SAT = 0, 12, 13, 14, 15, 16, 17, 22
 N_STATE = 23
+N_WORK = 36  # scratch of rk4 and physics_step
 CRASH_NONE, CRASH_NONFINITE, CRASH_SPEED, CRASH_TILT, CRASH_FLIP = 0, 1, 2, 3, 4
 
 
@@ -107,31 +108,27 @@ def _acc(P, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, a, b2, b3, b4, jw1, jw2, 
 @njit(cache=True)
 def rk4(x, u, h, d, P, xo):
     """One RK4 step of x with u = (u1..u4, omega_r) held; d[0:6], d[6:12], d[12:18] the
-    disturbance at t, t + h/2, t + h. Result in xo. Positions and angles, whose derivatives
+    disturbance at t, t + h/2, t + h. Result in xo[0:12] (xo[12:36] is scratch). Positions and angles, whose derivatives
     are state, as x0 + h v0 + h^2/6 (a1 + a2 + a3) (the same scheme, fewer operations)."""
     x0, y0, z0, vx, vy, vz, f0, t0, s0, df, dt_, ds = (x[0], x[1], x[2], x[3], x[4], x[5], x[6],
                                                        x[7], x[8], x[9], x[10], x[11])
     a, b2, b3, b4 = u[0] * P[V_IM], u[1] * P[V_IIX], u[2] * P[V_IIY], u[3] * P[V_IIZ]
     jw1, jw2 = P[V_J1] * u[4], P[V_J2] * u[4]
     hh = 0.5 * h
-    k = np.empty((4, 6))
-    _acc(P, vx, vy, vz, f0, t0, s0, df, dt_, ds, a, b2, b3, b4, jw1, jw2, d, 0, k[0])
-    k1 = k[0]
+    k1, k2, k3, k4 = xo[12:18], xo[18:24], xo[24:30], xo[30:36]
+    _acc(P, vx, vy, vz, f0, t0, s0, df, dt_, ds, a, b2, b3, b4, jw1, jw2, d, 0, k1)
     f2, t2, s2 = f0 + hh * df, t0 + hh * dt_, s0 + hh * ds
     df2, dt2, ds2 = df + hh * k1[3], dt_ + hh * k1[4], ds + hh * k1[5]
     _acc(P, vx + hh * k1[0], vy + hh * k1[1], vz + hh * k1[2], f2, t2, s2, df2, dt2, ds2,
-         a, b2, b3, b4, jw1, jw2, d, 6, k[1])
-    k2 = k[1]
+         a, b2, b3, b4, jw1, jw2, d, 6, k2)
     f3, t3, s3 = f0 + hh * df2, t0 + hh * dt2, s0 + hh * ds2
     df3, dt3, ds3 = df + hh * k2[3], dt_ + hh * k2[4], ds + hh * k2[5]
     _acc(P, vx + hh * k2[0], vy + hh * k2[1], vz + hh * k2[2], f3, t3, s3, df3, dt3, ds3,
-         a, b2, b3, b4, jw1, jw2, d, 6, k[2])
-    k3 = k[2]
+         a, b2, b3, b4, jw1, jw2, d, 6, k3)
     f4, t4, s4 = f0 + h * df3, t0 + h * dt3, s0 + h * ds3
     df4, dt4, ds4 = df + h * k3[3], dt_ + h * k3[4], ds + h * k3[5]
     _acc(P, vx + h * k3[0], vy + h * k3[1], vz + h * k3[2], f4, t4, s4, df4, dt4, ds4,
-         a, b2, b3, b4, jw1, jw2, d, 12, k[3])
-    k4 = k[3]
+         a, b2, b3, b4, jw1, jw2, d, 12, k4)
     h6 = h / 6.0
     hh6 = h * h6
     for i in range(6):
@@ -181,7 +178,7 @@ def tilt_rad(phi, theta):
 @njit(cache=True)
 def physics_step(ps, P, d, dt, xo):
     """Advance the physics state ps by dt with d[0:18] the disturbance over the step (zeros
-    for none). Ground: a landed vehicle whose thrust does not exceed its weight rests level;
+    for none); xo[0:36] is scratch. Ground: a landed vehicle whose thrust does not exceed its weight rests level;
     a touchdown too fast or too tilted, a flip in flight or a non-finite state is a crash,
     after which the state freezes and only the clock runs."""
     if ps[S_CRASH] != 0.0:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from math import sqrt
 
+from .kernel import mix as _mix
 from .params import VehicleParams
 
 
@@ -38,35 +39,9 @@ def mix(u1: float, u2: float, u3: float, u4: float, p: VehicleParams):
     """Command -> what the rotors really give: invert, clip each w_i^2 to [0, w_max^2],
     mix forward. Returns ((u1, u2, u3, u4, omega_r), saturated).
 
-    `rotor_speeds_sq` and `forces_from_speeds_sq` written out (same arithmetic): the vehicle
-    and the offline loop call this once per control tick."""
+    The compiled `kernel.mix` (the one the physics uses), with `rotor_speeds_sq` and
+    `forces_from_speeds_sq` as its plain reference (tests/test_model.py)."""
     kp = p.kp_n_s2
-    kl = kp * p.arm_m
-    cd = p.cd_nm_s2
-    top = p.rotor_speed_max_rad_s ** 2
-    a = u1 / kp
-    b = u2 / kl
-    c = u3 / kl
-    dd = u4 / cd
-    s24 = 0.5 * (a + dd)
-    s13 = 0.5 * (a - dd)
-    w1 = 0.5 * (s13 - c)
-    w2 = 0.5 * (s24 - b)
-    w3 = 0.5 * (s13 + c)
-    w4 = 0.5 * (s24 + b)
-    sat = False
-    if w1 < 0.0 or w1 > top:
-        w1 = 0.0 if w1 < 0.0 else top
-        sat = True
-    if w2 < 0.0 or w2 > top:
-        w2 = 0.0 if w2 < 0.0 else top
-        sat = True
-    if w3 < 0.0 or w3 > top:
-        w3 = 0.0 if w3 < 0.0 else top
-        sat = True
-    if w4 < 0.0 or w4 > top:
-        w4 = 0.0 if w4 < 0.0 else top
-        sat = True
-    wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
-    return (kp * (w1 + w2 + w3 + w4), kl * (w4 - w2), kl * (w3 - w1),
-            cd * (w2 + w4 - w1 - w3), wr), sat
+    *u, sat = _mix(float(u1), float(u2), float(u3), float(u4), kp, kp * p.arm_m, p.cd_nm_s2,
+                   p.rotor_speed_max_rad_s ** 2)
+    return tuple(u), sat

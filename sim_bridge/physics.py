@@ -12,9 +12,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .disturbances import NoDisturbance
-from .dynamics import make_rk4
-from .mixer import mix
+import numpy as np
+
+from . import kernel as K
+from .disturbances import compile_disturbance
 from .params import VehicleParams
 
 
@@ -24,25 +25,32 @@ class Crash:
     reason: str
 
 
+_NO_PARTS = compile_disturbance(None)
+
+
 class Physics:
+    """The physics state lives in one float array stepped by the compiled `kernel.physics_step`
+    (the offline engine runs the same function for a whole flight)."""
+
     def __init__(self, params: VehicleParams, disturbance=None, dt_s: float = 1e-3,
                  x0=None, t0_s: float = 0.0):
         if not (0.0 < dt_s <= 0.05):
             raise ValueError(f"physics step dt_s must be in (0, 0.05] s, not {dt_s!r}")
         self.p = params
-        self._rk4 = make_rk4(params)
-        self._cos_flip = math.cos(params.flip_tilt_rad)
-        self._weight = params.mass_kg * params.g_m_s2
-        self.disturbance = disturbance
+        self._P = K.vehicle_block(params)
         self.dt_s = dt_s
-        self.t_s = t0_s
-        self.x = tuple(float(v) for v in (x0 if x0 is not None else (0.0,) * 12))
-        if len(self.x) != 12:
+        x = tuple(float(v) for v in (x0 if x0 is not None else (0.0,) * 12))
+        if len(x) != 12:
             raise ValueError("initial state must have 12 entries")
-        self.landed = self.x[2] <= 0.0
+        self._ps = np.zeros(K.N_STATE)
+        self._ps[K.S_X:K.S_X + 12] = x
+        self._ps[K.S_T] = t0_s
+        self._ps[K.S_LANDED] = 1.0 if x[2] <= 0.0 else 0.0
+        self._d = np.zeros(18)
+        self._xo = np.zeros(K.N_WORK)
+        self.x = x
         self.crash: Crash | None = None
-        self.applied = (0.0, 0.0, 0.0, 0.0, 0.0)  # (u1..u4, omega_r) the rotors really give
-        self.saturated = False
+        self.disturbance = disturbance
         self._cmd = (0.0, 0.0, 0.0, 0.0)
 
     @property
@@ -53,8 +61,31 @@ class Physics:
     @disturbance.setter
     def disturbance(self, d) -> None:
         self._disturbance = d
-        # the stepper's unrolled path is for "no disturbance"; NoDisturbance() is that too
-        self._dist = None if isinstance(d, NoDisturbance) else d
+        # one of sim_bridge.disturbances' models runs compiled; any other callable is
+        # evaluated here, three times a step
+        self._compiled = compile_disturbance(d)
+        self._python_dist = d if self._compiled is None else None
+        self._has_dist = self._compiled is not None and self._compiled[0].shape[0] > 0
+        if self._compiled is None:
+            self._compiled = _NO_PARTS
+        self._d[:] = 0.0
+
+    @property
+    def t_s(self) -> float:
+        return float(self._ps[K.S_T])
+
+    @property
+    def landed(self) -> bool:
+        return bool(self._ps[K.S_LANDED])
+
+    @property
+    def applied(self) -> tuple:
+        """(u1..u4, omega_r) the rotors really give."""
+        return tuple(self._ps[K.S_U:K.S_U + 5].tolist())
+
+    @property
+    def saturated(self) -> bool:
+        return bool(self._ps[K.S_SAT])
 
     def set_command(self, thrust_n: float, mx: float, my: float, mz: float) -> None:
         """Hold (u1, u2, u3, u4) in NWU/FLU from now on. Non-finite values are refused:
@@ -64,42 +95,24 @@ class Physics:
                 if not math.isfinite(v):
                     raise ValueError(f"non-finite actuator command {(thrust_n, mx, my, mz)!r}")
         self._cmd = (thrust_n, mx, my, mz)
-        self.applied, self.saturated = mix(thrust_n, mx, my, mz, self.p)
+        K.set_command(self._ps, self._P, float(thrust_n), float(mx), float(my), float(mz))
 
     def step(self) -> None:
+        ps = self._ps
         if self.crash is not None:
-            self.t_s += self.dt_s
+            ps[K.S_T] += self.dt_s
             return
-        p = self.p
-        u = self.applied
-        if self.landed and u[0] <= self._weight:
-            # Resting on the ground: the legs take the weight, the vehicle stays level.
-            x = self.x
-            self.x = (x[0], x[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, x[8], 0.0, 0.0, 0.0)
-            self.t_s += self.dt_s
-            return
-        x = self._rk4(self.t_s, self.x, u, self.dt_s, self._dist)
-        self.t_s += self.dt_s
-        if not math.isfinite(sum(x)):  # NaN and inf both propagate through the sum
-            self.crash = Crash(self.t_s, "state became non-finite")
-            return
-        if x[2] <= 0.0:
-            tilt = tilt_rad(x[6], x[7])
-            if not self.landed:
-                if -x[5] > p.crash_speed_m_s:
-                    self.crash = Crash(self.t_s, f"touchdown at {-x[5]:.2f} m/s (limit {p.crash_speed_m_s:.2f} m/s)")
-                elif tilt > p.crash_tilt_rad:
-                    self.crash = Crash(self.t_s, f"touchdown tilted {math.degrees(tilt):.0f} deg (limit {math.degrees(p.crash_tilt_rad):.0f} deg)")
-            self.landed = True
-            x = (x[0], x[1], 0.0, x[3], x[4], max(x[5], 0.0)) + x[6:]
-            if self.crash is not None:
-                x = (x[0], x[1], 0.0) + (0.0,) * 3 + x[6:9] + (0.0,) * 3
-        else:
-            self.landed = False
-            if math.cos(x[6]) * math.cos(x[7]) < self._cos_flip:
-                tilt = tilt_rad(x[6], x[7])
-                self.crash = Crash(self.t_s, f"flipped: tilt {math.degrees(tilt):.0f} deg in flight")
-        self.x = x
+        if self._has_dist:
+            parts, idx, terms = self._compiled
+            K.disturbance3(ps[K.S_T], self.dt_s, 0.0, parts, idx, terms, self._d)
+        elif self._python_dist is not None:
+            t, h, f = ps[K.S_T], self.dt_s, self._python_dist
+            self._d[:] = (*f(t), *f(t + 0.5 * h), *f(t + h))
+        K.physics_step(ps, self._P, self._d, self.dt_s, self._xo)
+        self.x = tuple(ps[K.S_X:K.S_X + 12].tolist())
+        if ps[K.S_CRASH]:
+            self.crash = Crash(float(ps[K.S_CRASH_T]),
+                               K.crash_reason(int(ps[K.S_CRASH]), float(ps[K.S_CRASH_V]), self.p))
 
     def run(self, duration_s: float) -> None:
         for _ in range(max(0, round(duration_s / self.dt_s))):

@@ -98,8 +98,8 @@ def test_unrolled_rk4_without_disturbance_equals_reference_rk4(x, u1, u2, u3, u4
 
 @pytest.mark.parametrize("disturbed", [False, True])
 def test_fast_rk4_flies_like_the_reference_rk4_in_closed_loop(disturbed):
-    """make_rk4 rearranges the model (1/m multiplied, gyroscopic terms factored, ...), so its
-    last bits differ from rk4_step's; in a closed loop (absmc-ext, 1 kHz, from a displaced,
+    """The compiled physics rearranges the model (1/m multiplied, gyroscopic terms factored,
+    ...), so its last bits differ from rk4_step's; in a closed loop (absmc-ext, 1 kHz, from a displaced,
     tilted, moving start to hover) the two flights stay at rounding level."""
     from controllers import ModelParams, make_controller
     from controllers.types import Reference, State
@@ -107,19 +107,25 @@ def test_fast_rk4_flies_like_the_reference_rk4_in_closed_loop(disturbed):
                                      "terms": {"phi": [[0.5, 1.3]]}}) if disturbed else None
     x0 = (0.3, -0.2, 1.2, 0.4, -0.3, 0.1, 0.1, -0.05, 0.3, 0.5, -0.4, 0.2)
     ref = Reference((0.0, 0.0, 1.0))
+    top = P.rotor_speed_max_rad_s ** 2
     flights = []
     for fast in (True, False):
         ph = Physics(P, dist, 1e-3, x0=x0)
-        if not fast:
-            ph._rk4 = lambda t, x, u, h, d=None: rk4_step(t, x, u, P, h, d)
         ctrl = make_controller("absmc-ext", ModelParams())
-        xs = []
+        x, t, xs = x0, 0.0, []
         for _ in range(2000):
-            x = ph.x
+            if fast:
+                x = ph.x
             cmd = ctrl.update(State(x[0:3], x[3:6], x[6:9], x[9:12]), ref, 1e-3)
-            ph.set_command(cmd.thrust_n, *cmd.moment_b_nm)
-            ph.step()
-            xs.append(ph.x)
+            if fast:
+                ph.set_command(cmd.thrust_n, *cmd.moment_b_nm)
+                ph.step()
+                x = ph.x
+            else:  # the plain model: reference mixer, rk4_step (the flight stays airborne)
+                w = [min(max(v, 0.0), top) for v in rotor_speeds_sq(cmd.thrust_n, *cmd.moment_b_nm, P)]
+                x = rk4_step(t, x, forces_from_speeds_sq(w, P), P, 1e-3, dist)
+                t += 1e-3
+            xs.append(x)
         flights.append(np.array(xs))
     a, b = flights
     scale = np.maximum(np.max(np.abs(b), axis=0), 1e-3)

@@ -3,6 +3,11 @@
 The controller runs at the scenario's control rate on (optionally delayed and noisy)
 measurements; the physics (sim_bridge.physics, RK4 at 1 kHz, ground contact) holds each command
 until the next tick, exactly as the MAVLink vehicle does.
+
+Two engines fly the same flight: "compiled" (default; quadlink.offline.engine, the whole loop
+in one compiled call) and "python" (this module's loop over Physics and the controller's
+update(), kept as the reference the compiled one is pinned to, and for controllers,
+trajectories or disturbances the compiled engine does not know).
 """
 from __future__ import annotations
 
@@ -10,7 +15,6 @@ import collections
 import gc
 import math
 import time
-from dataclasses import dataclass
 from itertools import chain
 from operator import attrgetter
 
@@ -22,26 +26,10 @@ from sim_bridge.noise import MeasurementNoise
 from sim_bridge.physics import Physics
 
 from quadlink.base.gains import build_controller
-from quadlink.base.metrics import compute_metrics, true_drag_targets
+from quadlink.offline.results import LOG_FIELDS, NAN6, SimResult, finish
 from quadlink.offline.scenarios import Scenario
 
-LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
-              "phi_dot", "theta_dot", "psi_dot",
-              "x_ref", "y_ref", "z_ref", "yaw_ref", "err_m",
-              "thrust_n", "mx_nm", "my_nm", "mz_nm",
-              "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
-              "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
-              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
-NAN6 = (math.nan,) * 6
-
-
-@dataclass
-class SimResult:
-    metrics: dict
-    log: dict  # LOG_FIELDS -> numpy array
-
-    def to_json(self) -> dict:
-        return self.metrics
+ENGINES = ("compiled", "python")
 
 
 def state_from_tuple(x) -> State:
@@ -84,13 +72,41 @@ def build_log(ts, xs, refs, cmds) -> dict:
 def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = None,
              switch: str | None = None, gains_path=None, progress=None, controller=None,
              control_rate_hz: float | None = None, x0=None, trajectory=None,
-             disturbance_t0_s: float = 0.0) -> SimResult:
+             disturbance_t0_s: float = 0.0, engine: str = "compiled") -> SimResult:
     """Run one flight. `progress(t_s)` is called about once per simulated second.
 
     The keyword overrides replay a MAVLink flight offline, like for like: `x0` the vehicle's
     12-state when offboard began (default: at rest on the ground at the origin), `trajectory`
     the anchored reference it flew, `disturbance_t0_s` where the vehicle's disturbance clock
-    stood then, `control_rate_hz` the flight's setpoint rate."""
+    stood then, `control_rate_hz` the flight's setpoint rate. `engine`: "compiled" (a
+    controller, trajectory or disturbance it does not know falls back to "python") or
+    "python"."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(ENGINES)}")
+    kw = dict(duration_s=duration_s, switch=switch, gains_path=gains_path, progress=progress,
+              controller=controller, control_rate_hz=control_rate_hz, x0=x0,
+              trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
+    if engine == "compiled" and _compiled_can_fly(controller, scn):
+        from quadlink.offline.engine import fly
+        return fly(controller_name, scn, **kw)
+    return _simulate_python(controller_name, scn, **kw)
+
+
+def _compiled_can_fly(controller, scn) -> bool:
+    from quadlink.offline.engine import law_of
+    from sim_bridge.disturbances import compile_disturbance
+    if controller is not None:
+        try:
+            law_of(controller)
+        except TypeError:
+            return False
+    return compile_disturbance(scn.disturbance()) is not None
+
+
+def _simulate_python(controller_name: str, scn: Scenario, *, duration_s, switch, gains_path,
+                     progress, controller, control_rate_hz, x0, trajectory,
+                     disturbance_t0_s) -> SimResult:
+    """The reference loop: Physics stepped from Python, the controller's update() per tick."""
     tm = scn.timing
     duration = tm.duration_s if duration_s is None else float(duration_s)
     if not (duration > 0 and math.isfinite(duration)):
@@ -157,21 +173,6 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
         if gc_was_enabled:
             gc.enable()
     log = build_log(ts, xs, refs, cmds)
-    met = compute_metrics(log["t"], log["err_m"],
-                          np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]]),
-                          log["thrust_n"], steady_from_s=tm.steady_from_s,
-                          crashed=phys.crash is not None)
-    d = cmd.diag if cmd is not None else None
-    metrics = {
-        "controller": controller_name,
-        "scenario": scn.name,
-        "switch": getattr(getattr(ctrl, "gains", None), "switch", None),
-        "duration_s": float(log["t"][-1] + dt_ctrl) if ts else 0.0,
-        **met,
-        "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
-                      "rho": list(d.rho) if d and d.rho else None},
-        "true_drag_over_inertia": true_drag_targets(scn),
-        "crash": phys.crash.reason if phys.crash else None,
-        "wall_s": time.perf_counter() - wall0,
-    }
-    return SimResult(metrics, log)
+    rows = np.column_stack([log[f] for f in LOG_FIELDS]) if ts else np.zeros((0, len(LOG_FIELDS)))
+    return finish(controller_name, scn, ctrl, rows, dt_ctrl,
+                  phys.crash.reason if phys.crash else None, wall0)

@@ -1,0 +1,279 @@
+"""The compiled offline engine: a whole flight in one compiled call.
+
+    fly(controller_name, scenario, **overrides) -> SimResult(metrics, log)
+
+Inside one numba function (`_fly`): the trajectory, measurement delay and noise, the control
+law (the same compiled function its Python class calls), the mixer, RK4 physics with the
+disturbance, ground contact and crash detection, and logging into preallocated arrays. Nothing
+crosses into Python until the flight ends (or, with `progress`, once per simulated second).
+It flies exactly what quadlink.offline.simulate's Python loop flies (engine="python", kept as
+the reference): tests/test_engine.py pins the two, and a recording of every scenario's
+metrics, to 1e-9.
+
+The sweep calls `fly` per flight; `simulate` calls it by default.
+"""
+from __future__ import annotations
+
+import math
+import random
+import sys
+import time
+
+import numpy as np
+from numba import njit
+
+import controllers
+from controllers import kernel as CK
+from controllers.absmc import ABSMC, absmc_law
+from controllers.bsc import BSC, bsc_law
+from controllers.pid import PID, pid_law
+from sim_bridge import kernel as SK
+from sim_bridge.disturbances import compile_disturbance
+
+from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
+from quadlink.offline.results import SimResult, finish
+
+LAW_BSC, LAW_ABSMC, LAW_PID = 0, 1, 2
+# log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)
+L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT = (0, 1, 13, 16, 17, 18, 22,
+                                                                        25, 28, 34, 40)
+N_LOG = 41
+# run state: next step, rows written, noise draws used, stop (0 running, 1 the law had nothing
+# to hold, 2 crashed, 3 done)
+R_K, R_ROWS, R_NOISE, R_STOP = 0, 1, 2, 3
+STOP_RAISE, STOP_CRASH, STOP_DONE = 1, 2, 3
+
+
+def law_of(ctrl) -> int:
+    if isinstance(ctrl, BSC):
+        return LAW_BSC
+    if isinstance(ctrl, ABSMC):
+        return LAW_ABSMC
+    if isinstance(ctrl, PID):
+        return LAW_PID
+    raise TypeError(f"the compiled engine flies controllers.{', '.join(controllers.NAMES)}, "
+                    f"not {type(ctrl).__name__}; use engine='python'")
+
+
+@njit(cache=True)
+def _law(law, inp, dt, g, mem, out):
+    if law == LAW_BSC:
+        return bsc_law(inp, dt, g, mem, out)
+    if law == LAW_ABSMC:
+        return absmc_law(inp, dt, g, mem, out)
+    return pid_law(inp, dt, g, mem, out)
+
+
+@njit(cache=True)
+def _gauss_pairs(u, z):
+    """CPython's random.gauss (Box-Muller on two random() draws, the second value kept for
+    the next call) on a stream of uniforms u: z[2j], z[2j + 1] from u[2j], u[2j + 1]."""
+    two_pi = 2.0 * math.pi
+    for j in range(u.shape[0] // 2):
+        x2pi = u[2 * j] * two_pi
+        g2rad = math.sqrt(-2.0 * math.log(1.0 - u[2 * j + 1]))
+        z[2 * j] = math.cos(x2pi) * g2rad
+        z[2 * j + 1] = math.sin(x2pi) * g2rad
+
+
+@njit(cache=True)
+def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, every, dt,
+         dt_ctrl, delay, n_steps, k_end, run, ring, log):
+    """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
+    flight's progress is in run, ps, mem and log."""
+    inp = np.zeros(CK.N_INP)
+    out = np.zeros(CK.NOUT)
+    d = np.zeros(18)
+    xo = np.zeros(SK.N_WORK)
+    has_dist = parts.shape[0] > 0
+    noisy = sig.shape[0] > 0
+    k = int(run[R_K])
+    rows = int(run[R_ROWS])
+    nz = int(run[R_NOISE])
+    slots = delay + 1
+    while k < k_end:
+        if delay > 0:
+            for i in range(12):
+                ring[k % slots, i] = ps[i]
+        if k % every == 0:
+            t = ps[SK.S_T]
+            src = k - delay if k >= delay else 0
+            for i in range(12):
+                inp[i] = ring[src % slots, i] if delay > 0 else ps[i]
+            if noisy:
+                for i in range(12):
+                    if sig[i] != 0.0:
+                        inp[i] = inp[i] + (0.0 + z[nz] * sig[i])
+                        nz += 1
+            reference(traj, table, rows, t, inp)
+            code = _law(law, inp, dt_ctrl, g, mem, out)
+            if code >= CK.RAISE_INPUT:
+                run[R_STOP] = STOP_RAISE
+                break
+            SK.set_command(ps, P, out[CK.O_U1], out[CK.O_U2], out[CK.O_U3], out[CK.O_U4])
+            row = log[rows]
+            row[L_T] = t
+            for i in range(12):
+                row[L_X + i] = ps[i]
+            for i in range(3):
+                row[L_REF + i] = inp[CK.I_REF + i]
+            row[L_YAW] = inp[CK.I_REF + 9]
+            for i in range(4):
+                row[L_U + i] = out[CK.O_U1 + i]
+            for i in range(3):
+                row[L_ATT + i] = out[CK.O_PHID + i]
+                row[L_RATE + i] = out[CK.O_P + i]
+            for i in range(6):
+                row[L_C1 + i] = out[CK.O_C1 + i]
+                row[L_RHO + i] = out[CK.O_RHO + i]
+            row[L_SAT] = out[CK.O_SAT]
+            rows += 1
+        if has_dist and ps[SK.S_CRASH] == 0.0:
+            SK.disturbance3(ps[SK.S_T], dt, t0_dist, parts, idx, terms, d)
+        SK.physics_step(ps, P, d, dt, xo)
+        k += 1
+        if ps[SK.S_CRASH] != 0.0:
+            run[R_STOP] = STOP_CRASH
+            break
+    if k >= n_steps and run[R_STOP] == 0.0:
+        run[R_STOP] = STOP_DONE
+    run[R_K] = k
+    run[R_ROWS] = rows
+    run[R_NOISE] = nz
+
+
+def noise_stream(spec, n_draws: int):
+    """(sigmas[12] or empty, z[n_draws]): the standard normals MeasurementNoise would draw, in
+    order (CPython's Mersenne Twister state carried into numpy's, then Box-Muller compiled)."""
+    if spec.is_zero:
+        return np.zeros(0), np.zeros(0)
+    s = spec
+    sig = np.array((s.pos_m,) * 3 + (s.vel_m_s,) * 3 + (s.angle_rad,) * 3 + (s.rate_rad_s,) * 3)
+    st = random.Random(spec.seed).getstate()[1]
+    rs = np.random.RandomState()
+    rs.set_state(("MT19937", np.array(st[:624], dtype=np.uint32), st[624]))
+    n_pairs = (n_draws + 1) // 2
+    z = np.zeros(2 * n_pairs)
+    _gauss_pairs(rs.random_sample(2 * n_pairs), z)
+    return sig, z
+
+
+def control_times(n_steps: int, every: int, dt_s: float, t0_s: float = 0.0) -> list:
+    """The physics clock at each control instant, accumulated step by step as Physics does."""
+    out, t = [], t0_s
+    for k in range(n_steps):
+        if k % every == 0:
+            out.append(t)
+        t += dt_s
+    return out
+
+
+_announced = False
+
+
+def _announce_compile(fn, args) -> None:
+    """Run fn(*args); on the first call in a process, say on stderr (one line) when it had to
+    compile rather than load the cached machine code, and how long that took."""
+    global _announced
+    if _announced:
+        fn(*args)
+        return
+    _announced = True
+    t0 = time.perf_counter()
+    fn(*args)
+    stats = getattr(fn, "stats", None)
+    if stats is not None and stats.cache_misses:
+        print(f"quadlink: compiled the flight engine in {time.perf_counter() - t0:.1f} s "
+              f"(first run only: the machine code is cached for the next runs)",
+              file=sys.stderr, flush=True)
+
+
+class Flight:
+    """One flight's arrays, ready for `_fly`: built from a scenario, a controller and the
+    overrides simulate() takes (see there)."""
+
+    def __init__(self, ctrl, scn, *, duration_s: float, control_rate_hz: float | None = None,
+                 x0=None, trajectory=None, disturbance_t0_s: float = 0.0):
+        tm = scn.timing
+        self.dt = 1.0 / tm.physics_rate_hz
+        rate = tm.control_rate_hz if control_rate_hz is None else float(control_rate_hz)
+        self.every = max(1, round(tm.physics_rate_hz / rate))
+        self.dt_ctrl = self.every * self.dt
+        self.delay = round(tm.control_delay_s / self.dt)
+        self.n_steps = round(duration_s / self.dt)
+        self.law = law_of(ctrl)
+        self.g, self.mem = ctrl.arrays
+        self.vehicle = scn.true_vehicle
+        self.P = SK.vehicle_block(scn.true_vehicle)
+        self.ps = np.zeros(SK.N_STATE)
+        x = tuple(float(v) for v in (x0 if x0 is not None else (0.0,) * 12))
+        if len(x) != 12:
+            raise ValueError("initial state must have 12 entries")
+        self.ps[:12] = x
+        self.ps[SK.S_LANDED] = 1.0 if x[2] <= 0.0 else 0.0
+        dist = compile_disturbance(scn.disturbance())
+        if dist is None:
+            raise TypeError("the compiled engine flies sim_bridge.disturbances models only; use engine='python'")
+        self.parts, self.idx, self.terms = dist
+        self.t0_dist = float(disturbance_t0_s)
+        traj = scn.trajectory if trajectory is None else trajectory
+        n_ctrl = (self.n_steps + self.every - 1) // self.every
+        self.traj = compile_trajectory(traj)
+        if self.traj is None:
+            self.traj = table_trajectory()
+            self.table = sample_table(traj, control_times(self.n_steps, self.every, self.dt))
+        else:
+            self.table = np.zeros((1, 12))
+        self.sig, self.z = noise_stream(scn.noise, n_ctrl * 12)
+        self.run = np.zeros(4)
+        self.ring = np.zeros((self.delay + 1, 12))
+        self.log = np.zeros((n_ctrl, N_LOG))
+
+    def advance(self, k_end: int) -> None:
+        _announce_compile(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
+                                 self.terms, self.t0_dist, self.traj, self.table, self.sig, self.z,
+                                 self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
+                                 min(k_end, self.n_steps), self.run, self.ring, self.log))
+
+    @property
+    def done(self) -> bool:
+        return self.run[R_STOP] != 0.0
+
+    def rows(self) -> np.ndarray:
+        return self.log[:int(self.run[R_ROWS])]
+
+    def crash(self):
+        """(t_s, reason) or None."""
+        if self.ps[SK.S_CRASH] == 0.0:
+            return None
+        return float(self.ps[SK.S_CRASH_T]), SK.crash_reason(int(self.ps[SK.S_CRASH]),
+                                                            float(self.ps[SK.S_CRASH_V]), self.vehicle)
+
+
+def fly(controller_name: str, scn, *, duration_s: float | None = None, switch: str | None = None,
+        gains_path=None, progress=None, controller=None, control_rate_hz: float | None = None,
+        x0=None, trajectory=None, disturbance_t0_s: float = 0.0) -> SimResult:
+    """One flight, compiled whole: the metrics and log of quadlink.offline.simulate.simulate
+    (same arguments; see there). A `controller` given is flown in place (its memory moves on
+    as if its update() had been called each tick)."""
+    from quadlink.base.gains import build_controller
+    wall0 = time.perf_counter()
+    tm = scn.timing
+    duration = tm.duration_s if duration_s is None else float(duration_s)
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration must be a positive number of seconds, not {duration_s!r}")
+    ctrl = controller or build_controller(controller_name, scn.model, switch=switch, path=gains_path)
+    f = Flight(ctrl, scn, duration_s=duration, control_rate_hz=control_rate_hz, x0=x0,
+               trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
+    if progress is None:
+        f.advance(f.n_steps)
+    else:  # one simulated second at a time
+        per_s = max(1, round(1.0 / f.dt))
+        while not f.done:
+            f.advance(int(f.run[R_K]) + per_s)
+            rows = f.rows()
+            if len(rows):
+                progress(float(rows[-1, L_T]))
+    ctrl.sync()
+    crash = f.crash()
+    return finish(controller_name, scn, ctrl, f.rows(), f.dt_ctrl, crash[1] if crash else None, wall0)

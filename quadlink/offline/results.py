@@ -1,0 +1,66 @@
+"""What a flight gives back, the same whichever engine flew it: the log (LOG_FIELDS -> array)
+and the metrics dict (quadlink.base.metrics plus what was flown)."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadlink.base.metrics import compute_metrics, true_drag_targets
+
+LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
+              "phi_dot", "theta_dot", "psi_dot",
+              "x_ref", "y_ref", "z_ref", "yaw_ref", "err_m",
+              "thrust_n", "mx_nm", "my_nm", "mz_nm",
+              "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
+              "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
+              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
+NAN6 = (math.nan,) * 6
+
+
+@dataclass
+class SimResult:
+    metrics: dict
+    log: dict  # LOG_FIELDS -> numpy array
+
+    def to_json(self) -> dict:
+        return self.metrics
+
+
+def log_from_rows(rows: np.ndarray) -> dict:
+    """LOG_FIELDS -> contiguous column from an (n, len(LOG_FIELDS)) array whose err_m column
+    is filled here, as the tracking error |p - p_ref|."""
+    x = np.ascontiguousarray(rows[:, 1:13])
+    rp = np.ascontiguousarray(rows[:, 13:16])
+    cols = {name: np.ascontiguousarray(rows[:, i]) for i, name in enumerate(LOG_FIELDS)}
+    cols["err_m"] = np.sqrt(np.sum((x[:, :3] - rp) ** 2, axis=1))
+    return cols
+
+
+def finish(controller_name: str, scn, ctrl, rows: np.ndarray, dt_ctrl: float, crash: str | None,
+           wall0: float) -> SimResult:
+    """The SimResult of a flight whose control ticks are `rows` (LOG_FIELDS columns)."""
+    log = log_from_rows(rows)
+    tm = scn.timing
+    met = compute_metrics(log["t"], log["err_m"],
+                          np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]]),
+                          log["thrust_n"], steady_from_s=tm.steady_from_s,
+                          crashed=crash is not None)
+    n = len(rows)
+    c1 = rows[-1, 28:34].tolist() if n else None
+    rho = rows[-1, 34:40].tolist() if n else None
+    metrics = {
+        "controller": controller_name,
+        "scenario": scn.name,
+        "switch": getattr(getattr(ctrl, "gains", None), "switch", None),
+        "duration_s": float(log["t"][-1] + dt_ctrl) if n else 0.0,
+        **met,
+        "estimates": {"c1_hat": c1 if c1 and not math.isnan(c1[0]) else None,
+                      "rho": rho if rho and not math.isnan(rho[0]) else None},
+        "true_drag_over_inertia": true_drag_targets(scn),
+        "crash": crash,
+        "wall_s": time.perf_counter() - wall0,
+    }
+    return SimResult(metrics, log)
