@@ -44,7 +44,7 @@ from numba import njit
 from .common import SWITCHES, ControllerStatus, new_command, new_diagnostics
 from .kernel import (G_CG1, G_CG2, G_CG3, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
                      HELD_COMMAND, HELD_INPUT, M_LAW, M_WR, N_INP, O_C1, O_RHO, O_SLIDING,
-                     clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape,
+                     clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape, split,
                      thrust_and_angles, wrap_pi)
 from .wrapper import ControllerBase
 
@@ -279,15 +279,18 @@ def absmc_law(inp, dt, g, mem, out):
 
 
 @njit(cache=True)
-def absmc_call(inp, dt, g, mem, scr, out):
-    """absmc_law from Python: inputs as a tuple, the command back as a tuple."""
+def absmc_call(inp, dt, buf, n_g, n_mem):
+    """absmc_law from Python (as controllers.bsc.bsc_call), with the sliding surfaces and
+    estimates as three more 6-tuples."""
+    g, mem, scr, out = split(buf, n_g, n_mem)
     for i in range(N_INP):
         scr[i] = inp[i]
     code = absmc_law(scr, dt, g, mem, out)
-    return (code, out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
-            out[9], out[10], out[11], out[12], out[13], out[14], out[15], out[16], out[17],
-            out[18], out[19], out[20], out[21], out[22], out[23], out[24], out[25], out[26],
-            out[27], out[28])
+    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
+            (out[7], out[8], out[9]), out[10] != 0.0,
+            (out[11], out[12], out[13], out[14], out[15], out[16]),
+            (out[17], out[18], out[19], out[20], out[21], out[22]),
+            (out[23], out[24], out[25], out[26], out[27], out[28]))
 
 
 class ABSMC(ControllerBase):
@@ -297,7 +300,7 @@ class ABSMC(ControllerBase):
     _gains_cls = AbsmcGains
     _extended = False
     _call = staticmethod(absmc_call)
-    _n_mem = N_MEM
+    _law_mem = N_MEM
 
     def _law_gains(self, g: AbsmcGains) -> list:
         sign_att = g.switch == "sign"
@@ -342,10 +345,8 @@ class ABSMC(ControllerBase):
         m[B_ADAPT] = 0.0
 
     def _command(self, res):
-        return new_command(res[1], (res[2], res[3], res[4]), (res[5], res[6], res[7]),
-                           (res[8], res[9], res[10]),
-                           new_diagnostics(res[12:18], res[18:24], res[24:30] if self._extended else None,
-                                           bool(res[11]), False))
+        return new_command(res[1], res[2], res[3], res[4],
+                           new_diagnostics(res[6], res[7], res[8] if self._extended else None, res[5], False))
 
     @property
     def c1_hat(self) -> tuple:

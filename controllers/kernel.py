@@ -73,6 +73,13 @@ def model_block(model: ModelParams) -> list:
 
 
 @njit(cache=True)
+def split(buf, n_g, n_mem):
+    """(g, mem, scr, out): the views of a Python-side controller's one array."""
+    a = n_g + n_mem
+    return buf[:n_g], buf[n_g:a], buf[a:a + N_INP], buf[a + N_INP:a + N_INP + NOUT]
+
+
+@njit(cache=True)
 def clamp_dt(dt):
     if not dt >= DT_MIN_S:  # also NaN
         return DT_MIN_S

@@ -28,7 +28,7 @@ from numba import njit
 from .common import ControllerStatus
 from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, N_INP, NOUT,
                      O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape,
-                     thrust_and_angles, wrap_pi)
+                     split, thrust_and_angles, wrap_pi)
 from .wrapper import ControllerBase
 
 
@@ -182,13 +182,14 @@ def pid_law(inp, dt, g, mem, out):
 
 
 @njit(cache=True)
-def pid_call(inp, dt, g, mem, scr, out):
-    """pid_law from Python: inputs as a tuple, the command back as a tuple."""
+def pid_call(inp, dt, buf, n_g, n_mem):
+    """pid_law from Python (as controllers.bsc.bsc_call)."""
+    g, mem, scr, out = split(buf, n_g, n_mem)
     for i in range(N_INP):
         scr[i] = inp[i]
     code = pid_law(scr, dt, g, mem, out)
-    return (code, out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
-            out[9], out[10])
+    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
+            (out[7], out[8], out[9]), out[10] != 0.0)
 
 
 class PID(ControllerBase):
@@ -197,7 +198,7 @@ class PID(ControllerBase):
     name = "pid"
     _gains_cls = PidGains
     _call = staticmethod(pid_call)
-    _n_mem = N_MEM
+    _law_mem = N_MEM
 
     def _law_gains(self, g: PidGains) -> list:
         zmax, xymax = g.vel_max_z_m_s, g.vel_max_xy_m_s

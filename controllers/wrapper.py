@@ -14,6 +14,8 @@ controllers.kernel): the compiled offline loop flies a controller by handing it 
 from __future__ import annotations
 
 import dataclasses
+import sys
+import time
 
 import numpy as np
 from numba import types
@@ -26,16 +28,23 @@ from .types import Command, NonFiniteInput, Reference, State
 
 # every law's Python entry point has this signature: compiled for it once (and cached), then
 # no other, so an int or numpy float in a state converts instead of compiling a new variant
-_F64 = types.float64
-_ARR = types.float64[::1]
-CALL_SIGNATURE = (types.UniTuple(_F64, K.N_INP), _F64, _ARR, _ARR, _ARR, _ARR)
+CALL_SIGNATURE = (types.UniTuple(types.float64, K.N_INP), types.float64, types.float64[::1],
+                  types.int64, types.int64)
 
 
-def prepare(dispatcher) -> None:
-    """Compile (or load from the cache) a law's entry point for CALL_SIGNATURE only."""
+def prepare(dispatcher):
+    """A law's compiled entry point for CALL_SIGNATURE (compiled, or loaded from the cache, on
+    first use). Called directly, not through the dispatcher: choosing among signatures costs
+    more than the law (a tuple of other types is converted by the caller)."""
     if not dispatcher.signatures:
+        t0 = time.perf_counter()
         dispatcher.compile(CALL_SIGNATURE)
         dispatcher.disable_compile()
+        if dispatcher.stats.cache_misses:
+            print(f"controllers: compiled {dispatcher.__name__} in {time.perf_counter() - t0:.1f} s "
+                  f"(first run only: the machine code is cached for the next runs)",
+                  file=sys.stderr, flush=True)
+    return dispatcher.overloads[dispatcher.signatures[0]].entry_point
 
 
 class ControllerBase:
@@ -43,8 +52,8 @@ class ControllerBase:
 
     name = "base"
     _gains_cls = None
-    _call = None  # the law's compiled entry point: (inp tuple, dt, g, mem, scr, out) -> tuple
-    _n_mem = 0  # the law's own memory, after the common block
+    _call = None  # the law's compiled Python entry: (inp tuple, dt, buf, n_g, n_mem) -> tuple
+    _law_mem = 0  # the law's own memory, after the common block
 
     def __init__(self, model: ModelParams, gains=None):
         if not isinstance(model, ModelParams):
@@ -56,11 +65,15 @@ class ControllerBase:
         self._model_block = K.model_block(model)
         self._model_block[K.G_WN] = self._wn
         self._model_block[K.G_NWN] = -self._wn
-        self._mem = np.zeros(K.M_LAW + self._n_mem)
-        self._scr = np.zeros(K.N_INP)
-        self._out = np.zeros(K.NOUT)
+        self._n_g = len(self._model_block) + len(self._law_gains(gains))
+        self._n_mem = K.M_LAW + self._law_mem
+        n = self._n_g + self._n_mem
+        # one array holds gains, memory and the law's scratch (one argument to convert a call)
+        self._buf = np.zeros(n + K.N_INP + K.NOUT)
+        self._g = self._buf[:self._n_g]
+        self._mem = self._buf[self._n_g:n]
         self._last: Command | None = None
-        prepare(self._call)
+        self._entry = None
         self.set_gains(gains)
         self._reset_law()
 
@@ -73,7 +86,7 @@ class ControllerBase:
         construction; estimates and integrators are kept (projected onto new bounds)."""
         self._check_gains(gains)
         self.gains = gains
-        self._g = np.array(self._model_block + self._law_gains(gains), dtype=np.float64)
+        self._g[:] = self._model_block + self._law_gains(gains)
 
     def _law_gains(self, gains) -> list:
         raise NotImplementedError
@@ -100,7 +113,9 @@ class ControllerBase:
         if not m[K.M_HAS_LAST]:
             self._last = None
             return
-        last = self._command((0, *m[K.M_LAST:K.M_LAST + K.NOUT].tolist()))
+        o = m[K.M_LAST:K.M_LAST + K.NOUT].tolist()
+        last = self._command((0, o[0], tuple(o[1:4]), tuple(o[4:7]), tuple(o[7:10]), bool(o[10]),
+                              tuple(o[11:17]), tuple(o[17:23]), tuple(o[23:29])))
         if m[K.M_HELD]:
             last = dataclasses.replace(last, diag=dataclasses.replace(last.diag, held=True))
         self._last = last
@@ -108,23 +123,27 @@ class ControllerBase:
     def update(self, state: State, reference: Reference, dt: float) -> Command:
         """One control step: state and reference at this instant, dt [s] since the last."""
         r = reference
+        entry = self._entry or self._prepare()
         try:
-            res = self._call(state.pos_w_m + state.vel_w_m_s + state.euler_rad + state.euler_rate_rad_s
-                             + r.pos_w_m + r.vel_w_m_s + r.acc_w_m_s2
-                             + (r.yaw_rad, r.yaw_rate_rad_s, r.yaw_acc_rad_s2),
-                             dt, self._g, self._mem, self._scr, self._out)
-        except TypeError:  # not float tuples (lists, strings, None): converted or refused
-            res = self._call(self._as_floats(state, reference), self._as_float(dt),
-                             self._g, self._mem, self._scr, self._out)
+            res = entry(state.pos_w_m + state.vel_w_m_s + state.euler_rad + state.euler_rate_rad_s
+                        + r.pos_w_m + r.vel_w_m_s + r.acc_w_m_s2
+                        + (r.yaw_rad, r.yaw_rate_rad_s, r.yaw_acc_rad_s2),
+                        dt, self._buf, self._n_g, self._n_mem)
+        except (TypeError, ValueError):  # not float tuples (lists, strings, None): converted or refused
+            res = entry(self._as_floats(state, reference), self._as_float(dt),
+                        self._buf, self._n_g, self._n_mem)
         if res[0]:
             return self._hold(state, reference, res[0])
         cmd = self._command(res)
         self._last = cmd
         return cmd
 
+    def _prepare(self):
+        self._entry = prepare(self._call)
+        return self._entry
+
     def _command(self, res) -> Command:
-        return new_command(res[1], (res[2], res[3], res[4]), (res[5], res[6], res[7]),
-                           (res[8], res[9], res[10]), DIAG_SAT if res[11] else DIAG_OK)
+        return new_command(res[1], res[2], res[3], res[4], DIAG_SAT if res[5] else DIAG_OK)
 
     @staticmethod
     def _as_float(v) -> float:
