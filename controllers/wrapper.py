@@ -73,7 +73,7 @@ class ControllerBase:
         self._g = self._buf[:self._n_g]
         self._mem = self._buf[self._n_g:n]
         self._last: Command | None = None
-        self._entry = None
+        self._entry = prepare(self._call)  # now, not in the middle of a flight
         self.set_gains(gains)
         self._reset_law()
 
@@ -123,7 +123,7 @@ class ControllerBase:
     def update(self, state: State, reference: Reference, dt: float) -> Command:
         """One control step: state and reference at this instant, dt [s] since the last."""
         r = reference
-        entry = self._entry or self._prepare()
+        entry = self._entry
         try:
             res = entry(state.pos_w_m + state.vel_w_m_s + state.euler_rad + state.euler_rate_rad_s
                         + r.pos_w_m + r.vel_w_m_s + r.acc_w_m_s2
@@ -137,10 +137,6 @@ class ControllerBase:
         cmd = self._command(res)
         self._last = cmd
         return cmd
-
-    def _prepare(self):
-        self._entry = prepare(self._call)
-        return self._entry
 
     def _command(self, res) -> Command:
         return new_command(res[1], res[2], res[3], res[4], DIAG_SAT if res[5] else DIAG_OK)

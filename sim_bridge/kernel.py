@@ -223,6 +223,24 @@ def physics_step(ps, P, d, dt, xo):
         ps[i] = xo[i]
 
 
+_warm = False
+
+
+def warm() -> None:
+    """Load (or compile) what Physics calls, now rather than mid-flight: the first compiled
+    call of a process costs about a second (numba's start-up), later ones microseconds."""
+    global _warm
+    if _warm:
+        return
+    ps = np.zeros(N_STATE)
+    P = vehicle_block(VehicleParams())
+    d = np.zeros(18)
+    set_command(ps, P, 0.0, 0.0, 0.0, 0.0)
+    disturbance3(0.0, 1e-3, 0.0, np.zeros((0, 9)), np.zeros(1, dtype=np.int64), np.zeros((0, 3)), d)
+    physics_step(ps, P, d, 1e-3, np.zeros(N_WORK))
+    _warm = True
+
+
 def crash_reason(code: int, value: float, p: VehicleParams) -> str:
     """The words Physics has always used for a crash."""
     if code == CRASH_NONFINITE:

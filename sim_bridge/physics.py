@@ -36,6 +36,7 @@ class Physics:
                  x0=None, t0_s: float = 0.0):
         if not (0.0 < dt_s <= 0.05):
             raise ValueError(f"physics step dt_s must be in (0, 0.05] s, not {dt_s!r}")
+        K.warm()
         self.p = params
         self._P = K.vehicle_block(params)
         self.dt_s = dt_s
