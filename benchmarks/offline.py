@@ -1,4 +1,5 @@
-"""Offline figures: controller update, RK4 step, simulate real-time factor, scaling."""
+"""Offline figures: controller update, RK4 step, simulate real-time factor (compiled engine
+against the Python one in the same run), compare, first-run compilation, scaling."""
 from __future__ import annotations
 
 import math
@@ -26,7 +27,7 @@ def controller_rows(quick: bool) -> list[Row]:
         ctrl = build_controller(name, scn.model)
         med, spread = per_call_us(lambda: ctrl.update(state, ref, 1e-3), n)
         rows.append(Row(f"controller update: {name}", "us", med, spread, "empty function call",
-                        empty_us, "<= 10 us", med <= 10.0))
+                        empty_us, "<= 3 us", med <= 3.0))
     return rows
 
 
@@ -51,25 +52,84 @@ def rk4_rows(quick: bool) -> list[Row]:
 
 
 def simulate_rows(quick: bool) -> list[Row]:
-    from scipy.integrate import solve_ivp
+    """`quadlink simulate`'s flight (30 s at 1 kHz, disturbed_unknown_drag) per controller on
+    the compiled engine, warm (compiled earlier in the process), against the Python engine."""
     from quadlink.offline.scenarios import load_scenario
     from quadlink.offline.simulate import simulate
-    from sim_bridge.dynamics import derivative
-    scn = load_scenario("nominal")
+    scn = load_scenario("disturbed_unknown_drag")
     dur = 10.0 if quick else 30.0
-    reps = 1 if quick else 3
-    p = scn.true_vehicle
-    u = (p.mass_kg * p.g_m_s2 * 1.001, 1e-4, -1e-4, 1e-5, 800.0)
-    x0 = (0.0, 0.0, 1.0) + (0.0,) * 9
-    ivp_s, _, _ = repeat_s(lambda: solve_ivp(lambda t, y: derivative(t, y, u, p), (0.0, dur), x0,
-                                             method="RK45", rtol=1e-6, atol=1e-9), reps)
+    reps = 3 if quick else 5
+    simulate("bsc", scn, duration_s=1.0)  # compiled (or loaded from the cache) outside the timing
+    py_s, _, _ = repeat_s(lambda: simulate("absmc-ext", scn, duration_s=dur, engine="python"), 1)
     rows = []
-    for ctrl in ("absmc-ext", "bsc"):
+    for ctrl in ("bsc", "absmc", "absmc-ext", "pid"):
         med, spread, res = repeat_s(lambda: simulate(ctrl, scn, duration_s=dur), reps)
         rtf = dur / med
-        rows.append(Row(f"offline simulate {ctrl}, {dur:.0f} s, 1 kHz ctrl+physics", "x RT", rtf,
-                        rtf * spread / med, "solve_ivp RK45 rtol 1e-6, model only", dur / ivp_s,
-                        ">= 100 x", rtf >= 100.0, {"wall_s": med}))
+        rows.append(Row(f"offline simulate {ctrl}, {dur:.0f} s at 1 kHz, compiled engine", "x RT", rtf,
+                        rtf * spread / med, "Python engine (absmc-ext)", dur / py_s,
+                        ">= 300 x", rtf >= 300.0, {"wall_s": med}))
+    return rows
+
+
+def compare_rows(quick: bool) -> list[Row]:
+    """`quadlink compare --scenario all`: 20 flights (4 controllers x 5 scenarios, 30 s each)
+    through the command's own function, warm; the Python engine's time beside it (full run)."""
+    import argparse
+    import contextlib
+    import io
+    from quadlink.cli.compare import run
+    from quadlink.offline import simulate as sim_mod
+    args = argparse.Namespace(scenario="all", controllers=None, json=True, plot_dir=None)
+
+    def compare():
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            run(args)
+
+    compare()  # warm
+    med, spread, _ = repeat_s(compare, 1 if quick else 3)
+    ref = None
+    if not quick:
+        fast = sim_mod.simulate
+        # (compare's run() takes simulate from its module at call time)
+        sim_mod.simulate = lambda *a, **k: fast(*a, engine="python", **k)
+        try:
+            ref, _, _ = repeat_s(compare, 1)
+        finally:
+            sim_mod.simulate = fast
+    return [Row("quadlink compare --scenario all (20 flights), warm", "s", med, spread,
+                "" if ref is None else "the same on the Python engine", ref, "<= 3 s", med <= 3.0)]
+
+
+def compile_rows(quick: bool) -> list[Row]:
+    """What a first run costs: a fresh process with an empty numba cache (NUMBA_CACHE_DIR set
+    to a new directory) flies 1 s offline (`simulate`, compiling the flight engine) and builds
+    one controller of each kind (the companion's path); then the same again, cached."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    code = ("import time; t = time.perf_counter()\n"
+            "from quadlink.offline.scenarios import load_scenario\n"
+            "from quadlink.offline.simulate import simulate\n"
+            "simulate('bsc', load_scenario('nominal'), duration_s=1.0)\n"
+            "t1 = time.perf_counter()\n"
+            "import controllers\n"
+            "[controllers.make_controller(n, controllers.ModelParams()) for n in controllers.NAMES]\n"
+            "from sim_bridge.physics import Physics; from sim_bridge.params import VehicleParams\n"
+            "Physics(VehicleParams()).step()\n"
+            "print(t1 - t, time.perf_counter() - t1)\n")
+    rows = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("first run (empty cache)", "second run (cached)"):
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                 check=True, timeout=600)
+            wall = time.perf_counter() - t0
+            sim_s, rest_s = map(float, out.stdout.split())
+            rows.append(Row(f"{label}: process, 1 s simulate, 4 controllers, physics", "s", wall, 0.0,
+                            "", None, "", None, {"simulate_s": sim_s, "controllers_and_physics_s": rest_s,
+                                                "stderr": out.stderr.strip()[-300:]}))
     return rows
 
 
@@ -109,8 +169,8 @@ def scaling_rows(quick: bool) -> list[Row]:
 
 
 def tick_rows(quick: bool) -> list[Row]:
-    """What one 1 kHz tick of the offline loop (absmc-ext, nominal) is made of: each piece
-    timed on its own, and the rest (loop, logging, arrays at the end) as the difference."""
+    """What one 1 kHz tick of the Python engine's loop (absmc-ext, nominal) is made of: each
+    piece timed on its own, and the rest (loop, logging, arrays at the end) as the difference."""
     from quadlink.offline.scenarios import load_scenario
     from quadlink.offline.simulate import LOG_FIELDS, simulate, state_from_tuple
     from quadlink.base.gains import build_controller
@@ -159,7 +219,7 @@ def tick_rows(quick: bool) -> list[Row]:
     if flying.crash is not None or flying.landed:
         raise RuntimeError(f"tick_rows: the hovering physics did not stay in the air ({flying.crash})")
     reps = 1 if quick else 3
-    med, spread, _ = repeat_s(lambda: simulate("absmc-ext", scn, duration_s=dur), reps)
+    med, spread, _ = repeat_s(lambda: simulate("absmc-ext", scn, duration_s=dur, engine="python"), reps)
     tick = 1e6 * med / round(dur * 1000)
     rest = tick - sum(c for _, c, _ in costs)
     rows = [Row(f"tick: {label}", "us", c, sp, "whole tick (simulate / ticks)", tick, "",
@@ -169,4 +229,5 @@ def tick_rows(quick: bool) -> list[Row]:
     return rows
 
 
-SECTIONS = (controller_rows, rk4_rows, simulate_rows, scaling_rows, tick_rows)
+SECTIONS = (controller_rows, rk4_rows, simulate_rows, compare_rows, compile_rows, scaling_rows,
+            tick_rows)

@@ -45,9 +45,9 @@ def run(args) -> int:
     import dataclasses
     import json
 
-    from quadlink.cli.main.fly import Console, loop_line
-    from quadlink.cli.main.plot import plot_dir
-    from quadlink.cli.main.sim import make_server
+    from quadlink.cli.fly import Console, loop_line
+    from quadlink.cli.plot import plot_dir
+    from quadlink.cli.sim import make_server
     from quadlink.base.config import ConfigError, check_output_dir
     from quadlink.base.gains import load_gains
     from quadlink.companion.offboard import FlyConfig, fly

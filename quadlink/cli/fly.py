@@ -217,7 +217,7 @@ def report(res, cfg, args, out=None) -> None:
     from quadlink.offline.report import table
     out = out or sys.stdout
     if args.plot and res.log is not None and cfg.log_dir is not None:
-        from quadlink.cli.main.plot import plot_dir
+        from quadlink.cli.plot import plot_dir
         figs = plot_dir(cfg.log_dir)
         res.figures = figs
     if args.json:
