@@ -43,9 +43,9 @@ from numba import njit
 
 from .common import SWITCHES, ControllerStatus, new_command, new_diagnostics
 from .kernel import (G_CG1, G_CG2, G_CG3, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
-                     HELD_COMMAND, HELD_INPUT, M_LAW, M_WR, N_INP, O_C1, O_RHO, O_SLIDING,
-                     clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape, split,
-                     thrust_and_angles, wrap_pi)
+                     HELD_COMMAND, HELD_INPUT, M_LAW, M_WR, O_C1, O_RHO, O_SLIDING,
+                     clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
+                     rotor_shape, split, thrust_and_angles, wrap_pi)
 from .wrapper import ControllerBase
 
 
@@ -279,12 +279,12 @@ def absmc_law(inp, dt, g, mem, out):
 
 
 @njit(cache=True)
-def absmc_call(inp, dt, buf, n_g, n_mem):
+def absmc_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d, dt,
+               buf, n_g, n_mem):
     """absmc_law from Python (as controllers.bsc.bsc_call), with the sliding surfaces and
     estimates as three more 6-tuples."""
     g, mem, scr, out = split(buf, n_g, n_mem)
-    for i in range(N_INP):
-        scr[i] = inp[i]
+    load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
     code = absmc_law(scr, dt, g, mem, out)
     return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
             (out[7], out[8], out[9]), out[10] != 0.0,

@@ -24,9 +24,10 @@ from math import cos, isfinite, sin
 
 from numba import njit
 
-from .kernel import (G_IX, G_IY, G_IZ, G_CG1, G_CG2, G_CG3, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
-                     HELD_COMMAND, HELD_INPUT, M_WR, N_INP, NOUT, O_SLIDING, clamp_dt, command_filter,
-                     commit, hold, inputs_finite, rotor_shape, split, thrust_and_angles, wrap_pi)
+from .kernel import (G_CG1, G_CG2, G_CG3, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
+                     HELD_COMMAND, HELD_INPUT, M_WR, NOUT, O_SLIDING, clamp_dt, command_filter,
+                     commit, hold, inputs_finite, load_inputs, rotor_shape, split,
+                     thrust_and_angles, wrap_pi)
 from .params import ModelParams
 from .wrapper import ControllerBase
 
@@ -121,12 +122,13 @@ def bsc_law(inp, dt, g, mem, out):
 
 
 @njit(cache=True)
-def bsc_call(inp, dt, buf, n_g, n_mem):
-    """bsc_law from Python: inputs as a tuple, gains, memory and scratch in one array (fewer
-    arguments to convert), the command back as (code, u1, moments, angles, rates, saturated)."""
+def bsc_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d, dt,
+             buf, n_g, n_mem):
+    """bsc_law from Python: the state's and reference's fields as they are (3-tuples and
+    floats), gains, memory and scratch in one array (fewer arguments to convert), the command
+    back as (code, u1, moments, angles, rates, saturated)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
-    for i in range(N_INP):
-        scr[i] = inp[i]
+    load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
     code = bsc_law(scr, dt, g, mem, out)
     return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
             (out[7], out[8], out[9]), out[10] != 0.0)

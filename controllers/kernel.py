@@ -80,6 +80,22 @@ def split(buf, n_g, n_mem):
 
 
 @njit(cache=True)
+def load_inputs(inp, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d):
+    """inp[0:24] from a State's and a Reference's fields."""
+    for i in range(3):
+        inp[i] = pos[i]
+        inp[3 + i] = vel[i]
+        inp[6 + i] = euler[i]
+        inp[9 + i] = euler_rate[i]
+        inp[12 + i] = pos_d[i]
+        inp[15 + i] = vel_d[i]
+        inp[18 + i] = acc_d[i]
+    inp[21] = yaw_d
+    inp[22] = yaw_rate_d
+    inp[23] = yaw_acc_d
+
+
+@njit(cache=True)
 def clamp_dt(dt):
     if not dt >= DT_MIN_S:  # also NaN
         return DT_MIN_S

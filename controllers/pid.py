@@ -26,9 +26,9 @@ from math import cos, exp, isfinite, pi, sin, sqrt
 from numba import njit
 
 from .common import ControllerStatus
-from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, N_INP, NOUT,
-                     O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, rotor_shape,
-                     split, thrust_and_angles, wrap_pi)
+from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, NOUT,
+                     O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
+                     rotor_shape, split, thrust_and_angles, wrap_pi)
 from .wrapper import ControllerBase
 
 
@@ -182,11 +182,11 @@ def pid_law(inp, dt, g, mem, out):
 
 
 @njit(cache=True)
-def pid_call(inp, dt, buf, n_g, n_mem):
+def pid_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d, dt,
+             buf, n_g, n_mem):
     """pid_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
-    for i in range(N_INP):
-        scr[i] = inp[i]
+    load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
     code = pid_law(scr, dt, g, mem, out)
     return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
             (out[7], out[8], out[9]), out[10] != 0.0)

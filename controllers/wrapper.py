@@ -28,8 +28,8 @@ from .types import Command, NonFiniteInput, Reference, State
 
 # every law's Python entry point has this signature: compiled for it once (and cached), then
 # no other, so an int or numpy float in a state converts instead of compiling a new variant
-CALL_SIGNATURE = (types.UniTuple(types.float64, K.N_INP), types.float64, types.float64[::1],
-                  types.int64, types.int64)
+_V3, _F = types.UniTuple(types.float64, 3), types.float64
+CALL_SIGNATURE = (_V3,) * 7 + (_F, _F, _F, _F, types.float64[::1], types.int64, types.int64)
 
 
 def prepare(dispatcher):
@@ -52,7 +52,7 @@ class ControllerBase:
 
     name = "base"
     _gains_cls = None
-    _call = None  # the law's compiled Python entry: (inp tuple, dt, buf, n_g, n_mem) -> tuple
+    _call = None  # the law's compiled Python entry (CALL_SIGNATURE) -> the command as tuples
     _law_mem = 0  # the law's own memory, after the common block
 
     def __init__(self, model: ModelParams, gains=None):
@@ -125,12 +125,11 @@ class ControllerBase:
         r = reference
         entry = self._entry
         try:
-            res = entry(state.pos_w_m + state.vel_w_m_s + state.euler_rad + state.euler_rate_rad_s
-                        + r.pos_w_m + r.vel_w_m_s + r.acc_w_m_s2
-                        + (r.yaw_rad, r.yaw_rate_rad_s, r.yaw_acc_rad_s2),
-                        dt, self._buf, self._n_g, self._n_mem)
+            res = entry(state.pos_w_m, state.vel_w_m_s, state.euler_rad, state.euler_rate_rad_s,
+                        r.pos_w_m, r.vel_w_m_s, r.acc_w_m_s2, r.yaw_rad, r.yaw_rate_rad_s,
+                        r.yaw_acc_rad_s2, dt, self._buf, self._n_g, self._n_mem)
         except (TypeError, ValueError):  # not float tuples (lists, strings, None): converted or refused
-            res = entry(self._as_floats(state, reference), self._as_float(dt),
+            res = entry(*self._as_floats(state, reference), self._as_float(dt),
                         self._buf, self._n_g, self._n_mem)
         if res[0]:
             return self._hold(state, reference, res[0])
@@ -155,8 +154,8 @@ class ControllerBase:
                       r.pos_w_m, r.vel_w_m_s, r.acc_w_m_s2)
             if any(len(v) != 3 for v in groups):
                 raise ValueError
-            return tuple(float(v) for grp in groups for v in grp) + (
-                float(r.yaw_rad), float(r.yaw_rate_rad_s), float(r.yaw_acc_rad_s2))
+            return (*(tuple(float(v) for v in grp) for grp in groups), float(r.yaw_rad),
+                    float(r.yaw_rate_rad_s), float(r.yaw_acc_rad_s2))
         except (TypeError, ValueError, AttributeError):
             raise TypeError(f"{self.name}: state and reference must hold numbers in 3-vectors, not "
                             f"{state!r}, {reference!r}") from None
