@@ -24,6 +24,9 @@ docs/performance.md for what the first run costs.
 from __future__ import annotations
 
 import math
+import sys
+import threading
+import time
 from math import atan, cos, exp, sin, sqrt
 
 from numba import njit
@@ -56,6 +59,29 @@ G_LAW = 27
 M_HAS_FS, M_FS, M_WR, M_UPDATES, M_DT, M_HELD, M_SAT, M_HAS_LAST = 0, 1, 5, 6, 7, 8, 9, 10
 M_LAST = 11
 M_LAW = M_LAST + NOUT
+
+
+def announce_compile(what: str, fn, *args):
+    """fn(*args), saying on stderr, in one line, when it takes long because numba compiles
+    (first run on a machine, or after an upgrade): the line starts after a second and is
+    finished with the time it took. A cached load takes milliseconds and says nothing."""
+    t0 = time.perf_counter()
+    said = threading.Event()
+
+    def start():
+        said.set()
+        print(f"{what}: compiling (first run only, cached for the next runs) ...", end="",
+              file=sys.stderr, flush=True)
+
+    timer = threading.Timer(1.0, start)
+    timer.daemon = True
+    timer.start()
+    try:
+        return fn(*args)
+    finally:
+        timer.cancel()
+        if said.is_set():
+            print(f" done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
 
 
 def model_block(model: ModelParams) -> list:

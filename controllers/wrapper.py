@@ -14,8 +14,6 @@ controllers.kernel): the compiled offline loop flies a controller by handing it 
 from __future__ import annotations
 
 import dataclasses
-import sys
-import time
 
 import numpy as np
 from numba import types
@@ -37,13 +35,8 @@ def prepare(dispatcher):
     first use). Called directly, not through the dispatcher: choosing among signatures costs
     more than the law (a tuple of other types is converted by the caller)."""
     if not dispatcher.signatures:
-        t0 = time.perf_counter()
-        dispatcher.compile(CALL_SIGNATURE)
+        K.announce_compile(f"controllers: {dispatcher.__name__}", dispatcher.compile, CALL_SIGNATURE)
         dispatcher.disable_compile()
-        if dispatcher.stats.cache_misses:
-            print(f"controllers: compiled {dispatcher.__name__} in {time.perf_counter() - t0:.1f} s "
-                  f"(first run only: the machine code is cached for the next runs)",
-                  file=sys.stderr, flush=True)
     return dispatcher.overloads[dispatcher.signatures[0]].entry_point
 
 

@@ -232,6 +232,9 @@ def warm() -> None:
     global _warm
     if _warm:
         return
+    import sys
+    import time
+    t0 = time.perf_counter()
     ps = np.zeros(N_STATE)
     P = vehicle_block(VehicleParams())
     d = np.zeros(18)
@@ -239,6 +242,9 @@ def warm() -> None:
     disturbance3(0.0, 1e-3, 0.0, np.zeros((0, 9)), np.zeros(1, dtype=np.int64), np.zeros((0, 3)), d)
     physics_step(ps, P, d, 1e-3, np.zeros(N_WORK))
     _warm = True
+    if physics_step.stats.cache_misses and time.perf_counter() - t0 > 0.5:
+        print(f"sim_bridge: compiled the physics in {time.perf_counter() - t0:.1f} s (first run only, "
+              f"cached for the next runs)", file=sys.stderr, flush=True)
 
 
 def crash_reason(code: int, value: float, p: VehicleParams) -> str:

@@ -20,7 +20,7 @@ import sys
 import time
 
 import numpy as np
-from numba import njit
+from numba import literally, njit, types
 
 import controllers
 from controllers import kernel as CK
@@ -80,7 +80,9 @@ def _gauss_pairs(u, z):
 def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, every, dt,
          dt_ctrl, delay, n_steps, k_end, run, ring, log):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
-    flight's progress is in run, ps, mem and log."""
+    flight's progress is in run, ps, mem and log. Compiled once per law (`law` is taken as a
+    constant): a command compiles only the law it flies."""
+    literally(law)
     inp = np.zeros(CK.N_INP)
     out = np.zeros(CK.NOUT)
     d = np.zeros(18)
@@ -168,24 +170,15 @@ def control_times(n_steps: int, every: int, dt_s: float, t0_s: float = 0.0) -> l
     return out
 
 
-_announced = False
-
-
-def _announce_compile(fn, args) -> None:
-    """Run fn(*args); on the first call in a process, say on stderr (one line) when it had to
-    compile rather than load the cached machine code, and how long that took."""
-    global _announced
-    if _announced:
+def _run(fn, args) -> None:
+    """fn(*args), announcing a compilation (controllers.kernel.announce_compile) when this law's
+    flight loop is not yet in this process (then numba loads it from its cache, or compiles)."""
+    law = args[0]
+    if any(isinstance(sig[0], types.IntegerLiteral) and sig[0].literal_value == law
+           for sig in fn.signatures):
         fn(*args)
-        return
-    _announced = True
-    t0 = time.perf_counter()
-    fn(*args)
-    stats = getattr(fn, "stats", None)
-    if stats is not None and stats.cache_misses:
-        print(f"quadlink: compiled the flight engine in {time.perf_counter() - t0:.1f} s "
-              f"(first run only: the machine code is cached for the next runs)",
-              file=sys.stderr, flush=True)
+    else:
+        CK.announce_compile("quadlink: the flight engine", fn, *args)
 
 
 class Flight:
@@ -230,7 +223,7 @@ class Flight:
         self.log = np.zeros((n_ctrl, N_LOG))
 
     def advance(self, k_end: int) -> None:
-        _announce_compile(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
+        _run(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
                                  self.terms, self.t0_dist, self.traj, self.table, self.sig, self.z,
                                  self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
                                  min(k_end, self.n_steps), self.run, self.ring, self.log))
