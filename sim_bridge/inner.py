@@ -16,11 +16,9 @@ Structure and laws follow PX4's multicopter libraries (v1.14):
 
 Everything here works in the model's frames (SPEC.md): world NWU, body FLU, quaternions
 (w, x, y, z) rotating FLU into NWU. Callers convert MAVLink NED/FRD through quadlink.base.frames.
-
 Normalized torque uses the torque normalisers of ARCHITECTURE.md (kp l w_max^2 for roll and
 pitch, 2 cd w_max^2 for yaw), so gains keep PX4's units and the SET_ACTUATOR_CONTROL_TARGET
 path and the rate loop speak the same numbers. Normalized thrust T maps to F = T F_max.
-
 The paper's model (eq. 8) lets the moments drive Euler-angle accelerations; at small tilt
 these equal body-axis angular accelerations. The rate loop, as PX4 does with any airframe,
 treats the moments as body moments and lets feedback absorb the difference.
@@ -29,15 +27,18 @@ A rate or attitude demand may carry a climb rate instead of a thrust (ArduCopter
 angle control, mode_guided.cpp angle_control_run): the vertical loop then integrates an
 altitude target from the climb rate and closes it through PositionControl's z axis, and the
 collective is its vertical thrust divided by cos(tilt) (ArduPilot's angle boost).
-
-All loops run at the vehicle's control rate (250 Hz: every 4th 1 kHz physics step).
+All loops run at the vehicle's control rate (250 Hz: every 4th 1 kHz physics step); the rate
+PID and the derivative filters are compiled (sim_bridge.inner_kernel).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
 
+import numpy as np
+
 from quadlink.base import frames
+from . import inner_kernel as IK
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -277,33 +278,28 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 # --------------------------------------------------------------------------- the loops
 
 class RateControl:
-    """Body-rate PID with feed-forward -> normalized torque (PX4 RateControl)."""
+    """Body-rate PID with feed-forward -> normalized torque (PX4 RateControl; the arithmetic
+    is `inner_kernel.rate_control`, compiled)."""
 
     def __init__(self):
-        self.p = self.i = self.d = self.ff = ZERO3
-        self.int_lim = (0.3, 0.3, 0.3)
-        self.reset()
+        self._g = np.array((0.0,) * 12 + (0.3,) * 3)  # P, I, D, FF, integrator limits
+        self._int = np.zeros(3)
 
     def set_gains(self, p: Vec3, i: Vec3, d: Vec3, ff: Vec3, int_lim: Vec3) -> None:
-        self.p, self.i, self.d, self.ff, self.int_lim = p, i, d, ff, int_lim
+        self._g[:] = (*p, *i, *d, *ff, *int_lim)
+
+    integral = property(lambda self: self._int.tolist())
 
     def reset(self) -> None:
-        self.integral = [0.0, 0.0, 0.0]
+        self._int[:] = 0.0
 
     def update(self, rate: Vec3, rate_sp: Vec3, ang_accel: Vec3, dt: float,
                landed: bool, saturated: bool) -> Vec3:
-        out = []
-        for k in range(3):
-            e = rate_sp[k] - rate[k]
-            out.append(self.p[k] * e + self.integral[k] - self.d[k] * ang_accel[k]
-                       + self.ff[k] * rate_sp[k])
-            if not landed and not saturated:
-                f = e / math.radians(400.0)
-                f = max(0.0, 1.0 - f * f)
-                v = self.integral[k] + f * self.i[k] * e * dt
-                if math.isfinite(v):
-                    self.integral[k] = _clamp(v, -self.int_lim[k], self.int_lim[k])
-        return (out[0], out[1], out[2])
+        f = float  # (floats: one compiled variant, whatever the demand carried)
+        return IK.rate_control((f(rate[0]), f(rate[1]), f(rate[2])),
+                               (f(rate_sp[0]), f(rate_sp[1]), f(rate_sp[2])),
+                               (f(ang_accel[0]), f(ang_accel[1]), f(ang_accel[2])), f(dt),
+                               bool(landed or saturated), self._g, self._int)
 
 
 class AttitudeControl:
@@ -459,6 +455,7 @@ class InnerLoops:
     def __init__(self, mass_kg: float, g_m_s2: float, kp_n_s2: float, cd_nm_s2: float,
                  arm_m: float, rotor_max_rad_s: float, gains: InnerGains | None = None):
         w2 = rotor_max_rad_s ** 2
+        IK.warm()
         self.thrust_max_n = 4.0 * kp_n_s2 * w2
         self.torque_norm_nm = (kp_n_s2 * arm_m * w2, kp_n_s2 * arm_m * w2, 2.0 * cd_nm_s2 * w2)
         self.hover_thrust = mass_kg * g_m_s2 / self.thrust_max_n
@@ -489,10 +486,7 @@ class InnerLoops:
         self._kind = None
         self._yaw_hold = NAN
         self._z_target = NAN
-        self._prev_rate = None
-        self._prev_vel = None
-        self._ang_acc = ZERO3
-        self._vel_dot = ZERO3
+        self._st = np.zeros(IK.N_ST)  # derivative filters (inner_kernel.filter_derivatives)
         self._last_thrust_n = 0.0
         self.status = InnerStatus()
 
@@ -510,8 +504,8 @@ class InnerLoops:
                 self._init_vertical(x)
             self._kind = kind
         euler = (x[6], x[7], x[8])
-        rate = frames.euler_rates_to_body_rates(euler, (x[9], x[10], x[11]))
-        self._filter_derivatives(rate, (x[3], x[4], x[5]), dt)
+        rate = IK.filter_derivatives(x if type(x) is tuple else tuple(float(v) for v in x),
+                                     float(dt), float(self.gains.mc_dterm_cutoff), self._st)
         if landed:
             self.rate.reset()
             self.pos.vel_int = [0.0, 0.0, 0.0]
@@ -586,18 +580,13 @@ class InnerLoops:
         thr_z = self._last_thrust_n / self.thrust_max_n * max(0.5, math.cos(x[6]) * math.cos(x[7]))
         self.pos.vel_int[2] = _clamp(thr_z * self.g / self.hover_thrust - self.g, -self.g, self.g)
 
-    def _filter_derivatives(self, rate: Vec3, vel: Vec3, dt: float) -> None:
-        fc = self.gains.mc_dterm_cutoff
-        a = 1.0 if fc <= 0.0 else dt / (dt + 1.0 / (2.0 * math.pi * fc))
-        if self._prev_rate is not None:
-            self._ang_acc = tuple(f + a * ((r - p) / dt - f)
-                                  for f, r, p in zip(self._ang_acc, rate, self._prev_rate))
-        self._prev_rate = rate
-        av = dt / (dt + 1.0 / (2.0 * math.pi * 5.0))  # velocity derivative: 5 Hz, as PX4's
-        if self._prev_vel is not None:
-            self._vel_dot = tuple(f + av * ((v - p) / dt - f)
-                                  for f, v, p in zip(self._vel_dot, vel, self._prev_vel))
-        self._prev_vel = vel
+    @property
+    def _ang_acc(self) -> Vec3:
+        return tuple(self._st[IK.ST_ANG_ACC:IK.ST_ANG_ACC + 3].tolist())
+
+    @property
+    def _vel_dot(self) -> Vec3:
+        return tuple(self._st[IK.ST_VEL_DOT:IK.ST_VEL_DOT + 3].tolist())
 
     def _out(self, thrust_norm: float, torque_norm: Vec3):
         thrust_n = thrust_norm * self.thrust_max_n
