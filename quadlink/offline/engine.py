@@ -93,6 +93,7 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, ev
     rows = int(run[R_ROWS])
     nz = int(run[R_NOISE])
     slots = delay + 1
+    reuse = False
     while k < k_end:
         if delay > 0:
             for i in range(12):
@@ -113,25 +114,33 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, ev
                 run[R_STOP] = STOP_RAISE
                 break
             SK.set_command(ps, P, out[CK.O_U1], out[CK.O_U2], out[CK.O_U3], out[CK.O_U4])
-            row = log[rows]
-            row[L_T] = t
+            n = rows  # the log is column-major: each field a contiguous array
+            log[L_T, n] = t
             for i in range(12):
-                row[L_X + i] = ps[i]
+                log[L_X + i, n] = ps[i]
             for i in range(3):
-                row[L_REF + i] = inp[CK.I_REF + i]
-            row[L_YAW] = inp[CK.I_REF + 9]
+                log[L_REF + i, n] = inp[CK.I_REF + i]
+            log[L_YAW, n] = inp[CK.I_REF + 9]
             for i in range(4):
-                row[L_U + i] = out[CK.O_U1 + i]
+                log[L_U + i, n] = out[CK.O_U1 + i]
             for i in range(3):
-                row[L_ATT + i] = out[CK.O_PHID + i]
-                row[L_RATE + i] = out[CK.O_P + i]
+                log[L_ATT + i, n] = out[CK.O_PHID + i]
+                log[L_RATE + i, n] = out[CK.O_P + i]
             for i in range(6):
-                row[L_C1 + i] = out[CK.O_C1 + i]
-                row[L_RHO + i] = out[CK.O_RHO + i]
-            row[L_SAT] = out[CK.O_SAT]
+                log[L_C1 + i, n] = out[CK.O_C1 + i]
+                log[L_RHO + i, n] = out[CK.O_RHO + i]
+            log[L_SAT, n] = out[CK.O_SAT]
             rows += 1
-        if has_dist and ps[SK.S_CRASH] == 0.0:
-            SK.disturbance3(ps[SK.S_T], dt, t0_dist, parts, idx, terms, d)
+        if has_dist:
+            t = ps[SK.S_T]
+            if reuse:  # d(t + h) of the last step is this step's d(t): t + h is the new clock
+                for i in range(6):
+                    d[i] = d[12 + i]
+            else:
+                SK.disturbance(t + t0_dist, parts, idx, terms, d, 0)
+                reuse = True
+            SK.disturbance(t + 0.5 * dt + t0_dist, parts, idx, terms, d, 6)
+            SK.disturbance(t + dt + t0_dist, parts, idx, terms, d, 12)
         SK.physics_step(ps, P, d, dt, xo)
         k += 1
         if ps[SK.S_CRASH] != 0.0:
@@ -170,15 +179,24 @@ def control_times(n_steps: int, every: int, dt_s: float, t0_s: float = 0.0) -> l
     return out
 
 
+_ENTRIES: dict = {}
+
+
 def _run(fn, args) -> None:
-    """fn(*args), announcing a compilation (controllers.kernel.announce_compile) when this law's
-    flight loop is not yet in this process (then numba loads it from its cache, or compiles)."""
+    """fn(*args) through the machine code of this law's specialisation. The first flight of a
+    law in a process goes through numba's dispatcher, which loads it from the cache or
+    compiles it (announced: controllers.kernel.announce_compile); later flights call its entry
+    point directly (the dispatcher would type the arguments again, about 0.4 s a call, before
+    finding the constant-law variant)."""
     law = args[0]
-    if any(isinstance(sig[0], types.IntegerLiteral) and sig[0].literal_value == law
-           for sig in fn.signatures):
-        fn(*args)
-    else:
-        CK.announce_compile("quadlink: the flight engine", fn, *args)
+    entry = _ENTRIES.get(law)
+    if entry is not None:
+        entry(*args)
+        return
+    CK.announce_compile("quadlink: the flight engine", fn, *args)
+    for sig in fn.signatures:
+        if isinstance(sig[0], types.IntegerLiteral) and sig[0].literal_value == law:
+            _ENTRIES[law] = fn.overloads[sig].entry_point
 
 
 class Flight:
@@ -220,7 +238,7 @@ class Flight:
         self.sig, self.z = noise_stream(scn.noise, n_ctrl * 12)
         self.run = np.zeros(4)
         self.ring = np.zeros((self.delay + 1, 12))
-        self.log = np.zeros((n_ctrl, N_LOG))
+        self.log = np.zeros((N_LOG, n_ctrl))
 
     def advance(self, k_end: int) -> None:
         _run(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
@@ -232,8 +250,9 @@ class Flight:
     def done(self) -> bool:
         return self.run[R_STOP] != 0.0
 
-    def rows(self) -> np.ndarray:
-        return self.log[:int(self.run[R_ROWS])]
+    def columns(self) -> np.ndarray:
+        """The log so far, (N_LOG, control ticks flown)."""
+        return self.log[:, :int(self.run[R_ROWS])]
 
     def crash(self):
         """(t_s, reason) or None."""
@@ -264,9 +283,9 @@ def fly(controller_name: str, scn, *, duration_s: float | None = None, switch: s
         per_s = max(1, round(1.0 / f.dt))
         while not f.done:
             f.advance(int(f.run[R_K]) + per_s)
-            rows = f.rows()
-            if len(rows):
-                progress(float(rows[-1, L_T]))
+            cols = f.columns()
+            if cols.shape[1]:
+                progress(float(cols[L_T, -1]))
     ctrl.sync()
     crash = f.crash()
-    return finish(controller_name, scn, ctrl, f.rows(), f.dt_ctrl, crash[1] if crash else None, wall0)
+    return finish(controller_name, scn, ctrl, f.columns(), f.dt_ctrl, crash[1] if crash else None, wall0)

@@ -29,28 +29,29 @@ class SimResult:
         return self.metrics
 
 
-def log_from_rows(rows: np.ndarray) -> dict:
-    """LOG_FIELDS -> contiguous column from an (n, len(LOG_FIELDS)) array whose err_m column
-    is filled here, as the tracking error |p - p_ref|."""
-    x = np.ascontiguousarray(rows[:, 1:13])
-    rp = np.ascontiguousarray(rows[:, 13:16])
-    cols = {name: np.ascontiguousarray(rows[:, i]) for i, name in enumerate(LOG_FIELDS)}
-    cols["err_m"] = np.sqrt(np.sum((x[:, :3] - rp) ** 2, axis=1))
-    return cols
+def log_from_columns(cols: np.ndarray) -> dict:
+    """LOG_FIELDS -> array from a (len(LOG_FIELDS), n) array whose err_m row is filled here,
+    as the tracking error |p - p_ref|."""
+    out = {name: cols[i] for i, name in enumerate(LOG_FIELDS)}
+    d = np.column_stack([cols[1] - cols[13], cols[2] - cols[14], cols[3] - cols[15]])
+    out["err_m"] = np.sqrt(np.sum(d ** 2, axis=1))
+    return out
 
 
-def finish(controller_name: str, scn, ctrl, rows: np.ndarray, dt_ctrl: float, crash: str | None,
+def finish(controller_name: str, scn, ctrl, cols: np.ndarray, dt_ctrl: float, crash: str | None,
            wall0: float) -> SimResult:
-    """The SimResult of a flight whose control ticks are `rows` (LOG_FIELDS columns)."""
-    log = log_from_rows(rows)
+    """The SimResult of a flight whose control ticks are the columns of `cols` (one row per
+    LOG_FIELDS entry, C-contiguous: each field a contiguous array)."""
+    cols = np.ascontiguousarray(cols)
+    log = log_from_columns(cols)
     tm = scn.timing
     met = compute_metrics(log["t"], log["err_m"],
                           np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]]),
                           log["thrust_n"], steady_from_s=tm.steady_from_s,
                           crashed=crash is not None)
-    n = len(rows)
-    c1 = rows[-1, 28:34].tolist() if n else None
-    rho = rows[-1, 34:40].tolist() if n else None
+    n = cols.shape[1]
+    c1 = cols[28:34, -1].tolist() if n else None
+    rho = cols[34:40, -1].tolist() if n else None
     metrics = {
         "controller": controller_name,
         "scenario": scn.name,

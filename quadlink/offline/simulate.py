@@ -173,6 +173,6 @@ def _simulate_python(controller_name: str, scn: Scenario, *, duration_s, switch,
         if gc_was_enabled:
             gc.enable()
     log = build_log(ts, xs, refs, cmds)
-    rows = np.column_stack([log[f] for f in LOG_FIELDS]) if ts else np.zeros((0, len(LOG_FIELDS)))
-    return finish(controller_name, scn, ctrl, rows, dt_ctrl,
+    cols = np.vstack([log[f] for f in LOG_FIELDS]) if ts else np.zeros((len(LOG_FIELDS), 0))
+    return finish(controller_name, scn, ctrl, cols, dt_ctrl,
                   phys.crash.reason if phys.crash else None, wall0)
