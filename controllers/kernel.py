@@ -24,6 +24,7 @@ docs/performance.md for what the first run costs.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -61,11 +62,28 @@ M_LAST = 11
 M_LAW = M_LAST + NOUT
 
 
-def announce_compile(what: str, fn, *args):
-    """fn(*args), saying on stderr, in one line, when it takes long because numba compiles
-    (first run on a machine, or after an upgrade): the line starts after a second and is
-    finished with the time it took. A cached load takes milliseconds and says nothing."""
+def _compiled(dispatcher) -> int:
+    """How many signatures numba had to compile (not load) in this process; a plain-int first
+    argument is numba asking for a constant (literally), not a compilation."""
+    from numba import types
+    return sum(n for sig, n in dispatcher.stats.cache_misses.items()
+               if not (isinstance(sig[0], types.Integer) and not isinstance(sig[0], types.Literal)))
+
+
+def _has_cache(dispatcher) -> bool:
+    try:  # numba's index file for this function: absent before its first compilation
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:
+        return True  # (an unknown numba: say it afterwards only)
+
+
+def announce_compile(what: str, dispatcher, fn, *args):
+    """fn(*args), where fn compiles or loads `dispatcher`'s machine code, saying on stderr in
+    one line when numba compiles (first run on a machine, or after an upgrade): announced
+    as it starts when nothing is cached yet, and finished with the time it took. A cached
+    load says nothing."""
     t0 = time.perf_counter()
+    before = _compiled(dispatcher)
     said = threading.Event()
 
     def start():
@@ -75,13 +93,18 @@ def announce_compile(what: str, fn, *args):
 
     timer = threading.Timer(1.0, start)
     timer.daemon = True
-    timer.start()
+    if not _has_cache(dispatcher):
+        timer.start()
     try:
         return fn(*args)
     finally:
         timer.cancel()
+        took = time.perf_counter() - t0
         if said.is_set():
-            print(f" done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+            print(f" done in {took:.1f} s", file=sys.stderr, flush=True)
+        elif _compiled(dispatcher) > before and took > 1.0:
+            print(f"{what}: compiled in {took:.1f} s (first run only, cached for the next runs)",
+                  file=sys.stderr, flush=True)
 
 
 def model_block(model: ModelParams) -> list:

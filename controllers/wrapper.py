@@ -35,7 +35,8 @@ def prepare(dispatcher):
     first use). Called directly, not through the dispatcher: choosing among signatures costs
     more than the law (a tuple of other types is converted by the caller)."""
     if not dispatcher.signatures:
-        K.announce_compile(f"controllers: {dispatcher.__name__}", dispatcher.compile, CALL_SIGNATURE)
+        K.announce_compile(f"controllers: {dispatcher.__name__}", dispatcher, dispatcher.compile,
+                           CALL_SIGNATURE)
         dispatcher.disable_compile()
     return dispatcher.overloads[dispatcher.signatures[0]].entry_point
 

@@ -199,3 +199,25 @@ def test_a_trajectory_from_config_compiles():
     for kind in ("hover", "step", "circle", "helix", "figure8"):
         assert compile_trajectory(make_trajectory(kind)) is not None
     assert compile_trajectory(_Wobble()) is None
+
+
+@pytest.mark.slow
+def test_a_first_run_says_it_compiles_and_a_cached_run_says_nothing(tmp_path):
+    """Real processes with their own empty numba cache: the first compiles (one line on
+    stderr, with the time it took), the second loads the cached machine code silently."""
+    import os
+    import subprocess
+    import sys
+    code = ("from quadlink.offline.scenarios import load_scenario\n"
+            "from quadlink.offline.simulate import simulate\n"
+            "print(simulate('pid', load_scenario('nominal'), duration_s=0.2).metrics['rms_error_m'])\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                           timeout=900) for _ in range(2)]
+    for r in runs:
+        assert r.returncode == 0, r.stderr[-2000:]
+    first, second = (r.stderr.strip().splitlines() for r in runs)
+    compiling = [line for line in first if "first run only, cached for the next runs" in line]
+    assert compiling and all(line.endswith(" s") for line in compiling), first
+    assert not any("compil" in line for line in second), second
+    assert runs[0].stdout == runs[1].stdout  # and the cached code flies the same flight

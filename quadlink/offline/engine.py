@@ -193,7 +193,7 @@ def _run(fn, args) -> None:
     if entry is not None:
         entry(*args)
         return
-    CK.announce_compile("quadlink: the flight engine", fn, *args)
+    CK.announce_compile("quadlink: the flight engine", fn, fn, *args)
     for sig in fn.signatures:
         if isinstance(sig[0], types.IntegerLiteral) and sig[0].literal_value == law:
             _ENTRIES[law] = fn.overloads[sig].entry_point
