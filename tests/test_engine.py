@@ -189,6 +189,16 @@ def test_noise_stream_is_measurement_noises_draws():
     assert k == 450
 
 
+def test_fly_is_the_engine_simulate_uses_and_unpacks_to_metrics_and_log():
+    from quadlink.offline.engine import fly
+    scn = load_scenario("disturbed")
+    metrics, log = fly("absmc", scn, duration_s=1.0)
+    want = simulate("absmc", scn, duration_s=1.0)
+    assert {k: v for k, v in metrics.items() if k != "wall_s"} == \
+        {k: v for k, v in want.metrics.items() if k != "wall_s"}
+    assert all(np.array_equal(log[k], want.log[k], equal_nan=True) for k in LOG_FIELDS)
+
+
 def test_unknown_engine_is_refused_with_the_valid_names():
     with pytest.raises(ValueError, match="compiled, python"):
         simulate("bsc", load_scenario("nominal"), engine="fast")

@@ -28,6 +28,9 @@ class SimResult:
     def to_json(self) -> dict:
         return self.metrics
 
+    def __iter__(self):  # metrics, log = fly(...)
+        return iter((self.metrics, self.log))
+
 
 def log_from_columns(cols: np.ndarray) -> dict:
     """LOG_FIELDS -> array from a (len(LOG_FIELDS), n) array whose err_m row is filled here,
