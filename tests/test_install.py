@@ -4,7 +4,8 @@ commands run from it with no checkout in sight.
 The wheel is built from this checkout, installed into a fresh venv in a temporary directory
 (its dependencies taken from the running environment's site-packages, so the test needs no
 network), and `quadlink simulate` and `quadlink demo` are run there from a directory outside the
-checkout."""
+checkout. The wheel's contents are checked in the default run; flying from it compiles the
+flight engine afresh (numba caches per installed file), so that runs with the soaks."""
 from __future__ import annotations
 
 import json
@@ -77,6 +78,7 @@ def test_the_wheel_carries_every_package_of_the_source_tree(wheel):
             assert rel in names, f"{rel} is not in the wheel: add its package to pyproject.toml"
 
 
+@pytest.mark.soak  # a fresh install compiles the flight engine (its cache is per install): ~1 min
 def test_simulate_and_demo_run_from_the_wheel_outside_the_checkout(installed, tmp_path):
     where = subprocess.run([str(installed / "bin" / "python"), "-c",
                             "import quadlink.base.config as c, quadlink; print(c.CONFIG_DIR); print(quadlink.__file__)"],
