@@ -10,6 +10,7 @@ configs/controllers.toml (a test checks it).
 from __future__ import annotations
 
 from .absmc import ABSMC, ABSMCExt, AbsmcExtGains, AbsmcGains
+from .absmc_bias import ABSMCBias, AbsmcBiasGains
 from .bsc import BSC, BscGains
 from .params import ModelParams
 from .pid import PID, PidGains
@@ -18,6 +19,7 @@ REGISTRY = {
     "bsc": (BSC, BscGains),
     "absmc": (ABSMC, AbsmcGains),
     "absmc-ext": (ABSMCExt, AbsmcExtGains),
+    "absmc-bias": (ABSMCBias, AbsmcBiasGains),  # not the paper's: absmc-ext plus bias estimates
     "pid": (PID, PidGains),
 }
 NAMES = tuple(REGISTRY)
@@ -33,4 +35,5 @@ def make_controller(name: str, model: ModelParams, gains=None):
 
 
 __all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
-           "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "PID", "PidGains"]
+           "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "ABSMCBias", "AbsmcBiasGains", "PID",
+           "PidGains"]

@@ -318,6 +318,8 @@ class ControllerStatus:
     c1_hat_dot: Vec6 | None = None
     rho: Vec6 | None = None
     rho_dot: Vec6 | None = None
+    bias: Vec6 | None = None  # absmc-bias: the bias estimates and their derivatives
+    bias_dot: Vec6 | None = None
     integrators: tuple | None = None  # PID: (vel_int x,y,z [m/s^2], rate_int p,q,r [rad/s^2])
 
 
@@ -356,7 +358,7 @@ def _twin(cls):
 
 _CommandSlots, _DiagSlots, _StateSlots, _RefSlots = map(_twin, (Command, Diagnostics, State, Reference))
 if (Command.__slots__ != ("thrust_n", "moment_b_nm", "att_d_euler_rad", "rate_d_b_rad_s", "diag")
-        or Diagnostics.__slots__ != ("sliding", "c1_hat", "rho", "saturated", "held")
+        or Diagnostics.__slots__ != ("sliding", "c1_hat", "rho", "saturated", "held", "bias")
         or State.__slots__ != ("pos_w_m", "vel_w_m_s", "euler_rad", "euler_rate_rad_s")
         or Reference.__slots__ != ("pos_w_m", "vel_w_m_s", "acc_w_m_s2", "jerk_w_m_s3", "yaw_rad",
                                    "yaw_rate_rad_s", "yaw_acc_rad_s2")):
@@ -377,15 +379,16 @@ def new_command(thrust_n, moment_b_nm, att_d_euler_rad, rate_d_b_rad_s, diag,
     return c
 
 
-def new_diagnostics(sliding, c1_hat, rho, saturated, held,
+def new_diagnostics(sliding, c1_hat, rho, saturated, held, bias=None,
                     _twin=_DiagSlots, _cls=Diagnostics) -> Diagnostics:
-    """Diagnostics(sliding, c1_hat, rho, saturated, held), faster."""
+    """Diagnostics(sliding, c1_hat, rho, saturated, held, bias), faster."""
     d = _twin()
     d.sliding = sliding
     d.c1_hat = c1_hat
     d.rho = rho
     d.saturated = saturated
     d.held = held
+    d.bias = bias
     d.__class__ = _cls
     return d
 

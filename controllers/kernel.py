@@ -13,7 +13,8 @@ Arrays of a law:
     g[]      gains: the model block (G_*, from `model_block`) then the law's own gains
     mem[]    memory: the common block (M_*: command filter, omega_r, last output, counters)
              then the law's own estimates or integrators
-    out[NOUT] the command (O_*)
+    out[NOUT] the command (O_*); the bias estimates (O_BIAS) are written by the laws that
+             have them (controllers.absmc_bias) and left alone by the others
 A law returns OK, or HELD_INPUT / HELD_COMMAND (non-finite input, or a command that overflowed:
 out holds the last safe command, memory unchanged but M_HELD), or RAISE_INPUT / RAISE_COMMAND
 when there is no earlier command to hold (the caller raises NonFiniteInput or ends the flight).
@@ -43,8 +44,8 @@ N_INP = 24
 
 # out
 O_U1, O_U2, O_U3, O_U4, O_PHID, O_THD, O_PSID, O_P, O_Q, O_R, O_SAT = range(11)
-O_SLIDING, O_C1, O_RHO = 11, 17, 23
-NOUT = 29
+O_SLIDING, O_C1, O_RHO, O_BIAS = 11, 17, 23, 29  # O_BIAS: laws with bias estimates only
+NOUT = 35
 
 # model block of g
 (G_M, G_G, G_TMAX, G_TTILT, G_IX, G_IY, G_IZ, G_CG1, G_CG2, G_CG3, G_JR1, G_JR2, G_WMIN,

@@ -54,6 +54,7 @@ class Diagnostics:
     rho: Vec6 | None = None
     saturated: bool = False  # thrust or tilt limited this tick (adaptation frozen)
     held: bool = False  # non-finite input: last safe output repeated
+    bias: Vec6 | None = None  # adaptive bias estimates [m/s^2 x3, rad/s^2 x3] (absmc-bias)
 
 
 @dataclass(frozen=True, slots=True)

@@ -115,7 +115,7 @@ class ControllerBase:
             return
         o = m[K.M_LAST:K.M_LAST + K.NOUT].tolist()
         last = self._command((0, o[0], tuple(o[1:4]), tuple(o[4:7]), tuple(o[7:10]), bool(o[10]),
-                              tuple(o[11:17]), tuple(o[17:23]), tuple(o[23:29])))
+                              tuple(o[11:17]), tuple(o[17:23]), tuple(o[23:29]), tuple(o[29:35])))
         if m[K.M_HELD]:
             last = dataclasses.replace(last, diag=dataclasses.replace(last.diag, held=True))
         self._last = last

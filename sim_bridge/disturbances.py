@@ -159,6 +159,54 @@ def from_config(table: dict | None, where: str = "disturbance"):
     return SineSum(_vec6(table, "offset", where), tuple(terms))
 
 
+WIND_AXES = ("x", "y", "z")
+_VECTOR_KEYS = ("value", "offset", "rms", "terms")
+
+
+def wind_from_config(table: dict | list | None, where: str = "wind"):
+    """A wind model w(t) [m/s, world NWU] from a TOML table: the disturbance kinds above
+    (constant, sines, step_gust, random, or a list of them summed) on the axes x, y, z only.
+    Vectors are tables of axes or lists of 3 numbers. The model gives 6-tuples whose attitude
+    entries are zero (the physics uses the first three)."""
+    return from_config(_wind_table(table, where), where)
+
+
+def _wind_table(table, where: str):
+    if isinstance(table, list):
+        return [_wind_table(t, f"{where}[{i}]") for i, t in enumerate(table)]
+    if not isinstance(table, dict):
+        return table  # from_config names the problem
+    out = dict(table)
+    for key in _VECTOR_KEYS:
+        if key not in table:
+            continue
+        v = table[key]
+        if isinstance(v, dict):
+            bad = sorted(set(v) - set(WIND_AXES))
+            if bad:
+                raise ValueError(f"{where}: wind blows along x, y, z (m/s, world north-west-up); "
+                                 f"{bad} in {key!r} is not one of them")
+        elif key != "terms" and isinstance(v, (list, tuple)) and len(v) == 3:
+            out[key] = dict(zip(WIND_AXES, v))
+        else:
+            raise ValueError(f"{where}: wind {key!r} must be a table of axes (x, y, z) or a list "
+                             f"of 3 numbers [m/s], not {v!r}")
+    return out
+
+
+def constant_part(d) -> tuple:
+    """The constant part of a model (the offsets of its constant, sine and random parts; gusts
+    and sines are not constant), 6 entries: what an adaptive bias can learn."""
+    parts = _parts(d)
+    if parts is None:
+        raise TypeError(f"the constant part of {type(d).__name__} is not known")
+    acc = [0.0] * 6
+    for kind, value, *_ in parts:
+        if kind == 0:
+            acc = [a + v for a, v in zip(acc, value)]
+    return tuple(acc)
+
+
 def _parts(d) -> list | None:
     """(kind, value[6], t_start, t_end, terms per axis) for each summed part, or None when d
     is not one of the models above."""

@@ -6,6 +6,7 @@
     mix(...)           rotor mixing with per-rotor clipping (mixer.py documents it)
     rk4(...)           one classical RK4 step of the paper's model (dynamics.py documents it)
     disturbance(...)   a disturbance compiled to sine terms and gusts (disturbances.compile_table)
+    wind3(...)         the wind, compiled the same way, at the three instants of an RK4 step
     physics_step(...)  RK4 + ground contact + crash detection on the physics state array (S_*)
 
 The plain-Python model (`dynamics.derivative`, `dynamics.rk4_step`, `mixer.rotor_speeds_sq`,
@@ -29,6 +30,10 @@ N_VEHICLE = 25
 S_X, S_T, S_LANDED, S_CRASH, S_CRASH_T, S_CRASH_V, S_U, S_SAT = 0, 12, 13, 14, 15, 16, 17, 22
 N_STATE = 23
 N_WORK = 36  # scratch of rk4 and physics_step
+# what rk4 and physics_step are given over a step: the disturbance d(t) at t, t + h/2, t + h
+# (6 each, D_DIST) then the wind w(t) [m/s, NWU] at the same instants (6 each, x y z used, D_WIND)
+D_DIST, D_WIND = 0, 18
+N_D = 36
 CRASH_NONE, CRASH_NONFINITE, CRASH_SPEED, CRASH_TILT, CRASH_FLIP = 0, 1, 2, 3, 4
 
 
@@ -88,7 +93,9 @@ def set_command(ps, P, u1, u2, u3, u4):
 
 @njit(cache=True)
 def _acc(P, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, a, b2, b3, b4, jw1, jw2, d, o, out):
-    # a = u1/m, b_j = u_j/I_j, jw_j = Jr wr / I_j (fixed over the step); d[o:o+6] the disturbance
+    # a = u1/m, b_j = u_j/I_j, jw_j = Jr wr / I_j (fixed over the step); d[o:o+6] the disturbance,
+    # d[D_WIND+o:D_WIND+o+3] the wind: drag acts on the airspeed v - w (with w = 0 the paper's
+    # -kf v exactly: v - 0.0 is v)
     cf, sf = cos(phi), sin(phi)
     ct, st = cos(th), sin(th)
     cp, sp = cos(psi), sin(psi)
@@ -97,9 +104,10 @@ def _acc(P, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, a, b2, b3, b4, jw1, jw2, 
         wf, wt, wp = dphi * abs(dphi), dth * abs(dth), dpsi * abs(dpsi)
     else:  # the print's k q_dot^2, kept for reproduction
         wf, wt, wp = dphi * dphi, dth * dth, dpsi * dpsi
-    out[0] = a * (cp * stcf + sp * sf) - P[V_KFX] * vx + d[o]
-    out[1] = a * (sp * stcf - cp * sf) - P[V_KFY] * vy + d[o + 1]
-    out[2] = a * (ct * cf) - P[V_G] - P[V_KFZ] * vz + d[o + 2]
+    w = D_WIND + o
+    out[0] = a * (cp * stcf + sp * sf) - P[V_KFX] * (vx - d[w]) + d[o]
+    out[1] = a * (sp * stcf - cp * sf) - P[V_KFY] * (vy - d[w + 1]) + d[o + 1]
+    out[2] = a * (ct * cf) - P[V_G] - P[V_KFZ] * (vz - d[w + 2]) + d[o + 2]
     out[3] = dth * (P[V_C1] * dpsi - jw1) - P[V_KA1] * wf + b2 + d[o + 3]
     out[4] = dphi * (P[V_C2] * dpsi + jw2) - P[V_KA2] * wt + b3 + d[o + 4]
     out[5] = P[V_C3] * dphi * dth - P[V_KA3] * wp + b4 + d[o + 5]
@@ -108,7 +116,7 @@ def _acc(P, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, a, b2, b3, b4, jw1, jw2, 
 @njit(cache=True)
 def rk4(x, u, h, d, P, xo):
     """One RK4 step of x with u = (u1..u4, omega_r) held; d[0:6], d[6:12], d[12:18] the
-    disturbance at t, t + h/2, t + h. Result in xo[0:12] (xo[12:36] is scratch). Positions and angles, whose derivatives
+    disturbance at t, t + h/2, t + h, d[18:36] the wind at the same instants. Result in xo[0:12] (xo[12:36] is scratch). Positions and angles, whose derivatives
     are state, as x0 + h v0 + h^2/6 (a1 + a2 + a3) (the same scheme, fewer operations)."""
     x0, y0, z0, vx, vy, vz, f0, t0, s0, df, dt_, ds = (x[0], x[1], x[2], x[3], x[4], x[5], x[6],
                                                        x[7], x[8], x[9], x[10], x[11])
@@ -170,6 +178,14 @@ def disturbance3(t, h, t0, parts, idx, terms, d):
 
 
 @njit(cache=True)
+def wind3(t, h, t0, parts, idx, terms, d):
+    """The wind at t, t + h/2 and t + h (clock offset t0) into d[D_WIND:N_D]."""
+    disturbance(t + t0, parts, idx, terms, d, D_WIND)
+    disturbance(t + 0.5 * h + t0, parts, idx, terms, d, D_WIND + 6)
+    disturbance(t + h + t0, parts, idx, terms, d, D_WIND + 12)
+
+
+@njit(cache=True)
 def tilt_rad(phi, theta):
     c = cos(phi) * cos(theta)
     return math.acos(max(-1.0, min(1.0, c)))
@@ -177,8 +193,8 @@ def tilt_rad(phi, theta):
 
 @njit(cache=True)
 def physics_step(ps, P, d, dt, xo):
-    """Advance the physics state ps by dt with d[0:18] the disturbance over the step (zeros
-    for none); xo[0:36] is scratch. Ground: a landed vehicle whose thrust does not exceed its weight rests level;
+    """Advance the physics state ps by dt with d[0:N_D] the disturbance and the wind over the
+    step (zeros for none); xo[0:36] is scratch. Ground: a landed vehicle whose thrust does not exceed its weight rests level;
     a touchdown too fast or too tilted, a flip in flight or a non-finite state is a crash,
     after which the state freezes and only the clock runs."""
     if ps[S_CRASH] != 0.0:
@@ -234,9 +250,10 @@ def warm() -> None:
         return
     ps = np.zeros(N_STATE)
     P = vehicle_block(VehicleParams())
-    d = np.zeros(18)
+    d = np.zeros(N_D)
     set_command(ps, P, 0.0, 0.0, 0.0, 0.0)
     disturbance3(0.0, 1e-3, 0.0, np.zeros((0, 9)), np.zeros(1, dtype=np.int64), np.zeros((0, 3)), d)
+    wind3(0.0, 1e-3, 0.0, np.zeros((0, 9)), np.zeros(1, dtype=np.int64), np.zeros((0, 3)), d)
     physics_step(ps, P, d, 1e-3, np.zeros(N_WORK))
     _warm = True
 

@@ -1,4 +1,4 @@
-"""The vehicle's physics: mixer + model + disturbance + ground, stepped at a fixed rate.
+"""The vehicle's physics: mixer + model + disturbance + wind + ground, stepped at a fixed rate.
 
 No network, no clock: `step()` advances by `dt_s` with the last command held (zero-order hold),
 so the offline simulation and the MAVLink vehicle fly exactly the same physics.
@@ -33,7 +33,7 @@ class Physics:
     (the offline engine runs the same function for a whole flight)."""
 
     def __init__(self, params: VehicleParams, disturbance=None, dt_s: float = 1e-3,
-                 x0=None, t0_s: float = 0.0):
+                 x0=None, t0_s: float = 0.0, wind=None):
         if not (0.0 < dt_s <= 0.05):
             raise ValueError(f"physics step dt_s must be in (0, 0.05] s, not {dt_s!r}")
         K.warm()
@@ -47,11 +47,12 @@ class Physics:
         self._ps[K.S_X:K.S_X + 12] = x
         self._ps[K.S_T] = t0_s
         self._ps[K.S_LANDED] = 1.0 if x[2] <= 0.0 else 0.0
-        self._d = np.zeros(18)
+        self._d = np.zeros(K.N_D)
         self._xo = np.zeros(K.N_WORK)
         self.x = x
         self.crash: Crash | None = None
         self.disturbance = disturbance
+        self.wind = wind
         self._cmd = (0.0, 0.0, 0.0, 0.0)
 
     @property
@@ -69,7 +70,22 @@ class Physics:
         self._has_dist = self._compiled is not None and self._compiled[0].shape[0] > 0
         if self._compiled is None:
             self._compiled = _NO_PARTS
-        self._d[:] = 0.0
+        self._d[K.D_DIST:K.D_WIND] = 0.0
+
+    @property
+    def wind(self):
+        """w(t) -> (wx, wy, wz, ...) [m/s, world NWU] (the first three entries used), or None:
+        the drag acts on the airspeed v - w (sim_bridge.dynamics)."""
+        return self._wind
+
+    @wind.setter
+    def wind(self, w) -> None:
+        self._wind = w
+        c = compile_disturbance(w)
+        self._python_wind = w if c is None else None
+        self._has_wind = c is not None and c[0].shape[0] > 0
+        self._wind_c = _NO_PARTS if c is None else c
+        self._d[K.D_WIND:K.N_D] = 0.0
 
     @property
     def t_s(self) -> float:
@@ -108,7 +124,11 @@ class Physics:
             K.disturbance3(ps[K.S_T], self.dt_s, 0.0, parts, idx, terms, self._d)
         elif self._python_dist is not None:
             t, h, f = ps[K.S_T], self.dt_s, self._python_dist
-            self._d[:] = (*f(t), *f(t + 0.5 * h), *f(t + h))
+            self._d[K.D_DIST:K.D_WIND] = (*f(t), *f(t + 0.5 * h), *f(t + h))
+        if self._has_wind:
+            K.wind3(ps[K.S_T], self.dt_s, 0.0, *self._wind_c, self._d)
+        elif self._python_wind is not None:
+            self._d[K.D_WIND:K.N_D] = wind_samples(self._python_wind, ps[K.S_T], self.dt_s)
         K.physics_step(ps, self._P, self._d, self.dt_s, self._xo)
         self.x = tuple(ps[K.S_X:K.S_X + 12].tolist())
         if ps[K.S_CRASH]:
@@ -118,6 +138,15 @@ class Physics:
     def run(self, duration_s: float) -> None:
         for _ in range(max(0, round(duration_s / self.dt_s))):
             self.step()
+
+
+def wind_samples(w, t: float, h: float) -> tuple:
+    """A wind callable at t, t + h/2, t + h as the kernel takes it: (wx, wy, wz, 0, 0, 0) each."""
+    out = ()
+    for tt in (t, t + 0.5 * h, t + h):
+        v = w(tt)
+        out += (v[0], v[1], v[2], 0.0, 0.0, 0.0)
+    return out
 
 
 def tilt_rad(phi: float, theta: float) -> float:

@@ -76,7 +76,7 @@ class SimVehicle:
 
     def _new_physics(self) -> None:
         dist = self.cfg.disturbance() if self.cfg.disturbance_table is not None else None
-        self.physics = Physics(self.cfg.vehicle, disturbance=dist, dt_s=self.dt_s)
+        self.physics = Physics(self.cfg.vehicle, disturbance=dist, dt_s=self.dt_s, wind=self.cfg.wind())
         self.steps = 0
 
     @property

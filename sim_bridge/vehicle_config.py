@@ -197,6 +197,7 @@ class SimConfig:
     gains: InnerGains = field(default_factory=InnerGains)
     rates: dict = field(default_factory=dict)  # link -> {message name: Hz}
     disturbance_table: object = None
+    wind_table: object = None  # a scenario's [wind] (drag on the airspeed)
     scenario_name: str = ""
     path: Path | None = None
 
@@ -206,6 +207,11 @@ class SimConfig:
 
     def disturbance(self):
         return disturbances.from_config(self.disturbance_table, f"{self.scenario_name or 'sim'}: [disturbance]")
+
+    def wind(self):
+        if self.wind_table is None:
+            return None
+        return disturbances.wind_from_config(self.wind_table, f"{self.scenario_name or 'sim'}: [wind]")
 
     def with_ports(self, **ports) -> "SimConfig":
         return dataclasses.replace(self, links=dataclasses.replace(self.links, **ports))

@@ -215,6 +215,74 @@ class PlainABSMCExt(PlainABSMC):
     extended = True
 
 
+class PlainABSMCBias(PlainABSMCExt):
+    """absmc-bias: the extended law with b_hat subtracted in both layers, db_hat/dt = gamma_b S,
+    projected onto [-b_max, b_max] and frozen with the other estimates."""
+
+    def set_gains(self, g):
+        PlainABSMCExt.set_gains(self, g)
+        self.bmax = g.bias_max_pos_m_s2 + g.bias_max_att_rad_s2
+        if hasattr(self, "b"):
+            self.b = tuple(project(v, -hi, hi) for v, hi in zip(self.b, self.bmax))
+
+    def reset_law(self):
+        PlainABSMCExt.reset_law(self)
+        self.b = self.bdot = (0.0,) * 6
+
+    def update(self, s, r, dt):
+        ok, dt = self.common(s, r, dt)
+        if not ok:
+            return self.hold()
+        g, m = self.g, self.model
+        c1, rho, b = self.c1, self.rho, self.b
+        if self.adapting:
+            c1 = tuple(project(c + dt * d, 0.0, hi) for c, d, hi in zip(c1, self.c1dot, self.cmax))
+            rho = tuple(project(v + dt * d, lo, hi)
+                        for v, d, lo, hi in zip(rho, self.rhodot, self.rlo, self.rhi))
+            b = tuple(project(v + dt * d, -hi, hi) for v, d, hi in zip(b, self.bdot, self.bmax))
+        sign_att = g.switch == "sign"
+        sign_pos = sign_att and g.sign_in_position
+        c0 = g.c0_pos_1_s + g.c0_att_1_s
+        eps = g.eps_pos_m_s + g.eps_att_rad_s
+        e = list(map(operator.sub, s.pos_w_m, r.pos_w_m))
+        de = list(map(operator.sub, s.vel_w_m_s, r.vel_w_m_s))
+        S = [c0[i] * e[i] + de[i] for i in range(3)]
+        v = [-e[i] - c0[i] * de[i] + r.acc_w_m_s2[i] - c1[i] * self.sw(S[i], eps[i], sign_pos)
+             + rho[i] * s.vel_w_m_s[i] - b[i] for i in range(3)]
+        u1, phi_r, th_r, sat = self.thrust(v, r.yaw_rad)
+        phid, dphid, ddphid, thd, dthd, ddthd = self.filter.update(phi_r, th_r, dt)
+        phi, th, psi = s.euler_rad
+        dphi, dth, dpsi = s.euler_rate_rad_s
+        e += [phi - phid, th - thd, wrap_pi(psi - r.yaw_rad)]
+        de += [dphi - dphid, dth - dthd, dpsi - r.yaw_rate_rad_s]
+        dd = (ddphid, ddthd, r.yaw_acc_rad_s2)
+        S += [c0[j] * e[j] + de[j] for j in range(3, 6)]
+        w = [q * abs(q) for q in s.euler_rate_rad_s]
+        nu = [-e[j] - c0[j] * de[j] + dd[j - 3] - c1[j] * self.sw(S[j], eps[j], sign_att)
+              for j in range(3, 6)]
+        cg1, cg2, cg3, jr1, jr2 = self.drift()
+        wr = self.wr
+        u2 = m.ixx_kg_m2 * (nu[0] - cg1 * dth * dpsi + jr1 * dth * wr + rho[3] * w[0] - b[3])
+        u3 = m.iyy_kg_m2 * (nu[1] - cg2 * dphi * dpsi - jr2 * dphi * wr + rho[4] * w[1] - b[4])
+        u4 = m.izz_kg_m2 * (nu[2] - cg3 * dphi * dth + rho[5] * w[2] - b[5])
+        virt = (dphid - c0[3] * e[3], dthd - c0[4] * e[4], r.yaw_rate_rad_s - c0[5] * e[5])
+        rates = body_rates(phi, th, *virt)
+        done = self.finish(u1, u2, u3, u4, rates, phid, thd, r.yaw_rad, sat)
+        if done is None:
+            return self.hold()
+        u4, sat = done
+        self.adapting = not sat
+        if not sat:
+            rr = g.r_pos_1_s2 + g.r_att_1_s2
+            self.c1dot = tuple(k * abs(x) for k, x in zip(rr, S))
+            gam = g.gamma_pos_1_m2 + g.gamma_att_s2_rad4
+            self.rhodot = tuple(-k * x * reg for k, x, reg in zip(gam, S, (*s.vel_w_m_s, *w)))
+            self.bdot = tuple(k * x for k, x in zip(g.gamma_b_pos_1_s2 + g.gamma_b_att_1_s2, S))
+        self.c1, self.rho, self.b = c1, rho, b
+        return self.record(u1, u2, u3, u4, rates, phid, thd, r.yaw_rad,
+                           Diagnostics(tuple(S), c1, rho, sat, False, b))
+
+
 class PlainPID(_Plain):
     def set_gains(self, g):
         self.g = g
@@ -271,7 +339,8 @@ class PlainPID(_Plain):
         return self.record(u1, u[0], u[1], u4, rates, phid, thd, r.yaw_rad, Diagnostics(saturated=sat))
 
 
-PLAIN = {"bsc": PlainBSC, "absmc": PlainABSMC, "absmc-ext": PlainABSMCExt, "pid": PlainPID}
+PLAIN = {"bsc": PlainBSC, "absmc": PlainABSMC, "absmc-ext": PlainABSMCExt,
+         "absmc-bias": PlainABSMCBias, "pid": PlainPID}
 
 
 def _random_inputs(n: int, seed: int = 1):
@@ -309,6 +378,8 @@ def _swapped(gains):
         kw = dict(c1_max_pos_m_s2=(0.7,) * 3, c0_pos_1_s=(2.5,) * 3)
         if isinstance(gains, controllers.AbsmcExtGains):
             kw.update(rho_max_pos_1_s=0.05, rho_max_att_1_rad=0.3)
+        if isinstance(gains, controllers.AbsmcBiasGains):
+            kw.update(bias_max_pos_m_s2=(0.02, 0.3, 0.01), bias_max_att_rad_s2=(0.05, 0.0, 0.1))
         return dataclasses.replace(gains, **kw)
     if isinstance(gains, controllers.PidGains):
         return dataclasses.replace(gains, vel_p_1_s=(3.0, 3.0, 5.0), rate_max_rad_s=(3.0, 3.0, 1.5),
@@ -322,7 +393,8 @@ def _same(a, b) -> bool:
 
 VARIANTS = [(n, None) for n in controllers.NAMES] + [
     ("absmc", controllers.AbsmcGains(switch="sign")),
-    ("absmc-ext", controllers.AbsmcExtGains(switch="sign", sign_in_position=True))]
+    ("absmc-ext", controllers.AbsmcExtGains(switch="sign", sign_in_position=True)),
+    ("absmc-bias", controllers.AbsmcBiasGains(switch="sign", sign_in_position=True))]
 
 
 @pytest.mark.parametrize("name, gains", VARIANTS)
@@ -356,6 +428,9 @@ def test_fast_update_equals_the_plain_law_bit_for_bit(name, gains):
             assert _same(st.c1_hat_dot, plain.c1dot if plain.adapting else z6), k
             if plain.extended:
                 assert _same(st.rho_dot, plain.rhodot if plain.adapting else z6), k
+            if name == "absmc-bias":
+                assert _same((fast.bias, st.bias), (plain.b, plain.b)), k
+                assert _same(st.bias_dot, plain.bdot if plain.adapting else z6), k
         if name == "pid":
             assert _same(st.integrators, plain.vi + plain.ri), k
         seen["held"] += got.diag.held

@@ -59,24 +59,34 @@ class Circle:
 
 @dataclass(frozen=True)
 class FigureEight:
-    """Lemniscate of Gerono: x = a sin(w t), y = a sin(w t) cos(w t) = (a/2) sin(2 w t)."""
+    """Lemniscate of Gerono: x = a sin(w t), y = a sin(w t) cos(w t) = (a/2) sin(2 w t).
+
+    Optional yaw sweep: psi = yaw + yaw_amp sin(yaw_omega t) (zero amplitude: constant yaw),
+    so that the yaw axis, and through the coupling the others, turn too."""
 
     size_m: float = 1.0
     omega_rad_s: float = 0.4
     z_m: float = 1.0
     yaw_rad: float = 0.0
+    yaw_amp_rad: float = 0.0
+    yaw_omega_rad_s: float = 0.0
 
     def sample(self, t: float) -> Reference:
         a, w = self.size_m, self.omega_rad_s
         s1, c1 = math.sin(w * t), math.cos(w * t)
         s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
         h = 0.5 * a
+        yaw, yaw_rate, yaw_acc = self.yaw_rad, 0.0, 0.0
+        if self.yaw_amp_rad != 0.0:
+            ya, yw = self.yaw_amp_rad, self.yaw_omega_rad_s
+            sy = math.sin(yw * t)
+            yaw, yaw_rate, yaw_acc = yaw + ya * sy, ya * yw * math.cos(yw * t), -ya * yw * yw * sy
         return Reference(
             (a * s1, h * s2, self.z_m),
             (a * w * c1, 2 * h * w * c2, 0.0),
             (-a * w * w * s1, -4 * h * w * w * s2, 0.0),
             (-a * w ** 3 * c1, -8 * h * w ** 3 * c2, 0.0),
-            self.yaw_rad)
+            yaw, yaw_rate, yaw_acc)
 
 
 def _smoothstep(s: float):

@@ -53,7 +53,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                         "`autopilot`, px4); see docs/autopilots.md")
     p.add_argument("--config", metavar="FILE", help="vehicle-side settings (default configs/sim.toml)")
     p.add_argument("--scenario", metavar="NAME",
-                   help="true vehicle and disturbance of configs/scenarios/NAME.toml (or a path)")
+                   help="true vehicle, disturbance and wind of configs/scenarios/NAME.toml (or a path)")
     t = p.add_mutually_exclusive_group()
     t.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="run X times faster than real time (default 1)")
@@ -126,7 +126,7 @@ def _option_of(setting: str) -> str:
 
 
 def apply_scenario(cfg, name: str):
-    """The vehicle config with the true vehicle and disturbance of configs/scenarios/NAME.toml
+    """The vehicle config with the true vehicle, disturbance and wind of configs/scenarios/NAME.toml
     (or a path), loaded and validated by quadlink.offline.scenarios. The scenario's [true_vehicle]
     overrides apply on top of the config's own vehicle file; its reference, noise and timing
     belong to the offline simulation and the companion, not to the vehicle."""
@@ -140,6 +140,7 @@ def apply_scenario(cfg, name: str):
     overrides = load_toml(sc.path).get("true_vehicle", {}) if sc.path else {}
     truth = build_dataclass(VehicleParams, overrides, sc.path, "true_vehicle", base=cfg.vehicle)
     return dataclasses.replace(cfg, vehicle=truth, disturbance_table=sc.disturbance_table,
+                               wind_table=sc.wind_table,
                                scenario_name=sc.name)
 
 

@@ -34,7 +34,8 @@ SIM_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "thrust_n", "mx_nm", "my_nm", "mz_nm",
               "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
               "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
-              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
+              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated",
+              "bias_x", "bias_y", "bias_z", "bias_phi", "bias_theta", "bias_psi")
 EXTRA_FIELDS = ("t_companion_s", "t_vehicle_s", "vx_ref", "vy_ref", "vz_ref",
                 "ex_m", "ey_m", "ez_m",
                 "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",

@@ -1071,6 +1071,7 @@ class Flight:
                          *rp, ref.yaw_rad, err, cmd.thrust_n, *cmd.moment_b_nm,
                          *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
                          *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0,
+                         *(d.bias or NAN6),
                          now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
                          *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0))
         self._last_err = err

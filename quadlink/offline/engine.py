@@ -4,7 +4,7 @@
 
 Inside one numba function (`_fly`): the trajectory, measurement delay and noise, the control
 law (the same compiled function its Python class calls), the mixer, RK4 physics with the
-disturbance, ground contact and crash detection, and logging into preallocated arrays. Nothing
+disturbance and the wind, ground contact and crash detection, and logging into preallocated arrays. Nothing
 crosses into Python until the flight ends (or, with `progress`, once per simulated second).
 It flies exactly what quadlink.offline.simulate's Python loop flies (engine="python", kept as
 the reference): tests/test_engine.py pins the two, and a recording of every scenario's
@@ -25,6 +25,7 @@ from numba import njit
 import controllers
 from controllers import kernel as CK
 from controllers.absmc import ABSMC, absmc_law
+from controllers.absmc_bias import ABSMCBias, absmc_bias_law
 from controllers.bsc import BSC, bsc_law
 from controllers.pid import PID, pid_law
 from sim_bridge import kernel as SK
@@ -33,11 +34,11 @@ from sim_bridge.disturbances import compile_disturbance
 from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
 from quadlink.offline.results import SimResult, finish
 
-LAW_BSC, LAW_ABSMC, LAW_PID = 0, 1, 2
+LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS = 0, 1, 2, 3
 # log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)
-L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT = (0, 1, 13, 16, 17, 18, 22,
-                                                                        25, 28, 34, 40)
-N_LOG = 41
+L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS = (
+    0, 1, 13, 16, 17, 18, 22, 25, 28, 34, 40, 41)
+N_LOG = 47
 # run state: next step, rows written, noise draws used, stop (0 running, 1 the law had nothing
 # to hold, 2 crashed, 3 done)
 R_K, R_ROWS, R_NOISE, R_STOP = 0, 1, 2, 3
@@ -45,6 +46,8 @@ STOP_RAISE, STOP_CRASH, STOP_DONE = 1, 2, 3
 
 
 def law_of(ctrl) -> int:
+    if isinstance(ctrl, ABSMCBias):  # (an ABSMC too: asked first)
+        return LAW_BIAS
     if isinstance(ctrl, BSC):
         return LAW_BSC
     if isinstance(ctrl, ABSMC):
@@ -61,6 +64,8 @@ def _law(law, inp, dt, g, mem, out):
         return bsc_law(inp, dt, g, mem, out)
     if law == LAW_ABSMC:
         return absmc_law(inp, dt, g, mem, out)
+    if law == LAW_BIAS:
+        return absmc_bias_law(inp, dt, g, mem, out)
     return pid_law(inp, dt, g, mem, out)
 
 
@@ -77,15 +82,16 @@ def _gauss_pairs(u, z):
 
 
 @njit(cache=True)
-def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, every, dt,
-         dt_ctrl, delay, n_steps, k_end, run, ring, log):
+def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, traj, table, sig,
+         z, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, log):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
     flight's progress is in run, ps, mem and log."""
     inp = np.zeros(CK.N_INP)
     out = np.zeros(CK.NOUT)
-    d = np.zeros(18)
+    d = np.zeros(SK.N_D)
     xo = np.zeros(SK.N_WORK)
     has_dist = parts.shape[0] > 0
+    has_wind = wparts.shape[0] > 0
     noisy = sig.shape[0] > 0
     k = int(run[R_K])
     rows = int(run[R_ROWS])
@@ -127,9 +133,13 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, ev
                 row[L_C1 + i] = out[CK.O_C1 + i]
                 row[L_RHO + i] = out[CK.O_RHO + i]
             row[L_SAT] = out[CK.O_SAT]
+            for i in range(6):
+                row[L_BIAS + i] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
             rows += 1
         if has_dist and ps[SK.S_CRASH] == 0.0:
             SK.disturbance3(ps[SK.S_T], dt, t0_dist, parts, idx, terms, d)
+        if has_wind and ps[SK.S_CRASH] == 0.0:
+            SK.wind3(ps[SK.S_T], dt, t0_dist, wparts, widx, wterms, d)
         SK.physics_step(ps, P, d, dt, xo)
         k += 1
         if ps[SK.S_CRASH] != 0.0:
@@ -215,6 +225,10 @@ class Flight:
         if dist is None:
             raise TypeError("the compiled engine flies sim_bridge.disturbances models only; use engine='python'")
         self.parts, self.idx, self.terms = dist
+        wind = scn.wind()
+        self.wind = compile_disturbance(wind)  # (no wind: no parts)
+        if self.wind is None:
+            raise TypeError("the compiled engine flies sim_bridge.disturbances wind models only; use engine='python'")
         self.t0_dist = float(disturbance_t0_s)
         traj = scn.trajectory if trajectory is None else trajectory
         n_ctrl = (self.n_steps + self.every - 1) // self.every
@@ -231,8 +245,8 @@ class Flight:
 
     def advance(self, k_end: int) -> None:
         _announce_compile(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
-                                 self.terms, self.t0_dist, self.traj, self.table, self.sig, self.z,
-                                 self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
+                                 self.terms, *self.wind, self.t0_dist, self.traj, self.table,
+                                 self.sig, self.z, self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
                                  min(k_end, self.n_steps), self.run, self.ring, self.log))
 
     @property

@@ -27,7 +27,8 @@ def _base(traj) -> list | None:
     if type(traj) is Circle:  # Circle.sample is Helix(radius, omega, z, 0.0, yaw).sample
         return [T_HELIX, traj.radius_m, traj.omega_rad_s, traj.z_m, 0.0, traj.yaw_rad]
     if type(traj) is FigureEight:
-        return [T_FIGURE8, traj.size_m, traj.omega_rad_s, traj.z_m, traj.yaw_rad]
+        return [T_FIGURE8, traj.size_m, traj.omega_rad_s, traj.z_m, traj.yaw_rad, traj.yaw_amp_rad,
+                traj.yaw_omega_rad_s]
     if type(traj) is SmoothStep:
         wps = [float(v) for w in traj.waypoints_w_m for v in w]
         return [T_STEP, traj.segment_s, traj.dwell_s, traj.yaw_rad, len(traj.waypoints_w_m), *wps]
@@ -95,6 +96,10 @@ def _sample(tr, t, o):
         o[3], o[4] = a * w * c1, 2 * h * w * c2
         o[6], o[7] = -a * w * w * s1, -4 * h * w * w * s2
         o[9] = tr[P0 + 3]
+        ya, yw = tr[P0 + 4], tr[P0 + 5]
+        if ya != 0.0:  # the yaw sweep (FigureEight.sample)
+            sy = math.sin(yw * t)
+            o[9], o[10], o[11] = o[9] + ya * sy, ya * yw * math.cos(yw * t), -ya * yw * yw * sy
     else:  # T_STEP
         seg, dwell, n = tr[P0], tr[P0 + 1], int(tr[P0 + 3])
         o[9] = tr[P0 + 2]

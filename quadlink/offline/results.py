@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadlink.base.metrics import compute_metrics, true_drag_targets
+from quadlink.offline.scenarios import bias_targets
 
 LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "phi_dot", "theta_dot", "psi_dot",
@@ -16,7 +17,8 @@ LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "thrust_n", "mx_nm", "my_nm", "mz_nm",
               "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
               "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
-              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
+              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated",
+              "bias_x", "bias_y", "bias_z", "bias_phi", "bias_theta", "bias_psi")
 NAN6 = (math.nan,) * 6
 
 
@@ -51,6 +53,7 @@ def finish(controller_name: str, scn, ctrl, rows: np.ndarray, dt_ctrl: float, cr
     n = len(rows)
     c1 = rows[-1, 28:34].tolist() if n else None
     rho = rows[-1, 34:40].tolist() if n else None
+    bias = rows[-1, 41:47].tolist() if n else None
     metrics = {
         "controller": controller_name,
         "scenario": scn.name,
@@ -60,6 +63,10 @@ def finish(controller_name: str, scn, ctrl, rows: np.ndarray, dt_ctrl: float, cr
         "estimates": {"c1_hat": c1 if c1 and not math.isnan(c1[0]) else None,
                       "rho": rho if rho and not math.isnan(rho[0]) else None},
         "true_drag_over_inertia": true_drag_targets(scn),
+        # beside "estimates" (whose keys are the paper's): absmc-bias's b_hat, and what it
+        # should learn where the scenario knows it (quadlink.offline.scenarios.bias_targets)
+        "bias_estimates": bias if bias and not math.isnan(bias[0]) else None,
+        "true_bias": bias_targets(scn),
         "crash": crash,
         "wall_s": time.perf_counter() - wall0,
     }

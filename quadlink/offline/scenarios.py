@@ -1,7 +1,8 @@
 """Named scenarios (configs/scenarios/*.toml), fixed so results compare across versions.
 
 A scenario fixes the reference, the true vehicle (what the controllers are *not* told), the
-disturbance, measurement noise and the control timing. Controllers are always told the
+disturbance, the wind (drag on the airspeed, sim_bridge.dynamics), measurement noise and the
+control timing. Controllers are always told the
 vehicle of configs/vehicle.toml.
 """
 from __future__ import annotations
@@ -42,9 +43,30 @@ class Scenario:
     disturbance_table: object
     noise: NoiseSpec
     path: Path | None = None
+    wind_table: object = None  # [wind]: w(t) [m/s, NWU], the disturbance kinds on x, y, z
 
     def disturbance(self):
         return disturbances.from_config(self.disturbance_table, f"{self.path}: [disturbance]")
+
+    def wind(self):
+        """The wind model, or None when the scenario has no [wind]."""
+        if self.wind_table is None:
+            return None
+        return disturbances.wind_from_config(self.wind_table, f"{self.path}: [wind]")
+
+
+def bias_targets(scn: Scenario) -> dict:
+    """What an adaptive bias (absmc-bias's b_hat) should learn in `scn`: the constant part of
+    the disturbance, plus on the position axes the equivalent of a steady wind, kf w / m of
+    the true vehicle [m/s^2] (the drag on the airspeed, -kf (v - w) / m, is -kf v / m plus
+    that). Gusts and sines are not constant and are left out."""
+    d = disturbances.constant_part(scn.disturbance())
+    w = scn.wind()
+    wc = disturbances.constant_part(w) if w is not None else (0.0,) * 6
+    v = scn.true_vehicle
+    kf = (v.kfx_n_s_m, v.kfy_n_s_m, v.kfz_n_s_m)
+    return {"position": [d[i] + kf[i] * wc[i] / v.mass_kg for i in range(3)],
+            "attitude": list(d[3:])}
 
 
 def scenario_names() -> list[str]:
@@ -67,7 +89,7 @@ def model_from_vehicle(v: VehicleParams) -> ModelParams:
     return ModelParams(**{k: getattr(v, k) for k in names if hasattr(v, k)})
 
 
-TOP_KEYS = {"scenario", "trajectory", "true_vehicle", "disturbance", "noise", "timing"}
+TOP_KEYS = {"scenario", "trajectory", "true_vehicle", "disturbance", "wind", "noise", "timing"}
 SCENARIO_KEYS = {"name", "description"}
 
 
@@ -106,7 +128,13 @@ def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = No
         disturbances.from_config(dist_table, where(path, "disturbance"))
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    wind_table = data.get("wind")
+    if wind_table is not None:
+        try:
+            disturbances.wind_from_config(wind_table, where(path, "wind"))
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     return Scenario(name=meta.get("name", path.stem), description=meta.get("description", ""),
                     timing=timing, trajectory=traj, true_vehicle=truth,
                     model=model_from_vehicle(nominal), disturbance_table=dist_table,
-                    noise=noise, path=path)
+                    noise=noise, path=path, wind_table=wind_table)

@@ -61,7 +61,8 @@ def build_log(ts, xs, refs, cmds) -> dict:
                        (map(attrgetter("att_d_euler_rad"), cmds), ("phi_d", "theta_d", "psi_d")),
                        (map(attrgetter("rate_d_b_rad_s"), cmds), ("p_d", "q_d", "r_d")),
                        ((d.c1_hat or NAN6 for d in diags), tuple(f for f in LOG_FIELDS if f.startswith("c1_"))),
-                       ((d.rho or NAN6 for d in diags), tuple(f for f in LOG_FIELDS if f.startswith("rho_")))):
+                       ((d.rho or NAN6 for d in diags), tuple(f for f in LOG_FIELDS if f.startswith("rho_"))),
+                       ((d.bias or NAN6 for d in diags), tuple(f for f in LOG_FIELDS if f.startswith("bias_")))):
         a = _rows(seq, len(names))
         for i, name in enumerate(names):
             cols[name] = a[:, i]
@@ -100,7 +101,8 @@ def _compiled_can_fly(controller, scn) -> bool:
             law_of(controller)
         except TypeError:
             return False
-    return compile_disturbance(scn.disturbance()) is not None
+    return (compile_disturbance(scn.disturbance()) is not None
+            and compile_disturbance(scn.wind()) is not None)
 
 
 def _simulate_python(controller_name: str, scn: Scenario, *, duration_s, switch, gains_path,
@@ -119,10 +121,13 @@ def _simulate_python(controller_name: str, scn: Scenario, *, duration_s, switch,
     dt_ctrl = every * dt_phys
     delay_steps = round(tm.control_delay_s / dt_phys)
     dist = scn.disturbance()
-    if disturbance_t0_s:
-        base_dist = dist
+    wind = scn.wind()
+    if disturbance_t0_s:  # the wind runs on the same clock
+        base_dist, base_wind = dist, wind
         dist = lambda t: base_dist(t + disturbance_t0_s)  # noqa: E731
-    phys = Physics(scn.true_vehicle, dist, dt_phys, x0=x0)
+        if wind is not None:
+            wind = lambda t: base_wind(t + disturbance_t0_s)  # noqa: E731
+    phys = Physics(scn.true_vehicle, dist, dt_phys, x0=x0, wind=wind)
     noise = MeasurementNoise(scn.noise)
     noisy = not scn.noise.is_zero
     delayed = delay_steps > 0
