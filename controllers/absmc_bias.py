@@ -57,9 +57,9 @@ class AbsmcBiasGains(AbsmcExtGains):
     bounds, b_hat in [-bias_max, bias_max].
     """
 
-    gamma_b_pos_1_s2: tuple = (40.0, 40.0, 10.0)
-    gamma_b_att_1_s2: tuple = (1.0, 1.0, 1.0)
-    bias_max_pos_m_s2: tuple = (3.0, 3.0, 3.0)
+    gamma_b_pos_1_s2: tuple = (60.0, 60.0, 10.0)
+    gamma_b_att_1_s2: tuple = (0.0, 0.0, 0.0)
+    bias_max_pos_m_s2: tuple = (1.2, 1.2, 3.0)
     bias_max_att_rad_s2: tuple = (5.0, 5.0, 1.0)
 
     def __post_init__(self):

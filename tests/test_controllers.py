@@ -75,6 +75,10 @@ def _bounds_ok(diag: Diagnostics, gains) -> bool:
         hi = (gains.rho_max_pos_1_s,) * 3 + (gains.rho_max_att_1_rad,) * 3
         if not all(a <= r <= b for r, a, b in zip(diag.rho, lo, hi)):
             return False
+    if diag.bias is not None:
+        hi = gains.bias_max_pos_m_s2 + gains.bias_max_att_rad_s2
+        if not all(-h <= b <= h for b, h in zip(diag.bias, hi)):
+            return False
     return True
 
 
@@ -145,8 +149,8 @@ def sign_gains(name: str, **kw):
 # registry and configuration
 
 
-def test_registry_lists_the_four_controllers_with_their_gains():
-    assert NAMES == ("bsc", "absmc", "absmc-ext", "pid")
+def test_registry_lists_the_five_controllers_with_their_gains():
+    assert NAMES == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid")
     assert set(REGISTRY) == set(NAMES)
     for name, (cls, gains_cls) in REGISTRY.items():
         ctrl = make_controller(name, MODEL)
@@ -520,15 +524,15 @@ def test_projection_holds_even_with_tight_bounds_and_fast_adaptation():
     assert max(f.diag.c1_hat[:3]) == pytest.approx(1.0)  # it got to the bound and stayed
 
 
-@pytest.mark.parametrize("name", ["absmc", "absmc-ext"])
+@pytest.mark.parametrize("name", ["absmc", "absmc-ext", "absmc-bias"])
 def test_adaptation_freezes_while_thrust_or_tilt_is_saturated(name):
     ctrl = make_controller(name, MODEL)
     far = State((-30.0, 20.0, -5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    before = (ctrl.c1_hat, ctrl.rho)
+    before = (ctrl.c1_hat, ctrl.rho, getattr(ctrl, "bias", None))
     for _ in range(50):
         cmd = ctrl.update(far, HOVER_REF, 1e-3)
         assert cmd.diag.saturated
-    assert (ctrl.c1_hat, ctrl.rho) == before
+    assert (ctrl.c1_hat, ctrl.rho, getattr(ctrl, "bias", None)) == before
     assert set(ctrl.status.c1_hat_dot) == {0.0}
 
 
