@@ -50,10 +50,10 @@ def test_compare_json_and_figures(tmp_path):
     r = ql("compare", "--scenario", "nominal", "--json", "--plot-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)["results"]
-    assert [m["controller"] for m in res] == ["bsc", "absmc", "absmc-ext", "pid"]
+    assert [m["controller"] for m in res] == ["bsc", "absmc", "absmc-ext", "absmc-bias", "pid"]
     for name in ("path_3d", "error", "commands", "estimates"):
         assert (tmp_path / "nominal" / f"{name}.png").stat().st_size > 10_000
-    assert "[4/4]" in r.stderr  # progress
+    assert "[5/5]" in r.stderr  # progress
 
 
 def test_compare_unknown_scenario():

@@ -50,11 +50,15 @@ def test_unknown_trajectory_and_key_are_named():
         make_trajectory({"kind": "helix", "radius": 2.0})
 
 
-def test_all_scenarios_load_and_start_from_the_helix():
+def test_all_scenarios_load_and_the_papers_start_from_the_helix():
     names = scenario_names()
-    assert {"nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise"} <= set(names)
+    paper = {"nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise"}
+    assert paper <= set(names)
     for n in names:
         s = load_scenario(n)
+        assert s.model.kfx_n_s_m == pytest.approx(5.567e-4)  # controllers told the defaults
+        if n not in paper:  # wind, attitude_excite: beside the paper's
+            continue
         assert s.timing.duration_s == 30.0 and s.timing.steady_from_s == 10.0
         assert s.trajectory.sample(0.0).pos_w_m == pytest.approx((1.0, 0.0, 1.0))
         assert s.model.kfx_n_s_m == pytest.approx(5.567e-4)  # controllers told the defaults

@@ -8,7 +8,7 @@ from pathlib import Path
 
 def add_parser(sub):
     p = sub.add_parser("compare", help="every controller on one scenario or all, side by side",
-                       description="Fly bsc, absmc, absmc-ext and pid offline on a scenario "
+                       description="Fly every controller (bsc, absmc, absmc-ext, absmc-bias, pid) offline on a scenario "
                                    "(or all), print a table and optionally write figures.")
     p.add_argument("--scenario", default="all", help="a scenario name, or 'all' (default)")
     p.add_argument("--controllers", default=None, help="comma-separated subset (default: all)")
@@ -23,7 +23,7 @@ def run(args) -> int:
     from quadlink.offline.report import table
     from quadlink.offline.scenarios import load_scenario, scenario_names
     from quadlink.offline.simulate import simulate
-    from quadlink.offline.plots import figure_set
+    from quadlink.offline.plots import figure_set, plot_targets
     names = scenario_names() if args.scenario == "all" else [args.scenario]
     ctrls = list(controller_names())
     if args.controllers:
@@ -48,7 +48,7 @@ def run(args) -> int:
             logs[c] = r.log
         if args.plot_dir:
             paths = figure_set(logs, Path(args.plot_dir) / scn.name, title=scn.name,
-                               targets=results[-1]["true_drag_over_inertia"])
+                               targets=plot_targets(results[-1]))
             print(f"figures for {scn.name}: {paths[0].parent}/", file=sys.stderr)
     if args.json:
         print(json.dumps({"results": results}))

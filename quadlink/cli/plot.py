@@ -49,7 +49,7 @@ def _load(path: Path):
 
 def plot_dir(*paths, out=None, title=None) -> list[Path]:
     """Draw the figure set for one or more logs; returns the files written."""
-    from quadlink.offline.plots import figure_set
+    from quadlink.offline.plots import figure_set, plot_targets
     paths = [Path(p) for p in paths]
     logs, metas = {}, []
     for p in paths:
@@ -67,7 +67,7 @@ def plot_dir(*paths, out=None, title=None) -> list[Path]:
         fl = m0.get("flight", {}) if m0 else {}
         if fl:
             title = f"{title} ({fl.get('setpoint')} setpoints, {fl.get('rate_hz', 0):g} Hz, MAVLink)"
-    return figure_set(logs, out, title=title, targets=m0.get("true_drag_over_inertia") if m0 else None)
+    return figure_set(logs, out, title=title, targets=plot_targets(m0))
 
 
 def run(args) -> int:

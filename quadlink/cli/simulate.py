@@ -51,11 +51,11 @@ def run(args) -> int:
     if args.log:
         write_csv(res.log, args.log, LOG_FIELDS)
     if args.plot:
-        from quadlink.offline.plots import figure_set, plot_path
+        from quadlink.offline.plots import figure_set, plot_path, plot_targets
         out = Path(args.plot)
         plot_path({args.controller: res.log}, out, scn.name)
         figure_set({args.controller: res.log}, out.parent / (out.stem + "_figures"), title=scn.name,
-                   targets=res.metrics["true_drag_over_inertia"])
+                   targets=plot_targets(res.metrics))
     if args.json:
         print(json.dumps(res.metrics))
     else:

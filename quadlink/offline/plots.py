@@ -78,16 +78,38 @@ def plot_commands(logs, path, title=""):
     return _save(fig, path)
 
 
+def plot_targets(metrics: dict | None) -> dict | None:
+    """The truth lines of the estimates figure from a flight's metrics: the drag targets and,
+    where the scenario knows it, the bias truth (its disturbance's constant part and kf w / m
+    of a steady wind)."""
+    if not metrics:
+        return None
+    out = dict(metrics.get("true_drag_over_inertia") or {})
+    if metrics.get("true_bias"):
+        out["bias"] = metrics["true_bias"]
+    return out or None
+
+
+ESTIMATE_PANELS = (("rho_x", "rho_y", "rho_z"), ("rho_phi", "rho_theta", "rho_psi"),
+                   ("bias_x", "bias_y", "bias_z"), ("bias_phi", "bias_theta", "bias_psi"),
+                   ("c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi"))
+
+
 def plot_estimates(logs, path, title="", targets=None):
-    """Adaptive estimates rho against their true values (dashed), and c1_hat."""
+    """Adaptive estimates rho and b_hat against their true values (dashed), and c1_hat. The
+    bias panels appear when a log has bias estimates (absmc-bias)."""
     plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+
+    def has(key):
+        return any(key in log and np.any(np.isfinite(log[key])) for log in logs.values())
+
+    panels = [keys for keys in ESTIMATE_PANELS if not keys[0].startswith("bias_") or has(keys[0])]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(9, 2.7 * len(panels)), sharex=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     drew = False
     for i, (label, log) in enumerate(logs.items()):
         c = colors[i % len(colors)]
-        for ax_i, keys in enumerate((("rho_x", "rho_y", "rho_z"), ("rho_phi", "rho_theta", "rho_psi"),
-                                     ("c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi"))):
+        for ax_i, keys in enumerate(panels):
             for j, key in enumerate(keys):
                 y = log.get(key)
                 if y is None or not np.any(np.isfinite(y)):
@@ -95,15 +117,21 @@ def plot_estimates(logs, path, title="", targets=None):
                 drew = True
                 axes[ax_i].plot(log["t"], y, color=c, lw=0.9, alpha=1.0 - 0.25 * (j % 3),
                                 label=f"{label} {key}")
-    if targets:
-        for j, v in enumerate(targets.get("position", [])):
-            axes[0].axhline(v, color="k", ls="--", lw=0.8, label="true kf/m" if j == 0 else None)
-        for j, v in enumerate(targets.get("attitude", [])):
-            axes[1].axhline(v, color="k", ls="--", lw=0.8, label="true ka/I" if j == 0 else None)
-    axes[0].set_ylabel("rho position [1/s]", fontsize=8)
-    axes[1].set_ylabel("rho attitude [1/rad]", fontsize=8)
-    axes[2].set_ylabel("c1_hat", fontsize=8)
-    axes[2].set_xlabel("t [s]")
+    targets = targets or {}
+    truth = {("rho_x",): (targets.get("position", []), "true kf/m"),
+             ("rho_phi",): (targets.get("attitude", []), "true ka/I"),
+             ("bias_x",): ((targets.get("bias") or {}).get("position", []), "constant part + kf w/m"),
+             ("bias_phi",): ((targets.get("bias") or {}).get("attitude", []), "constant part")}
+    ylabels = {"rho_x": "rho position [1/s]", "rho_phi": "rho attitude [1/rad]",
+               "bias_x": "b_hat position [m/s^2]", "bias_phi": "b_hat attitude [rad/s^2]",
+               "c1_x": "c1_hat"}
+    for ax, keys in zip(axes, panels):
+        values, words = truth.get((keys[0],), ((), ""))
+        for j, v in enumerate(values):
+            ax.axhline(v, color="k", ls="--", lw=0.8, alpha=1.0 - 0.25 * (j % 3),
+                       label=f"{words} ({keys[j].split('_')[1]})" if words else None)
+        ax.set_ylabel(ylabels[keys[0]], fontsize=8)
+    axes[-1].set_xlabel("t [s]")
     axes[0].set_title(f"Adaptive estimates against their true values {title}".strip()
                       + ("" if drew else " (no adaptive controller)"))
     for a in axes:
