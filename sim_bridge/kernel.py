@@ -116,8 +116,8 @@ def _acc(P, vx, vy, vz, phi, th, psi, dphi, dth, dpsi, a, b2, b3, b4, jw1, jw2, 
 @njit(cache=True)
 def rk4(x, u, h, d, P, xo):
     """One RK4 step of x with u = (u1..u4, omega_r) held; d[0:6], d[6:12], d[12:18] the
-    disturbance at t, t + h/2, t + h, d[18:36] the wind at the same instants. Result in xo[0:12] (xo[12:36] is scratch). Positions and angles, whose derivatives
-    are state, as x0 + h v0 + h^2/6 (a1 + a2 + a3) (the same scheme, fewer operations)."""
+    disturbance at t, t + h/2, t + h, d[18:36] the wind at the same instants. Result in
+    xo[0:12] (xo[12:36] is scratch). Positions and angles, whose derivatives are state, as x0 + h v0 + h^2/6 (a1 + a2 + a3) (the same scheme, fewer operations)."""
     x0, y0, z0, vx, vy, vz, f0, t0, s0, df, dt_, ds = (x[0], x[1], x[2], x[3], x[4], x[5], x[6],
                                                        x[7], x[8], x[9], x[10], x[11])
     a, b2, b3, b4 = u[0] * P[V_IM], u[1] * P[V_IIX], u[2] * P[V_IIY], u[3] * P[V_IIZ]
@@ -248,6 +248,9 @@ def warm() -> None:
     global _warm
     if _warm:
         return
+    import sys
+    import time
+    t0 = time.perf_counter()
     ps = np.zeros(N_STATE)
     P = vehicle_block(VehicleParams())
     d = np.zeros(N_D)
@@ -256,6 +259,9 @@ def warm() -> None:
     wind3(0.0, 1e-3, 0.0, np.zeros((0, 9)), np.zeros(1, dtype=np.int64), np.zeros((0, 3)), d)
     physics_step(ps, P, d, 1e-3, np.zeros(N_WORK))
     _warm = True
+    if physics_step.stats.cache_misses and time.perf_counter() - t0 > 0.5:
+        print(f"sim_bridge: compiled the physics in {time.perf_counter() - t0:.1f} s (first run only, "
+              f"cached for the next runs)", file=sys.stderr, flush=True)
 
 
 def crash_reason(code: int, value: float, p: VehicleParams) -> str:

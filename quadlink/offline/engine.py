@@ -20,7 +20,7 @@ import sys
 import time
 
 import numpy as np
-from numba import njit
+from numba import literally, njit, types
 
 import controllers
 from controllers import kernel as CK
@@ -85,7 +85,9 @@ def _gauss_pairs(u, z):
 def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, traj, table, sig,
          z, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, log):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
-    flight's progress is in run, ps, mem and log."""
+    flight's progress is in run, ps, mem and log. Compiled once per law (`law` is taken as a
+    constant): a command compiles only the law it flies."""
+    literally(law)
     inp = np.zeros(CK.N_INP)
     out = np.zeros(CK.NOUT)
     d = np.zeros(SK.N_D)
@@ -97,6 +99,8 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
     rows = int(run[R_ROWS])
     nz = int(run[R_NOISE])
     slots = delay + 1
+    reuse = False
+    wreuse = False
     while k < k_end:
         if delay > 0:
             for i in range(12):
@@ -117,29 +121,46 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
                 run[R_STOP] = STOP_RAISE
                 break
             SK.set_command(ps, P, out[CK.O_U1], out[CK.O_U2], out[CK.O_U3], out[CK.O_U4])
-            row = log[rows]
-            row[L_T] = t
+            n = rows  # the log is column-major: each field a contiguous array
+            log[L_T, n] = t
             for i in range(12):
-                row[L_X + i] = ps[i]
+                log[L_X + i, n] = ps[i]
             for i in range(3):
-                row[L_REF + i] = inp[CK.I_REF + i]
-            row[L_YAW] = inp[CK.I_REF + 9]
+                log[L_REF + i, n] = inp[CK.I_REF + i]
+            log[L_YAW, n] = inp[CK.I_REF + 9]
             for i in range(4):
-                row[L_U + i] = out[CK.O_U1 + i]
+                log[L_U + i, n] = out[CK.O_U1 + i]
             for i in range(3):
-                row[L_ATT + i] = out[CK.O_PHID + i]
-                row[L_RATE + i] = out[CK.O_P + i]
+                log[L_ATT + i, n] = out[CK.O_PHID + i]
+                log[L_RATE + i, n] = out[CK.O_P + i]
             for i in range(6):
-                row[L_C1 + i] = out[CK.O_C1 + i]
-                row[L_RHO + i] = out[CK.O_RHO + i]
-            row[L_SAT] = out[CK.O_SAT]
+                log[L_C1 + i, n] = out[CK.O_C1 + i]
+                log[L_RHO + i, n] = out[CK.O_RHO + i]
+            log[L_SAT, n] = out[CK.O_SAT]
             for i in range(6):
-                row[L_BIAS + i] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
+                log[L_BIAS + i, n] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
             rows += 1
-        if has_dist and ps[SK.S_CRASH] == 0.0:
-            SK.disturbance3(ps[SK.S_T], dt, t0_dist, parts, idx, terms, d)
-        if has_wind and ps[SK.S_CRASH] == 0.0:
-            SK.wind3(ps[SK.S_T], dt, t0_dist, wparts, widx, wterms, d)
+        if has_dist:
+            t = ps[SK.S_T]
+            if reuse:  # d(t + h) of the last step is this step's d(t): t + h is the new clock
+                for i in range(6):
+                    d[i] = d[12 + i]
+            else:
+                SK.disturbance(t + t0_dist, parts, idx, terms, d, 0)
+                reuse = True
+            SK.disturbance(t + 0.5 * dt + t0_dist, parts, idx, terms, d, 6)
+            SK.disturbance(t + dt + t0_dist, parts, idx, terms, d, 12)
+        if has_wind:  # the same for the wind, into d[D_WIND:]
+            t = ps[SK.S_T]
+            w = SK.D_WIND
+            if wreuse:
+                for i in range(3):
+                    d[w + i] = d[w + 12 + i]
+            else:
+                SK.disturbance(t + t0_dist, wparts, widx, wterms, d, w)
+                wreuse = True
+            SK.disturbance(t + 0.5 * dt + t0_dist, wparts, widx, wterms, d, w + 6)
+            SK.disturbance(t + dt + t0_dist, wparts, widx, wterms, d, w + 12)
         SK.physics_step(ps, P, d, dt, xo)
         k += 1
         if ps[SK.S_CRASH] != 0.0:
@@ -178,24 +199,24 @@ def control_times(n_steps: int, every: int, dt_s: float, t0_s: float = 0.0) -> l
     return out
 
 
-_announced = False
+_ENTRIES: dict = {}
 
 
-def _announce_compile(fn, args) -> None:
-    """Run fn(*args); on the first call in a process, say on stderr (one line) when it had to
-    compile rather than load the cached machine code, and how long that took."""
-    global _announced
-    if _announced:
-        fn(*args)
+def _run(fn, args) -> None:
+    """fn(*args) through the machine code of this law's specialisation. The first flight of a
+    law in a process goes through numba's dispatcher, which loads it from the cache or
+    compiles it (announced: controllers.kernel.announce_compile); later flights call its entry
+    point directly (the dispatcher would type the arguments again, about 0.4 s a call, before
+    finding the constant-law variant)."""
+    law = args[0]
+    entry = _ENTRIES.get(law)
+    if entry is not None:
+        entry(*args)
         return
-    _announced = True
-    t0 = time.perf_counter()
-    fn(*args)
-    stats = getattr(fn, "stats", None)
-    if stats is not None and stats.cache_misses:
-        print(f"quadlink: compiled the flight engine in {time.perf_counter() - t0:.1f} s "
-              f"(first run only: the machine code is cached for the next runs)",
-              file=sys.stderr, flush=True)
+    CK.announce_compile("quadlink: the flight engine", fn, *args)
+    for sig in fn.signatures:
+        if isinstance(sig[0], types.IntegerLiteral) and sig[0].literal_value == law:
+            _ENTRIES[law] = fn.overloads[sig].entry_point
 
 
 class Flight:
@@ -225,8 +246,7 @@ class Flight:
         if dist is None:
             raise TypeError("the compiled engine flies sim_bridge.disturbances models only; use engine='python'")
         self.parts, self.idx, self.terms = dist
-        wind = scn.wind()
-        self.wind = compile_disturbance(wind)  # (no wind: no parts)
+        self.wind = compile_disturbance(scn.wind())  # (no wind: no parts)
         if self.wind is None:
             raise TypeError("the compiled engine flies sim_bridge.disturbances wind models only; use engine='python'")
         self.t0_dist = float(disturbance_t0_s)
@@ -241,20 +261,21 @@ class Flight:
         self.sig, self.z = noise_stream(scn.noise, n_ctrl * 12)
         self.run = np.zeros(4)
         self.ring = np.zeros((self.delay + 1, 12))
-        self.log = np.zeros((n_ctrl, N_LOG))
+        self.log = np.zeros((N_LOG, n_ctrl))
 
     def advance(self, k_end: int) -> None:
-        _announce_compile(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
-                                 self.terms, *self.wind, self.t0_dist, self.traj, self.table,
-                                 self.sig, self.z, self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
-                                 min(k_end, self.n_steps), self.run, self.ring, self.log))
+        _run(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
+                    self.terms, *self.wind, self.t0_dist, self.traj, self.table, self.sig, self.z,
+                    self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
+                    min(k_end, self.n_steps), self.run, self.ring, self.log))
 
     @property
     def done(self) -> bool:
         return self.run[R_STOP] != 0.0
 
-    def rows(self) -> np.ndarray:
-        return self.log[:int(self.run[R_ROWS])]
+    def columns(self) -> np.ndarray:
+        """The log so far, (N_LOG, control ticks flown)."""
+        return self.log[:, :int(self.run[R_ROWS])]
 
     def crash(self):
         """(t_s, reason) or None."""
@@ -285,9 +306,9 @@ def fly(controller_name: str, scn, *, duration_s: float | None = None, switch: s
         per_s = max(1, round(1.0 / f.dt))
         while not f.done:
             f.advance(int(f.run[R_K]) + per_s)
-            rows = f.rows()
-            if len(rows):
-                progress(float(rows[-1, L_T]))
+            cols = f.columns()
+            if cols.shape[1]:
+                progress(float(cols[L_T, -1]))
     ctrl.sync()
     crash = f.crash()
-    return finish(controller_name, scn, ctrl, f.rows(), f.dt_ctrl, crash[1] if crash else None, wall0)
+    return finish(controller_name, scn, ctrl, f.columns(), f.dt_ctrl, crash[1] if crash else None, wall0)
