@@ -144,3 +144,28 @@ def test_the_mavlink_vehicle_gets_the_scenarios_wind():
     p.run(0.5)
     assert p.x[3] > 0.4 and p.x[4] > 0.3  # blown towards the north-west
     assert math.isfinite(sum(p.x)) and np.all(np.isfinite(p._d[K.D_WIND:]))
+
+
+@pytest.mark.slow
+def test_a_lockstep_mavlink_flight_in_the_wind_matches_the_offline_one(tmp_path):
+    """`quadlink sim --scenario wind --lockstep` as a process, absmc-ext flying it over
+    MAVLink/UDP with torque setpoints: the steady error agrees with the offline loop started
+    where the flight started (within 20 %, as for the paper's scenarios). Without the wind in
+    the vehicle it would be two orders of magnitude smaller (absmc-ext: 37 mm in this wind,
+    0.4 mm without)."""
+    from quadlink.companion.flightlog import CSV_NAME, read_csv
+    from quadlink.companion.mission import Outcome
+    from quadlink.companion.offboard import fly
+
+    from test_fly_support import fly_config, offline_matched, vehicle_process
+    with vehicle_process("wind", lockstep=True) as (_, port):
+        cfg = fly_config(port, tmp_path, controller="absmc-ext", scenario="wind",
+                         setpoint="torque", rate_hz=100.0, duration_s=20.0)
+        res = fly(cfg)
+    assert res.outcome is Outcome.COMPLETED, (res.reason, res.events)
+    assert res.lockstep and not res.metrics["diverged"]
+    log = read_csv(tmp_path / CSV_NAME)
+    ref = offline_matched("absmc-ext", "wind", log, rate_hz=100.0, duration_s=20.0)["steady_rms_error_m"]
+    steady = res.metrics["steady_rms_error_m"]
+    assert ref > 0.01, ref  # the wind is in the offline loop: centimetres, not millimetres
+    assert abs(steady - ref) <= 0.2 * ref, (steady, ref)
