@@ -65,21 +65,17 @@ class Flight:
     diag: Diagnostics  # at the end
 
 
-def _bounds_ok(diag: Diagnostics, gains) -> bool:
+def _bounds_ok(diag: Diagnostics, g) -> bool:
+    checks = []  # (values, lower bounds, upper bounds) of each estimate the controller has
     if diag.c1_hat is not None:
-        hi = gains.c1_max_pos_m_s2 + gains.c1_max_att_rad_s2
-        if not all(0.0 <= c <= h for c, h in zip(diag.c1_hat, hi)):
-            return False
+        checks.append((diag.c1_hat, (0.0,) * 6, g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2))
     if diag.rho is not None:
-        lo = (gains.rho_min_pos_1_s,) * 3 + (gains.rho_min_att_1_rad,) * 3
-        hi = (gains.rho_max_pos_1_s,) * 3 + (gains.rho_max_att_1_rad,) * 3
-        if not all(a <= r <= b for r, a, b in zip(diag.rho, lo, hi)):
-            return False
+        checks.append((diag.rho, (g.rho_min_pos_1_s,) * 3 + (g.rho_min_att_1_rad,) * 3,
+                       (g.rho_max_pos_1_s,) * 3 + (g.rho_max_att_1_rad,) * 3))
     if diag.bias is not None:
-        hi = gains.bias_max_pos_m_s2 + gains.bias_max_att_rad_s2
-        if not all(-h <= b <= h for b, h in zip(diag.bias, hi)):
-            return False
-    return True
+        hi = g.bias_max_pos_m_s2 + g.bias_max_att_rad_s2
+        checks.append((diag.bias, tuple(-h for h in hi), hi))
+    return all(a <= v <= b for vals, lo, hi in checks for v, a, b in zip(vals, lo, hi))
 
 
 @functools.lru_cache(maxsize=None)
@@ -600,7 +596,7 @@ GRID = [(k, dr, mf) for k in (0.0, 2.0) for dr in (1.0, 500.0) for mf in (0.8, 1
 def test_robustness_grid_no_divergence_estimates_in_bounds_finite(name, scale, drag, mass_factor):
     """16 s flights from the ground, steady from 10 s (the full 30 s grid, with 1x disturbance
     too, is in the report: worst steady max error bsc 0.40 m -- no integral action, the 20 %
-    mass error alone costs 0.16-0.26 m --, absmc 0.10 m, absmc-ext 0.10 m, pid 0.14 m)."""
+    mass error alone costs 0.16-0.26 m --, absmc/-ext 0.10, pid 0.14, absmc-bias (16 s) 0.04 m)."""
     f = fly(name, "nominal", dist_scale=scale, truth=_drag(drag),
             model=dataclasses.replace(MODEL, mass_kg=MODEL.mass_kg * mass_factor), duration_s=16.0)
     assert f.crash is None, f.crash
