@@ -189,6 +189,16 @@ def test_noise_stream_is_measurement_noises_draws():
     assert k == 450
 
 
+def test_fly_is_the_engine_simulate_uses_and_unpacks_to_metrics_and_log():
+    from quadlink.offline.engine import fly
+    scn = load_scenario("disturbed")
+    metrics, log = fly("absmc", scn, duration_s=1.0)
+    want = simulate("absmc", scn, duration_s=1.0)
+    assert {k: v for k, v in metrics.items() if k != "wall_s"} == \
+        {k: v for k, v in want.metrics.items() if k != "wall_s"}
+    assert all(np.array_equal(log[k], want.log[k], equal_nan=True) for k in LOG_FIELDS)
+
+
 def test_unknown_engine_is_refused_with_the_valid_names():
     with pytest.raises(ValueError, match="compiled, python"):
         simulate("bsc", load_scenario("nominal"), engine="fast")
@@ -199,3 +209,25 @@ def test_a_trajectory_from_config_compiles():
     for kind in ("hover", "step", "circle", "helix", "figure8"):
         assert compile_trajectory(make_trajectory(kind)) is not None
     assert compile_trajectory(_Wobble()) is None
+
+
+@pytest.mark.slow
+def test_a_first_run_says_it_compiles_and_a_cached_run_says_nothing(tmp_path):
+    """Real processes with their own empty numba cache: the first compiles (one line on
+    stderr, with the time it took), the second loads the cached machine code silently."""
+    import os
+    import subprocess
+    import sys
+    code = ("from quadlink.offline.scenarios import load_scenario\n"
+            "from quadlink.offline.simulate import simulate\n"
+            "print(simulate('pid', load_scenario('nominal'), duration_s=0.2).metrics['rms_error_m'])\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    runs = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                           timeout=900) for _ in range(2)]
+    for r in runs:
+        assert r.returncode == 0, r.stderr[-2000:]
+    first, second = (r.stderr.strip().splitlines() for r in runs)
+    compiling = [line for line in first if "first run only, cached for the next runs" in line]
+    assert compiling and all(line.endswith(" s") for line in compiling), first
+    assert not any("compil" in line for line in second), second
+    assert runs[0].stdout == runs[1].stdout  # and the cached code flies the same flight
