@@ -13,7 +13,7 @@ import controllers
 from controllers import make_controller
 from controllers.types import Reference, State
 from quadlink.base.metrics import true_drag_targets
-from quadlink.offline.scenarios import bias_targets, load_scenario
+from quadlink.offline.scenarios import load_scenario
 from quadlink.offline.simulate import simulate
 
 MODEL = controllers.ModelParams()
@@ -97,7 +97,7 @@ def test_disturbed_unknown_drag_bias_learns_the_constant_part():
     t >= 20 s (the disturbance's sines move it around that)."""
     res = run("absmc-bias", "disturbed_unknown_drag")
     w = res.log["t"] >= 20.0
-    truth = bias_targets(load_scenario("disturbed_unknown_drag"))["position"]
+    truth = load_scenario("disturbed_unknown_drag").bias_targets()["position"]
     for key, true in zip(("bias_x", "bias_y"), truth):
         assert abs(float(np.mean(res.log[key][w])) - true) <= 0.25 * abs(true), key
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from quadlink.base.config import ConfigError
-from quadlink.offline.scenarios import bias_targets, load_scenario
+from quadlink.offline.scenarios import load_scenario
 from quadlink.offline.simulate import simulate
 from sim_bridge import kernel as K
 from sim_bridge.disturbances import Constant, StepGust, Sum, constant_part, wind_from_config
@@ -99,11 +99,11 @@ def test_the_wind_scenario_is_windy_for_every_controller():
 
 def test_bias_targets_are_the_constant_disturbance_plus_kf_w_over_m():
     scn = load_scenario("wind")
-    got = bias_targets(scn)
+    got = scn.bias_targets()
     m = scn.true_vehicle.mass_kg
     assert got["position"] == pytest.approx([0.25 * 2.0 / m, 0.25 * 1.5 / m, 0.0])
     assert got["attitude"] == [0.0, 0.0, 0.0]
-    assert bias_targets(load_scenario("disturbed_unknown_drag"))["position"] == pytest.approx([0.5, -0.4, 0.0])
+    assert load_scenario("disturbed_unknown_drag").bias_targets()["position"] == pytest.approx([0.5, -0.4, 0.0])
     # gusts and sines are not constant
     assert constant_part(StepGust((1.0,) * 6, 0.0)) == (0.0,) * 6
 

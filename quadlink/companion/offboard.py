@@ -1178,6 +1178,8 @@ class Flight:
             "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
                           "rho": list(d.rho) if d and d.rho else None},
             "true_drag_over_inertia": truth,
+            "bias_estimates": list(d.bias) if d and d.bias else None,
+            "true_bias": cfg.scenario.bias_targets() if cfg.scenario is not None else None,
             "crash": None,
             "wall_s": time.perf_counter() - self._wall0,
             "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadlink.base.metrics import compute_metrics, true_drag_targets
-from quadlink.offline.scenarios import bias_targets
 
 LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "phi_dot", "theta_dot", "psi_dot",
@@ -68,9 +67,9 @@ def finish(controller_name: str, scn, ctrl, cols: np.ndarray, dt_ctrl: float, cr
                       "rho": rho if rho and not math.isnan(rho[0]) else None},
         "true_drag_over_inertia": true_drag_targets(scn),
         # beside "estimates" (whose keys are the paper's): absmc-bias's b_hat, and what it
-        # should learn where the scenario knows it (quadlink.offline.scenarios.bias_targets)
+        # should learn where the scenario knows it (Scenario.bias_targets)
         "bias_estimates": bias if bias and not math.isnan(bias[0]) else None,
-        "true_bias": bias_targets(scn),
+        "true_bias": scn.bias_targets(),
         "crash": crash,
         "wall_s": time.perf_counter() - wall0,
     }

@@ -54,19 +54,19 @@ class Scenario:
             return None
         return disturbances.wind_from_config(self.wind_table, f"{self.path}: [wind]")
 
+    def bias_targets(self) -> dict:
+        """What an adaptive bias (absmc-bias's b_hat) should learn here: the constant part of
+        the disturbance, plus on the position axes the equivalent of a steady wind, kf w / m of
+        the true vehicle [m/s^2] (the drag on the airspeed, -kf (v - w) / m, is -kf v / m plus
+        that). Gusts and sines are not constant and are left out."""
+        d = disturbances.constant_part(self.disturbance())
+        w = self.wind()
+        wc = disturbances.constant_part(w) if w is not None else (0.0,) * 6
+        v = self.true_vehicle
+        kf = (v.kfx_n_s_m, v.kfy_n_s_m, v.kfz_n_s_m)
+        return {"position": [d[i] + kf[i] * wc[i] / v.mass_kg for i in range(3)],
+                "attitude": list(d[3:])}
 
-def bias_targets(scn: Scenario) -> dict:
-    """What an adaptive bias (absmc-bias's b_hat) should learn in `scn`: the constant part of
-    the disturbance, plus on the position axes the equivalent of a steady wind, kf w / m of
-    the true vehicle [m/s^2] (the drag on the airspeed, -kf (v - w) / m, is -kf v / m plus
-    that). Gusts and sines are not constant and are left out."""
-    d = disturbances.constant_part(scn.disturbance())
-    w = scn.wind()
-    wc = disturbances.constant_part(w) if w is not None else (0.0,) * 6
-    v = scn.true_vehicle
-    kf = (v.kfx_n_s_m, v.kfy_n_s_m, v.kfz_n_s_m)
-    return {"position": [d[i] + kf[i] * wc[i] / v.mass_kg for i in range(3)],
-            "attitude": list(d[3:])}
 
 
 def scenario_names() -> list[str]:
