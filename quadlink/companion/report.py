@@ -115,6 +115,8 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
                       "rho": list(d.rho) if d and d.rho else None},
         "true_drag_over_inertia": truth,
+        "bias_estimates": list(d.bias) if d and d.bias else None,
+        "true_bias": cfg.scenario.bias_targets() if cfg.scenario is not None else None,
         "crash": None,
         "wall_s": time.perf_counter() - flight.wall0,
         "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,

@@ -4,7 +4,7 @@
 
 Inside one numba function (`_fly`): the trajectory, measurement delay and noise, the control
 law (the same compiled function its Python class calls), the mixer, RK4 physics with the
-disturbance, ground contact and crash detection, and logging into preallocated arrays. Nothing
+disturbance and the wind, ground contact and crash detection, and logging into preallocated arrays. Nothing
 crosses into Python until the flight ends (or, with `progress`, once per simulated second).
 It flies exactly what quadlink.offline.simulate's Python loop flies (engine="python", kept as
 the reference): tests/test_engine.py pins the two, and a recording of every scenario's
@@ -25,6 +25,7 @@ from numba import literally, njit, types
 import controllers
 from controllers import kernel as CK
 from controllers.absmc import ABSMC, absmc_law
+from controllers.absmc_bias import ABSMCBias, absmc_bias_law
 from controllers.bsc import BSC, bsc_law
 from controllers.pid import PID, pid_law
 from sim_bridge import kernel as SK
@@ -33,11 +34,11 @@ from sim_bridge.disturbances import compile_disturbance
 from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
 from quadlink.offline.results import SimResult, finish
 
-LAW_BSC, LAW_ABSMC, LAW_PID = 0, 1, 2
+LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS = 0, 1, 2, 3
 # log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)
-L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT = (0, 1, 13, 16, 17, 18, 22,
-                                                                        25, 28, 34, 40)
-N_LOG = 41
+L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS = (
+    0, 1, 13, 16, 17, 18, 22, 25, 28, 34, 40, 41)
+N_LOG = 47
 # run state: next step, rows written, noise draws used, stop (0 running, 1 the law had nothing
 # to hold, 2 crashed, 3 done)
 R_K, R_ROWS, R_NOISE, R_STOP = 0, 1, 2, 3
@@ -45,6 +46,8 @@ STOP_RAISE, STOP_CRASH, STOP_DONE = 1, 2, 3
 
 
 def law_of(ctrl) -> int:
+    if isinstance(ctrl, ABSMCBias):  # (an ABSMC too: asked first)
+        return LAW_BIAS
     if isinstance(ctrl, BSC):
         return LAW_BSC
     if isinstance(ctrl, ABSMC):
@@ -61,6 +64,8 @@ def _law(law, inp, dt, g, mem, out):
         return bsc_law(inp, dt, g, mem, out)
     if law == LAW_ABSMC:
         return absmc_law(inp, dt, g, mem, out)
+    if law == LAW_BIAS:
+        return absmc_bias_law(inp, dt, g, mem, out)
     return pid_law(inp, dt, g, mem, out)
 
 
@@ -77,23 +82,25 @@ def _gauss_pairs(u, z):
 
 
 @njit(cache=True)
-def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, every, dt,
-         dt_ctrl, delay, n_steps, k_end, run, ring, log):
+def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, traj, table, sig,
+         z, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, log):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
     flight's progress is in run, ps, mem and log. Compiled once per law (`law` is taken as a
     constant): a command compiles only the law it flies."""
     literally(law)
     inp = np.zeros(CK.N_INP)
     out = np.zeros(CK.NOUT)
-    d = np.zeros(18)
+    d = np.zeros(SK.N_D)
     xo = np.zeros(SK.N_WORK)
     has_dist = parts.shape[0] > 0
+    has_wind = wparts.shape[0] > 0
     noisy = sig.shape[0] > 0
     k = int(run[R_K])
     rows = int(run[R_ROWS])
     nz = int(run[R_NOISE])
     slots = delay + 1
     reuse = False
+    wreuse = False
     while k < k_end:
         if delay > 0:
             for i in range(12):
@@ -130,6 +137,8 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, ev
                 log[L_C1 + i, n] = out[CK.O_C1 + i]
                 log[L_RHO + i, n] = out[CK.O_RHO + i]
             log[L_SAT, n] = out[CK.O_SAT]
+            for i in range(6):
+                log[L_BIAS + i, n] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
             rows += 1
         if has_dist:
             t = ps[SK.S_T]
@@ -141,6 +150,17 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, t0_dist, traj, table, sig, z, ev
                 reuse = True
             SK.disturbance(t + 0.5 * dt + t0_dist, parts, idx, terms, d, 6)
             SK.disturbance(t + dt + t0_dist, parts, idx, terms, d, 12)
+        if has_wind:  # the same for the wind, into d[D_WIND:]
+            t = ps[SK.S_T]
+            w = SK.D_WIND
+            if wreuse:
+                for i in range(3):
+                    d[w + i] = d[w + 12 + i]
+            else:
+                SK.disturbance(t + t0_dist, wparts, widx, wterms, d, w)
+                wreuse = True
+            SK.disturbance(t + 0.5 * dt + t0_dist, wparts, widx, wterms, d, w + 6)
+            SK.disturbance(t + dt + t0_dist, wparts, widx, wterms, d, w + 12)
         SK.physics_step(ps, P, d, dt, xo)
         k += 1
         if ps[SK.S_CRASH] != 0.0:
@@ -226,6 +246,9 @@ class Flight:
         if dist is None:
             raise TypeError("the compiled engine flies sim_bridge.disturbances models only; use engine='python'")
         self.parts, self.idx, self.terms = dist
+        self.wind = compile_disturbance(scn.wind())  # (no wind: no parts)
+        if self.wind is None:
+            raise TypeError("the compiled engine flies sim_bridge.disturbances wind models only; use engine='python'")
         self.t0_dist = float(disturbance_t0_s)
         traj = scn.trajectory if trajectory is None else trajectory
         n_ctrl = (self.n_steps + self.every - 1) // self.every
@@ -242,9 +265,9 @@ class Flight:
 
     def advance(self, k_end: int) -> None:
         _run(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
-                                 self.terms, self.t0_dist, self.traj, self.table, self.sig, self.z,
-                                 self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
-                                 min(k_end, self.n_steps), self.run, self.ring, self.log))
+                    self.terms, *self.wind, self.t0_dist, self.traj, self.table, self.sig, self.z,
+                    self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
+                    min(k_end, self.n_steps), self.run, self.ring, self.log))
 
     @property
     def done(self) -> bool:

@@ -16,7 +16,8 @@ LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "thrust_n", "mx_nm", "my_nm", "mz_nm",
               "phi_d", "theta_d", "psi_d", "p_d", "q_d", "r_d",
               "c1_x", "c1_y", "c1_z", "c1_phi", "c1_theta", "c1_psi",
-              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated")
+              "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated",
+              "bias_x", "bias_y", "bias_z", "bias_phi", "bias_theta", "bias_psi")
 NAN6 = (math.nan,) * 6
 
 
@@ -55,6 +56,7 @@ def finish(controller_name: str, scn, ctrl, cols: np.ndarray, dt_ctrl: float, cr
     n = cols.shape[1]
     c1 = cols[28:34, -1].tolist() if n else None
     rho = cols[34:40, -1].tolist() if n else None
+    bias = cols[41:47, -1].tolist() if n else None
     metrics = {
         "controller": controller_name,
         "scenario": scn.name,
@@ -64,6 +66,10 @@ def finish(controller_name: str, scn, ctrl, cols: np.ndarray, dt_ctrl: float, cr
         "estimates": {"c1_hat": c1 if c1 and not math.isnan(c1[0]) else None,
                       "rho": rho if rho and not math.isnan(rho[0]) else None},
         "true_drag_over_inertia": true_drag_targets(scn),
+        # beside "estimates" (whose keys are the paper's): absmc-bias's b_hat, and what it
+        # should learn where the scenario knows it (Scenario.bias_targets)
+        "bias_estimates": bias if bias and not math.isnan(bias[0]) else None,
+        "true_bias": scn.bias_targets(),
         "crash": crash,
         "wall_s": time.perf_counter() - wall0,
     }
