@@ -33,7 +33,10 @@ from math import atan, cos, exp, sin, sqrt
 
 from numba import njit
 
+from . import jit
 from .params import ModelParams
+
+jit.install()  # before any of the project's functions is decorated
 
 LIFT_MIN_FRACTION = 0.1  # controllers.common.LIFT_MIN_FRACTION (test pinned)
 DT_MIN_S = 1.25e-4

@@ -23,6 +23,7 @@ import numpy as np
 from numba import literally, njit, types
 
 import controllers
+from controllers import jit
 from controllers import kernel as CK
 from controllers.absmc import ABSMC, absmc_law
 from controllers.absmc_bias import ABSMCBias, absmc_bias_law
@@ -33,6 +34,8 @@ from sim_bridge.disturbances import compile_disturbance
 
 from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
 from quadlink.offline.results import SimResult, finish
+
+jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
 LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS = 0, 1, 2, 3
 # log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)

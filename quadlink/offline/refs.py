@@ -12,7 +12,10 @@ import math
 import numpy as np
 from numba import njit
 
+from controllers import jit
 from quadlink.base.trajectories import Anchored, Circle, FigureEight, Helix, Hover, SmoothStep
+
+jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
 T_HOVER, T_HELIX, T_FIGURE8, T_STEP, T_TABLE = 0.0, 1.0, 2.0, 3.0, 4.0
 # layout: kind, anchored, origin x, y, z, yaw0, then the kind's parameters from P0
