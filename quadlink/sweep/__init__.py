@@ -1,0 +1,1 @@
+"""Monte Carlo robustness sweeps: spec, sampling, runner, storage, summary, plots."""

@@ -1,0 +1,251 @@
+"""Flying a sweep: one function per flight (`fly_one`), flights grouped into tasks, tasks run on
+local processes or an existing Dask cluster, and each finished task written as a part.
+
+Whatever runs it, flight i gives the same rows (its randomness depends on (seed, i) only), so
+a sweep run locally, on Dask or with any number of workers makes the same dataset, and
+`--resume` flies only the flights no part holds.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+try:  # the compiled engine, where it is installed: same API, much faster
+    from quadlink.offline.engine import simulate as _simulate
+    ENGINE = "compiled"
+except ModuleNotFoundError as _e:
+    if _e.name != "quadlink.offline.engine":
+        raise
+    from quadlink.offline.simulate import simulate as _simulate
+    ENGINE = "python"
+
+from . import storage
+from .sampling import check_spec, controller_for, make_flight
+from .spec import SweepSpec
+
+# Guessed speed of one flight [x real time], to group flights into tasks of TASK_S seconds or
+# more, so that scheduling costs (a few ms locally, ~10 ms on Dask) stay small beside a task.
+REAL_TIME_FACTOR = {"python": 40.0, "compiled": 3000.0}
+TASK_S = 2.0
+TASKS_PER_WORKER_MIN = 4  # ... but enough tasks to keep every worker busy to the end
+
+
+@functools.lru_cache(maxsize=4)
+def _base(spec: SweepSpec):
+    scn = spec.scenario()
+    check_spec(spec, scn)
+    return scn
+
+
+def fly(spec: SweepSpec, flight_id: int, controller: str):
+    """Flight `flight_id` of `spec` flown by `controller`: (Flight, SimResult)."""
+    flight = make_flight(spec, _base(spec), flight_id)
+    res = _simulate(controller, flight.scenario, x0=flight.x0,
+                    controller=controller_for(flight, controller))
+    return flight, res
+
+
+def _num(v) -> float:
+    return math.nan if v is None else float(v)
+
+
+def row_from(spec: SweepSpec, flight, controller: str, res=None, error: str | None = None) -> dict:
+    """One Parquet row: the flight, its sampled values and the flight's metrics."""
+    row = {"flight_id": flight.flight_id, "controller": controller, "sweep_seed": spec.seed,
+           "flight_seed": flight.flight_seed, **flight.values}
+    if res is None:  # the flight raised: a row that says so, not a dead sweep
+        row.update({name: math.nan for name, _ in storage.METRIC_COLUMNS})
+        row.update(diverged=True, crashed=False, crash=None, error=error)
+        return row
+    m, log = res.metrics, res.log
+    sat = log.get("saturated")
+    est = m.get("estimates") or {}
+    row.update({
+        "steady_rms_error_m": _num(m["steady_rms_error_m"]),
+        "steady_max_error_m": _num(m["steady_max_error_m"]),
+        "rms_error_m": _num(m["rms_error_m"]),
+        "diverged": bool(m["diverged"]), "crashed": m.get("crash") is not None,
+        "crash": m.get("crash"), "error": None,
+        "saturation_fraction": float(sat.mean()) if sat is not None and len(sat) else math.nan,
+        "chattering": _num(m["chattering"]), "effort": _num(m["effort"]),
+        "thrust_rms_n": _num(m["thrust_rms_n"]), "flown_s": _num(m["duration_s"]),
+    })
+    for key in ("c1_hat", "rho"):
+        vals = est.get(key) or [math.nan] * 6
+        row.update({f"{key}_{a}": float(v) for a, v in zip(storage.AXES, vals)})
+    return row
+
+
+def fly_one(spec: SweepSpec, flight_id: int, controller: str) -> dict:
+    """The row of one flight by one controller. A flight that raises is a row with `error`
+    set (and diverged), so one bad corner of the space cannot stop a sweep of thousands."""
+    try:
+        flight, res = fly(spec, flight_id, controller)
+    except Exception as e:  # noqa: BLE001 - recorded in the row, counted in the summary
+        flight = make_flight(spec, _base(spec), flight_id)
+        return row_from(spec, flight, controller, error=f"{type(e).__name__}: {e}")
+    return row_from(spec, flight, controller, res)
+
+
+def run_task(spec: SweepSpec, flight_ids: tuple[int, ...]) -> tuple[tuple[int, ...], list[dict]]:
+    """Every controller of the sweep on each flight of the task (a worker's unit of work)."""
+    return flight_ids, [fly_one(spec, i, c) for i in flight_ids for c in spec.controllers]
+
+
+def flights_per_task(spec: SweepSpec, n_flights: int, workers: int) -> int:
+    scn = _base(spec)
+    flight_s = scn.timing.duration_s * len(spec.controllers) / REAL_TIME_FACTOR[ENGINE]
+    by_time = max(1, math.ceil(TASK_S / flight_s))
+    by_balance = max(1, n_flights // (TASKS_PER_WORKER_MIN * max(1, workers)))
+    return max(1, min(by_time, by_balance)) if n_flights > workers else 1
+
+
+def make_tasks(todo: list[int], per_task: int) -> list[tuple[int, ...]]:
+    return [tuple(todo[k:k + per_task]) for k in range(0, len(todo), per_task)]
+
+
+def _worker_init() -> None:
+    """Ctrl-C belongs to the driver (it stops the sweep); a worker whose driver died (SIGKILL)
+    goes too instead of flying on for nobody."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() == 1:  # the driver died before prctl took effect
+            os._exit(1)
+    except (OSError, AttributeError):
+        pass  # not Linux: orphans finish their task and find the pipe closed
+
+
+class InlineBackend:
+    """One worker: tasks flown in this process, in order (no pool to start)."""
+
+    def run(self, spec, tasks):
+        for ids in tasks:
+            yield run_task(spec, ids)
+
+    def stop(self):
+        pass
+
+
+class LocalBackend:
+    """A local process pool. A worker that dies breaks the pool: it is rebuilt and the
+    unfinished tasks are submitted again (each at most MAX_TRIES times)."""
+
+    MAX_TRIES = 3
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.pool = None
+
+    def _new_pool(self):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_worker_init)
+
+    def run(self, spec, tasks):
+        from concurrent.futures import as_completed
+        from concurrent.futures.process import BrokenProcessPool
+        tries = {ids: 0 for ids in tasks}
+        left = list(tasks)
+        while left:
+            self.pool = self._new_pool()
+            futures = {self.pool.submit(run_task, spec, ids): ids for ids in left}
+            for ids in left:
+                tries[ids] += 1
+            left = []
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except BrokenProcessPool:
+                    ids = futures[fut]
+                    if tries[ids] >= self.MAX_TRIES:
+                        raise RuntimeError(f"a worker died {tries[ids]} times flying flights "
+                                           f"{ids[0]}-{ids[-1]}; finished parts are kept, "
+                                           f"--resume retries the rest") from None
+                    left.append(ids)
+            self.pool.shutdown(wait=True)
+            self.pool = None
+
+    def stop(self):
+        if self.pool is not None:
+            for p in list(getattr(self.pool, "_processes", {}).values()):
+                p.terminate()  # running tasks are lost, as if killed; finished parts stay
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.pool = None
+
+
+class DaskBackend:
+    """An existing Dask distributed cluster (`dask scheduler` + `dask worker`, or
+    dask-jobqueue). Dask reruns the task of a worker that died on another worker."""
+
+    def __init__(self, address: str):
+        from distributed import Client  # lazy: dask is only needed with --scheduler
+        self.client = Client(address, timeout="20s")
+
+    def run(self, spec, tasks):
+        from distributed import as_completed
+        digest = spec.digest()[:12]
+        futures = [self.client.submit(run_task, spec, ids, pure=False,
+                                      key=f"sweep-{digest}-{ids[0]}-{ids[-1]}") for ids in tasks]
+        self._futures = futures
+        for fut in as_completed(futures):
+            yield fut.result()
+
+    def stop(self):
+        if getattr(self, "_futures", None):
+            self.client.cancel(self._futures)
+
+    def close(self):
+        self.client.close()
+
+
+@dataclass
+class Outcome:
+    flown: int  # flights flown by this run
+    skipped: int  # flights already in the dataset (resume)
+    interrupted: bool
+    wall_s: float
+
+
+def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | None = None,
+              resume: bool = False, progress=None, per_task: int | None = None) -> Outcome:
+    """Fly every flight of `spec` that OUT does not hold yet. `progress(rows)` is called with
+    each finished task's rows. Ctrl-C stops the sweep and keeps every finished part."""
+    out = Path(out)
+    _base(spec)  # a bad base scenario or trajectory quantity fails here, before any worker
+    storage.open_sweep(out, spec, resume=resume)
+    done = storage.done_flights(out)
+    todo = [i for i in range(spec.flights) if i not in done]
+    n_workers = workers
+    if scheduler:
+        backend = DaskBackend(scheduler)
+        n_workers = max(1, len(backend.client.scheduler_info().get("workers", {})))
+    elif workers <= 1 or len(todo) <= 1:
+        backend = InlineBackend()
+    else:
+        backend = LocalBackend(min(workers, len(todo)))
+    tasks = make_tasks(todo, per_task or flights_per_task(spec, len(todo), n_workers))
+    t0 = time.perf_counter()
+    flown, interrupted = 0, False
+    try:
+        for ids, rows in backend.run(spec, tasks):
+            storage.write_part(out, spec, ids, rows)
+            flown += len(ids)
+            if progress is not None:
+                progress(rows)
+    except KeyboardInterrupt:
+        interrupted = True
+        backend.stop()
+    finally:
+        if hasattr(backend, "close"):
+            backend.close()
+    return Outcome(flown, len(done & set(range(spec.flights))), interrupted, time.perf_counter() - t0)

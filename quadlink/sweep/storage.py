@@ -1,0 +1,167 @@
+"""A sweep's output directory: the spec, its hash, and the results as a Parquet dataset.
+
+    OUT/spec.toml        the spec file as given (for people)
+    OUT/spec.json        the spec as parsed, with the base scenario resolved (replay reads it)
+    OUT/spec.sha256      hash of everything that decides a row (SweepSpec.digest)
+    OUT/flights/part-<first flight>-<last flight>.parquet   one file per finished task
+
+Each part is written to a temporary name and renamed into place, so a sweep killed at any
+moment (SIGKILL included) leaves only whole parts; a left-over temporary is deleted on resume.
+The dataset reads as one table: `pandas.read_parquet(OUT / "flights")`,
+`polars.read_parquet(OUT / "flights" / "*.parquet")`, `pyarrow.parquet.read_table(...)`.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from quadlink.base.config import ConfigError
+
+from .spec import SweepSpec
+
+PARTS = "flights"
+TMP_PREFIX = ".tmp-"
+AXES = ("x", "y", "z", "phi", "theta", "psi")
+
+# Columns of every row beside the sampled values, in order. A metric the flight could not
+# give (no steady window after an early crash, no adaptive estimate) is NaN.
+ID_COLUMNS = (("flight_id", pa.int64()), ("controller", pa.string()),
+              ("sweep_seed", pa.int64()), ("flight_seed", pa.int64()))
+METRIC_COLUMNS = (
+    ("steady_rms_error_m", pa.float64()), ("steady_max_error_m", pa.float64()),
+    ("rms_error_m", pa.float64()), ("diverged", pa.bool_()), ("crashed", pa.bool_()),
+    ("crash", pa.string()), ("error", pa.string()), ("saturation_fraction", pa.float64()),
+    ("chattering", pa.float64()), ("effort", pa.float64()), ("thrust_rms_n", pa.float64()),
+    ("flown_s", pa.float64()),
+    *((f"c1_hat_{a}", pa.float64()) for a in AXES),
+    *((f"rho_{a}", pa.float64()) for a in AXES))
+
+
+def schema(spec: SweepSpec) -> pa.Schema:
+    return pa.schema([*ID_COLUMNS, *((c, pa.float64()) for c in spec.columns), *METRIC_COLUMNS])
+
+
+def parts_dir(out: Path) -> Path:
+    return Path(out) / PARTS
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(TMP_PREFIX + path.name)
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _spec_difference(stored: dict, spec: SweepSpec) -> str:
+    new = spec.to_json()
+    diff = [k for k in ("base_scenario", "controllers", "seed", "duration_s", "steady_from_s", "vary")
+            if stored.get(k) != new.get(k)]
+    if diff:
+        return "these differ: " + ", ".join(f"{k} ({stored.get(k)!r} then, {new.get(k)!r} now)"
+                                            if k != "vary" else "vary" for k in diff)
+    return ("the spec reads the same, but the base scenario, configs/vehicle.toml or "
+            "configs/controllers.toml changed since")
+
+
+def open_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> None:
+    """Create OUT for `spec`, or check that it holds this very sweep when resuming."""
+    out = Path(out)
+    digest_file = out / "spec.sha256"
+    if digest_file.exists():
+        if not resume:
+            raise ConfigError(f"--out {out}: holds a sweep already; pass --resume to complete it, "
+                              f"or give another --out")
+        stored = digest_file.read_text().strip()
+        if stored != spec.digest():
+            try:
+                was = json.loads((out / "spec.json").read_text())
+            except (OSError, ValueError):
+                was = {}
+            raise ConfigError(f"--resume {out}: that sweep was made from another spec "
+                              f"({stored[:12]} there, {spec.digest()[:12]} now); "
+                              f"{_spec_difference(was, spec)}. Resume with the spec it was made "
+                              f"from, or give another --out")
+        for p in parts_dir(out).glob(TMP_PREFIX + "*"):
+            p.unlink()  # a part being written when the sweep was killed
+        _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
+        return
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"--out {out}: exists, is not empty and holds no sweep (no spec.sha256); "
+                          f"give a new or empty directory")
+    parts_dir(out).mkdir(parents=True, exist_ok=True)
+    if spec.path is not None:
+        shutil.copyfile(spec.path, out / "spec.toml")
+    _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
+    _write_atomic(digest_file, (spec.digest() + "\n").encode())
+    _fsync_dir(out)
+
+
+def load_stored_spec(out: Path) -> SweepSpec:
+    out = Path(out)
+    try:
+        return SweepSpec.from_json(json.loads((out / "spec.json").read_text()))
+    except FileNotFoundError:
+        raise ConfigError(f"{out}: not a sweep directory (no spec.json); give the --out of a sweep") from None
+    except (ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{out / 'spec.json'}: unreadable ({e}); the sweep directory is damaged") from None
+
+
+def part_name(flight_ids) -> str:
+    return f"part-{min(flight_ids):07d}-{max(flight_ids):07d}.parquet"
+
+
+def write_part(out: Path, spec: SweepSpec, flight_ids, rows: list[dict]) -> Path:
+    table = pa.Table.from_pylist(rows, schema=schema(spec))
+    path = parts_dir(out) / part_name(flight_ids)
+    tmp = path.with_name(TMP_PREFIX + path.name)
+    pq.write_table(table, tmp)
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def part_files(out: Path) -> list[Path]:
+    return sorted(p for p in parts_dir(out).glob("part-*.parquet"))
+
+
+def done_flights(out: Path) -> set[int]:
+    """Flight ids of every finished part (a flight's rows, all controllers, share a part)."""
+    done: set[int] = set()
+    for p in part_files(out):
+        try:
+            ids = pq.read_table(p, columns=["flight_id"]).column("flight_id").to_pylist()
+        except (OSError, pa.ArrowInvalid) as e:
+            raise ConfigError(f"{p}: unreadable part ({e}); delete it and --resume to fly its "
+                              f"flights again") from None
+        done.update(ids)
+    return done
+
+
+def read_rows(out: Path, spec: SweepSpec | None = None) -> pa.Table:
+    """All finished rows, sorted by flight and controller order."""
+    files = part_files(out)
+    spec = spec or load_stored_spec(out)
+    if not files:
+        return schema(spec).empty_table()
+    table = pa.concat_tables([pq.read_table(p) for p in files])
+    order = {c: i for i, c in enumerate(spec.controllers)}
+    rank = pa.array([order.get(c, len(order)) for c in table.column("controller").to_pylist()])
+    table = table.append_column("_rank", rank)
+    table = table.sort_by([("flight_id", "ascending"), ("_rank", "ascending")])
+    return table.drop_columns(["_rank"])

@@ -1,0 +1,138 @@
+"""What a sweep shows: per controller the success rate, the steady-RMS percentiles and the
+divergences; which sampled quantity breaks whom; the worst flights.
+
+A flight succeeds when it did not diverge and its steady RMS error is at most the threshold.
+Percentiles are over every flight (the empirical quantile, no interpolation): a flight that
+crashed before its steady window has an infinite steady error, written null in JSON.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+QUANTILES = (("p50", 0.50), ("p90", 0.90), ("p99", 0.99))
+WORST = 10
+
+
+def columns(table) -> dict[str, np.ndarray]:
+    return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+
+
+def steady_error(cols) -> np.ndarray:
+    """Steady RMS [m] with a missing one (no steady window) as +inf."""
+    e = cols["steady_rms_error_m"].astype(float)
+    return np.where(np.isnan(e), np.inf, e)
+
+
+def success_mask(cols, threshold_m: float) -> np.ndarray:
+    return (~cols["diverged"].astype(bool)) & (steady_error(cols) <= threshold_m)
+
+
+def _finite(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _spearman(x: np.ndarray, y: np.ndarray) -> float | None:
+    if len(x) < 3 or np.all(x == x[0]):
+        return None
+    from scipy.stats import spearmanr
+    # ranks only: a flight with no steady window ranks above every finite error
+    return _finite(spearmanr(x, np.where(np.isfinite(y), y, 1e300)).statistic)
+
+
+def sensitivity(cols, sel: np.ndarray, quantities, ok: np.ndarray) -> dict:
+    """Per sampled quantity: the success rate in its lowest and highest quarter of values and
+    the rank correlation of the value with the steady error."""
+    out = {}
+    err = steady_error(cols)[sel]
+    for q in quantities:
+        x = cols[q][sel].astype(float)
+        if len(x) < 4 or np.all(x == x[0]):
+            continue
+        lo, hi = np.quantile(x, 0.25), np.quantile(x, 0.75)
+        low, high = x <= lo, x >= hi
+        out[q] = {"success_low_quarter": float(ok[sel][low].mean()) if low.any() else None,
+                  "success_high_quarter": float(ok[sel][high].mean()) if high.any() else None,
+                  "low_quarter_max": float(lo), "high_quarter_min": float(hi),
+                  "spearman": _spearman(x, err)}
+    return out
+
+
+def breaker(sens: dict) -> str | None:
+    """The quantity whose low and high quarters differ most in success rate."""
+    best, gap = None, 0.0
+    for q, s in sens.items():
+        a, b = s["success_low_quarter"], s["success_high_quarter"]
+        if a is not None and b is not None and abs(a - b) > gap:
+            best, gap = q, abs(a - b)
+    return best
+
+
+def summarize(table, spec, threshold_m: float | None = None) -> dict:
+    threshold = spec.success_steady_rms_m if threshold_m is None else threshold_m
+    cols = columns(table)
+    ok = success_mask(cols, threshold) if table.num_rows else np.zeros(0, bool)
+    err = steady_error(cols) if table.num_rows else np.zeros(0)
+    quantities = [c for c, d in spec.vary if d.kind != "fixed"]
+    per = {}
+    for c in spec.controllers:
+        sel = cols["controller"] == c if table.num_rows else np.zeros(0, bool)
+        n = int(sel.sum())
+        e = err[sel]
+        s = {"flights": n, "success": int(ok[sel].sum()),
+             "success_rate": float(ok[sel].mean()) if n else None,
+             **{k: (_finite(np.quantile(e, p, method="inverted_cdf")) if n else None) for k, p in QUANTILES},
+             "max": _finite(e.max()) if n else None,
+             "diverged": int(cols["diverged"][sel].sum()) if n else 0,
+             "crashed": int(cols["crashed"][sel].sum()) if n else 0,
+             "errors": int(sum(x is not None for x in cols["error"][sel])) if n else 0}
+        if n:
+            s["sensitivity"] = sensitivity(cols, sel, quantities, ok)
+            s["breaks_on"] = breaker(s["sensitivity"])
+        per[c] = s
+    worst = []
+    if table.num_rows:
+        order = np.lexsort((cols["flight_id"], -np.nan_to_num(err, posinf=np.finfo(float).max)))
+        for k in order[:WORST]:
+            worst.append({"flight_id": int(cols["flight_id"][k]), "controller": str(cols["controller"][k]),
+                          "steady_rms_error_m": _finite(err[k]), "diverged": bool(cols["diverged"][k]),
+                          "crash": cols["crash"][k], "error": cols["error"][k],
+                          **{q: float(cols[q][k]) for q in spec.columns}})
+    flights = len(set(cols["flight_id"].tolist())) if table.num_rows else 0
+    return {"sweep": spec.name, "base_scenario": spec.base_scenario, "flights": flights,
+            "flights_planned": spec.flights, "seed": spec.seed, "threshold_m": threshold,
+            "controllers": per, "worst": worst}
+
+
+def _mm(v) -> str:
+    return "inf" if v is None else f"{1000.0 * v:.1f}"
+
+
+def text(summary: dict) -> str:
+    th = summary["threshold_m"]
+    lines = [f"sweep {summary['sweep']} on {summary['base_scenario']}: {summary['flights']} of "
+             f"{summary['flights_planned']} flights, success = steady RMS <= {1000 * th:g} mm and no divergence",
+             f"{'controller':<10} {'success':>8} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8} "
+             f"{'diverged':>8} {'crashed':>7}  breaks on (success low -> high quarter)",
+             f"{'':<10} {'[%]':>8} {'[mm]':>8} {'[mm]':>8} {'[mm]':>8} {'[mm]':>8}"]
+    for c, s in summary["controllers"].items():
+        if not s["flights"]:
+            lines.append(f"{c:<10} {'-':>8}")
+            continue
+        b = s.get("breaks_on")
+        why = "-"
+        if b:
+            q = s["sensitivity"][b]
+            why = f"{b} ({100 * q['success_low_quarter']:.0f}% -> {100 * q['success_high_quarter']:.0f}%)"
+        err = f"  ({s['errors']} raised)" if s["errors"] else ""
+        lines.append(f"{c:<10} {100 * s['success_rate']:8.1f} {_mm(s['p50']):>8} {_mm(s['p90']):>8} "
+                     f"{_mm(s['p99']):>8} {_mm(s['max']):>8} {s['diverged']:8d} {s['crashed']:7d}  {why}{err}")
+    if summary["worst"]:
+        lines.append("worst flights (flight id, controller, steady RMS):")
+        lines += [f"  #{w['flight_id']:<6} {w['controller']:<10} {_mm(w['steady_rms_error_m']):>9} mm"
+                  + ("  diverged" if w["diverged"] else "") + (f"  ({w['crash']})" if w["crash"] else "")
+                  + (f"  [{w['error']}]" if w["error"] else "")
+                  for w in summary["worst"]]
+    return "\n".join(lines)
