@@ -15,16 +15,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-try:  # the compiled engine, where it is installed: same API, much faster
-    from quadlink.offline.engine import simulate as _simulate
-    ENGINE = "compiled"
-except ModuleNotFoundError as _e:
-    if _e.name != "quadlink.offline.engine":
-        raise
-    from quadlink.offline.simulate import simulate as _simulate
-    ENGINE = "python"
-
 from . import storage
+from .engine import ENGINE
+from .engine import simulate as _simulate
 from .sampling import check_spec, controller_for, make_flight
 from .spec import SweepSpec
 

@@ -118,8 +118,9 @@ class SweepSpec:
     def definition(self) -> dict:
         """Everything that decides a flight's row: the spec (less the flight count, so that a
         sweep can be extended) and the configs it flies with."""
+        from .engine import ENGINE
         scn_path = load_scenario(self.base_scenario).path
-        return {"base_scenario": self.base_scenario, "controllers": list(self.controllers),
+        return {"engine": ENGINE, "base_scenario": self.base_scenario, "controllers": list(self.controllers),
                 "seed": self.seed, "duration_s": self.duration_s,
                 "steady_from_s": self.steady_from_s,
                 "vary": [[c, d.to_json()] for c, d in self.vary],

@@ -74,8 +74,8 @@ def _spec_difference(stored: dict, spec: SweepSpec) -> str:
     if diff:
         return "these differ: " + ", ".join(f"{k} ({stored.get(k)!r} then, {new.get(k)!r} now)"
                                             if k != "vary" else "vary" for k in diff)
-    return ("the spec reads the same, but the base scenario, configs/vehicle.toml or "
-            "configs/controllers.toml changed since")
+    return ("the spec reads the same, but the base scenario, configs/vehicle.toml, "
+            "configs/controllers.toml or the offline engine changed since")
 
 
 def open_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> None:

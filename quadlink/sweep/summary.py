@@ -61,13 +61,17 @@ def sensitivity(cols, sel: np.ndarray, quantities, ok: np.ndarray) -> dict:
 
 
 def breaker(sens: dict) -> str | None:
-    """The quantity whose low and high quarters differ most in success rate."""
-    best, gap = None, 0.0
+    """The quantity whose low and high quarters differ most in success rate (ties: the one
+    more strongly rank-correlated with the error)."""
+    best, key = None, (0.0, 0.0)
     for q, s in sens.items():
         a, b = s["success_low_quarter"], s["success_high_quarter"]
-        if a is not None and b is not None and abs(a - b) > gap:
-            best, gap = q, abs(a - b)
-    return best
+        if a is None or b is None:
+            continue
+        k = (abs(a - b), abs(s["spearman"] or 0.0))
+        if k > key:
+            best, key = q, k
+    return best if key[0] > 0 else None
 
 
 def summarize(table, spec, threshold_m: float | None = None) -> dict:

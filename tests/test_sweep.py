@@ -1,0 +1,175 @@
+"""`quadlink sweep` on local cores: one Parquet row per flight and controller, the same rows
+whatever the number of workers, diverging flights as rows, replay equal to its row, resume
+checks its spec, and a summary that counts what the rows say."""
+from __future__ import annotations
+
+import io
+import json
+
+import pyarrow.parquet as pq
+import pytest
+
+from quadlink.base.config import ConfigError
+from quadlink.sweep import runner, storage
+from quadlink.sweep.progress import Progress
+from quadlink.sweep.replay import replay
+from quadlink.sweep.runner import run_sweep
+from quadlink.sweep.spec import load_spec
+from quadlink.sweep.summary import summarize
+
+from test_sweep_support import quadlink, rows, same_rows, write_spec
+
+
+@pytest.fixture(scope="module")
+def cli_sweep(tmp_path_factory):
+    """A 4-flight sweep run by the CLI on two worker processes."""
+    tmp = tmp_path_factory.mktemp("cli")
+    spec = write_spec(tmp, flights=4)
+    out = tmp / "out"
+    r = quadlink("sweep", spec, "--out", out, "--workers", 2, "--json")
+    assert r.returncode == 0, r.stderr
+    return spec, out, json.loads(r.stdout), r.stderr
+
+
+def test_one_row_per_flight_and_controller_readable_by_pandas_and_polars(cli_sweep):
+    spec_path, out, summary, stderr = cli_sweep
+    spec = load_spec(spec_path)
+    got = rows(out)
+    assert [(r["flight_id"], r["controller"]) for r in got] == [
+        (i, c) for i in range(4) for c in sorted(spec.controllers)]
+    for r in got:
+        assert r["sweep_seed"] == 7 and 0.8 <= r["mass_scale"] <= 1.2 and r["control_delay_s"] == 0.002
+        assert r["steady_rms_error_m"] > 0 and r["flown_s"] == pytest.approx(3.0)
+        assert 0.0 <= r["saturation_fraction"] <= 1.0 and r["error"] is None
+        assert (r["rho_x"] == r["rho_x"]) == (r["controller"] == "absmc-ext")  # estimates of the adaptive law only
+    pairs = {}
+    for r in got:  # the paired comparison: both controllers flew the same vehicle
+        pairs.setdefault(r["flight_id"], []).append({k: r[k] for k in spec.columns + ("flight_seed",)})
+    assert all(a == b for a, b in pairs.values())
+    pd = pytest.importorskip("pandas")
+    pl = pytest.importorskip("polars")
+    df = pd.read_parquet(out / "flights")
+    assert len(df) == 8 and set(spec.columns) <= set(df.columns)
+    assert pl.read_parquet(str(out / "flights" / "*.parquet")).shape == df.shape
+    assert (out / "spec.toml").read_text() == spec_path.read_text()
+    assert (out / "spec.sha256").read_text().strip() == spec.digest()
+    assert "4/4 flights (100%)" in stderr and "ETA" in stderr and "bsc" in stderr
+    assert json.loads((out / "summary.json").read_text())["controllers"] == summary["controllers"]
+    assert (out / "cdf.png").stat().st_size > 10_000 and (out / "error_vs_parameters.png").exists()
+
+
+def test_summary_counts_what_the_rows_say(cli_sweep):
+    _, out, summary, _ = cli_sweep
+    got = rows(out)
+    th = summary["threshold_m"]
+    for c, s in summary["controllers"].items():
+        mine = sorted(r["steady_rms_error_m"] for r in got if r["controller"] == c)
+        assert s["flights"] == 4 and s["max"] == mine[-1] and s["p50"] == mine[1]
+        assert s["success"] == sum(e <= th for e in mine)
+    worst = max(got, key=lambda r: r["steady_rms_error_m"])
+    assert (summary["worst"][0]["flight_id"], summary["worst"][0]["controller"]) == (worst["flight_id"], worst["controller"])
+
+
+def test_rows_are_the_same_in_process_and_with_one_flight_per_task(cli_sweep, tmp_path):
+    spec_path, out, _, _ = cli_sweep
+    spec = load_spec(spec_path)
+    outcome = run_sweep(spec, tmp_path / "inline", workers=1)
+    assert outcome.flown == 4 and not outcome.interrupted
+    assert same_rows(rows(tmp_path / "inline"), rows(out))
+    assert len(list((out / "flights").glob("part-*.parquet"))) >= 2  # the CLI run did split
+
+
+def test_replay_flies_the_row_again(cli_sweep):
+    _, out, _, _ = cli_sweep
+    r = quadlink("sweep", "--replay", out, 2, "--json")
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got["equal_to_dataset"] is True and got["differs"] == {}
+    assert sorted(p.name for p in (out / "replay-2").glob("*.png")) == [
+        "commands.png", "error.png", "estimates.png", "path_3d.png"]
+    stored = [x for x in rows(out) if x["flight_id"] == 2]
+    again = sorted((x.row for x in replay(out, 2)), key=lambda x: x["controller"])
+    assert same_rows(again, stored)
+
+
+def test_replay_names_a_row_that_does_not_match(cli_sweep, tmp_path):
+    import shutil
+    _, out, _, _ = cli_sweep
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    part = next(p for p in storage.part_files(copy) if 1 in pq.read_table(p).column("flight_id").to_pylist())
+    t = pq.read_table(part).to_pylist()
+    for x in t:
+        x["steady_rms_error_m"] *= 1.0 + 1e-12
+    pq.write_table(pq.read_table(part).from_pylist(t, schema=pq.read_table(part).schema), part)
+    r = quadlink("sweep", "--replay", copy, 1, "--controller", "bsc")
+    assert r.returncode == 1
+    assert "bsc: DIFFERS from its row in steady_rms_error_m" in r.stdout
+
+
+def test_flights_that_diverge_are_rows_not_a_crash(tmp_path):
+    text = write_spec(tmp_path, flights=6).read_text().replace(
+        "control_delay_s = 0.002", 'control_delay_s = { dist = "choice", values = [0.0, 0.12] }')
+    spec = load_spec(write_spec(tmp_path, text=text))
+    outcome = run_sweep(spec, tmp_path / "out", workers=1)
+    assert outcome.flown == 6
+    got = rows(tmp_path / "out")
+    late = [r for r in got if r["control_delay_s"] > 0.1]
+    on_time = [r for r in got if r["control_delay_s"] == 0.0]
+    assert late and on_time, "the seed must draw both delays"
+    assert all(r["diverged"] and r["crashed"] and "flipped" in r["crash"] for r in late)
+    assert all(r["steady_rms_error_m"] != r["steady_rms_error_m"] or r["diverged"] for r in late)
+    assert not any(r["diverged"] for r in on_time)
+    s = summarize(storage.read_rows(tmp_path / "out"), spec)
+    assert sum(x["diverged"] for x in s["controllers"].values()) == len(late)
+    assert s["controllers"]["bsc"]["breaks_on"] == "control_delay_s"
+
+
+def test_a_flight_that_raises_is_a_row_with_its_error(tmp_path, monkeypatch):
+    spec = load_spec(write_spec(tmp_path, flights=3))
+    real = runner._simulate
+
+    def flaky(name, scn, **kw):
+        if scn.name.endswith("#1"):
+            raise FloatingPointError("overflow in the test's engine")
+        return real(name, scn, **kw)
+
+    monkeypatch.setattr(runner, "_simulate", flaky)
+    run_sweep(spec, tmp_path / "out", workers=1)
+    got = rows(tmp_path / "out")
+    assert len(got) == 6
+    bad = [r for r in got if r["error"]]
+    assert [r["flight_id"] for r in bad] == [1, 1] and all(r["diverged"] for r in bad)
+    assert bad[0]["error"] == "FloatingPointError: overflow in the test's engine"
+    assert summarize(storage.read_rows(tmp_path / "out"), spec)["controllers"]["bsc"]["errors"] == 1
+
+
+def test_resume_checks_the_spec_and_extends_a_sweep(tmp_path):
+    path = write_spec(tmp_path, flights=2)
+    spec = load_spec(path)
+    out = tmp_path / "out"
+    run_sweep(spec, out, workers=1)
+    with pytest.raises(ConfigError, match="holds a sweep already; pass --resume"):
+        run_sweep(spec, out, workers=1)
+    other = write_spec(tmp_path / "b", text=path.read_text().replace("seed = 7", "seed = 8"))
+    r = quadlink("sweep", other, "--out", out, "--resume", "--no-plots")
+    assert r.returncode == 2
+    assert f"--resume {out}: that sweep was made from another spec" in r.stderr
+    assert "seed (7 then, 8 now)" in r.stderr
+    more = run_sweep(load_spec(path, flights=4), out, workers=1, resume=True)
+    assert (more.flown, more.skipped) == (2, 2)
+    fresh = tmp_path / "fresh"
+    run_sweep(load_spec(path, flights=4), fresh, workers=1)
+    assert same_rows(rows(out), rows(fresh))
+
+
+def test_progress_line_shows_done_rate_eta_and_success_per_controller():
+    clock = iter([0.0, 10.0, 20.0]).__next__
+    buf = io.StringIO()
+    bar = Progress(10, ("bsc", "pid"), 0.05, stream=buf, clock=clock)
+    bar([{"flight_id": 0, "controller": "bsc", "steady_rms_error_m": 0.01, "diverged": False},
+         {"flight_id": 0, "controller": "pid", "steady_rms_error_m": 0.2, "diverged": False},
+         {"flight_id": 1, "controller": "bsc", "steady_rms_error_m": float("nan"), "diverged": True},
+         {"flight_id": 1, "controller": "pid", "steady_rms_error_m": 0.01, "diverged": False}])
+    line = buf.getvalue().strip()
+    assert line == "sweep: 2/10 flights (20%), 0.20/s, ETA 40s | success (< 50 mm): bsc 50% pid 50%"

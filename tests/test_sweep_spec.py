@@ -1,0 +1,106 @@
+"""Sweep specs are validated like every other config: a bad one is exit status 2 with
+file:line:key and what is valid, before any flight; the sampling depends on (seed, i) only."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from quadlink.base.config import ConfigError
+from quadlink.sweep.sampling import draw, make_flight, sample_values
+from quadlink.sweep.spec import Dist, load_spec, sweep_names
+
+from test_sweep_support import SMALL, quadlink, write_spec
+
+
+def test_the_bundled_study_loads():
+    assert "robustness" in sweep_names()
+    spec = load_spec("robustness")
+    assert spec.controllers == ("bsc", "absmc", "absmc-ext", "pid")
+    assert spec.flights == 1000 and len(spec.columns) >= 15
+
+
+@pytest.mark.parametrize("edit,key,message", [
+    (("mass_scale = {", "mas_scale = {"), "vary.mas_scale", "unknown quantity (did you mean 'mass_scale'?)"),
+    (('dist = "loguniform"', 'dist = "lognormal"'), "vary.drag_pos_scale", "unknown distribution 'lognormal'"),
+    (("flights = 4", "flights = -3"), "sweep.flights", "must be in [1,"),
+    (("seed = 7", "seed = 7\nworkers = 2"), "sweep.workers", "unknown key"),
+    (("low = 0.8, high = 1.2", "low = 1.2, high = 0.8"), "vary.mass_scale", "must not exceed high"),
+    (("low = 1.0, high = 500.0", "low = 0.0, high = 500.0"), "vary.drag_pos_scale", "log-uniform distribution needs low > 0"),
+    (("std = 0.5,", "std = 0.0,"), "vary.disturbance_amp_scale", "std must be > 0"),
+    (("values = [200, 250]", "values = [200, 5000]"), "vary.control_rate_hz", "outside the valid range"),
+    (("high = 0.005 }", "high = 0.005, mode = 1 }"), "vary.noise_pos_m", "unknown key 'mode'"),
+    (('controllers = ["bsc", "absmc-ext"]', 'controllers = ["bsc", "absmcext"]'), "sweep.controllers",
+     "did you mean 'absmc-ext'?"),
+])
+def test_a_bad_spec_names_file_line_and_key(tmp_path, edit, key, message):
+    text = SMALL.format(flights=4, extra="")
+    assert edit[0] in text
+    path = write_spec(tmp_path, text=text.replace(edit[0], edit[1], 1))
+    with pytest.raises(ConfigError) as e:
+        load_spec(path)
+    assert re.match(rf"{re.escape(str(path))}:\d+: key '{re.escape(key)}'", str(e.value)), str(e.value)
+    assert message in str(e.value)
+
+
+def test_the_cli_exits_2_with_the_location_before_flying(tmp_path):
+    text = SMALL.format(flights=4, extra="").replace('dist = "uniform", low = 0.8', 'dist = "uniformm", low = 0.8')
+    path = write_spec(tmp_path, text=text)
+    r = quadlink("sweep", path, "--out", tmp_path / "out", timeout=60)
+    assert r.returncode == 2, r.stderr
+    line = next(n for n, s in enumerate(text.splitlines(), 1) if "uniformm" in s)
+    assert f"{path}:{line}: key 'vary.mass_scale': unknown distribution 'uniformm'" in r.stderr
+    assert "did you mean 'uniform'?" in r.stderr
+    assert not (tmp_path / "out").exists()  # nothing started
+    r = quadlink("sweep", write_spec(tmp_path / "b"), "--flights", "-1", timeout=60)
+    assert r.returncode == 2 and "--flights must be at least 1" in r.stderr
+
+
+def test_gain_scales_only_for_numeric_gains_of_swept_controllers(tmp_path):
+    bad = write_spec(tmp_path, extra='[vary.gains.absmc-ext]\nswitch = { dist = "uniform", low = 0.5, high = 2.0 }\n')
+    with pytest.raises(ConfigError, match=r"vary.gains.absmc-ext.switch': not a numeric gain"):
+        load_spec(bad)
+    other = write_spec(tmp_path, extra='[vary.gains.pid]\npos_p_1_s = { dist = "uniform", low = 0.5, high = 2.0 }\n')
+    with pytest.raises(ConfigError, match="pid is not among sweep.controllers"):
+        load_spec(other)
+    good = write_spec(tmp_path, extra='[vary.gains.bsc]\na0_pos_1_s = { dist = "uniform", low = 0.5, high = 2.0 }\n')
+    spec = load_spec(good)
+    f = make_flight(spec, spec.scenario(), 3)
+    s = f.values["gains.bsc.a0_pos_1_s"]
+    assert 0.5 <= s <= 2.0 and f.gains["bsc"].a0_pos_1_s == pytest.approx((3.0 * s,) * 3)
+    assert "absmc-ext" not in f.gains
+
+
+def test_flight_i_depends_on_seed_and_i_only(tmp_path):
+    spec = load_spec(write_spec(tmp_path, flights=10))
+    wider = load_spec(write_spec(tmp_path / "w", flights=10, extra="inertia_scale = { dist = \"uniform\", low = 0.9, high = 1.1 }\n"))
+    assert sample_values(spec, 5) == sample_values(spec, 5)
+    assert sample_values(spec, 5) != sample_values(spec, 6)
+    w = sample_values(wider, 5)
+    assert {k: w[k] for k in spec.columns} == sample_values(spec, 5)  # a new quantity moves no other
+    f = make_flight(spec, spec.scenario(), 5)
+    v = f.values
+    assert f.scenario.true_vehicle.mass_kg == pytest.approx(0.486 * v["mass_scale"])
+    assert f.scenario.true_vehicle.kfx_n_s_m == pytest.approx(5.567e-4 * v["drag_pos_scale"])
+    assert f.scenario.timing.control_rate_hz == v["control_rate_hz"] and f.scenario.timing.control_delay_s == 0.002
+    assert f.scenario.noise.pos_m == v["noise_pos_m"] and f.scenario.noise.seed == f.flight_seed
+    assert f.x0[0] == v["initial_dx_m"]
+    assert f.scenario.model == spec.scenario().model  # the controllers are told nothing new
+    base = spec.scenario().disturbance()(1.0)
+    got = f.scenario.disturbance()(1.0)
+    # "disturbed": offsets x = 0.5, y = -0.4 (not scaled here) plus sines (scaled)
+    offset = np.array([0.5, -0.4, 0.0, 0.0, 0.0, 0.0])
+    assert v["disturbance_amp_scale"] != 1.0
+    assert np.allclose(np.array(got) - offset, (np.array(base) - offset) * v["disturbance_amp_scale"])
+
+
+def test_distributions_stay_inside_their_bounds():
+    rng = np.random.default_rng(1)
+    tn = [draw(Dist("truncnormal", low=0.0, high=1.0, mean=0.9, std=1.0), rng) for _ in range(2000)]
+    assert 0.0 <= min(tn) and max(tn) <= 1.0 and 0.5 < np.mean(tn) < 0.6
+    lu = np.array([draw(Dist("loguniform", low=1.0, high=100.0), rng) for _ in range(4000)])
+    assert lu.min() >= 1.0 and lu.max() <= 100.0
+    assert 0.45 < np.mean(lu < 10.0) < 0.55  # half the mass below the geometric middle
+    ch = {draw(Dist("choice", values=(1.0, 2.0, 3.0)), rng) for _ in range(100)}
+    assert ch == {1.0, 2.0, 3.0}
