@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import signal
 import sys
 from pathlib import Path
 
@@ -92,7 +93,11 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
         prior = storage.read_rows(out, spec).to_pylist()
         bar.count(prior)
         bar.done = bar.done0 = len({r["flight_id"] for r in prior if r["flight_id"] < spec.flights})
-    outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=bar)
+    previous = signal.signal(signal.SIGTERM, _stop)  # a batch system's stop (scancel): as Ctrl-C
+    try:
+        outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=bar)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     bar.close()
     if outcome.skipped:
         print(f"resumed: {outcome.skipped} flights were done already, {outcome.flown} flown now",
@@ -120,6 +125,10 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
               file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
+
+
+def _stop(signum, frame):
+    raise KeyboardInterrupt
 
 
 def run_replay(args) -> int:

@@ -106,6 +106,7 @@ def _worker_init() -> None:
     """Ctrl-C belongs to the driver (it stops the sweep); a worker whose driver died (SIGKILL)
     goes too instead of flying on for nobody."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the driver's handler is not for workers
     try:
         import ctypes
         libc = ctypes.CDLL(None, use_errno=True)

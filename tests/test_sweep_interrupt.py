@@ -1,0 +1,103 @@
+"""A real `python -m quadlink sweep` process killed with SIGKILL halfway loses at most the parts
+in flight, and `--resume` completes it to the very dataset of an uninterrupted run without
+flying a finished flight again; Ctrl-C (SIGINT) and SIGTERM stop it cleanly."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from quadlink.sweep.runner import run_sweep
+from quadlink.sweep.spec import load_spec
+
+from test_sweep_support import ENV, REPO, quadlink, rows, same_rows, write_spec
+
+FLIGHTS = 16
+
+
+def start(spec: Path, out: Path, *extra) -> subprocess.Popen:
+    # SIGINT back to its default in the child, as from a terminal (a background job ignores it)
+    return subprocess.Popen([sys.executable, "-m", "quadlink", "sweep", str(spec), "--out", str(out),
+                             "--workers", "2", "--no-plots", *extra], env=ENV, cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def wait_for_parts(out: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120.0) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        have = len(list((out / "flights").glob("part-*.parquet"))) if (out / "flights").exists() else 0
+        if have >= n:
+            return have
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.01)
+    raise AssertionError(f"no {n} parts after {timeout_s} s")
+
+
+def children(pid: int) -> list[int]:
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+def part_ids(out: Path) -> dict[str, list[int]]:
+    return {p.name: sorted(set(pq.read_table(p, columns=["flight_id"]).column("flight_id").to_pylist()))
+            for p in sorted((out / "flights").glob("part-*.parquet"))}
+
+
+def test_sigkill_halfway_then_resume_gives_the_uninterrupted_dataset(tmp_path):
+    spec_path = write_spec(tmp_path, flights=FLIGHTS)
+    out = tmp_path / "killed"
+    proc = start(spec_path, out)
+    wait_for_parts(out, 2, proc)
+    workers = children(proc.pid)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    before = part_ids(out)
+    assert 2 <= len(before) < FLIGHTS, "the sweep finished before it was killed: make it longer"
+    deadline = time.monotonic() + 10.0
+    while any(alive(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert workers and not any(alive(w) for w in workers), "workers outlived their killed driver"
+    done = {i for ids in before.values() for i in ids}
+    r = quadlink("sweep", spec_path, "--out", out, "--workers", 2, "--resume", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    assert f"resumed: {len(done)} flights were done already, {FLIGHTS - len(done)} flown now" in r.stderr
+    after = part_ids(out)
+    assert all(after[name] == ids for name, ids in before.items())  # finished parts untouched
+    flown = [i for ids in after.values() for i in ids]
+    assert sorted(flown) == list(range(FLIGHTS))  # every flight once: none flown twice
+    assert not list((out / "flights").glob(".tmp-*"))
+    run_sweep(load_spec(spec_path), tmp_path / "whole", workers=1)
+    assert same_rows(rows(out), rows(tmp_path / "whole"))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_what_finished(tmp_path, sig):
+    spec_path = write_spec(tmp_path, flights=FLIGHTS)
+    out = tmp_path / "stopped"
+    proc = start(spec_path, out, "--json")
+    wait_for_parts(out, 1, proc)
+    os.kill(proc.pid, sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    kept = part_ids(out)
+    assert 1 <= len(kept) < FLIGHTS
+    assert "interrupted" in stderr and f"--out {out} --resume" in stderr
+    assert '"interrupted": true' in stdout
+    assert "Traceback" not in stderr
