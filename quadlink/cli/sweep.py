@@ -81,7 +81,7 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
               as_json: bool) -> int:
     from quadlink.sweep import storage
     from quadlink.sweep.progress import Progress
-    from quadlink.sweep.runner import ENGINE, run_sweep
+    from quadlink.sweep.runner import ENGINE, SweepError, run_sweep
     from quadlink.sweep.summary import summarize, text
     th = spec.success_steady_rms_m if threshold is None else threshold
     where = scheduler or f"{workers} local worker{'s' if workers != 1 else ''}"
@@ -96,6 +96,10 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
     previous = signal.signal(signal.SIGTERM, _stop)  # a batch system's stop (scancel): as Ctrl-C
     try:
         outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=bar)
+    except SweepError as e:
+        bar.close()
+        print(f"quadlink sweep: error: {e}", file=sys.stderr)
+        return 1
     finally:
         signal.signal(signal.SIGTERM, previous)
     bar.close()

@@ -25,7 +25,12 @@ from .spec import SweepSpec
 # more, so that scheduling costs (a few ms locally, ~10 ms on Dask) stay small beside a task.
 REAL_TIME_FACTOR = {"python": 40.0, "compiled": 3000.0}
 TASK_S = 2.0
-TASKS_PER_WORKER_MIN = 4  # ... but enough tasks to keep every worker busy to the end
+TASKS_PER_WORKER_MIN = 4
+CONNECT_TIMEOUT_S = 10.0  # ... but enough tasks to keep every worker busy to the end
+
+
+class SweepError(RuntimeError):
+    """The sweep could not go on (not one flight: those are rows); finished parts are kept."""
 
 
 @functools.lru_cache(maxsize=4)
@@ -35,12 +40,21 @@ def _base(spec: SweepSpec):
     return scn
 
 
+@functools.lru_cache(maxsize=4)
+def _digest(spec: SweepSpec) -> str:
+    return spec.digest()
+
+
 def fly(spec: SweepSpec, flight_id: int, controller: str):
     """Flight `flight_id` of `spec` flown by `controller`: (Flight, SimResult)."""
     flight = make_flight(spec, _base(spec), flight_id)
-    res = _simulate(controller, flight.scenario, x0=flight.x0,
-                    controller=controller_for(flight, controller))
-    return flight, res
+    kw = {}  # only what the flight changes, so that any engine with simulate()'s API flies it
+    if flight.x0 is not None:
+        kw["x0"] = flight.x0
+    ctrl = controller_for(flight, controller)
+    if ctrl is not None:
+        kw["controller"] = ctrl
+    return flight, _simulate(controller, flight.scenario, **kw)
 
 
 def _num(v) -> float:
@@ -85,9 +99,11 @@ def fly_one(spec: SweepSpec, flight_id: int, controller: str) -> dict:
     return row_from(spec, flight, controller, res)
 
 
-def run_task(spec: SweepSpec, flight_ids: tuple[int, ...]) -> tuple[tuple[int, ...], list[dict]]:
-    """Every controller of the sweep on each flight of the task (a worker's unit of work)."""
-    return flight_ids, [fly_one(spec, i, c) for i in flight_ids for c in spec.controllers]
+def run_task(spec: SweepSpec, flight_ids: tuple[int, ...]):
+    """Every controller of the sweep on each flight of the task (a worker's unit of work).
+    Returns the ids, the rows, and the worker's own hash of the sweep: a worker whose configs
+    or engine differ from the driver's would make other rows."""
+    return flight_ids, [fly_one(spec, i, c) for i in flight_ids for c in spec.controllers], _digest(spec)
 
 
 def flights_per_task(spec: SweepSpec, n_flights: int, workers: int) -> int:
@@ -162,7 +178,7 @@ class LocalBackend:
                 except BrokenProcessPool:
                     ids = futures[fut]
                     if tries[ids] >= self.MAX_TRIES:
-                        raise RuntimeError(f"a worker died {tries[ids]} times flying flights "
+                        raise SweepError(f"a worker died {tries[ids]} times flying flights "
                                            f"{ids[0]}-{ids[-1]}; finished parts are kept, "
                                            f"--resume retries the rest") from None
                     left.append(ids)
@@ -183,7 +199,11 @@ class DaskBackend:
 
     def __init__(self, address: str):
         from distributed import Client  # lazy: dask is only needed with --scheduler
-        self.client = Client(address, timeout="20s")
+        try:
+            self.client = Client(address, timeout=f"{CONNECT_TIMEOUT_S}s")
+        except (OSError, TimeoutError) as e:
+            raise SweepError(f"--scheduler {address}: no Dask scheduler answers there ({e}); start "
+                             f"one with `dask scheduler` and workers with `dask worker {address}`") from None
 
     def run(self, spec, tasks):
         from distributed import as_completed
@@ -215,13 +235,20 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
     """Fly every flight of `spec` that OUT does not hold yet. `progress(rows)` is called with
     each finished task's rows. Ctrl-C stops the sweep and keeps every finished part."""
     out = Path(out)
-    _base(spec)  # a bad base scenario or trajectory quantity fails here, before any worker
-    storage.open_sweep(out, spec, resume=resume)
-    done = storage.done_flights(out)
+    make_flight(spec, _base(spec), 0)  # a bad base scenario or quantity fails here, not in a worker
+    digest = _digest(spec)
+    dask = DaskBackend(scheduler) if scheduler else None  # unreachable: fail before OUT is made
+    try:
+        storage.open_sweep(out, spec, resume=resume)
+        done = storage.done_flights(out)
+    except BaseException:
+        if dask is not None:
+            dask.close()
+        raise
     todo = [i for i in range(spec.flights) if i not in done]
     n_workers = workers
-    if scheduler:
-        backend = DaskBackend(scheduler)
+    if dask is not None:
+        backend = dask
         n_workers = max(1, len(backend.client.scheduler_info().get("workers", {})))
     elif workers <= 1 or len(todo) <= 1:
         backend = InlineBackend()
@@ -231,7 +258,11 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
     t0 = time.perf_counter()
     flown, interrupted = 0, False
     try:
-        for ids, rows in backend.run(spec, tasks):
+        for ids, rows, worker_digest in backend.run(spec, tasks):
+            if worker_digest != digest:
+                raise SweepError(f"a worker flew flights {ids[0]}-{ids[-1]} with other configs or "
+                                 f"another engine (sweep hash {worker_digest[:12]} there, "
+                                 f"{digest[:12]} here): give every worker the same quadlink install")
             storage.write_part(out, spec, ids, rows)
             flown += len(ids)
             if progress is not None:
@@ -239,6 +270,11 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
     except KeyboardInterrupt:
         interrupted = True
         backend.stop()
+    except Exception as e:
+        backend.stop()
+        raise SweepError(f"{e if isinstance(e, SweepError) else f'{type(e).__name__}: {e}'}; the "
+                         f"{len(done) + flown} flights finished are kept in {out}, and --resume "
+                         f"flies the rest") from e
     finally:
         if hasattr(backend, "close"):
             backend.close()
