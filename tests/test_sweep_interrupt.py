@@ -101,3 +101,20 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_what_finished(tmp_path, sig):
     assert "interrupted" in stderr and f"--out {out} --resume" in stderr
     assert '"interrupted": true' in stdout
     assert "Traceback" not in stderr
+
+
+def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path):
+    spec_path = write_spec(tmp_path, flights=FLIGHTS)
+    out = tmp_path / "worker-killed"
+    proc = start(spec_path, out)
+    wait_for_parts(out, 1, proc)
+    victims = children(proc.pid)
+    assert victims
+    os.kill(victims[0], signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr
+    assert "a worker died;" in stderr and "flown again on new workers" in stderr
+    flown = [i for ids in part_ids(out).values() for i in ids]
+    assert sorted(flown) == list(range(FLIGHTS))
+    run_sweep(load_spec(spec_path), tmp_path / "whole", workers=1)
+    assert same_rows(rows(out), rows(tmp_path / "whole"))

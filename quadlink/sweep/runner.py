@@ -11,6 +11,7 @@ import functools
 import math
 import os
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -184,6 +185,9 @@ class LocalBackend:
                     left.append(ids)
             self.pool.shutdown(wait=True)
             self.pool = None
+            if left:
+                print(f"\nquadlink sweep: a worker died; {len(left)} unfinished task(s) are flown "
+                      f"again on new workers", file=sys.stderr, flush=True)
 
     def stop(self):
         if self.pool is not None:
