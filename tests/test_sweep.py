@@ -92,19 +92,21 @@ def test_replay_flies_the_row_again(cli_sweep):
     assert same_rows(again, stored)
 
 
-def test_replay_names_a_row_that_does_not_match(cli_sweep, tmp_path):
+def test_replay_names_a_row_that_does_not_match(cli_sweep, tmp_path, capsys):
     import shutil
+    from quadlink.cli.main import main
     _, out, _, _ = cli_sweep
     copy = tmp_path / "copy"
     shutil.copytree(out, copy)
     part = next(p for p in storage.part_files(copy) if 1 in pq.read_table(p).column("flight_id").to_pylist())
-    t = pq.read_table(part).to_pylist()
-    for x in t:
-        x["steady_rms_error_m"] *= 1.0 + 1e-12
-    pq.write_table(pq.read_table(part).from_pylist(t, schema=pq.read_table(part).schema), part)
-    r = quadlink("sweep", "--replay", copy, 1, "--controller", "bsc")
-    assert r.returncode == 1
-    assert "bsc: DIFFERS from its row in steady_rms_error_m" in r.stdout
+    table = pq.read_table(part)
+    changed = table.to_pylist()
+    for x in changed:
+        x["steady_rms_error_m"] *= 1.0 + 1e-12  # one ulp-sized change is a difference
+    pq.write_table(table.from_pylist(changed, schema=table.schema), part)
+    assert main(["sweep", "--replay", str(copy), "1", "--controller", "bsc", "--no-plots"]) == 1
+    assert "bsc: DIFFERS from its row in steady_rms_error_m" in capsys.readouterr().out
+    assert not (copy / "replay-1").exists()
 
 
 def test_flights_that_diverge_are_rows_not_a_crash(tmp_path):

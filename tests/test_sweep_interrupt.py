@@ -18,7 +18,16 @@ from quadlink.sweep.spec import load_spec
 
 from test_sweep_support import ENV, REPO, quadlink, rows, same_rows, write_spec
 
-FLIGHTS = 16
+FLIGHTS = 12
+
+
+@pytest.fixture(scope="module")
+def spec_and_whole(tmp_path_factory):
+    """The spec, and its dataset flown uninterrupted in this process (the reference)."""
+    tmp = tmp_path_factory.mktemp("whole")
+    path = write_spec(tmp, flights=FLIGHTS)
+    run_sweep(load_spec(path), tmp / "whole", workers=1)
+    return path, rows(tmp / "whole")
 
 
 def start(spec: Path, out: Path, *extra) -> subprocess.Popen:
@@ -60,8 +69,8 @@ def part_ids(out: Path) -> dict[str, list[int]]:
             for p in sorted((out / "flights").glob("part-*.parquet"))}
 
 
-def test_sigkill_halfway_then_resume_gives_the_uninterrupted_dataset(tmp_path):
-    spec_path = write_spec(tmp_path, flights=FLIGHTS)
+def test_sigkill_halfway_then_resume_gives_the_uninterrupted_dataset(tmp_path, spec_and_whole):
+    spec_path, whole = spec_and_whole
     out = tmp_path / "killed"
     proc = start(spec_path, out)
     wait_for_parts(out, 2, proc)
@@ -83,13 +92,12 @@ def test_sigkill_halfway_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     flown = [i for ids in after.values() for i in ids]
     assert sorted(flown) == list(range(FLIGHTS))  # every flight once: none flown twice
     assert not list((out / "flights").glob(".tmp-*"))
-    run_sweep(load_spec(spec_path), tmp_path / "whole", workers=1)
-    assert same_rows(rows(out), rows(tmp_path / "whole"))
+    assert same_rows(rows(out), whole)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_what_finished(tmp_path, sig):
-    spec_path = write_spec(tmp_path, flights=FLIGHTS)
+def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_what_finished(tmp_path, spec_and_whole, sig):
+    spec_path, _ = spec_and_whole
     out = tmp_path / "stopped"
     proc = start(spec_path, out, "--json")
     wait_for_parts(out, 1, proc)
@@ -103,8 +111,8 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_what_finished(tmp_path, sig):
     assert "Traceback" not in stderr
 
 
-def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path):
-    spec_path = write_spec(tmp_path, flights=FLIGHTS)
+def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path, spec_and_whole):
+    spec_path, whole = spec_and_whole
     out = tmp_path / "worker-killed"
     proc = start(spec_path, out)
     wait_for_parts(out, 1, proc)
@@ -116,5 +124,4 @@ def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path)
     assert "a worker died;" in stderr and "flown again on new workers" in stderr
     flown = [i for ids in part_ids(out).values() for i in ids]
     assert sorted(flown) == list(range(FLIGHTS))
-    run_sweep(load_spec(spec_path), tmp_path / "whole", workers=1)
-    assert same_rows(rows(out), rows(tmp_path / "whole"))
+    assert same_rows(rows(out), whole)

@@ -147,21 +147,24 @@ def run_replay(args) -> int:
         raise ConfigError(f"--replay {out} {fid}: the flight ID must be an integer") from None
     done = replay(out, flight_id, [args.controller] if args.controller else None)
     fig_dir = out / f"replay-{flight_id}"
-    figure_set({r.controller: r.result.log for r in done}, fig_dir, title=f"flight {flight_id}",
-               targets=done[0].result.metrics["true_drag_over_inertia"])
+    if not args.no_plots:
+        figure_set({r.controller: r.result.log for r in done}, fig_dir, title=f"flight {flight_id}",
+                   targets=done[0].result.metrics["true_drag_over_inertia"])
     differs = {r.controller: r.differs for r in done if r.differs}
     missing = [r.controller for r in done if r.stored is None]
     if args.json:
         print(json.dumps({"flight_id": flight_id, "rows": {r.controller: r.row for r in done},
                           "equal_to_dataset": not differs and not missing, "differs": differs,
-                          "not_in_dataset": missing, "figures": str(fig_dir)}, default=str))
+                          "not_in_dataset": missing,
+                          "figures": None if args.no_plots else str(fig_dir)}, default=str))
     else:
         print(table([r.result.metrics for r in done]))
         for r in done:
             state = ("not in the dataset (not flown yet)" if r.stored is None else
                      "equal to its row" if not r.differs else f"DIFFERS from its row in {', '.join(r.differs)}")
             print(f"{r.controller}: {state}")
-        print(f"figures: {fig_dir}/")
+        if not args.no_plots:
+            print(f"figures: {fig_dir}/")
     if differs:
         print("quadlink sweep --replay: the replay differs from the dataset: the configs or the "
               "engine changed since the sweep", file=sys.stderr)

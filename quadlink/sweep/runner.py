@@ -180,8 +180,7 @@ class LocalBackend:
                     ids = futures[fut]
                     if tries[ids] >= self.MAX_TRIES:
                         raise SweepError(f"a worker died {tries[ids]} times flying flights "
-                                           f"{ids[0]}-{ids[-1]}; finished parts are kept, "
-                                           f"--resume retries the rest") from None
+                                         f"{ids[0]}-{ids[-1]}") from None
                     left.append(ids)
             self.pool.shutdown(wait=True)
             self.pool = None
@@ -216,7 +215,9 @@ class DaskBackend:
                                       key=f"sweep-{digest}-{ids[0]}-{ids[-1]}") for ids in tasks]
         self._futures = futures
         for fut in as_completed(futures):
-            yield fut.result()
+            result = fut.result()
+            fut.release()  # the cluster need not keep rows the driver has written
+            yield result
 
     def stop(self):
         if getattr(self, "_futures", None):
