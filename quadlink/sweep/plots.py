@@ -43,10 +43,12 @@ def plot_parameters(table, spec, path, threshold_m: float) -> Path:
     plt = _plt()
     cols = columns(table)
     err = steady_error(cols)
-    qs = [c for c, d in spec.vary if d.kind != "fixed"] or ["flight_id"]
+    kinds = {c: d.kind for c, d in spec.vary if d.kind != "fixed"}
+    qs = list(kinds) or ["flight_id"]
     ncol = min(3, len(qs))
     nrow = math.ceil(len(qs) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.2 * nrow), squeeze=False, sharey=True)
+    height_in = 3.2 * nrow
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, height_in), squeeze=False, sharey=True)
     finite = err[np.isfinite(err)]
     top = max(float(finite.max()) * 2.0 if len(finite) else 1.0, threshold_m * 10)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -62,7 +64,7 @@ def plot_parameters(table, spec, path, threshold_m: float) -> Path:
                 ax.scatter(x[~fin], np.full((~fin).sum(), top), marker="x", s=14, color=colors[i % len(colors)])
         ax.axhline(threshold_m, color="k", ls="--", lw=0.8)
         ax.set_yscale("log")
-        if "scale" in q and cols[q].size and np.nanmin(cols[q]) > 0 and np.nanmax(cols[q]) / np.nanmin(cols[q]) > 20:
+        if kinds.get(q) == "loguniform":
             ax.set_xscale("log")
         ax.set_xlabel(q, fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
@@ -70,10 +72,16 @@ def plot_parameters(table, spec, path, threshold_m: float) -> Path:
             ax.set_ylabel("steady RMS [m]", fontsize=8)
     for k in range(len(qs), nrow * ncol):
         axes[k // ncol][k % ncol].set_visible(False)
-    fig.legend(loc="upper right", fontsize=8, markerscale=2)
     fig.suptitle(f"Sweep {spec.name}: steady error against each sampled quantity "
-                 f"(dashed: {1000 * threshold_m:g} mm; x: no steady window)", fontsize=10)
-    return _save(fig, path)
+                 f"(dashed: {1000 * threshold_m:g} mm; x: no steady window)", fontsize=10, y=0.995)
+    fig.legend(loc="upper center", ncol=len(spec.controllers), fontsize=8, markerscale=2,
+               bbox_to_anchor=(0.5, 1.0 - 0.3 / height_in))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.55 / height_in))  # room for title and legend
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def figures(table, spec, out_dir, threshold_m: float) -> list[Path]:
