@@ -15,11 +15,14 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
+
+from quadlink.base.config import ConfigError
 
 from . import storage
 from .engine import ENGINE
 from .engine import simulate as _simulate
-from .sampling import check_spec, controller_for, make_flight
+from .sampling import check_spec, controller_for, flight_seed, make_flight, sample_values
 from .spec import SweepSpec
 
 # Guessed speed of one flight [x real time], to group flights into tasks of TASK_S seconds or
@@ -95,7 +98,9 @@ def fly_one(spec: SweepSpec, flight_id: int, controller: str) -> dict:
     try:
         flight, res = fly(spec, flight_id, controller)
     except Exception as e:  # noqa: BLE001 - recorded in the row, counted in the summary
-        flight = make_flight(spec, _base(spec), flight_id)
+        # from the sampled values alone: building the flight may be what raised
+        flight = SimpleNamespace(flight_id=flight_id, flight_seed=flight_seed(spec.seed, flight_id),
+                                 values=sample_values(spec, flight_id))
         return row_from(spec, flight, controller, error=f"{type(e).__name__}: {e}")
     return row_from(spec, flight, controller, res)
 
@@ -240,7 +245,12 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
     """Fly every flight of `spec` that OUT does not hold yet. `progress(rows)` is called with
     each finished task's rows. Ctrl-C stops the sweep and keeps every finished part."""
     out = Path(out)
-    make_flight(spec, _base(spec), 0)  # a bad base scenario or quantity fails here, not in a worker
+    try:  # a bad base scenario or quantity fails here, not in a worker
+        make_flight(spec, _base(spec), 0)
+    except ValueError as e:
+        if isinstance(e, ConfigError):
+            raise
+        raise ConfigError(f"{spec.path}: flight 0 of this sweep cannot be built: {e}") from None
     digest = _digest(spec)
     dask = DaskBackend(scheduler) if scheduler else None  # unreachable: fail before OUT is made
     try:

@@ -58,7 +58,7 @@ QUANTITIES = {
     "trajectory_radius_scale": (0.0, 100.0, "x the base trajectory's radius (or size)"),
     "trajectory_speed_scale": (0.01, 100.0, "x the base trajectory's angular rate (faster laps)"),
 }
-GAIN_RANGE = (0.0, 1000.0)  # a gain scale
+GAIN_RANGE = (1e-6, 1000.0)  # a gain scale (a zero gain is no controller)
 
 DISTRIBUTIONS = {
     "uniform": ("low", "high"),
