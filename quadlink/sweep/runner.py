@@ -278,6 +278,10 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
                 raise SweepError(f"a worker flew flights {ids[0]}-{ids[-1]} with other configs or "
                                  f"another engine (sweep hash {worker_digest[:12]} there, "
                                  f"{digest[:12]} here): give every worker the same quadlink install")
+            got = sorted((r.get("flight_id"), r.get("controller")) for r in rows)
+            if got != sorted((i, c) for i in ids for c in spec.controllers):
+                raise SweepError(f"the task of flights {ids[0]}-{ids[-1]} returned rows of other "
+                                 f"flights or controllers")
             storage.write_part(out, spec, ids, rows)
             flown += len(ids)
             if progress is not None:
