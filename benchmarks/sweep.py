@@ -53,13 +53,22 @@ def sweep_rows(quick: bool) -> list[Row]:
         path = Path(tmp) / "bench.toml"
         path.write_text(SPEC.format(flights=flights, duration=duration, steady=duration / 3))
         spec = load_spec(path)
-        fly_one(spec, 0, "absmc-ext")  # imports and the base scenario, out of the timing
+        # a one-flight sweep first: imports (pyarrow, and the pandas it loads: ~1.5 s) and the
+        # base scenario out of the timing
+        run_sweep(load_spec(path, flights=1), Path(tmp) / "warm", workers=1)
         singles = []
         for i in range(1 if quick else 3):
             t0 = time.perf_counter()
             fly_one(spec, i, "absmc-ext")
             singles.append(time.perf_counter() - t0)
         one_s = statistics.median(singles)
+        # one worker, in process: what the runner adds to the flights (sampling, rows, Parquet
+        # parts, fsync), with a sweep's fixed costs (spec hash, output directory) spread over few
+        inline_n = 2 if quick else 4
+        t0 = time.perf_counter()
+        run_sweep(load_spec(path, flights=inline_n), Path(tmp) / "inline", workers=1)
+        inline_s = (time.perf_counter() - t0) / inline_n
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
         t0 = time.perf_counter()
         outcome = run_sweep(spec, Path(tmp) / "out", workers=workers)
         wall = time.perf_counter() - t0
@@ -69,9 +78,12 @@ def sweep_rows(quick: bool) -> list[Row]:
     x_rt = flights * duration / wall
     extra = {"engine": ENGINE, "workers": workers, "flights": flights, "flight_s": duration,
              "wall_s": wall, "single_flight_wall_s": one_s,
-             "projected_goal_wall_s": GOAL_FLIGHTS * GOAL_FLIGHT_S / x_rt}
+             "projected_goal_wall_s": GOAL_FLIGHTS * GOAL_FLIGHT_S / x_rt,
+             "load_avg_1min_before": load}
     label = f"{flights} x {duration:.0f} s flights, {workers} workers, {ENGINE} engine"
     return [
+        Row(f"sweep on 1 worker, in process ({duration:.0f} s flights)", "s/flight", inline_s, 0.0,
+            "one flight by fly_one", one_s, "", None, {"flights": inline_n}),
         Row(f"sweep throughput ({label})", "flights/s", rate, 0.0,
             f"{workers} x one flight in process", workers / one_s, "", None, extra),
         Row(f"sweep aggregate speed ({label})", "x RT", x_rt, 0.0,
