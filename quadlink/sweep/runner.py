@@ -49,9 +49,16 @@ def _digest(spec: SweepSpec) -> str:
     return spec.digest()
 
 
+@functools.lru_cache(maxsize=8)
+def _flight(spec: SweepSpec, flight_id: int):
+    """Built once for all the controllers of a task (~0.6 ms for 17 quantities: a tenth of a
+    compiled flight)."""
+    return make_flight(spec, _base(spec), flight_id)
+
+
 def fly(spec: SweepSpec, flight_id: int, controller: str):
     """Flight `flight_id` of `spec` flown by `controller`: (Flight, SimResult)."""
-    flight = make_flight(spec, _base(spec), flight_id)
+    flight = _flight(spec, flight_id)
     kw = {}  # only what the flight changes, so that any engine with simulate()'s API flies it
     if flight.x0 is not None:
         kw["x0"] = flight.x0
