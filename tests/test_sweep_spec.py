@@ -44,17 +44,25 @@ def test_a_bad_spec_names_file_line_and_key(tmp_path, edit, key, message):
     assert message in str(e.value)
 
 
-def test_the_cli_exits_2_with_the_location_before_flying(tmp_path):
-    text = SMALL.format(flights=4, extra="").replace('dist = "uniform", low = 0.8', 'dist = "uniformm", low = 0.8')
+@pytest.mark.parametrize("edit,key,message", [
+    (("mass_scale = {", "mass_scalar = {"), "vary.mass_scalar", "unknown quantity (did you mean 'mass_scale'?)"),
+    (('dist = "uniform", low = 0.8', 'dist = "uniformm", low = 0.8'), "vary.mass_scale",
+     "unknown distribution 'uniformm' (did you mean 'uniform'?)"),
+    (("flights = 4", "flights = -4"), "sweep.flights", "the number of flights must be in [1,"),
+])
+def test_the_cli_exits_2_with_file_line_key_before_flying(tmp_path, edit, key, message):
+    text = SMALL.format(flights=4, extra="").replace(*edit, 1)
     path = write_spec(tmp_path, text=text)
     r = quadlink("sweep", path, "--out", tmp_path / "out", timeout=60)
     assert r.returncode == 2, r.stderr
-    line = next(n for n, s in enumerate(text.splitlines(), 1) if "uniformm" in s)
-    assert f"{path}:{line}: key 'vary.mass_scale': unknown distribution 'uniformm'" in r.stderr
-    assert "did you mean 'uniform'?" in r.stderr
+    line = next(n for n, s in enumerate(text.splitlines(), 1) if edit[1] in s)
+    assert f"quadlink sweep: error: {path}:{line}: key '{key}': {message}" in r.stderr
     assert not (tmp_path / "out").exists()  # nothing started
-    r = quadlink("sweep", write_spec(tmp_path / "b"), "--flights", "-1", timeout=60)
-    assert r.returncode == 2 and "--flights must be at least 1" in r.stderr
+
+
+def test_bad_command_line_values_exit_2(tmp_path):
+    r = quadlink("sweep", write_spec(tmp_path), "--flights", "-1", timeout=60)
+    assert r.returncode == 2 and "--flights must be at least 1, got -1" in r.stderr
 
 
 def test_gain_scales_only_for_numeric_gains_of_swept_controllers(tmp_path):
