@@ -125,3 +125,20 @@ def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path,
     flown = [i for ids in part_ids(out).values() for i in ids]
     assert sorted(flown) == list(range(FLIGHTS))
     assert same_rows(rows(out), whole)
+
+
+def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
+    spec_path = write_spec(tmp_path, flights=60)  # far from done while the test runs
+    out = tmp_path / "busy"
+    proc = start(spec_path, out)
+    try:
+        wait_for_parts(out, 1, proc)
+        r = quadlink("sweep", spec_path, "--out", out, "--resume", "--no-plots", timeout=60)
+        assert proc.poll() is None, "the first sweep must still be running"
+        assert r.returncode == 2, r.stderr
+        assert f"--out {out}: another quadlink sweep (pid {proc.pid}) is writing there" in r.stderr
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.communicate()
+    r = quadlink("sweep", spec_path, "--out", out, "--resume", "--no-plots", "--flights", 3, timeout=120)
+    assert r.returncode == 0, r.stderr  # the kernel dropped the killed sweep's lock

@@ -88,8 +88,7 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
     print(f"quadlink sweep {spec.name}: {spec.flights} flights x {len(spec.controllers)} controllers "
           f"on {where} ({ENGINE} engine) -> {out}", file=sys.stderr, flush=True)
     bar = Progress(spec.flights, spec.controllers, th)
-    if resume and (out / "spec.sha256").exists():
-        storage.open_sweep(out, spec, resume=True)  # the spec check first: nothing read before it
+    if resume and storage.check_sweep(out, spec, resume=True):  # the spec first: nothing read before
         prior = storage.read_rows(out, spec).to_pylist()
         bar.count(prior)
         bar.done = bar.done0 = len({r["flight_id"] for r in prior if r["flight_id"] < spec.flights})

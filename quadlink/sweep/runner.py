@@ -260,12 +260,15 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
         raise ConfigError(f"{spec.path}: flight 0 of this sweep cannot be built: {e}") from None
     digest = _digest(spec)
     dask = DaskBackend(scheduler) if scheduler else None  # unreachable: fail before OUT is made
+    lock = None
     try:
-        storage.open_sweep(out, spec, resume=resume)
+        lock = storage.open_sweep(out, spec, resume=resume)
         done = storage.done_flights(out)
     except BaseException:
         if dask is not None:
             dask.close()
+        if lock is not None:
+            lock.close()
         raise
     todo = [i for i in range(spec.flights) if i not in done]
     n_workers = workers
@@ -304,4 +307,5 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
     finally:
         if hasattr(backend, "close"):
             backend.close()
+        lock.close()
     return Outcome(flown, len(done & set(range(spec.flights))), interrupted, time.perf_counter() - t0)

@@ -12,6 +12,7 @@ The dataset reads as one table: `pandas.read_parquet(OUT / "flights")`,
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -78,8 +79,34 @@ def _spec_difference(stored: dict, spec: SweepSpec) -> str:
             "configs/controllers.toml or the offline engine changed since")
 
 
-def open_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> None:
-    """Create OUT for `spec`, or check that it holds this very sweep when resuming."""
+class SweepLock:
+    """Held while a sweep writes into OUT: two sweeps in one directory would fly the same
+    flights twice. A POSIX record lock, so the kernel drops it when the process dies (SIGKILL
+    included) and forked workers do not inherit it."""
+
+    NAME = ".lock"
+
+    def __init__(self, out: Path):
+        self.file = open(Path(out) / self.NAME, "a+")
+        try:
+            fcntl.lockf(self.file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.file.seek(0)
+            holder = self.file.read().strip() or "?"
+            self.file.close()
+            raise ConfigError(f"--out {out}: another quadlink sweep (pid {holder}) is writing there; "
+                              f"wait for it to finish or stop it first") from None
+        self.file.truncate(0)
+        self.file.write(f"{os.getpid()}\n")
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def check_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> bool:
+    """Whether OUT holds this very sweep (True) or nothing yet (False); an error for anything
+    else. Changes nothing."""
     out = Path(out)
     digest_file = out / "spec.sha256"
     if digest_file.exists():
@@ -96,19 +123,31 @@ def open_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> None:
                               f"({stored[:12]} there, {spec.digest()[:12]} now); "
                               f"{_spec_difference(was, spec)}. Resume with the spec it was made "
                               f"from, or give another --out")
-        for p in parts_dir(out).glob(TMP_PREFIX + "*"):
-            p.unlink()  # a part being written when the sweep was killed
-        _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
-        return
+        return True
     if out.exists() and any(out.iterdir()):
         raise ConfigError(f"--out {out}: exists, is not empty and holds no sweep (no spec.sha256); "
                           f"give a new or empty directory")
+    return False
+
+
+def open_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> SweepLock:
+    """Create OUT for `spec`, or check that it holds this very sweep when resuming; the lock
+    returned is held until closed."""
+    out = Path(out)
+    if check_sweep(out, spec, resume=resume):
+        lock = SweepLock(out)
+        for p in parts_dir(out).glob(TMP_PREFIX + "*"):
+            p.unlink()  # a part being written when the sweep was killed
+        _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
+        return lock
     parts_dir(out).mkdir(parents=True, exist_ok=True)
+    lock = SweepLock(out)
     if spec.path is not None:
         shutil.copyfile(spec.path, out / "spec.toml")
     _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
-    _write_atomic(digest_file, (spec.digest() + "\n").encode())
+    _write_atomic(out / "spec.sha256", (spec.digest() + "\n").encode())
     _fsync_dir(out)
+    return lock
 
 
 def load_stored_spec(out: Path) -> SweepSpec:
@@ -133,6 +172,7 @@ def write_part(out: Path, spec: SweepSpec, flight_ids, rows: list[dict]) -> Path
     with open(tmp, "rb+") as f:
         os.fsync(f.fileno())
     os.replace(tmp, path)
+    _fsync_dir(path.parent)  # the rename itself survives a power cut too
     return path
 
 
