@@ -14,8 +14,11 @@ from quadlink.sweep.spec import Dist, load_spec, sweep_names
 from test_sweep_support import SMALL, quadlink, write_spec
 
 
-def test_the_bundled_study_loads():
-    assert "robustness" in sweep_names()
+def test_the_bundled_specs_load():
+    assert {"robustness", "quick"} <= set(sweep_names())
+    for name in sweep_names():
+        spec = load_spec(name)
+        make_flight(spec, spec.scenario(), 0)
     spec = load_spec("robustness")
     assert spec.controllers == ("bsc", "absmc", "absmc-ext", "pid")
     assert spec.flights == 1000 and len(spec.columns) >= 15
