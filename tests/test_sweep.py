@@ -123,6 +123,8 @@ def test_flights_that_diverge_are_rows_not_a_crash(tmp_path):
     assert all(r["steady_rms_error_m"] != r["steady_rms_error_m"] or r["diverged"] for r in late)
     assert not any(r["diverged"] for r in on_time)
     s = summarize(storage.read_rows(tmp_path / "out"), spec)
+    json.dumps(s, allow_nan=False)  # strict JSON: no NaN or infinity from the missing errors
+    assert s["worst"][0]["steady_rms_error_m"] is None and s["worst"][0]["diverged"]
     assert sum(x["diverged"] for x in s["controllers"].values()) == len(late)
     assert s["controllers"]["bsc"]["breaks_on"] == "control_delay_s"
 
