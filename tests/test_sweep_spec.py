@@ -34,6 +34,11 @@ def test_the_bundled_specs_load():
     (("std = 0.5,", "std = 0.0,"), "vary.disturbance_amp_scale", "std must be > 0"),
     (("values = [200, 250]", "values = [200, 5000]"), "vary.control_rate_hz", "outside the valid range"),
     (("high = 0.005 }", "high = 0.005, mode = 1 }"), "vary.noise_pos_m", "unknown key 'mode'"),
+    (("values = [200, 250]", "values = [200, 300]"), "vary.control_rate_hz",
+     "300 Hz does not divide the physics rate 1000 Hz (it would fly at 333.333 Hz)"),
+    (('control_rate_hz = { dist = "choice", values = [200, 250] }',
+      'control_rate_hz = { dist = "uniform", low = 100, high = 1000 }'), "vary.control_rate_hz",
+     'give dist = "choice" of rates that divide 1000 Hz'),
     (('controllers = ["bsc", "absmc-ext"]', 'controllers = ["bsc", "absmcext"]'), "sweep.controllers",
      "did you mean 'absmc-ext'?"),
 ])

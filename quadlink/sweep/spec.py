@@ -229,6 +229,21 @@ def _gains(table, path, vary: list, ctrls) -> None:
             vary.append((f"gains.{name}.{field}", parse_dist(value, path, f"{key}.{field}", *GAIN_RANGE)))
 
 
+def _check_rates(dist: Dist, physics_hz: float, path) -> None:
+    """The controller runs every n-th physics step: a rate that does not divide the physics
+    rate would fly at another rate than its row says."""
+    if dist.kind not in ("fixed", "choice"):
+        raise ConfigError(f"{where(path, 'vary.control_rate_hz')}: the control rate runs every n-th "
+                          f"physics step; give dist = \"choice\" of rates that divide "
+                          f"{physics_hz:g} Hz (e.g. [100, 250, 500, 1000])")
+    for r in dist.values or (dist.low,):
+        n = physics_hz / r
+        if abs(n - round(n)) > 1e-9:
+            raise ConfigError(f"{where(path, 'vary.control_rate_hz')}: {r:g} Hz does not divide the "
+                              f"physics rate {physics_hz:g} Hz (it would fly at "
+                              f"{physics_hz / max(1, round(n)):g} Hz)")
+
+
 def load_spec(name_or_path: str | Path, *, flights: int | None = None) -> SweepSpec:
     path = resolve_spec_path(name_or_path)
     data = load_toml(path)
@@ -299,7 +314,10 @@ def load_spec(name_or_path: str | Path, *, flights: int | None = None) -> SweepS
         lo, hi, _ = QUANTITIES[k]
         if k == "control_rate_hz":
             hi = tm.physics_rate_hz
-        vary.append((k, parse_dist(v, path, "vary." + k, lo, hi)))
+        dist = parse_dist(v, path, "vary." + k, lo, hi)
+        if k == "control_rate_hz":
+            _check_rates(dist, tm.physics_rate_hz, path)
+        vary.append((k, dist))
     return SweepSpec(name=meta.get("name", path.stem), description=meta.get("description", ""),
                      base_scenario=base, controllers=tuple(ctrls), flights=n, seed=seed,
                      vary=tuple(vary), duration_s=duration, steady_from_s=steady,
