@@ -177,3 +177,17 @@ def test_progress_line_shows_done_rate_eta_and_success_per_controller():
          {"flight_id": 1, "controller": "pid", "steady_rms_error_m": 0.01, "diverged": False}])
     line = buf.getvalue().strip()
     assert line == "sweep: 2/10 flights (20%), 0.20/s, ETA 40s | success (< 50 mm): bsc 50% pid 50%"
+
+
+def test_a_worker_with_other_configs_stops_the_sweep_before_its_rows_are_written(tmp_path, monkeypatch):
+    spec = load_spec(write_spec(tmp_path, flights=2))
+    real = runner.run_task
+
+    def elsewhere(spec, ids):
+        ids, rows, _ = real(spec, ids)
+        return ids, rows, "0" * 64  # as a worker with another controllers.toml would hash it
+
+    monkeypatch.setattr(runner, "run_task", elsewhere)
+    with pytest.raises(runner.SweepError, match="with other configs or another engine"):
+        run_sweep(spec, tmp_path / "out", workers=1)
+    assert storage.part_files(tmp_path / "out") == []
