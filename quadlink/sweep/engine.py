@@ -1,15 +1,10 @@
-"""Which offline engine flies a sweep: the compiled one where it is installed (same API as
-quadlink.offline.simulate, much faster), else the Python one. Its name is part of a sweep's
-hash: the two agree to rounding, not bit for bit, so one sweep's rows come from one engine."""
+"""Which offline engine flies a sweep: the compiled one (quadlink.offline.simulate's default;
+it falls back to the Python loop only for a controller, trajectory or disturbance it does not
+know). Its name is part of a sweep's hash, so one sweep's rows come from one engine."""
 from __future__ import annotations
 
-try:
-    from quadlink.offline.engine import simulate
-    ENGINE = "compiled"
-except ModuleNotFoundError as _e:
-    if _e.name != "quadlink.offline.engine":
-        raise
-    from quadlink.offline.simulate import simulate
-    ENGINE = "python"
+from quadlink.offline.simulate import simulate
+
+ENGINE = "compiled"
 
 __all__ = ["ENGINE", "simulate"]
