@@ -128,7 +128,7 @@ def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path,
 
 
 def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
-    spec_path = write_spec(tmp_path, flights=60)  # far from done while the test runs
+    spec_path = write_spec(tmp_path, flights=100_000)  # far from done while the test runs
     out = tmp_path / "busy"
     proc = start(spec_path, out)
     try:

@@ -10,6 +10,7 @@ import math
 import os
 import select
 import signal
+import re
 import socket
 import subprocess
 import sys
@@ -817,7 +818,11 @@ def test_quadlink_cli_sim_subcommand_runs_and_reports(capsys):
     out = capsys.readouterr().out
     assert rc == 0
     assert out.startswith("quadlink sim: ready api=") and "speed x4" in out
-    assert "stopped after 0.5 s wall, 2.0 s simulated (x4.00)" in out, out
+    # simulated time is exact (500 ticks of 4 ms); the printed ratio divides it by the measured
+    # wall time, which on a busy machine includes a late wake-up, so only pacing is checked there
+    m = re.search(r"stopped after 0\.5 s wall, 2\.0 s simulated \(x(\d+\.\d+)\); real-time ticks 500,", out)
+    assert m, out
+    assert 3.8 <= float(m.group(1)) <= 4.0, out
     assert main(["sim", "--config", "/nonexistent/sim.toml"]) == 2
     assert "file not found" in capsys.readouterr().err
 
