@@ -3,7 +3,8 @@ vehicle's ArduCopter personality (SimVehicle: autopilot, inner loops and physics
 through real MAVLink 2 packing and parsing, on simulated time.
 
 What it shows: GUIDED before arming, NAV_TAKEOFF with the altitude above home, no attitude
-setpoint during GUIDED's takeoff, LOITER as hold, LAND and ArduCopter's own disarm; the thrust
+setpoint during GUIDED's takeoff, the hold in GUIDED (a position target where the vehicle is,
+never LOITER: with no pilot it descends), LAND and ArduCopter's own disarm; the thrust
 check (GUID_OPTIONS bit 3) stopping the flight with the exact message, or - when allowed -
 writing the bit and reading it back before anything is armed; the angle-boost compensation.
 """
@@ -85,7 +86,10 @@ class Pair:
         self.v.telemetry()
         self._deliver()
         self._do(self.m.tick(self.now))
-        if self.m.setpoints is not SetpointMode.NONE and not self.m.done:
+        if self.m.setpoints is SetpointMode.HOLD_POSITION and not self.m.done:
+            self._to_vehicle(self.m.hold_msg)
+            self.m.setpoint_sent(self.now)
+        elif self.m.setpoints is not SetpointMode.NONE and not self.m.done:
             self._to_vehicle(mavlink2.MAVLink_set_attitude_target_message(
                 0, 1, 1, 128, [1, 0, 0, 0], 0.0, 0.0, 0.0, self.hover))
             self.m.setpoint_sent(self.now)
@@ -101,7 +105,12 @@ class Pair:
 
     def commands(self):
         return [(ph, m.command, m) for _, ph, m in self.sent if m.get_type() == "COMMAND_LONG"
-                and m.command != mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL]
+                and m.command not in TELEMETRY_REQUESTS]
+
+
+# Asking for telemetry is not flying: streams, the version, home.
+TELEMETRY_REQUESTS = (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                      mavlink2.MAV_CMD_GET_HOME_POSITION)
 
 
 def mission(**kw) -> Mission:
@@ -117,7 +126,9 @@ def test_profile_is_chosen_from_the_heartbeat_and_names_copter_modes():
         profile_for(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink2.MAV_TYPE_FIXED_WING)
     hb = mavlink2.MAVLink_heartbeat_message(2, 3, 217, 20, 4, 3)
     assert ARDUPILOT.mode_name(hb) == "GUIDED_NOGPS" and ARDUPILOT.is_offboard(hb)
-    assert ARDUPILOT.set_offboard(Target()).param2 == 4 and ARDUPILOT.set_hold(Target()).param2 == 5
+    # hold: BRAKE (17) when asked for as a mode; never LOITER (5), which reads the pilot's throttle
+    assert ARDUPILOT.set_offboard(Target()).param2 == 4 and ARDUPILOT.set_hold(Target()).param2 == 17
+    assert ARDUPILOT.hold_by_position_target and not PX4.hold_by_position_target
     assert ARDUPILOT.takeoff(Target(), 2.5).param7 == 2.5  # above home, not AMSL
 
 
@@ -143,7 +154,7 @@ def test_thrust_not_set_stops_before_arming_with_the_exact_message():
     assert not any(m.get_type() == "PARAM_SET" and m.param_id == "GUID_OPTIONS" for _, _, m in p.sent)
 
 
-def test_allowed_param_write_sets_reads_back_then_flies_guided_takeoff_loiter_land():
+def test_allowed_param_write_sets_reads_back_then_flies_guided_takeoff_hold_land():
     v = vehicle()
     p = Pair(mission(allow_param_write=True), v)
     fin = p.run()
@@ -156,10 +167,12 @@ def test_allowed_param_write_sets_reads_back_then_flies_guided_takeoff_loiter_la
     arm_t = next(t for t, ph, m in p.sent if m.get_type() == "COMMAND_LONG" and m.command == 400)
     assert reads[-1][0] <= arm_t
     assert any("GUID_OPTIONS set to 8 (was 0) and read back" in n for n in p.notices())
-    # ArduCopter's order: GUIDED, arm, NAV_TAKEOFF (param7 above home), LOITER, NAV_LAND
+    # ArduCopter's order: GUIDED, arm, NAV_TAKEOFF (param7 above home), hold in GUIDED, NAV_LAND
     cmds = [(c, m.param2 if c == 176 else (m.param7 if c == 22 else m.param1)) for _, c, m in p.commands()]
     assert cmds[:3] == [(176, 4.0), (400, 1.0), (22, 2.0)]
-    assert (176, 5.0) in cmds and cmds.index((176, 5.0)) < cmds.index(next(c for c in cmds if c[0] == 21))
+    assert {c for c in cmds if c[0] == 176} == {(176, 4.0)}  # GUIDED only: no LOITER, no other mode
+    held = [m for t, ph, m in p.sent if ph is Phase.HOLDING and m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert len(held) > 10 and len({(m.x, m.y, m.z) for m in held}) == 1  # one point, streamed
     # no setpoint reached the autopilot during GUIDED's takeoff (it would have ended it)
     assert not [m for t, ph, m in p.sent if ph is Phase.TAKEOFF and m.get_type() == "SET_ATTITUDE_TARGET"]
     # landed in LAND (which disarms on touchdown by itself; the mission's disarm may come first)

@@ -46,6 +46,7 @@ class FakePX4:
         self.next_tel = 0.0
         self.next_hb = 0.0
         self.ground_since = None
+        self.auto_disarm_s = 0.5  # on the ground this long: disarms by itself
         self.commands = []
 
     def _ack(self, cmd, result):
@@ -131,7 +132,7 @@ class FakePX4:
         if self.alt <= 0.0 and self.mode == PX4_LAND:
             self.vz = 0.0
             self.ground_since = self.ground_since if self.ground_since is not None else now
-            if now - self.ground_since > 0.5:
+            if now - self.ground_since > self.auto_disarm_s:
                 self.armed = False
         out = []
         if now >= self.next_hb:
@@ -305,7 +306,10 @@ def test_offboard_refused_lands_and_reports_reason():
     assert fin.outcome is Outcome.REFUSED
     assert "no position estimate" in fin.reason
     assert Phase.TRACKING not in p.phases()
-    assert p.phases()[-4:] == [Phase.HOLDING, Phase.LANDING, Phase.DISARMING, Phase.DONE]
+    # the fake disarms itself 0.5 s on the ground, before ON_GROUND has been held 1 s: its own
+    # disarm ends the flight
+    assert p.phases()[-3:] == [Phase.HOLDING, Phase.LANDING, Phase.DONE]
+    assert p.m.history[-1][2] == "disarmed"
     assert not p.v.armed and p.v.alt == 0.0
 
 

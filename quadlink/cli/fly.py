@@ -81,6 +81,10 @@ def add_parser(sub):
                         "accept only signed frames")
     p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
                    help="seconds to wait for the autopilot's heartbeat (default 5)")
+    p.add_argument("--preflight-timeout", type=float, default=90.0, metavar="S",
+                   help="seconds to wait for the autopilot to be ready to arm: attitude and position "
+                        "estimates, its pre-arm checks, its version (default 90: a cold EKF takes "
+                        "30-40 s); progress every 5 s says what is still missing")
     p.add_argument("--switch", choices=("tanh", "sign"), default=None, help="sliding-mode switch (absmc, absmc-ext)")
     p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
     p.add_argument("--no-lockstep", action="store_true",
@@ -142,7 +146,8 @@ def build_config(args, *, notice=None, status=None):
                          rate_hz=args.rate, duration_s=duration,
                          steady_from_s=min(steady_from, 0.5 * duration),
                          takeoff_alt_m=args.takeoff_alt, hold_s=args.hold, log_dir=log_dir,
-                         connect_timeout_s=args.connect_timeout, signing_key=signing_key,
+                         connect_timeout_s=args.connect_timeout, preflight_timeout_s=args.preflight_timeout,
+                         signing_key=signing_key,
                          switch=args.switch, gains_path=args.gains,
                          use_lockstep=not args.no_lockstep, allow_param_write=args.allow_param_write,
                          notice=notice, status=status,
@@ -224,11 +229,15 @@ def report(res, cfg, args, out=None) -> None:
         obj = res.metrics if res.metrics is not None else {
             "controller": cfg.controller, "scenario": cfg.scenario.name if cfg.scenario else cfg.trajectory_name,
             "flight": {"outcome": res.outcome.name.lower(), "exit_code": res.exit_code, "reason": res.reason,
-                       "loop": res.loop}}
+                       "autopilot": res.autopilot, "loop": res.loop}}
         print(json.dumps(obj, default=_json_default), file=out)
         return
     if res.metrics is not None:
         print(table([res.metrics]), file=out)
+    ap = res.autopilot
+    if ap is not None:
+        print(f"autopilot: {ap['profile']} {ap['version'] or '(version not reported)'}, system "
+              f"{ap['system_id']}", file=out)
     print(f"outcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}", file=out)
     if res.loop.get("ticks"):
         print(loop_line(res.loop), file=out)

@@ -44,3 +44,4 @@ class SetpointMode(enum.Enum):
     NONE = "none"  # send nothing (in lockstep the loop still sends neutral ones to step time)
     NEUTRAL = "neutral"  # level, zero rates, hover thrust: streaming before offboard starts
     TRACK = "track"  # the controller's output
+    HOLD_POSITION = "hold-position"  # Mission.hold_msg: a position target where the hold began

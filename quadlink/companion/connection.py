@@ -38,7 +38,8 @@ def mission_for(cfg, ident, endpoint: str, say) -> Mission:
                        hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
                        wait_for_loop=True, allow_param_write=cfg.allow_param_write,
                        hover_thrust=hover_fb, offboard_loss_s=cfg.offboard_loss_fallback_s,
-                       **cfg.mission_overrides)
+                       **{"setpoint": cfg.setpoint, "preflight_timeout_s": cfg.preflight_timeout_s,
+                          **cfg.mission_overrides})
     return Mission(profile, mc, Target(ident.sysid, ident.compid))
 
 

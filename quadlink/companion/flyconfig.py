@@ -34,6 +34,8 @@ class FlyConfig:
     hold_s: float = 2.0
     log_dir: Path | None = None
     connect_timeout_s: float = 5.0
+    # A cold autopilot's estimator takes tens of seconds (ArduCopter ~40 s, PX4 SITL 31-37 s).
+    preflight_timeout_s: float = 90.0
     signing_key: bytes | None = None
     switch: str | None = None
     gains_path: Path | None = None
@@ -68,6 +70,9 @@ class FlyConfig:
             raise ValueError(f"--takeoff-alt must be in [0.3, 50] m, not {self.takeoff_alt_m!r}")
         if not (0.0 <= self.hold_s < math.inf):
             raise ValueError(f"--hold must be a finite number of seconds >= 0, not {self.hold_s!r}")
+        if not (0.0 < self.preflight_timeout_s < math.inf):
+            raise ValueError(f"--preflight-timeout must be a finite number of seconds > 0, "
+                             f"not {self.preflight_timeout_s!r}")
         if not (0.0 < self.connect_timeout_s < math.inf):
             raise ValueError(f"--connect-timeout must be a finite number of seconds > 0, "
                              f"not {self.connect_timeout_s!r}")
@@ -83,6 +88,7 @@ class FlightResult:
     lockstep: bool
     loop: dict
     events: list
+    autopilot: dict | None = None  # profile, version (AUTOPILOT_VERSION), system and component id
 
     @property
     def exit_code(self) -> int:

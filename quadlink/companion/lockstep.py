@@ -18,8 +18,8 @@ from quadlink.companion.messages import command_long
 
 # Streams a lockstep vehicle need not send: it has no other client on this link, and each
 # costs a parse per step.
-LOCKSTEP_UNUSED_STREAMS = ("ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "ALTITUDE",
-                           "ATTITUDE_TARGET", "VFR_HUD")
+LOCKSTEP_UNUSED_STREAMS = ("ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "ALTITUDE", "ATTITUDE_TARGET",
+                           "VFR_HUD")
 
 
 def switch_off_unused_streams(link, vehicle) -> None:
@@ -109,10 +109,11 @@ def run_lockstep(flight) -> None:
         wall_ticks.add(t_wall)
         att0, pos0 = tel.attitude, tel.position
         msg = flight.control_tick(now, 0.0, send_always=True)
-        # Wait for the telemetry of the next step: a new ATTITUDE and LOCAL_POSITION_NED.
+        # Wait for the telemetry of the next step: a new ATTITUDE and LOCAL_POSITION_NED
+        # (only ATTITUDE while the estimator has no position yet: a cold autopilot's preflight).
         sent_wall = time.monotonic()
         while True:
-            if newer(tel.attitude, att0) and newer(tel.position, pos0):
+            if newer(tel.attitude, att0) and (pos0 is None or newer(tel.position, pos0)):
                 break
             link.wait(0.05)
             _drain_lockstep(flight)

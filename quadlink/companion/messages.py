@@ -47,3 +47,21 @@ def param_id(msg) -> str:
     if isinstance(pid, bytes):
         pid = pid.decode(errors="replace")
     return pid.rstrip("\x00")
+
+
+def request_message(target: Target, msg_id: int):
+    return command_long(target, mavlink2.MAV_CMD_REQUEST_MESSAGE, msg_id)
+
+
+# SET_POSITION_TARGET_LOCAL_NED: position and yaw only (velocity, acceleration, yaw rate ignored)
+POSITION_ONLY = (mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                 | mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                 | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                 | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+
+
+def position_target(target: Target, north_m: float, east_m: float, down_m: float, yaw_ned_rad: float):
+    """Hold this point of the autopilot's local frame (the frame of its LOCAL_POSITION_NED)."""
+    return mavlink2.MAVLink_set_position_target_local_ned_message(
+        0, target.sysid, target.compid, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_ONLY,
+        north_m, east_m, down_m, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, yaw_ned_rad, 0.0)

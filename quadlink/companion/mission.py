@@ -25,10 +25,11 @@ from quadlink.companion.actions import (Finished, Notice, Send, SetpointMode, St
                                         StopTrajectory)
 from quadlink.companion.commands import Commands
 from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_request,
-                                         param_set, result_name)
+                                         param_set, position_target, result_name)
 from quadlink.companion.missionconfig import OPTIONAL_PARAMS, TELEMETRY_MAX_HZ, MissionConfig, ParamValue
 from quadlink.companion.outcome import EXIT_CODES, EXIT_CONNECT_FAILED, EXIT_INTERNAL_ERROR, EXIT_USAGE, Outcome
 from quadlink.companion.params import Parameters
+from quadlink.companion.preflight import PreflightWatch, readiness
 from quadlink.companion.phases import AIRBORNE_ABORT, P, TRANSITIONS, IllegalTransition, Phase
 from quadlink.companion.profiles import (ARDUPILOT, PX4, ArduPilotProfile, ParamFix, PX4Profile,
                                          UnsupportedAutopilot, profile_for)
@@ -63,6 +64,10 @@ class Mission:
         self.history: list[tuple[float, Phase, str, Phase]] = []
         self._started = False
         self.cmds = Commands(config.command_retry_s, config.command_attempts, self.tel, self._emit)
+        self.watch = PreflightWatch(config, profile, vehicle, self._emit)
+        self.hold_msg = None  # the position target a hold in offboard streams (hold_by_position_target)
+        self._ground_since = None  # since when the autopilot has said ON_GROUND
+        self._disarm_retry_t = None  # when to ask again after a refused disarm
         self._arm_mode_pending = False
         self._setpoints_sent = 0
         self._first_setpoint_t = None
@@ -103,6 +108,8 @@ class Mission:
             return SetpointMode.NEUTRAL
         if ph is P.TRACKING:
             return SetpointMode.TRACK
+        if ph in (P.HOLD_REQUEST, P.HOLDING) and self.hold_msg is not None and self._offboard_now():
+            return SetpointMode.HOLD_POSITION
         if ph is P.HOLD_REQUEST and self._offboard_now() and self.profile.offboard_needs_stream:
             return SetpointMode.TRACK if self._tracked else SetpointMode.NEUTRAL
         return SetpointMode.NONE
@@ -241,6 +248,8 @@ class Mission:
             elif not self.tel.armed:
                 self.cmds.request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, pr.arm(v, True))
         elif ph is P.TAKEOFF:
+            # Heights from here are from where the vehicle armed, not the estimator's origin.
+            self.tel.mark_takeoff_point()
             for m in pr.takeoff_setup(v, cfg.takeoff_alt_m):
                 self._emit(Send(m))
             self.cmds.request(now, mavlink2.MAV_CMD_NAV_TAKEOFF, pr.takeoff(v, cfg.takeoff_alt_m))
@@ -250,7 +259,14 @@ class Mission:
             self._tracked = True
             self._emit(StartTrajectory(now, self.tel.position_nwu(), self.tel.yaw_nwu()))
         elif ph is P.HOLD_REQUEST:
-            self.cmds.request(now, mavlink2.MAV_CMD_DO_SET_MODE, pr.set_hold(v))
+            p, a = self.tel.position, self.tel.attitude
+            if pr.hold_by_position_target and p is not None and a is not None:
+                # Hold where it is now, in offboard: no mode that waits for a pilot's sticks.
+                self.hold_msg = position_target(v, p.x, p.y, p.z, a.yaw)
+                if not self._offboard_now():
+                    self.cmds.request(now, mavlink2.MAV_CMD_DO_SET_MODE, pr.set_offboard(v))
+            else:
+                self.cmds.request(now, mavlink2.MAV_CMD_DO_SET_MODE, pr.set_hold(v))
         elif ph is P.LANDING:
             self.cmds.request(now, mavlink2.MAV_CMD_NAV_LAND, pr.land(v))
         elif ph is P.DISARMING:
@@ -261,14 +277,7 @@ class Mission:
     def _start(self, now: float) -> None:
         self._started = True
         self.phase_t = now
-        v, cfg = self.vehicle, self.cfg
-        # PX4 streams an onboard link at up to ~250 Hz; asking for more is refused by some
-        # autopilots (the bundled vehicle) and silently capped by others.
-        rate = min(cfg.rate_hz, TELEMETRY_MAX_HZ)
-        for msg_id, hz in ((mavlink2.MAVLINK_MSG_ID_ATTITUDE, rate),
-                           (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, rate),
-                           (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0)):
-            self._emit(Send(message_interval(v, msg_id, hz)))
+        self.watch.start(now)
         self.prm.request_all(now)
 
     def _preflight_problems(self, now: float) -> list[str]:
@@ -290,6 +299,9 @@ class Mission:
             problems.append("attitude estimate is not finite")
         if t.position is not None and not all(math.isfinite(v) for v in (t.position.x, t.position.y, t.position.z)):
             problems.append("position estimate is not finite")
+        refused = self.cmds.done.get(mavlink2.MAV_CMD_REQUEST_MESSAGE, 0) != mavlink2.MAV_RESULT_ACCEPTED
+        if self.watch.version_pending(now, t, refused and mavlink2.MAV_CMD_REQUEST_MESSAGE in self.cmds.done):
+            problems.append("autopilot version not known yet (AUTOPILOT_VERSION requested)")
         return problems
 
     def param(self, name: str) -> float | None:
@@ -326,12 +338,23 @@ class Mission:
                 self._emit(Notice(f"the vehicle refused QL_LOCKSTEP_HZ={cfg.rate_hz:g} (lockstep "
                                   f"needs 1000/N Hz): no lockstep at this rate", "warn"))
             problems = self._preflight_problems(now)
-            if not problems:
+            why = None if problems else self.profile.setpoint_refusal(cfg.setpoint, t.version)
+            blocking, info = readiness(t, now)
+            if why is not None:
+                self._finish(now, "abort", Outcome.NOT_CONFIGURED, why)
+            elif not problems and not blocking:
                 airborne = t.armed and (t.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR or t.alt_m > 0.5)
+                if airborne and not t.ground_known:
+                    self._emit(Notice("already flying and no HOME_POSITION: heights are from the "
+                                      "estimator's origin", "warn"))
                 self._go(now, "ready_in_air" if airborne else "ready_on_ground")
             elif age > cfg.preflight_timeout_s:
-                self._finish(now, "abort", Outcome.ABORTED,
-                             f"preflight checks failed after {cfg.preflight_timeout_s:g} s: " + "; ".join(problems))
+                # Only the autopilot's own pre-arm checks left: it refuses to arm.
+                out = Outcome.ABORTED if problems else Outcome.REFUSED
+                self._finish(now, "abort", out, f"preflight checks failed after {cfg.preflight_timeout_s:g} s: "
+                             + "; ".join(problems + blocking + info))
+            else:
+                self.watch.tick(now, t, problems + blocking, info)
 
         elif ph is P.ARMING and self._arm_mode_pending:
             ok, why = self.cmds.result(mavlink2.MAV_CMD_DO_SET_MODE)
@@ -399,7 +422,9 @@ class Mission:
         elif ph is P.HOLD_REQUEST:
             ok, why = self.cmds.result(mavlink2.MAV_CMD_DO_SET_MODE)
             fresh_hb = self.tel.heartbeat_count > self._phase_hb_count
-            if ok or (fresh_hb and self.profile.is_hold(t.heartbeat)):
+            if self.hold_msg is not None and self._offboard_now():
+                self._go(now, "holding")  # streaming the position target (SetpointMode.HOLD_POSITION)
+            elif self.hold_msg is None and (ok or (fresh_hb and self.profile.is_hold(t.heartbeat))):
                 self._go(now, "holding")
             elif ok is False or age > cfg.command_retry_s * (cfg.command_attempts + 1):
                 self._emit(Notice(f"hold not confirmed ({why or 'no hold mode reported'}): landing directly", "warn"))
@@ -418,11 +443,13 @@ class Mission:
             # Landed: the autopilot says so, or (if it sends no EXTENDED_SYS_STATE) the vehicle
             # has sat within 5 cm of the ground, not moving, for a second.
             p = t.position
-            low = p is not None and -p.z < 0.05 and abs(p.vz) < 0.1
+            low = p is not None and t.alt_m < 0.05 and abs(p.vz) < 0.1
             self._low_since = (self._low_since if self._low_since is not None else now) if low else None
+            on_ground = t.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+            self._ground_since = (self._ground_since if self._ground_since is not None else now) if on_ground else None
             if not t.armed and self.tel.heartbeat_count > self._phase_hb_count:
-                self._complete(now, "disarmed")
-            elif (t.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+                self._complete(now, "disarmed")  # the autopilot disarmed by itself: done
+            elif ((self._ground_since is not None and now - self._ground_since >= cfg.landed_hold_s)
                   or (self._low_since is not None and now - self._low_since >= 1.0)):
                 self._go(now, "landed")
             elif age > cfg.landing_timeout_s:
@@ -431,11 +458,22 @@ class Mission:
 
         elif ph is P.DISARMING:
             ok, why = self.cmds.result(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
+            on_ground = t.landed_state in (mavlink2.MAV_LANDED_STATE_ON_GROUND, mavlink2.MAV_LANDED_STATE_UNDEFINED)
             if ok or (not t.armed and self.tel.heartbeat_count > self._phase_hb_count):
                 self._complete(now, "disarmed")
-            elif ok is False or age > cfg.disarm_timeout_s:
-                self._emit(Notice(f"disarm not confirmed ({why or 'timeout'}): the autopilot will auto-disarm", "warn"))
-                self._complete(now, "disarm_failed")
+            elif ok is False:
+                # ArduCopter refuses until its land detector is sure, then disarms by itself.
+                if self._disarm_retry_t is None:
+                    self._emit(Notice(f"disarm refused ({why}): waiting for the autopilot to disarm by itself, "
+                                      f"asking again every {cfg.disarm_retry_s:g} s while it reports on the ground"))
+                self._disarm_retry_t = now + cfg.disarm_retry_s
+            elif self._disarm_retry_t is not None and now >= self._disarm_retry_t and on_ground:
+                self._disarm_retry_t = now + cfg.disarm_retry_s
+                self.cmds.request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self.profile.arm(self.vehicle, False))
+            elif age > cfg.disarm_timeout_s:
+                self._finish(now, "disarm_failed", self.abort_outcome or Outcome.ABORTED,
+                             f"still armed {cfg.disarm_timeout_s:g} s after landing ({why or 'no disarm reported'}): "
+                             f"disarm it from the ground station")
         return self._drain()
 
     def _complete(self, now: float, event: str) -> None:

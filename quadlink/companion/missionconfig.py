@@ -24,10 +24,18 @@ class MissionConfig:
     param_attempts: int = 4
     command_retry_s: float = 0.5
     command_attempts: int = 5
-    preflight_timeout_s: float = 10.0
+    # A cold autopilot needs tens of seconds for its estimator (ArduCopter ~40 s after boot,
+    # PX4 SITL 31-37 s): preflight waits this long, saying what is missing every progress_s.
+    preflight_timeout_s: float = 90.0
+    preflight_progress_s: float = 5.0
+    stream_retry_s: float = 5.0  # ask again for telemetry that has not come (a booting autopilot)
+    version_wait_s: float = 3.0  # for AUTOPILOT_VERSION before going on without it
+    setpoint: str = "rates"  # the setpoint level, checked against the autopilot's version
     takeoff_timeout_s: float = 20.0
     landing_timeout_s: float = 60.0
-    disarm_timeout_s: float = 5.0
+    landed_hold_s: float = 1.0  # EXTENDED_SYS_STATE ON_GROUND this long: landed
+    disarm_retry_s: float = 2.0  # a refused disarm is asked again while on the ground
+    disarm_timeout_s: float = 20.0  # still armed this long after landing: give up
     telemetry_fresh_s: float = 0.5  # preflight: telemetry must be newer than this
     # Fallbacks when the autopilot does not serve the parameter (the loop says which was used).
     hover_thrust: float = math.nan

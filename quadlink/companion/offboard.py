@@ -40,6 +40,7 @@ from quadlink.companion.flyconfig import RATE_MAX_HZ, RATE_MIN_HZ, FlightResult,
 from quadlink.companion.interrupts import Interrupts
 from quadlink.companion.lockstep import probe_lockstep, run_lockstep, switch_off_unused_streams
 from quadlink.companion.mission import Mission
+from quadlink.companion.monitor import FlightMonitor
 from quadlink.companion.outcome import Outcome
 from quadlink.companion.predict import ClockOffset, RoundTrip, predict_state
 from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, SetpointEncoder, ThrustScale,
@@ -94,6 +95,7 @@ class Flight:
         self._next_timesync = -math.inf
         self.out_of_order = 0  # telemetry older (time_boot_ms) than the one held: not used
         self.horizons = Distribution()  # prediction horizons used [s]
+        self.monitor = FlightMonitor()  # the hold and the touchdown, from the autopilot's telemetry
         self.sched: Scheduler | None = None  # the real-time loop's
         self.wall_ticks: Intervals | None = None  # the lockstep loop's wall-clock steps
         self.last_err: float | None = None  # the newest tracking error [m]
@@ -338,6 +340,11 @@ class Flight:
         """Build State, run the controller, send the setpoint. Returns the message sent."""
         ms, tel, enc = self.mission, self.mission.tel, self.encoder
         mode = ms.setpoints
+        self.monitor.update(ms.phase, tel, now)
+        if mode is SetpointMode.HOLD_POSITION:
+            self.link.send(ms.hold_msg)
+            ms.setpoint_sent(now)
+            return ms.hold_msg
         if mode is SetpointMode.NONE:
             if not send_always:
                 return None

@@ -88,6 +88,18 @@ class PX4Profile:
     # stops: stream before the request and until Hold is confirmed.
     offboard_needs_stream: bool = True
     torque_setpoints: bool = True  # SET_ACTUATOR_CONTROL_TARGET (the bundled vehicle; PX4 < 1.14)
+    # Hold is a mode of its own: PX4 Hold (AUTO.LOITER) hovers where it is with no pilot input
+    # needed; a stick moved would switch to Position, and without a radio none moves.
+    hold_by_position_target: bool = False
+    TORQUE_REMOVED_IN = (1, 14)  # PX4 v1.14 removed SET_ACTUATOR_CONTROL_TARGET
+
+    def setpoint_refusal(self, level: str, version) -> str | None:
+        """Why this autopilot version takes no setpoints of this level, or None."""
+        if level == "torque" and version is not None and version.known and version.at_least(*self.TORQUE_REMOVED_IN):
+            return (f"--setpoint torque: {self.name} v{version} has no SET_ACTUATOR_CONTROL_TARGET input "
+                    f"(removed in v{self.TORQUE_REMOVED_IN[0]}.{self.TORQUE_REMOVED_IN[1]}): use --setpoint rates "
+                    f"or attitude")
+        return None
 
     def arm_mode(self, target):
         """The mode request to make before arming, or None (PX4 arms in Hold and takes off from it)."""
@@ -134,7 +146,8 @@ class ArduPilotProfile:
     altitude) unless GUID_OPTIONS bit 3 (8) is set, and then it is divided by cos(tilt) unless
     ATC_ANGLE_BOOST = 0 (GCS_Mavlink.cpp handle_message_set_attitude_target, mode_guided.cpp
     angle_control_run). Setpoints older than GUID_TIMEOUT level the vehicle with zero climb
-    rate. Hold is LOITER (5), land is LAND (9): it disarms on touchdown."""
+    rate. Hold: GUIDED with a position target (hold_by_position_target), or BRAKE (17); never
+    LOITER, which reads the pilot's throttle. Land is LAND (9): it disarms on touchdown."""
 
     name: str = "ArduPilot"
     hover_thrust_param: str = "MOT_THST_HOVER"
@@ -144,13 +157,17 @@ class ArduPilotProfile:
     config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
     offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT
     torque_setpoints: bool = False
+    # LOITER and ALT_HOLD read the pilot's throttle: with no pilot (RC throttle at minimum) they
+    # descend as fast as allowed. The hold stays in GUIDED with a position target where the
+    # vehicle is; BRAKE (pilot input ignored) is the hold asked for when the link is in doubt.
+    hold_by_position_target: bool = True
 
     MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
                   6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
                   15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB",
                   20: "GUIDED_NOGPS", 21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG",
                   25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
-    GUIDED, LOITER, LAND, GUIDED_NOGPS = 4, 5, 9, 20
+    GUIDED, LOITER, LAND, BRAKE, GUIDED_NOGPS = 4, 5, 9, 17, 20
     THRUST_AS_THRUST = 8  # GUID_OPTIONS bit 3
     # Copters: ArduPlane, Rover and Sub number their modes differently.
     COPTER_TYPES = frozenset({mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_TYPE_HEXAROTOR,
@@ -165,7 +182,7 @@ class ArduPilotProfile:
         return hb.custom_mode in (self.GUIDED, self.GUIDED_NOGPS)
 
     def is_hold(self, hb) -> bool:
-        return hb.custom_mode == self.LOITER
+        return hb.custom_mode in (self.GUIDED, self.BRAKE)
 
     def is_takeoff(self, hb) -> bool:
         # GUIDED's takeoff is not a mode of its own: the heartbeat cannot tell, the landed
@@ -180,7 +197,10 @@ class ArduPilotProfile:
         return self._set_mode(target, self.GUIDED)
 
     def set_hold(self, target):
-        return self._set_mode(target, self.LOITER)
+        return self._set_mode(target, self.BRAKE)
+
+    def setpoint_refusal(self, level: str, version) -> str | None:
+        return None  # torque is refused from torque_setpoints already
 
     def arm_mode(self, target):
         return self._set_mode(target, self.GUIDED)

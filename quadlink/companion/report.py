@@ -59,7 +59,7 @@ def flight_result(flight) -> FlightResult:
             for t, level, text in flight.events:
                 f.write(f"{t:10.3f} {level:<5} {text}\n")
     return FlightResult(outcome, reason, metrics, log, flight.cfg.log_dir, flight.lockstep, loop,
-                        flight.events)
+                        flight.events, autopilot_info(flight))
 
 
 def loop_stats(flight) -> dict:
@@ -119,5 +119,16 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         "wall_s": time.perf_counter() - flight.wall0,
         "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,
                    "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,
-                   "url": cfg.url, "loop": loop},
+                   "url": cfg.url, "autopilot": autopilot_info(flight), "loop": loop,
+                   **flight.monitor.report()},
     }
+
+
+def autopilot_info(flight) -> dict | None:
+    """Who flew: the profile, the autopilot's version (AUTOPILOT_VERSION) and system id."""
+    ms = flight.mission
+    if ms is None:
+        return None
+    v = ms.tel.version
+    return {"profile": ms.profile.name, "version": str(v) if v is not None else None,
+            "system_id": ms.vehicle.sysid, "component_id": ms.vehicle.compid}

@@ -1,13 +1,49 @@
-"""The newest of each telemetry message the companion reads, kept as it arrives."""
+"""The newest of each telemetry message the companion reads, kept as it arrives.
+
+Heights are from the take-off point, never from the estimator's origin: PX4's EKF origin can
+sit 1-2 m above the ground, so LOCAL_POSITION_NED z alone would judge a take-off against the
+wrong zero. The take-off point is where the vehicle armed (its LOCAL_POSITION_NED z then,
+`mark_takeoff_point`), else HOME_POSITION's local z, else the origin."""
 from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadlink.base import frames
 from quadlink.companion.messages import Target
+from quadlink.companion.preflight import PREARM_TEXTS_KEPT, is_prearm_text
+
+HOME_Z_MAX_M = 1000.0  # a take-off point further than this from the origin is not believed
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotVersion:
+    """AUTOPILOT_VERSION.flight_sw_version: major << 24 | minor << 16 | patch << 8 | type."""
+
+    major: int
+    minor: int
+    patch: int
+    kind: int  # FIRMWARE_VERSION_TYPE (255 official)
+
+    @classmethod
+    def of(cls, flight_sw_version: int) -> "AutopilotVersion":
+        v = int(flight_sw_version) & 0xFFFFFFFF
+        return cls(v >> 24, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF)
+
+    @property
+    def known(self) -> bool:
+        return (self.major, self.minor, self.patch) != (0, 0, 0)
+
+    def at_least(self, major: int, minor: int) -> bool:
+        return (self.major, self.minor) >= (major, minor)
+
+    def __str__(self) -> str:
+        kinds = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: ""}
+        tail = kinds.get(self.kind, f"type {self.kind}")
+        return f"{self.major}.{self.minor}.{self.patch}" + (f" {tail}" if tail else "")
 
 
 class Telemetry:
@@ -27,6 +63,12 @@ class Telemetry:
         self.attitude_count = 0
         self.position_count = 0
         self.heartbeat_count = 0
+        self.gps = None  # GPS_RAW_INT
+        self.sys_status = None  # SYS_STATUS
+        self.version: AutopilotVersion | None = None  # AUTOPILOT_VERSION
+        self.home_z_ned: float | None = None  # HOME_POSITION z: the take-off point, local frame [m]
+        self.takeoff_z_ned: float | None = None  # LOCAL_POSITION_NED z where the vehicle armed [m]
+        self._prearm: dict[str, float] = {}  # the autopilot's pre-arm texts -> when last said
 
     def update(self, msg, now: float) -> bool:
         """Returns True if the message came from the vehicle and was one we keep."""
@@ -47,7 +89,26 @@ class Telemetry:
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = msg.landed_state
         elif kind == "STATUSTEXT":
-            return self._statustext(msg, now)
+            if not self._statustext(msg, now):
+                return False
+            text = self.statustexts[-1][2]
+            if is_prearm_text(text):
+                self._prearm.pop(text, None)
+                self._prearm[text] = now
+                while len(self._prearm) > PREARM_TEXTS_KEPT:
+                    del self._prearm[next(iter(self._prearm))]
+            return True
+        elif msg.get_srcComponent() != self.vehicle.compid:
+            return False  # the rest only from the autopilot itself
+        elif kind == "GPS_RAW_INT":
+            self.gps = msg
+        elif kind == "SYS_STATUS":
+            self.sys_status = msg
+        elif kind == "HOME_POSITION":
+            if math.isfinite(msg.z) and abs(msg.z) < HOME_Z_MAX_M:
+                self.home_z_ned = float(msg.z)
+        elif kind == "AUTOPILOT_VERSION":
+            self.version = AutopilotVersion.of(msg.flight_sw_version)
         else:
             return False
         return True
@@ -78,9 +139,29 @@ class Telemetry:
         return bool(self.heartbeat and self.heartbeat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
     @property
+    def ground_z_ned(self) -> float:
+        """Local NED z of the take-off point [m] (module docstring)."""
+        if self.takeoff_z_ned is not None:
+            return self.takeoff_z_ned
+        return self.home_z_ned if self.home_z_ned is not None else 0.0
+
+    @property
+    def ground_known(self) -> bool:
+        return self.takeoff_z_ned is not None or self.home_z_ned is not None
+
+    def mark_takeoff_point(self) -> None:
+        """Where the vehicle is now (on the ground, just armed) is the zero of heights."""
+        p = self.position
+        if p is not None and math.isfinite(p.z) and abs(p.z) < HOME_Z_MAX_M:
+            self.takeoff_z_ned = float(p.z)
+
+    @property
     def alt_m(self) -> float:
-        """Height above the local origin (NWU z) [m]; NaN before the first position."""
-        return -self.position.z if self.position is not None else math.nan
+        """Height above the take-off point [m]; NaN before the first position."""
+        return self.ground_z_ned - self.position.z if self.position is not None else math.nan
+
+    def prearm_texts_since(self, t0: float) -> list[str]:
+        return [text for text, t in self._prearm.items() if t >= t0]
 
     def telemetry_age(self, now: float) -> float:
         return now - min(self.attitude_t, self.position_t)
