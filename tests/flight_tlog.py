@@ -27,9 +27,12 @@ def tlog_messages(path: Path) -> list:
     return out
 
 
-def hold_and_touchdown(tlog: Path, trajectory_end_vehicle_s: float, band_m: float = 0.3) -> dict:
+def hold_and_touchdown(tlog: Path, trajectory_end_vehicle_s: float, band_m: float = 0.3,
+                       settled_m_s: float = 0.2) -> dict:
     """From the trajectory's end to the companion's NAV_LAND: the largest height and horizontal
-    departures from where the hold began; and the fastest descent (LOCAL_POSITION_NED vz) below
+    departures from where the hold began (the first sample after the trajectory's end moving
+    sideways at no more than `settled_m_s`: braking from the trajectory's speed is not
+    holding); and the fastest descent (LOCAL_POSITION_NED vz) below
     `band_m` above the ground, from the trajectory's end until EXTENDED_SYS_STATE says on the
     ground (or the heartbeat disarmed). The ground: z of the first position before arming."""
     msgs = tlog_messages(tlog)
@@ -55,7 +58,7 @@ def hold_and_touchdown(tlog: Path, trajectory_end_vehicle_s: float, band_m: floa
         if m.time_boot_ms < t_end_ms:
             continue
         h = ground_z - m.z
-        if not land_sent:
+        if not land_sent and (hold0 is not None or math.hypot(m.vx, m.vy) <= settled_m_s):
             if hold0 is None:
                 hold0 = (m.x, m.y, h)
             alt_err = max(alt_err, abs(h - hold0[2]))

@@ -128,7 +128,7 @@ def test_profile_is_chosen_from_the_heartbeat_and_names_copter_modes():
     assert ARDUPILOT.mode_name(hb) == "GUIDED_NOGPS" and ARDUPILOT.is_offboard(hb)
     # hold: BRAKE (17) when asked for as a mode; never LOITER (5), which reads the pilot's throttle
     assert ARDUPILOT.set_offboard(Target()).param2 == 4 and ARDUPILOT.set_hold(Target()).param2 == 17
-    assert ARDUPILOT.hold_by_position_target and not PX4.hold_by_position_target
+    assert ARDUPILOT.hold_by_position_target and PX4.hold_by_position_target
     assert ARDUPILOT.takeoff(Target(), 2.5).param7 == 2.5  # above home, not AMSL
 
 
@@ -203,9 +203,10 @@ def test_arming_refused_reports_the_autopilots_prearm_text():
     v = vehicle(battery_mah=0.1, guid_options=8)  # a battery that the idle current empties
     v.advance(4000)
     v.drain()
-    p = Pair(mission(), v)
+    p = Pair(mission(preflight_timeout_s=12.0), v)  # refused, asked again every 5 s, then given up
     fin = p.run()
     assert fin.outcome is Outcome.REFUSED and fin.outcome.exit_code == 5
+    assert sum(n.startswith("arming refused (") for n in p.notices()) == 2 and 10.0 <= p.now - p.m.t0 <= 12.0
     assert fin.reason.startswith("arming refused: MAV_CMD_COMPONENT_ARM_DISARM FAILED: PreArm: Battery 1 "
                                  "below minimum arming capacity (0 %)"), fin.reason
     assert not v.ap.armed and v.ap.mode_name == "GUIDED"  # GUIDED was accepted first

@@ -108,7 +108,8 @@ def test_arming_refused_surfaces_the_autopilots_reason(autopilot, reason, tmp_pa
     config = sim_config_file(tmp_path, capacity_mah=0.1)  # emptied by 4 s of idle current
     srv, port = start_vehicle(autopilot, config, before_start=lambda s: s.vehicle.advance(4000))
     try:
-        res = fly(fly_config(port, tmp_path / "log", duration_s=2.0, allow_param_write=True))
+        res = fly(fly_config(port, tmp_path / "log", duration_s=2.0, allow_param_write=True,
+                             preflight_timeout_s=8.0))  # refused, asked again after 5 s, given up
         assert res.outcome is Outcome.REFUSED and res.exit_code == 5, res.reason
         assert res.reason == f"arming refused: {reason}"
         assert not srv.vehicle.ap.armed and res.metrics is None

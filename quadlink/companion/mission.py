@@ -17,7 +17,6 @@ protocol in quadlink.companion.commands.
 """
 from __future__ import annotations
 
-import math
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -29,7 +28,7 @@ from quadlink.companion.messages import (Target, command_long, command_name, mes
 from quadlink.companion.missionconfig import OPTIONAL_PARAMS, TELEMETRY_MAX_HZ, MissionConfig, ParamValue
 from quadlink.companion.outcome import EXIT_CODES, EXIT_CONNECT_FAILED, EXIT_INTERNAL_ERROR, EXIT_USAGE, Outcome
 from quadlink.companion.params import Parameters
-from quadlink.companion.preflight import PreflightWatch, readiness
+from quadlink.companion.preflight import PreflightWatch, preflight_problems, readiness
 from quadlink.companion.phases import AIRBORNE_ABORT, P, TRANSITIONS, IllegalTransition, Phase
 from quadlink.companion.profiles import (ARDUPILOT, PX4, ArduPilotProfile, ParamFix, PX4Profile,
                                          UnsupportedAutopilot, profile_for)
@@ -68,6 +67,8 @@ class Mission:
         self.hold_msg = None  # the position target a hold in offboard streams (hold_by_position_target)
         self._ground_since = None  # since when the autopilot has said ON_GROUND
         self._disarm_retry_t = None  # when to ask again after a refused disarm
+        self._arm_retry_t = None  # when to ask again after a refused arm (within preflight's time)
+        self.t0 = None  # when the mission started
         self._arm_mode_pending = False
         self._setpoints_sent = 0
         self._first_setpoint_t = None
@@ -173,6 +174,10 @@ class Mission:
         """Every parameter read (or given up on) and the lockstep rate settled."""
         return self.prm.done
 
+    @property
+    def loop_is_ready(self) -> bool:
+        return self._loop_ready
+
     def loop_ready(self, now: float) -> list:
         self._loop_ready = True
         return self._step(now)
@@ -260,12 +265,10 @@ class Mission:
             self._emit(StartTrajectory(now, self.tel.position_nwu(), self.tel.yaw_nwu()))
         elif ph is P.HOLD_REQUEST:
             p, a = self.tel.position, self.tel.attitude
-            if pr.hold_by_position_target and p is not None and a is not None:
-                # Hold where it is now, in offboard: no mode that waits for a pilot's sticks.
+            if pr.hold_by_position_target and p is not None and a is not None and self._offboard_now():
+                # Hold where it is now, staying in offboard: no mode that waits for a pilot.
                 self.hold_msg = position_target(v, p.x, p.y, p.z, a.yaw)
-                if not self._offboard_now():
-                    self.cmds.request(now, mavlink2.MAV_CMD_DO_SET_MODE, pr.set_offboard(v))
-            else:
+            else:  # not in offboard (an abort before it): the autopilot's own hold mode
                 self.cmds.request(now, mavlink2.MAV_CMD_DO_SET_MODE, pr.set_hold(v))
         elif ph is P.LANDING:
             self.cmds.request(now, mavlink2.MAV_CMD_NAV_LAND, pr.land(v))
@@ -277,32 +280,9 @@ class Mission:
     def _start(self, now: float) -> None:
         self._started = True
         self.phase_t = now
+        self.t0 = now
         self.watch.start(now)
         self.prm.request_all(now)
-
-    def _preflight_problems(self, now: float) -> list[str]:
-        t, cfg = self.tel, self.cfg
-        problems = []
-        if t.heartbeat is None:
-            problems.append("no heartbeat")
-        elif t.heartbeat.system_status in (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY,
-                                           mavlink2.MAV_STATE_FLIGHT_TERMINATION):
-            problems.append(f"autopilot reports system status {t.heartbeat.system_status} (critical)")
-        problems += self.prm.problems()
-        if not self._loop_ready:
-            problems.append("the setpoint loop is not set up")
-        if now - t.attitude_t > cfg.telemetry_fresh_s:
-            problems.append("no ATTITUDE telemetry (attitude estimate)")
-        if now - t.position_t > cfg.telemetry_fresh_s:
-            problems.append("no LOCAL_POSITION_NED telemetry (position estimate)")
-        if t.attitude is not None and not all(math.isfinite(v) for v in (t.attitude.roll, t.attitude.pitch, t.attitude.yaw)):
-            problems.append("attitude estimate is not finite")
-        if t.position is not None and not all(math.isfinite(v) for v in (t.position.x, t.position.y, t.position.z)):
-            problems.append("position estimate is not finite")
-        refused = self.cmds.done.get(mavlink2.MAV_CMD_REQUEST_MESSAGE, 0) != mavlink2.MAV_RESULT_ACCEPTED
-        if self.watch.version_pending(now, t, refused and mavlink2.MAV_CMD_REQUEST_MESSAGE in self.cmds.done):
-            problems.append("autopilot version not known yet (AUTOPILOT_VERSION requested)")
-        return problems
 
     def param(self, name: str) -> float | None:
         return self.prm.value(name)
@@ -337,7 +317,7 @@ class Mission:
                     return self._drain()
                 self._emit(Notice(f"the vehicle refused QL_LOCKSTEP_HZ={cfg.rate_hz:g} (lockstep "
                                   f"needs 1000/N Hz): no lockstep at this rate", "warn"))
-            problems = self._preflight_problems(now)
+            problems = preflight_problems(self, now)
             why = None if problems else self.profile.setpoint_refusal(cfg.setpoint, t.version)
             blocking, info = readiness(t, now)
             if why is not None:
@@ -369,9 +349,19 @@ class Mission:
             ok, why = self.cmds.result(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
             if t.armed or ok:  # PX4 acknowledges once armed; the heartbeat comes at 1 Hz
                 self._go(now, "armed")
+            elif ok is False and not self.cmds.last_unanswered and now + cfg.arm_retry_s - self.t0 < cfg.preflight_timeout_s:
+                # As a pilot would: an estimator just ready can still fail a check for a few
+                # seconds (PX4: "vertical velocity unstable"); ask again until preflight's time is up.
+                self._emit(Notice(f"arming refused ({why}): trying again in {cfg.arm_retry_s:g} s "
+                                  f"(until {cfg.preflight_timeout_s:g} s after the start)", "warn"))
+                self._arm_retry_t = now + cfg.arm_retry_s
             elif ok is False:
                 self._finish(now, "give_up", self.cmds.refusal(), f"arming {self.cmds.refused_word()}: {why}")
-            elif age > cfg.command_retry_s * (cfg.command_attempts + 1):
+            elif self._arm_retry_t is not None and now >= self._arm_retry_t:
+                self._arm_retry_t = None
+                self.phase_t = now  # the "never reported armed" wait starts again
+                self.cmds.request(now, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, self.profile.arm(self.vehicle, True))
+            elif self._arm_retry_t is None and age > cfg.command_retry_s * (cfg.command_attempts + 1):
                 self._finish(now, "give_up", Outcome.REFUSED, "arming: accepted but the vehicle never reported armed")
 
         elif ph is P.TAKEOFF:

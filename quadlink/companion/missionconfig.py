@@ -30,6 +30,7 @@ class MissionConfig:
     preflight_progress_s: float = 5.0
     stream_retry_s: float = 5.0  # ask again for telemetry that has not come (a booting autopilot)
     version_wait_s: float = 3.0  # for AUTOPILOT_VERSION before going on without it
+    arm_retry_s: float = 5.0  # a refused arm is asked again (until preflight_timeout_s from the start)
     setpoint: str = "rates"  # the setpoint level, checked against the autopilot's version
     takeoff_timeout_s: float = 20.0
     landing_timeout_s: float = 60.0

@@ -1,5 +1,6 @@
 """The hold and the touchdown as the autopilot's own telemetry shows them: how far the vehicle
-strayed while holding after the trajectory, and how fast it came down onto the ground. Fed
+strayed while holding after the trajectory (from where it had braked to a stop sideways), and
+how fast it came down onto the ground. Fed
 every loop tick; reported in the flight's metrics (`flight.hold`, `flight.touchdown`)."""
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from quadlink.companion.phases import Phase
 
 TOUCHDOWN_BAND_M = 0.3  # descent speeds below this height above the take-off point count
+HOLD_SETTLED_M_S = 0.2  # the hold is judged from where the vehicle has stopped moving sideways
 _HOLD = (Phase.HOLD_REQUEST, Phase.HOLDING)
 _AFTER_TAKEOFF = (Phase.TRACKING, Phase.HOLD_REQUEST, Phase.HOLDING, Phase.LANDING, Phase.DISARMING)
 
@@ -35,6 +37,8 @@ class FlightMonitor:
             return
         if phase in _HOLD and not tel.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND:
             if self._hold_ref is None:
+                if math.hypot(p.vx, p.vy) > HOLD_SETTLED_M_S:
+                    return  # still braking from the trajectory's speed: not holding yet
                 self._hold_ref, self._hold_t0 = (p.x, p.y, h), now
             n, e, h0 = self._hold_ref
             self.hold_alt_err_max_m = max(self.hold_alt_err_max_m, abs(h - h0))

@@ -77,6 +77,32 @@ def readiness(tel, now: float) -> tuple[list[str], list[str]]:
     return blocking, info
 
 
+def preflight_problems(ms, now: float) -> list[str]:
+    """What keeps the Mission `ms` in preflight, besides the autopilot's own readiness."""
+    t, cfg = ms.tel, ms.cfg
+    problems = []
+    if t.heartbeat is None:
+        problems.append("no heartbeat")
+    elif t.heartbeat.system_status in (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY,
+                                       mavlink2.MAV_STATE_FLIGHT_TERMINATION):
+        problems.append(f"autopilot reports system status {t.heartbeat.system_status} (critical)")
+    problems += ms.prm.problems()
+    if not ms.loop_is_ready:
+        problems.append("the setpoint loop is not set up")
+    if now - t.attitude_t > cfg.telemetry_fresh_s:
+        problems.append("no ATTITUDE telemetry (attitude estimate)")
+    if now - t.position_t > cfg.telemetry_fresh_s:
+        problems.append("no LOCAL_POSITION_NED telemetry (position estimate)")
+    if t.attitude is not None and not all(math.isfinite(v) for v in (t.attitude.roll, t.attitude.pitch, t.attitude.yaw)):
+        problems.append("attitude estimate is not finite")
+    if t.position is not None and not all(math.isfinite(v) for v in (t.position.x, t.position.y, t.position.z)):
+        problems.append("position estimate is not finite")
+    refused = ms.cmds.done.get(mavlink2.MAV_CMD_REQUEST_MESSAGE, 0) != mavlink2.MAV_RESULT_ACCEPTED
+    if ms.watch.version_pending(now, t, refused and mavlink2.MAV_CMD_REQUEST_MESSAGE in ms.cmds.done):
+        problems.append("autopilot version not known yet (AUTOPILOT_VERSION requested)")
+    return problems
+
+
 class PreflightWatch:
     """The waiting part of preflight (sans-I/O, fed `now`): asks for the streams and the
     autopilot's version, asks again for telemetry that has not come (an autopilot still

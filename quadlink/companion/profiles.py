@@ -88,8 +88,10 @@ class PX4Profile:
     # stops: stream before the request and until Hold is confirmed.
     offboard_needs_stream: bool = True
     torque_setpoints: bool = True  # SET_ACTUATOR_CONTROL_TARGET (the bundled vehicle; PX4 < 1.14)
-    # Hold is a mode of its own: PX4 Hold (AUTO.LOITER) hovers where it is with no pilot input
-    # needed; a stick moved would switch to Position, and without a radio none moves.
+    # Hold is a mode of its own: PX4 Hold (AUTO.LOITER) brakes and hovers with no pilot input
+    # needed (a moved stick would switch to Position; without a radio none moves). A position
+    # target in OFFBOARD held worse in PX4 1.15.4 SITL (1.6 m, 0.47 m of height vs 0.78 m,
+    # 0.22 m from where the trajectory ended, most of it braking from the helix's speed).
     hold_by_position_target: bool = False
     TORQUE_REMOVED_IN = (1, 14)  # PX4 v1.14 removed SET_ACTUATOR_CONTROL_TARGET
 
