@@ -128,7 +128,7 @@ def test_profile_is_chosen_from_the_heartbeat_and_names_copter_modes():
     assert ARDUPILOT.mode_name(hb) == "GUIDED_NOGPS" and ARDUPILOT.is_offboard(hb)
     # hold: BRAKE (17) when asked for as a mode; never LOITER (5), which reads the pilot's throttle
     assert ARDUPILOT.set_offboard(Target()).param2 == 4 and ARDUPILOT.set_hold(Target()).param2 == 17
-    assert ARDUPILOT.hold_by_position_target and PX4.hold_by_position_target
+    assert ARDUPILOT.hold_by_position_target and not PX4.hold_by_position_target
     assert ARDUPILOT.takeoff(Target(), 2.5).param7 == 2.5  # above home, not AMSL
 
 
