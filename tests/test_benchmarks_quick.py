@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.soak  # the whole --quick run; CI also runs it as its own step
 
 
 def test_quick_benchmarks_complete_with_finite_figures(tmp_path):

@@ -211,7 +211,7 @@ def test_a_trajectory_from_config_compiles():
     assert compile_trajectory(_Wobble()) is None
 
 
-@pytest.mark.slow
+@pytest.mark.soak  # compiles every law from an empty cache: ~25 s
 def test_a_first_run_says_it_compiles_and_a_cached_run_says_nothing(tmp_path):
     """Real processes with their own empty numba cache: the first compiles (one line on
     stderr, with the time it took), the second loads the cached machine code silently."""

@@ -32,7 +32,7 @@ def report():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("rate_hz", [100.0, 250.0])
+@pytest.mark.parametrize("rate_hz", [pytest.param(100.0, marks=pytest.mark.soak), 250.0])
 def test_real_time_flight(rate_hz, tmp_path):
     with vehicle_process("disturbed_unknown_drag", lockstep=False) as (proc, port):
         cfg = fly_config(port, tmp_path, controller="absmc-ext", scenario="disturbed_unknown_drag",

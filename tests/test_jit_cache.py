@@ -58,7 +58,7 @@ print(repr(c.update(s, r, 0.001).thrust_n))
 """
 
 
-@pytest.mark.slow
+@pytest.mark.soak  # compiles a law twice in a copy of the project
 def test_an_edit_to_the_shared_kernel_alone_recompiles_the_cached_law(tmp_path):
     """In a copy of the project: fly one update (compiles and caches), edit only kernel.py
     (the gravity the position layer adds), run again: the cached law must see the edit."""
