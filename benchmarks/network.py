@@ -9,7 +9,7 @@ processes use CLOCK_MONOTONIC, which every process on the machine shares. Each s
 `SECTIONS` signature of benchmarks/__main__.py; none fails on a slow machine.
 
 Pinning: lockstep peers never run at the same time, so both on one core saves the cross-core
-wake-up (PERF_NOTES.md); the lockstep figure is measured both ways.
+wake-up (docs/performance.md); the lockstep figure is measured both ways.
 """
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """Adaptive backstepping sliding-mode control: ABSMC (paper eqs. 26-31) and the extended ABSMC
-with online drag estimates (eqs. 32-38, Assumption 2), with SPEC.md departures 5-7.
+with online drag estimates (eqs. 32-38, Assumption 2), with docs/paper.md departures 5-7.
 
 Per axis, with e = q - q_d (yaw error wrapped) and the sliding surface S = c0 e + e_dot:
 

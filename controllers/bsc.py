@@ -1,5 +1,5 @@
 """Backstepping controller (BSC): the paper's Lemma 1 applied per axis, eqs. 19 and 23, with
-SPEC.md departure 5 (eq. 19's form of the law, exact cancellation of the model's drift).
+docs/paper.md departure 5 (eq. 19's form of the law, exact cancellation of the model's drift).
 
 Per axis, with e = q - q_d (yaw error wrapped to [-pi, pi)):
 

@@ -2,9 +2,9 @@
 the command filter that gives the attitude layer its desired-angle derivatives, the switch
 function, projection of adaptive estimates, the rotor model (omega_r estimate for the
 gyroscopic term, rotor-range check, yaw gives way first), W(eta), and the
-hold-last-safe-output behaviour on non-finite input (SPEC.md departure 8).
+hold-last-safe-output behaviour on non-finite input (docs/paper.md departure 8).
 
-Beyond SPEC.md (said here as it asks): the yaw moment is cut, PX4-mixer style, to what the
+Beyond the paper (said here, as docs/paper.md asks): the yaw moment is cut, PX4-mixer style, to what the
 rotors can give beside the commanded thrust and roll/pitch moments (`RotorModel.shape`);
 "saturated" (which freezes adaptation and integrators) also covers that cut and rotor range.
 

@@ -1,4 +1,4 @@
-"""What a controller believes about the vehicle (paper eq. 8 and SPEC.md).
+"""What a controller believes about the vehicle (paper eq. 8 and docs/paper.md).
 
 Kept separate from the simulator's own parameters: controllers and vehicles never import
 each other, so a controller can be told wrong drag or mass while the vehicle flies the truth.

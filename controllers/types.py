@@ -1,9 +1,9 @@
 """Value types shared by every controller.
 
-Frames (SPEC.md): world W is north-west-up (NWU), body B is forward-left-up (FLU), Euler angles
+Frames (docs/paper.md): world W is north-west-up (NWU), body B is forward-left-up (FLU), Euler angles
 are ZYX (roll phi, pitch theta, yaw psi) and the rotational state is carried as Euler-angle
 rates, as in the paper. Units sit in the field names. Vectors are plain tuples of floats:
-on 3-element vectors numpy's per-call overhead costs 10-20x (PERF_NOTES.md).
+on 3-element vectors numpy's per-call overhead costs 10-20x (docs/performance.md).
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The paper's quadrotor model (eqs. 3-8, with SPEC.md's departures 1-4) as pure functions.
+"""The paper's quadrotor model (eqs. 3-8, with docs/paper.md's departures 1-4) as pure functions.
 
 State x (12, NWU world, ZYX Euler):
     (x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot)

@@ -14,7 +14,7 @@ Structure and laws follow PX4's multicopter libraries (v1.14):
   prioritised with a horizontal margin, vertical and tracking anti-windup.
   NaN in a setpoint axis means "not controlled at this level" exactly as in PX4.
 
-Everything here works in the model's frames (SPEC.md): world NWU, body FLU, quaternions
+Everything here works in the model's frames (docs/paper.md): world NWU, body FLU, quaternions
 (w, x, y, z) rotating FLU into NWU. Callers convert MAVLink NED/FRD through quadlink.base.frames.
 Normalized torque uses the torque normalisers of ARCHITECTURE.md (kp l w_max^2 for roll and
 pitch, 2 cd w_max^2 for yaw), so gains keep PX4's units and the SET_ACTUATOR_CONTROL_TARGET

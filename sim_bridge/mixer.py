@@ -1,4 +1,4 @@
-"""Rotor mixing (paper eqs. 3-7 with SPEC.md departure 4: roll/pitch use kp*l) and its inverse.
+"""Rotor mixing (paper eqs. 3-7 with docs/paper.md departure 4: roll/pitch use kp*l) and its inverse.
 
     u1 = kp (w1^2 + w2^2 + w3^2 + w4^2)
     u2 = kp l (w4^2 - w2^2)

@@ -1,4 +1,4 @@
-"""The simulated vehicle's true physical parameters (SPEC.md defaults; paper Table I source)."""
+"""The simulated vehicle's true physical parameters (docs/paper.md defaults; paper Table I source)."""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -12,7 +12,7 @@ personality's SITL:
 Pacing:
 - real time (default) and --speed X: 4 ms of simulation per tick, ticks at absolute
   deadlines t0 + k * 4 ms / X; between ticks select.select waits on the sockets (sub-ms
-  timeouts are honoured, PERF_NOTES.md), so an idle vehicle sleeps. A tick more than 0.25 s
+  timeouts are honoured, docs/performance.md), so an idle vehicle sleeps. A tick more than 0.25 s
   late resynchronises instead of bursting (counted).
 - --lockstep: every received SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED /
   SET_ACTUATOR_CONTROL_TARGET (valid or not, any mode) advances the simulation by

@@ -1,4 +1,4 @@
-"""The paper's claims C1-C4 (SPEC.md) and the quality goals, on the named scenarios, through
+"""The paper's claims C1-C4 (docs/paper.md) and the quality goals, on the named scenarios, through
 the same path as `quadlink simulate` / `quadlink compare`."""
 import functools
 import math

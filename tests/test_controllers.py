@@ -1,5 +1,5 @@
 """Controllers: conformance of every registry entry, the building blocks, and the closed-loop
-claims of the paper on the project's scenarios (SPEC.md "The paper's claims, as checks").
+claims of the paper on the project's scenarios (docs/paper.md, "The paper's claims").
 
 The closed loop here is a small private harness (sim_bridge.physics at 1 kHz, control at
 1 kHz, take-off from the ground at the origin under the helix), so these tests do not depend on

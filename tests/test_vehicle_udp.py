@@ -559,7 +559,7 @@ def test_two_clients_keep_their_rates_and_real_time_pacing(vehicle):
     p = srv.pacing()
     print(f"pacing: ticks {p['ticks']} lateness p50 {p['p50_s'] * 1e3:.3f} ms p99 {p['p99_s'] * 1e3:.3f} ms "
           f"max {p['max_s'] * 1e3:.2f} ms resyncs {p['resyncs']}")
-    # a shared 2-core machine puts single ticks 4-8 ms late now and then (PERF_NOTES.md)
+    # a shared 2-core machine puts single ticks 4-8 ms late now and then (docs/performance.md)
     assert p["p50_s"] < 0.001 and p["p99_s"] < 0.010 and p["resyncs"] == 0
 
 

@@ -1,4 +1,4 @@
-"""The one place where frames are converted (SPEC.md, "Frames and state").
+"""The one place where frames are converted (docs/paper.md, "Frames").
 
 Controllers and the paper's model use world NWU and body FLU with ZYX Euler angles and
 Euler-angle rates. MAVLink uses world NED and body FRD with body rates. Both changes of frame

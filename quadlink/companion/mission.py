@@ -1,4 +1,4 @@
-"""The companion's mission as a sans-I/O state machine (the h11 / aioquic pattern, STYLE.md).
+"""The companion's mission as a sans-I/O state machine (the h11 / aioquic pattern).
 
 `Mission` is fed decoded MAVLink messages and the current time, and returns actions
 (quadlink.companion.actions): messages to send, notices for the operator, and "start / stop

@@ -1,7 +1,7 @@
 """Real-time timing: drift-free deadlines, the sleep-then-spin wait, and the loop's statistics.
 
 Ticks sit on absolute deadlines t0 + k T (sleep to shortly before, then spin: SpinTuner,
-PERF_NOTES.md); a late tick does not shift later ones, and missed deadlines are skipped, not
+docs/performance.md); a late tick does not shift later ones, and missed deadlines are skipped, not
 bunched. Everything here takes the time from its caller, so it is tested on a fake clock.
 """
 from __future__ import annotations
@@ -145,7 +145,7 @@ def _prctl():
 def wait_until(deadline: float, clock, wait, on_wake=None, spin_s: float = 3e-4, tuner: SpinTuner | None = None) -> None:
     """Block until `deadline` on `clock`: `wait(timeout)` (a select on the link, which returns
     early, true, when data arrives; `on_wake()` then handles it) until `spin_s` (or the
-    tuner's figure) before the deadline, then spin, still handling arrivals (PERF_NOTES.md:
+    tuner's figure) before the deadline, then spin, still handling arrivals (docs/performance.md:
     sleep-then-spin halves p99 lateness). A wait that timed out tells the tuner how late it
     woke."""
     while True:

@@ -5,7 +5,7 @@ Faults are set per direction (`FaultSpec`) and drawn from a seeded RNG per direc
 - loss: each datagram is dropped with probability `loss`;
 - delay: each datagram is held for `delay_ms` +- uniform `jitter_ms` (clipped at 0) and
   released by deadline from a heap; `select.select` timeouts give sub-millisecond release
-  (selectors/epoll round up to whole milliseconds, see shared/PERF_NOTES.md). With jitter,
+  (selectors/epoll round up to whole milliseconds, see docs/performance.md). With jitter,
   a later datagram can overtake an earlier one, as on a real jittery path;
 - duplicate: the datagram is sent twice, back to back;
 - reorder: the datagram is held until the next one of its direction arrives, which is sent

@@ -7,7 +7,7 @@ Layers, outermost first:
 - `Link`: a transport plus a `pymavlink.dialects.v20.common.MAVLink` codec object (MAVLink 2,
   the `common` dialect, ARCHITECTURE.md). `send(msg)` packs and writes, `receive()` drains the
   transport and returns every decoded message it believes, so no blocking `recv_match` ever decides which
-  messages the program sees (STYLE.md habit 3). Every frame in both directions can be recorded
+  messages the program sees. Every frame in both directions can be recorded
   to a `.tlog` (flightlog.TlogWriter).
 - `connect(url, ...)`: opens the transport and waits for an autopilot heartbeat, with a timeout
   and an error that says what was (not) heard.
@@ -163,7 +163,7 @@ class Link:
 
     def wait(self, timeout_s: float) -> bool:
         """Block until data can be read or `timeout_s` passes. select.select, not epoll:
-        it does not round sub-millisecond waits up to a whole millisecond (PERF_NOTES.md)."""
+        it does not round sub-millisecond waits up to a whole millisecond (docs/performance.md)."""
         if timeout_s <= 0.0:
             return False
         try:
