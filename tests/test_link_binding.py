@@ -266,7 +266,7 @@ def test_connect_with_a_key_and_only_unsigned_heartbeats_names_the_key():
 
 from hypothesis import given, settings, strategies as st  # noqa: E402
 
-ADDRS = [VEH, SPOOF, NEW, ("10.0.0.9", 14580)]
+ADDRS = [VEH, SPOOF, NEW, ("127.0.0.9", 14580)]
 _FRAMES = {
     "hb1": lambda: hb(1), "hb2": lambda: hb(2), "att1": lambda: att(1), "att2": lambda: att(2),
     "gcs": lambda: hb(255, mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID),

@@ -16,7 +16,7 @@ import pytest
 from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
 
-from test_sweep_support import ENV, REPO, quadlink, rows, same_rows, write_spec
+from test_sweep_support import ENV, REPO, SMALL, quadlink, rows, same_rows, write_spec
 
 FLIGHTS = 12
 
@@ -111,8 +111,21 @@ def test_ctrl_c_or_sigterm_stops_cleanly_and_keeps_what_finished(tmp_path, spec_
     assert "Traceback" not in stderr
 
 
-def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path, spec_and_whole):
-    spec_path, whole = spec_and_whole
+LONG_FLIGHTS = 60  # 20 s flights: the compiled engine must not finish them all before the kill
+
+
+@pytest.fixture(scope="module")
+def long_spec_and_whole(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("long")
+    text = SMALL.format(flights=LONG_FLIGHTS, extra="").replace("duration_s = 3.0", "duration_s = 20.0")
+    assert "duration_s = 20.0" in text
+    path = write_spec(tmp, text=text)
+    run_sweep(load_spec(path), tmp / "whole", workers=1)
+    return path, rows(tmp / "whole")
+
+
+def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path, long_spec_and_whole):
+    spec_path, whole = long_spec_and_whole
     out = tmp_path / "worker-killed"
     proc = start(spec_path, out)
     wait_for_parts(out, 1, proc)
@@ -123,12 +136,12 @@ def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path,
     assert proc.returncode == 0, stderr
     assert "a worker died;" in stderr and "flown again on new workers" in stderr
     flown = [i for ids in part_ids(out).values() for i in ids]
-    assert sorted(flown) == list(range(FLIGHTS))
+    assert sorted(flown) == list(range(LONG_FLIGHTS))
     assert same_rows(rows(out), whole)
 
 
 def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
-    spec_path = write_spec(tmp_path, flights=100_000)  # far from done while the test runs
+    spec_path = write_spec(tmp_path, flights=2000)  # far from done while the test runs
     out = tmp_path / "busy"
     proc = start(spec_path, out)
     try:
