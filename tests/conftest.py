@@ -16,7 +16,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 # Long real-time soaks (tens of seconds of wall time each: flood, two-GCS load, lossy link,
 # long loops) are marked `soak` and run as their own CI step, with the same assertions:
-#     QUADLINK_SOAK=1 python -m pytest -q -m soak
+#     QUADLINK_SOAK=1 python -m pytest -q -n 0 -m soak
 # Without QUADLINK_SOAK=1 they are skipped, so the default run stays within minutes.
 # Tests against a real autopilot SITL are marked `sitl` and skip themselves when none is named.
 def pytest_collection_modifyitems(config, items):

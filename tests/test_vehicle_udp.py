@@ -523,6 +523,7 @@ def test_message_interval_request_message_and_unsupported(vehicle):
     assert api.command(512, 65000).result == mavlink.MAV_RESULT_UNSUPPORTED
 
 
+@pytest.mark.soak  # pacing quality (lateness p50/p99) needs an uncontended core: runs serially
 def test_two_clients_keep_their_rates_and_real_time_pacing(vehicle):
     """One client on each link (api, gcs); two on the gcs link: test_two_gcs_clients_..."""
     srv, api, gcs = vehicle(lockstep=False)
