@@ -395,8 +395,9 @@ def test_stale_telemetry_holds_the_last_setpoint_and_the_flight_goes_on(tmp_path
     assert res.outcome is Outcome.COMPLETED, res.reason
     loop = res.metrics["flight"]["loop"]
     assert 5 <= loop["stale_ticks"] <= 20  # ~ (150 - 40) ms at 100 Hz
-    # stale ticks send the last setpoint again and are not logged as control ticks
-    assert len(res.log["t"]) + loop["stale_ticks"] == pytest.approx(150, abs=10)
+    # stale ticks send the last setpoint again and are not logged as control ticks; deadlines
+    # a busy machine made the loop skip are counted as misses, not flown
+    assert len(res.log["t"]) + loop["stale_ticks"] + loop["deadline_misses"] == pytest.approx(150, abs=10)
 
 
 def test_offboard_refusal_shows_the_autopilots_reason(tmp_path):
