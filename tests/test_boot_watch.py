@@ -101,3 +101,15 @@ def test_another_component_of_the_system_has_its_own_clock():
     assert w.feed(att(30_010), 0.02) and w.restart is None
     assert w.feed(att(3), 0.03) == [] and w.restart is not None
     assert w.feed(att(6, compid=100), 0.04) == []    # and nothing of the system after it
+
+
+def test_a_setpoint_echo_stamped_when_the_setpoint_was_made_is_not_a_restart():
+    # PX4 under body-rate setpoints: ATTITUDE_TARGET keeps the stamp of the last attitude
+    # setpoint before offboard, over a second behind the telemetry's clock
+    w = BootWatch(1)
+    stale = decoded(mavlink2.MAVLink_attitude_target_message(64_068, 128, [1, 0, 0, 0], 0, 0, 0, 0.5))
+    assert w.feed(att(65_164), 0.0)
+    assert w.feed(stale, 0.01) == [stale]
+    assert w.restart is None
+    assert w.feed(att(65_174), 0.02) and w.restart is None
+    assert w.feed(att(40), 0.03) == [] and w.restart is not None   # a real restart still is one

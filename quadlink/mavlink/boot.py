@@ -23,6 +23,10 @@ vehicle that stops streaming telemetry is not made to look silent.
 
 `time_boot_ms` is a uint32 of milliseconds and wraps after 49.7 days; a jump from the last
 ten minutes before the wrap to the first ten after it is the wrap, not a restart.
+
+Setpoint echoes (ATTITUDE_TARGET, POSITION_TARGET_*) are not clock samples: PX4 stamps them
+with the time the setpoint was last published, which under body-rate setpoints stays at the
+last attitude setpoint before offboard, seconds old. They are believed but not watched.
 """
 from __future__ import annotations
 
@@ -33,6 +37,8 @@ SILENCE_S = 0.25
 HOLD_MAX_S = 1.5
 _WRAP_MS = 1 << 32
 _WRAP_MARGIN_MS = 600_000
+# stamped with when the setpoint was made, not when the message was sent
+UNCLOCKED = frozenset({"ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT"})
 
 
 @dataclasses.dataclass(frozen=True, slots=True)
@@ -89,7 +95,7 @@ class BootWatch:
         silence = 0.0 if self._last_rx is None else now - self._last_rx
         self._last_rx = now
         t_ms = getattr(msg, "time_boot_ms", None)
-        if t_ms is None:
+        if t_ms is None or msg.get_type() in UNCLOCKED:
             return self._untimed(msg, now, silence)
         silence = 0.0 if self._last_timed is None else now - self._last_timed
         self._last_timed = now
