@@ -89,6 +89,17 @@ def add_parser(sub):
     p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly in real time even if the vehicle offers lockstep")
+    p.add_argument("--rate-loop-delay", type=float, default=None, metavar="S",
+                   help="the autopilot's rate loop as dead time [s] the latency compensation "
+                        "predicts over, besides the link's (default 0; measured: ArduCopter 4.7 "
+                        "SITL 0.03, PX4 1.15 SIH 0.06; docs/autopilots.md)")
+    p.add_argument("--rate-loop-tau", type=float, default=None, metavar="S",
+                   help="the autopilot's rate loop as a first-order lag [s] (default 0.02; "
+                        "measured: ArduCopter 4.7 SITL 0.015, PX4 1.15 SIH 0.05)")
+    p.add_argument("--learn-hover", action="store_true",
+                   help="learn the hover thrust in flight from the climb the collective gives, "
+                        "instead of believing the autopilot's parameter (MPC_THR_HOVER, "
+                        "MOT_THST_HOVER) throughout")
     p.add_argument("--max-error", type=float, default=5.0, metavar="M",
                    help="abort to hold and land (exit 7) when the tracking error exceeds this "
                         "(default 5 m, where a flight counts as diverged)")
@@ -140,6 +151,20 @@ def build_config(args, *, notice=None, status=None):
         signing_key = load_key(args.signing_key)
     log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
     check_output_dir(log_dir, "--log")  # the log opens before connecting: fail here, with exit 2
+    from dataclasses import replace
+    from quadlink.companion.hover import HoverLearnConfig
+    from quadlink.companion.predict import PredictConfig
+    pc = PredictConfig()
+    for opt, val, field in (("--rate-loop-delay", args.rate_loop_delay, "extra_s"),
+                            ("--rate-loop-tau", args.rate_loop_tau, "rate_tau_s")):
+        if val is not None:
+            if not (math.isfinite(val) and 0.0 <= val <= 0.5):
+                raise ConfigError(f"{opt}: {val!r} is not a time in [0, 0.5] s: give the autopilot's "
+                                  f"measured rate-loop {'dead time' if field == 'extra_s' else 'time constant'} "
+                                  f"in seconds (docs/autopilots.md)")
+            pc = replace(pc, **{field: val})
+    # never predict beyond the dead time told plus the link's own (at most the default again)
+    pc = replace(pc, max_horizon_s=pc.max_horizon_s + pc.extra_s)
     try:
         return FlyConfig(trajectory=traj, trajectory_name=traj_name, model=model, url=args.connect,
                          controller=args.controller, scenario=scn, setpoint=args.setpoint,
@@ -151,7 +176,8 @@ def build_config(args, *, notice=None, status=None):
                          switch=args.switch, gains_path=args.gains,
                          use_lockstep=not args.no_lockstep, allow_param_write=args.allow_param_write,
                          notice=notice, status=status,
-                         max_error_m=args.max_error)
+                         max_error_m=args.max_error, predict=pc,
+                         hover_learn=HoverLearnConfig(enabled=args.learn_hover))
     except ValueError as e:
         raise ConfigError(str(e)) from None
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from controllers.params import ModelParams
 
+from quadlink.companion.hover import HoverLearnConfig
 from quadlink.companion.outcome import Outcome
 from quadlink.companion.predict import PredictConfig
 from quadlink.companion.setpoints import SETPOINT_LEVELS
@@ -47,6 +48,8 @@ class FlyConfig:
     stale_periods: float = 4.0
     # Latency compensation (quadlink.companion.predict; docs/companion.md): real time only.
     predict: PredictConfig = field(default_factory=PredictConfig)
+    # The hover thrust learned in flight (quadlink.companion.hover; off: the autopilot's parameter)
+    hover_learn: HoverLearnConfig = field(default_factory=HoverLearnConfig)
     # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
     rate_limit_fallback_rad_s: float = math.radians(220.0)
     status: object | None = None  # callable(dict) ~4 times a second of wall time

@@ -84,7 +84,9 @@ def loop_stats(flight) -> dict:
                "predict_horizon_max_ms": 1e3 * flight.horizons.max if flight.horizons else None,
                "timesync_rtt_min_ms": (1e3 * flight.round_trip.fastest_s if flight.round_trip.count
                                        else None),
-               "rate_hz": flight.cfg.rate_hz})
+               "rate_hz": flight.cfg.rate_hz,
+               "hover_thrust": flight.encoder.thrust.hover_thrust if flight.encoder else None,
+               "hover_thrust_autopilot": flight.hover.hover0 if flight.hover is not None else None})
     if flight.lockstep and flight.lock_base is not None:
         wall = time.monotonic() - flight.mono0 - flight.lock_base
         st["sim_s"] = flight.lock_steps / flight.cfg.rate_hz
