@@ -100,6 +100,10 @@ def add_parser(sub):
                    help="learn the hover thrust in flight from the climb the collective gives, "
                         "instead of believing the autopilot's parameter (MPC_THR_HOVER, "
                         "MOT_THST_HOVER) throughout")
+    p.add_argument("--velocity-from-position", type=float, default=0.0, metavar="TAU",
+                   help="take the velocity's slow part (time constant TAU s) from the autopilot's "
+                        "position estimate, where its velocity estimate disagrees with it (PX4 "
+                        "SIH: TAU 1; default 0: off; docs/autopilots.md)")
     p.add_argument("--max-error", type=float, default=5.0, metavar="M",
                    help="abort to hold and land (exit 7) when the tracking error exceeds this "
                         "(default 5 m, where a flight counts as diverged)")
@@ -163,6 +167,10 @@ def build_config(args, *, notice=None, status=None):
                                   f"measured rate-loop {'dead time' if field == 'extra_s' else 'time constant'} "
                                   f"in seconds (docs/autopilots.md)")
             pc = replace(pc, **{field: val})
+    vfp = args.velocity_from_position
+    if not (math.isfinite(vfp) and 0.0 <= vfp <= 60.0):
+        raise ConfigError(f"--velocity-from-position: {vfp!r} is not a time constant in [0, 60] s "
+                          f"(0 turns it off)")
     # never predict beyond the dead time told plus the link's own (at most the default again)
     pc = replace(pc, max_horizon_s=pc.max_horizon_s + pc.extra_s)
     try:
@@ -177,7 +185,8 @@ def build_config(args, *, notice=None, status=None):
                          use_lockstep=not args.no_lockstep, allow_param_write=args.allow_param_write,
                          notice=notice, status=status,
                          max_error_m=args.max_error, predict=pc,
-                         hover_learn=HoverLearnConfig(enabled=args.learn_hover))
+                         hover_learn=HoverLearnConfig(enabled=args.learn_hover),
+                         velocity_from_position_s=vfp)
     except ValueError as e:
         raise ConfigError(str(e)) from None
 

@@ -50,6 +50,9 @@ class FlyConfig:
     predict: PredictConfig = field(default_factory=PredictConfig)
     # The hover thrust learned in flight (quadlink.companion.hover; off: the autopilot's parameter)
     hover_learn: HoverLearnConfig = field(default_factory=HoverLearnConfig)
+    # > 0: the velocity's slow part taken from the position over this time constant [s]
+    # (quadlink.companion.velocity; 0: the autopilot's velocity as it is)
+    velocity_from_position_s: float = 0.0
     # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
     rate_limit_fallback_rad_s: float = math.radians(220.0)
     status: object | None = None  # callable(dict) ~4 times a second of wall time

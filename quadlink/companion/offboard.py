@@ -48,6 +48,7 @@ from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, Se
                                           TorqueScale, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
 from quadlink.companion.timing import LoopTiming, Scheduler, SpinTuner, fine_timer_slack, wait_until
+from quadlink.companion.velocity import VelocityBlend
 from quadlink.mavlink.boot import BootWatch
 from quadlink.mavlink.link import Link, companion_heartbeat
 
@@ -104,6 +105,8 @@ class Flight:
         self.last_err: float | None = None  # the newest tracking error [m]
         self.encoder: SetpointEncoder | None = None
         self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
+        vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
+        self.vblend = VelocityBlend(vt) if vt > 0 else None
 
     # -------------------------------------------------------------- clocks
 
@@ -392,6 +395,9 @@ class Flight:
             self.stale_ticks += 1
         else:
             state = self.state_builder.build(tel.attitude, tel.position)
+            if self.vblend is not None:
+                vel = self.vblend.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, state.vel_w_m_s)
+                state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
             state_c = self._predicted(state, now)
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
             try:
