@@ -8,6 +8,10 @@ companion connects to:
     QUADLINK_ARDUCOPTER_SITL   e.g. /path/to/start_arducopter.sh    QUADLINK_ARDUCOPTER_URL (tcp:127.0.0.1:5760)
     QUADLINK_PX4_SITL          e.g. /path/to/start_px4.sh           QUADLINK_PX4_URL (udpin:127.0.0.1:14540)
 
+QUADLINK_SITL_CONTROLLERS (comma-separated, default absmc-ext) names the controllers flown,
+one whole mission each from a cold boot, with what the companion is told about each
+autopilot's loop as measured in docs/autopilots.md (the options in SITLS).
+
 Without the variable the test is skipped and says so. What is asserted, from the autopilot's
 own telemetry: exit 0 (completed, the autopilot's own disarm), the hold within 0.3 m of
 height and 0.5 m of position, touchdown at no more than 1 m/s (docs/autopilots.md).
@@ -28,9 +32,12 @@ from test_fly_support import ENV, REPO
 
 SITLS = {
     "arducopter": ("QUADLINK_ARDUCOPTER_SITL", "QUADLINK_ARDUCOPTER_URL", "tcp:127.0.0.1:5760",
-                   ["--allow-param-write"]),
-    "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540", []),
+                   ["--allow-param-write", "--learn-hover"]),
+    "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
+            ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
+             "--velocity-from-position", "1"]),
 }
+CONTROLLERS = [c.strip() for c in os.environ.get("QUADLINK_SITL_CONTROLLERS", "absmc-ext").split(",") if c.strip()]
 HOLD_ALT_M, HOLD_POS_M, TOUCHDOWN_M_S = 0.3, 0.5, 1.0
 FLIGHT_TIMEOUT_S = 400.0
 
@@ -56,8 +63,9 @@ def stop_sitl(proc) -> None:
 
 
 @pytest.mark.sitl
+@pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("name", sorted(SITLS))
-def test_whole_mission_against_sitl(name, tmp_path):
+def test_whole_mission_against_sitl(name, controller, tmp_path):
     var, url_var, url_default, extra = SITLS[name]
     command = os.environ.get(var)
     if not command:
@@ -68,6 +76,7 @@ def test_whole_mission_against_sitl(name, tmp_path):
     log_dir = tmp_path / "log"
     try:
         cmd = [sys.executable, "-m", "quadlink", "fly", "--connect", url, "--trajectory", "helix",
+               "--controller", controller,
                "--duration", "20", "--takeoff-alt", "2.0", "--hold", "3", "--connect-timeout", "60",
                "--preflight-timeout", "150", "--log", str(log_dir), "--json", *extra]
         run = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=REPO, timeout=FLIGHT_TIMEOUT_S)
@@ -81,9 +90,11 @@ def test_whole_mission_against_sitl(name, tmp_path):
     import numpy as np
     t_vehicle = np.genfromtxt(log_dir / "flight.csv", delimiter=",", names=True)["t_vehicle_s"]
     tl = hold_and_touchdown(log_dir / "flight.tlog", float(t_vehicle[-1]))
-    print(f"\n{name} SITL ({flight['autopilot']['profile']} {flight['autopilot']['version']}): "
+    loop = flight["loop"]
+    print(f"\n{name} SITL {controller} ({flight['autopilot']['profile']} {flight['autopilot']['version']}): "
           f"hold height error {tl['hold_alt_err_m']:.3f} m, position {tl['hold_pos_err_m']:.3f} m; "
-          f"touchdown {tl['touchdown_m_s']:.2f} m/s; steady RMS {1e3 * metrics['steady_rms_error_m']:.1f} mm")
+          f"touchdown {tl['touchdown_m_s']:.2f} m/s; steady RMS {1e3 * metrics['steady_rms_error_m']:.1f} mm; "
+          f"hover thrust {loop['hover_thrust']:.4f} (autopilot {loop['hover_thrust_autopilot']})")
     assert tl["hold_alt_err_m"] <= HOLD_ALT_M, tl
     assert tl["hold_pos_err_m"] <= HOLD_POS_M, tl
     assert tl["touchdown_m_s"] <= TOUCHDOWN_M_S, tl

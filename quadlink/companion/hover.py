@@ -23,6 +23,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+# Samples tilted more than ~25 deg are skipped: an attitude that swings that far says more
+# about the attitude loop than about the thrust (PX4 SIH at the paper's gains).
+COS_TILT_MIN = 0.9
+
 
 @dataclass(frozen=True)
 class HoverLearnConfig:
@@ -62,7 +66,7 @@ class HoverLearner:
         """One sample: the collective sent (normalised), cos(phi) cos(theta), the vertical
         velocity (up). Non-finite or out-of-range samples are skipped. Returns `hover`."""
         if not (math.isfinite(thrust_norm) and math.isfinite(cos_tilt) and math.isfinite(vz_up_m_s)
-                and 0.0 <= thrust_norm <= 1.0 and 0.5 <= cos_tilt <= 1.0 and abs(vz_up_m_s) < 20.0):
+                and 0.0 <= thrust_norm <= 1.0 and COS_TILT_MIN <= cos_tilt <= 1.0 and abs(vz_up_m_s) < 20.0):
             return self.hover
         if self._t is None:
             self._t0 = self._t = now

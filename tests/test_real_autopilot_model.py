@@ -1,0 +1,111 @@
+"""What the companion learns about a real autopilot's vehicle and loop (docs/autopilots.md):
+the hover thrust learned in flight (quadlink.companion.hover), the velocity made to agree with
+the position (quadlink.companion.velocity), and the options that tell the latency
+compensation the autopilot's rate loop. Sans-I/O: samples and `now` in."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from quadlink.companion.hover import HoverLearnConfig, HoverLearner
+from quadlink.companion.velocity import VelocityBlend
+
+G = 9.81
+
+
+def fly_vertical(true_hover, said_hover, seconds=20.0, dt=0.01, cfg=None):
+    """A point mass whose collective T gives a_z = g (T cos / true_hover - 1), held near a
+    height by a PD law that believes `learner.hover` (as the companion's scaling does)."""
+    lr = HoverLearner(said_hover, G, cfg or HoverLearnConfig(enabled=True))
+    z = vz = 0.0
+    t = 0.0
+    while t < seconds:
+        a_cmd = -2.0 * z - 3.0 * vz
+        T = lr.hover * (1.0 + a_cmd / G)
+        lr.update(t, T, 1.0, vz)
+        az = G * (T / true_hover - 1.0)
+        vz += az * dt
+        z += vz * dt
+        t += dt
+    return lr, z
+
+
+def test_the_hover_thrust_is_learned_from_the_climb_it_gives():
+    # ArduCopter 4.7 SITL: MOT_THST_HOVER says 0.39, the vehicle hovers at 0.365
+    lr, z = fly_vertical(0.365, 0.39)
+    assert lr.hover == pytest.approx(0.365, abs=0.002)
+    assert abs(z) < 0.005 and not lr.clamped
+
+
+def test_believing_the_parameter_leaves_the_height_offset_the_learner_removes():
+    cfg = HoverLearnConfig(enabled=True, warmup_s=1e9)  # never believes what it measures
+    lr, z = fly_vertical(0.365, 0.39, cfg=cfg)
+    assert lr.hover == 0.39 and z > 0.1  # the vehicle sits above the reference (a0 a1 = 2: 0.33 m)
+
+
+def test_a_learner_that_disagrees_too_much_is_kept_within_its_bound():
+    lr, _ = fly_vertical(0.8, 0.4, seconds=10.0)
+    assert lr.clamped and lr.hover == pytest.approx(0.4 * 1.3)
+
+
+def test_non_finite_and_steeply_tilted_samples_are_skipped():
+    lr = HoverLearner(0.5, G, HoverLearnConfig(enabled=True, warmup_s=0.01))
+    lr.update(0.0, 0.5, 1.0, 0.0)
+    for k, sample in enumerate([(math.nan, 1.0, 0.0), (0.5, 1.0, math.inf), (0.9, 0.5, 0.0), (1.5, 1.0, 0.0)]):
+        assert lr.update(0.01 * (k + 1), *sample) == 0.5
+    with pytest.raises(ValueError, match="hover thrust"):
+        HoverLearner(1.2, G, HoverLearnConfig())
+    with pytest.raises(ValueError, match="tau_s"):
+        HoverLearnConfig(tau_s=0.0)
+
+
+def test_a_velocity_that_disagrees_with_the_position_takes_its_slow_part_from_it():
+    # moving at 0.5 m/s in x while the estimate's velocity says 0.2 m/s (PX4 SIH-like bias)
+    vb = VelocityBlend(1.0)
+    out = None
+    for k in range(1, 1001):
+        t = 0.03 * k
+        out = vb.update(t, (0.5 * t, 0.0, 0.0), (0.2, 0.0, 0.0))
+    assert out[0] == pytest.approx(0.5, abs=0.01) and out[1:] == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_the_blend_uses_the_autopilot_clock_and_ignores_repeats_and_gaps():
+    vb = VelocityBlend(1.0)
+    vb.update(1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    # the same sample again (a repeated message), then one from before it (reordered)
+    assert vb.update(1.0, (5.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == (0.0, 0.0, 0.0)
+    assert vb.update(0.9, (9.0, 0.0, 0.0), (0.0, 0.0, 0.0)) == (0.0, 0.0, 0.0)
+    assert vb.update(float("nan"), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)) == (1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="tau"):
+        VelocityBlend(0.0)
+
+
+def parse(*argv):
+    import argparse
+    from quadlink.cli import fly
+    p = argparse.ArgumentParser()
+    fly.add_parser(p.add_subparsers())
+    return p.parse_args(["fly", *argv])
+
+
+def test_the_options_reach_the_flight_config(tmp_path):
+    from quadlink.cli.fly import build_config
+    cfg = build_config(parse("--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05", "--learn-hover",
+                             "--velocity-from-position", "1", "--log", str(tmp_path / "log")))
+    assert cfg.predict.extra_s == 0.06 and cfg.predict.rate_tau_s == 0.05
+    assert cfg.predict.max_horizon_s == pytest.approx(0.16)
+    assert cfg.hover_learn.enabled and cfg.velocity_from_position_s == 1.0
+    plain = build_config(parse("--log", str(tmp_path / "log2")))
+    assert plain.predict.extra_s == 0.0 and not plain.hover_learn.enabled
+    assert plain.velocity_from_position_s == 0.0
+
+
+@pytest.mark.parametrize("argv, names", [(("--rate-loop-delay", "2"), "--rate-loop-delay"),
+                                         (("--rate-loop-tau", "nan"), "--rate-loop-tau"),
+                                         (("--velocity-from-position", "-1"), "--velocity-from-position")])
+def test_bad_loop_options_are_refused_naming_the_option(argv, names, tmp_path):
+    from quadlink.base.config import ConfigError
+    from quadlink.cli.fly import build_config
+    with pytest.raises(ConfigError, match=names):
+        build_config(parse(*argv, "--log", str(tmp_path / "log")))
