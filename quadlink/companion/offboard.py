@@ -37,7 +37,7 @@ from quadlink.companion.actions import Finished, Notice, Send, SetpointMode, Sta
 from quadlink.companion.connection import connect_autopilot, mission_for, warn_if_signed
 from quadlink.companion.flightlog import CSV_NAME, TLOG_NAME, FlightCsv, TlogWriter
 from quadlink.companion.flyconfig import RATE_MAX_HZ, RATE_MIN_HZ, FlightResult, FlyConfig
-from quadlink.companion.hover import HoverLearner
+from quadlink.companion.hover import HoverLearner, learn_hover
 from quadlink.companion.interrupts import Interrupts
 from quadlink.companion.lockstep import probe_lockstep, run_lockstep, switch_off_unused_streams
 from quadlink.companion.mission import Mission
@@ -417,7 +417,7 @@ class Flight:
                 self.nonfinite_run += 1
                 held = True
         if sent is not None and self.hover is not None:
-            self._learn_hover(now, cmd, state)
+            learn_hover(self.hover, self.encoder, self.cfg.model, now, cmd, state)
         if sent is not None:
             self.nonfinite_run = 0
             self.last_safe = sent
@@ -439,18 +439,6 @@ class Flight:
                                            f"--max-error {self.cfg.max_error_m:g} m: aborting to hold and land"))
         self.last_state = state or self.last_state
         return msg
-
-    def _learn_hover(self, now: float, cmd, state: State) -> None:
-        """The collective the autopilot was given (the encoder undoes any angle boost) against
-        the climb it gave; the next setpoints are scaled by what was learned."""
-        enc, h = self.encoder, self.hover
-        t = min(1.0, max(0.0, cmd.thrust_n / enc.thrust.thrust_max_n))
-        phi, theta = state.euler_rad[0], state.euler_rad[1]
-        before = h.hover
-        hover = h.update(now, t, math.cos(phi) * math.cos(theta), state.vel_w_m_s[2])
-        if hover != before:
-            m = self.cfg.model
-            enc.thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover, hover)
 
     def _predicted(self, state: State, now: float) -> State:
         """The state when this tick's setpoint acts (quadlink.companion.predict); real time only."""
