@@ -92,3 +92,16 @@ class HoverLearner:
         self.clamped = not (lo <= h <= hi)
         self.hover = min(hi, max(lo, h))
         return self.hover
+
+
+def learn_hover(learner: HoverLearner, encoder, model, now: float, cmd, state) -> None:
+    """One control tick: the collective the autopilot was given (the encoder undoes any angle
+    boost, so it is the law's) against the climb it gave; the encoder's thrust scale follows
+    what was learned."""
+    from quadlink.companion.setpoints import ThrustScale
+    t = min(1.0, max(0.0, cmd.thrust_n / encoder.thrust.thrust_max_n))
+    phi, theta = state.euler_rad[0], state.euler_rad[1]
+    before = learner.hover
+    hover = learner.update(now, t, math.cos(phi) * math.cos(theta), state.vel_w_m_s[2])
+    if hover != before:
+        encoder.thrust = ThrustScale(model.mass_kg * model.g_m_s2 / hover, hover)
