@@ -32,12 +32,14 @@ from test_fly_support import ENV, REPO
 
 SITLS = {
     "arducopter": ("QUADLINK_ARDUCOPTER_SITL", "QUADLINK_ARDUCOPTER_URL", "tcp:127.0.0.1:5760",
-                   ["--allow-param-write", "--learn-hover", "--rate-loop-delay", "0.03",
-                    "--rate-loop-tau", "0.015"]),
+                   ["--allow-param-write", "--learn-hover"]),
     "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
             ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
              "--velocity-from-position", "1"]),
 }
+# Measured on ArduCopter 4.7 SITL: telling the predictor the rate loop (30 ms + 15 ms) ends
+# bsc's roll limit cycle but costs absmc-ext and pid (docs/autopilots.md)
+PER_CONTROLLER = {("arducopter", "bsc"): ["--rate-loop-delay", "0.03", "--rate-loop-tau", "0.015"]}
 CONTROLLERS = [c.strip() for c in os.environ.get("QUADLINK_SITL_CONTROLLERS", "absmc-ext").split(",") if c.strip()]
 HOLD_ALT_M, HOLD_POS_M, TOUCHDOWN_M_S = 0.3, 0.5, 1.0
 FLIGHT_TIMEOUT_S = 400.0
@@ -79,7 +81,8 @@ def test_whole_mission_against_sitl(name, controller, tmp_path):
         cmd = [sys.executable, "-m", "quadlink", "fly", "--connect", url, "--trajectory", "helix",
                "--controller", controller,
                "--duration", "20", "--takeoff-alt", "2.0", "--hold", "3", "--connect-timeout", "60",
-               "--preflight-timeout", "150", "--log", str(log_dir), "--json", *extra]
+               "--preflight-timeout", "150", "--log", str(log_dir), "--json", *extra,
+               *PER_CONTROLLER.get((name, controller), [])]
         run = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=REPO, timeout=FLIGHT_TIMEOUT_S)
     finally:
         stop_sitl(sitl)
