@@ -92,9 +92,10 @@ def parse(*argv):
 def test_the_options_reach_the_flight_config(tmp_path):
     from quadlink.cli.fly import build_config
     cfg = build_config(parse("--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05", "--learn-hover",
-                             "--velocity-from-position", "1", "--log", str(tmp_path / "log")))
+                             "--velocity-from-position", "1", "--position-delay", "0.1",
+                             "--log", str(tmp_path / "log")))
     assert cfg.predict.extra_s == 0.06 and cfg.predict.rate_tau_s == 0.05
-    assert cfg.predict.max_horizon_s == pytest.approx(0.16)
+    assert cfg.predict.max_horizon_s == pytest.approx(0.16) and cfg.predict.position_extra_s == 0.1
     assert cfg.hover_learn.enabled and cfg.velocity_from_position_s == 1.0
     plain = build_config(parse("--log", str(tmp_path / "log2")))
     assert plain.predict.extra_s == 0.0 and not plain.hover_learn.enabled
@@ -103,7 +104,8 @@ def test_the_options_reach_the_flight_config(tmp_path):
 
 @pytest.mark.parametrize("argv, names", [(("--rate-loop-delay", "2"), "--rate-loop-delay"),
                                          (("--rate-loop-tau", "nan"), "--rate-loop-tau"),
-                                         (("--velocity-from-position", "-1"), "--velocity-from-position")])
+                                         (("--velocity-from-position", "-1"), "--velocity-from-position"),
+                                         (("--position-delay", "-0.1"), "--position-delay")])
 def test_bad_loop_options_are_refused_naming_the_option(argv, names, tmp_path):
     from quadlink.base.config import ConfigError
     from quadlink.cli.fly import build_config

@@ -96,6 +96,9 @@ def add_parser(sub):
     p.add_argument("--rate-loop-tau", type=float, default=None, metavar="S",
                    help="the autopilot's rate loop as a first-order lag [s] (default 0.02; "
                         "measured: ArduCopter 4.7 SITL 0.015, PX4 1.15 SIH 0.05)")
+    p.add_argument("--position-delay", type=float, default=None, metavar="S",
+                   help="the autopilot's position estimate's own delay [s]: the position and "
+                        "velocity are predicted this much further (default 0)")
     p.add_argument("--learn-hover", action="store_true",
                    help="learn the hover thrust in flight from the climb the collective gives, "
                         "instead of believing the autopilot's parameter (MPC_THR_HOVER, "
@@ -160,11 +163,12 @@ def build_config(args, *, notice=None, status=None):
     from quadlink.companion.predict import PredictConfig
     pc = PredictConfig()
     for opt, val, field in (("--rate-loop-delay", args.rate_loop_delay, "extra_s"),
-                            ("--rate-loop-tau", args.rate_loop_tau, "rate_tau_s")):
+                            ("--rate-loop-tau", args.rate_loop_tau, "rate_tau_s"),
+                            ("--position-delay", args.position_delay, "position_extra_s")):
         if val is not None:
             if not (math.isfinite(val) and 0.0 <= val <= 0.5):
                 raise ConfigError(f"{opt}: {val!r} is not a time in [0, 0.5] s: give the autopilot's "
-                                  f"measured rate-loop {'dead time' if field == 'extra_s' else 'time constant'} "
+                                  f"measured {'time constant' if field == 'rate_tau_s' else 'delay'} "
                                   f"in seconds (docs/autopilots.md)")
             pc = replace(pc, **{field: val})
     vfp = args.velocity_from_position

@@ -451,7 +451,7 @@ class Flight:
         h_att = co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip
         h_pos = co.age(tel.position.time_boot_ms / 1000.0, now) + trip
         h_att = min(h_att, pc.max_horizon_s)
-        h_pos = min(h_pos, pc.max_horizon_s)
+        h_pos = min(h_pos, pc.max_horizon_s) + pc.position_extra_s
         self.horizons.add(h_att)
         a = tel.attitude
         rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))

@@ -43,6 +43,7 @@ class PredictConfig:
     rate_tau_s: float = 0.02       # the autopilot's rate loop as a first-order lag [s]
     step_s: float = 0.005          # largest integration step [s]
     extra_s: float = 0.0           # added to every horizon (a known fixed latency) [s]
+    position_extra_s: float = 0.0  # added to the position's horizon only (its estimate's delay) [s]
     timesync_hz: float = 10.0      # TIMESYNC requests for the round trip (0: none) [Hz]
     rtt_window_s: float = 10.0     # fastest-round-trip window [s]
 
