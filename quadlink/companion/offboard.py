@@ -37,6 +37,7 @@ from quadlink.companion.actions import Finished, Notice, Send, SetpointMode, Sta
 from quadlink.companion.connection import connect_autopilot, mission_for, warn_if_signed
 from quadlink.companion.flightlog import CSV_NAME, TLOG_NAME, FlightCsv, TlogWriter
 from quadlink.companion.flyconfig import RATE_MAX_HZ, RATE_MIN_HZ, FlightResult, FlyConfig
+from quadlink.companion.hover import HoverLearner, learn_hover
 from quadlink.companion.interrupts import Interrupts
 from quadlink.companion.lockstep import probe_lockstep, run_lockstep, switch_off_unused_streams
 from quadlink.companion.mission import Mission
@@ -47,6 +48,7 @@ from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, Se
                                           TorqueScale, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
 from quadlink.companion.timing import LoopTiming, Scheduler, SpinTuner, fine_timer_slack, wait_until
+from quadlink.companion.velocity import VelocityBlend
 from quadlink.mavlink.boot import BootWatch
 from quadlink.mavlink.link import Link, companion_heartbeat
 
@@ -102,6 +104,9 @@ class Flight:
         self.wall_ticks: Intervals | None = None  # the lockstep loop's wall-clock steps
         self.last_err: float | None = None  # the newest tracking error [m]
         self.encoder: SetpointEncoder | None = None
+        self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
+        vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
+        self.vblend = VelocityBlend(vt) if vt > 0 else None
 
     # -------------------------------------------------------------- clocks
 
@@ -264,6 +269,8 @@ class Flight:
         s = setup_loop(ms, self.cfg, self.say, self._ms)
         self.encoder, self.thrust, self.loss_s = s.encoder, s.thrust, s.loss_s
         self._clock_msg, self.stale_s = s.clock_msg, s.stale_s
+        if self.cfg.hover_learn.enabled:
+            self.hover = HoverLearner(s.thrust.hover_thrust, self.cfg.model.g_m_s2, self.cfg.hover_learn)
         if ms.lockstep is None:
             ms.lockstep = probe_lockstep(self)
         if ms.lockstep and not ms.lockstep_rate_ok:
@@ -388,6 +395,9 @@ class Flight:
             self.stale_ticks += 1
         else:
             state = self.state_builder.build(tel.attitude, tel.position)
+            if self.vblend is not None:
+                vel = self.vblend.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, state.vel_w_m_s)
+                state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
             state_c = self._predicted(state, now)
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
             try:
@@ -406,6 +416,8 @@ class Flight:
                     self.say(f"{e}: holding the last safe setpoint", "warn")
                 self.nonfinite_run += 1
                 held = True
+        if sent is not None and self.hover is not None:
+            learn_hover(self.hover, self.encoder, self.cfg.model, now, cmd, state)
         if sent is not None:
             self.nonfinite_run = 0
             self.last_safe = sent
@@ -439,7 +451,7 @@ class Flight:
         h_att = co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip
         h_pos = co.age(tel.position.time_boot_ms / 1000.0, now) + trip
         h_att = min(h_att, pc.max_horizon_s)
-        h_pos = min(h_pos, pc.max_horizon_s)
+        h_pos = min(h_pos, pc.max_horizon_s) + pc.position_extra_s
         self.horizons.add(h_att)
         a = tel.attitude
         rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
