@@ -27,8 +27,9 @@ A rate or attitude demand may carry a climb rate instead of a thrust (ArduCopter
 angle control, mode_guided.cpp angle_control_run): the vertical loop then integrates an
 altitude target from the climb rate and closes it through PositionControl's z axis, and the
 collective is its vertical thrust divided by cos(tilt) (ArduPilot's angle boost).
-All loops run at the vehicle's control rate (250 Hz: every 4th 1 kHz physics step); the rate
-PID and the derivative filters are compiled (sim_bridge.inner_kernel).
+All loops run at the vehicle's control rate (250 Hz: every 4th 1 kHz physics step); their
+arithmetic (rate PID, attitude and position loops, quaternions, derivative filters) is
+compiled once, in sim_bridge.inner_kernel, and the classes here hold gains and memory.
 """
 from __future__ import annotations
 
@@ -165,110 +166,26 @@ class InnerStatus:
 
 
 # --------------------------------------------------------------------------- quaternions
+# Compiled (sim_bridge.inner_kernel); callable from Python with float tuples.
 
-def q_mul(a: Quat, b: Quat) -> Quat:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
-
-
-def q_conj(q: Quat) -> Quat:
-    return (q[0], -q[1], -q[2], -q[3])
-
-
-def q_normalized(q: Quat) -> Quat:
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+q_mul = IK.q_mul
+q_conj = IK.q_conj
+q_normalized = IK.q_normalized
+q_canonical = IK.q_canonical  # the representative with w >= 0 (q and -q: the same rotation)
+q_dcm_z = IK.q_dcm_z  # body z expressed in the world frame
+q_from_two_vectors = IK.q_from_two_vectors
+q_from_dcm_columns = IK.q_from_dcm_columns
+q_rotate_inverse = IK.q_rotate_inverse  # a world vector expressed in the body frame
+body_z_yaw_to_quat = IK.body_z_yaw_to_quat  # PX4 bodyzToAttitude, NWU
 
 
-def q_canonical(q: Quat) -> Quat:
-    """The representative with w >= 0 (q and -q are the same rotation)."""
-    for c in q:
-        if c != 0.0:
-            return q if c > 0.0 else (-q[0], -q[1], -q[2], -q[3])
-    return q
+def _f3(v) -> Vec3:
+    """A float 3-tuple (one compiled variant, whatever numbers a demand carried)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def q_dcm_z(q: Quat) -> Vec3:
-    """Third column of the rotation matrix: body z expressed in the world frame."""
-    w, x, y, z = q
-    return (2.0 * (w * y + x * z), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z)
-
-
-def q_from_two_vectors(src: Vec3, dst: Vec3) -> Quat:
-    """Shortest rotation taking direction src to direction dst (PX4 matrix::Quaternion)."""
-    cx = src[1] * dst[2] - src[2] * dst[1]
-    cy = src[2] * dst[0] - src[0] * dst[2]
-    cz = src[0] * dst[1] - src[1] * dst[0]
-    dot = src[0] * dst[0] + src[1] * dst[1] + src[2] * dst[2]
-    if math.sqrt(cx * cx + cy * cy + cz * cz) < 1e-5 and dot < 0.0:
-        a = (abs(src[0]), abs(src[1]), abs(src[2]))
-        if a[0] < a[1]:
-            axis = (1.0, 0.0, 0.0) if a[0] < a[2] else (0.0, 0.0, 1.0)
-        else:
-            axis = (0.0, 1.0, 0.0) if a[1] < a[2] else (0.0, 0.0, 1.0)
-        cx = src[1] * axis[2] - src[2] * axis[1]
-        cy = src[2] * axis[0] - src[0] * axis[2]
-        cz = src[0] * axis[1] - src[1] * axis[0]
-        w = 0.0
-    else:
-        n2s = src[0] ** 2 + src[1] ** 2 + src[2] ** 2
-        n2d = dst[0] ** 2 + dst[1] ** 2 + dst[2] ** 2
-        w = dot + math.sqrt(n2s * n2d)
-    return q_normalized((w, cx, cy, cz))
-
-
-def q_from_dcm_columns(bx: Vec3, by: Vec3, bz: Vec3) -> Quat:
-    """Quaternion of the rotation whose matrix has columns bx, by, bz (Shepperd)."""
-    r00, r10, r20 = bx
-    r01, r11, r21 = by
-    r02, r12, r22 = bz
-    tr = r00 + r11 + r22
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        q = (0.25 * s, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s)
-    elif r00 > r11 and r00 > r22:
-        s = math.sqrt(1.0 + r00 - r11 - r22) * 2.0
-        q = ((r21 - r12) / s, 0.25 * s, (r01 + r10) / s, (r02 + r20) / s)
-    elif r11 > r22:
-        s = math.sqrt(1.0 + r11 - r00 - r22) * 2.0
-        q = ((r02 - r20) / s, (r01 + r10) / s, 0.25 * s, (r12 + r21) / s)
-    else:
-        s = math.sqrt(1.0 + r22 - r00 - r11) * 2.0
-        q = ((r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s)
-    return q_canonical(q_normalized(q))
-
-
-def q_rotate_inverse(q: Quat, v: Vec3) -> Vec3:
-    """q^-1 v q: a world vector expressed in the body frame."""
-    r = q_mul(q_mul(q_conj(q), (0.0, v[0], v[1], v[2])), q)
-    return (r[1], r[2], r[3])
-
-
-def body_z_yaw_to_quat(body_z: Vec3, yaw: float) -> Quat:
-    """Attitude with body z (up) along `body_z` and heading `yaw` (PX4 bodyzToAttitude, NWU)."""
-    n = math.sqrt(body_z[0] ** 2 + body_z[1] ** 2 + body_z[2] ** 2)
-    if not n > 1e-9:
-        body_z = (0.0, 0.0, 1.0)
-    else:
-        body_z = (body_z[0] / n, body_z[1] / n, body_z[2] / n)
-    yc = (-math.sin(yaw), math.cos(yaw), 0.0)
-    bx = (yc[1] * body_z[2] - yc[2] * body_z[1],
-          yc[2] * body_z[0] - yc[0] * body_z[2],
-          yc[0] * body_z[1] - yc[1] * body_z[0])
-    if body_z[2] < 0.0:
-        bx = (-bx[0], -bx[1], -bx[2])  # keep the nose forward while inverted
-    if abs(body_z[2]) < 1e-6:
-        bx = (0.0, 0.0, 1.0)  # thrust horizontal: heading undefined
-    nb = math.sqrt(bx[0] ** 2 + bx[1] ** 2 + bx[2] ** 2)
-    bx = (bx[0] / nb, bx[1] / nb, bx[2] / nb)
-    by = (body_z[1] * bx[2] - body_z[2] * bx[1],
-          body_z[2] * bx[0] - body_z[0] * bx[2],
-          body_z[0] * bx[1] - body_z[1] * bx[0])
-    return q_from_dcm_columns(bx, by, body_z)
+def _f4(v) -> Quat:
+    return (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
@@ -303,125 +220,75 @@ class RateControl:
 
 
 class AttitudeControl:
-    """Quaternion attitude P with reduced-attitude yaw weighting (PX4 AttitudeControl)."""
+    """Quaternion attitude P with reduced-attitude yaw weighting (PX4 AttitudeControl; the
+    arithmetic is `inner_kernel.attitude_control`, compiled)."""
 
     def __init__(self):
-        self.p = (6.5, 6.5, 2.8)
-        self.yaw_weight = 0.4
-        self.rate_limit = (math.radians(220.0),) * 3
+        self._g = np.zeros(IK.N_AG)
+        self.set_gains((6.5, 6.5, 2.8), 0.4, (math.radians(220.0),) * 3)
 
     def set_gains(self, p: Vec3, yaw_weight: float, rate_limit: Vec3) -> None:
         self.p, self.rate_limit = p, rate_limit
         self.yaw_weight = yaw_weight if p[2] > 0.0 else 0.0
+        self._g[:] = (*p, self.yaw_weight, *rate_limit)
 
     def update(self, q: Quat, qd: Quat, yawspeed_ff: float) -> Vec3:
-        ez = q_dcm_z(q)
-        ezd = q_dcm_z(qd)
-        qd_red = q_from_two_vectors(ez, ezd)
-        if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
-            qd_red = qd
-        else:
-            qd_red = q_mul(qd_red, q)
-        q_mix = q_canonical(q_mul(q_conj(qd_red), qd))
-        w0 = _clamp(q_mix[0], -1.0, 1.0)
-        w3 = _clamp(q_mix[3], -1.0, 1.0)
-        yw = self.yaw_weight
-        qd = q_mul(qd_red, (math.cos(yw * math.acos(w0)), 0.0, 0.0, math.sin(yw * math.asin(w3))))
-        qe = q_canonical(q_mul(q_conj(q), qd))
-        rate = [2.0 * qe[1] * self.p[0], 2.0 * qe[2] * self.p[1], 2.0 * qe[3] * self.p[2]]
-        if math.isfinite(yawspeed_ff) and yawspeed_ff != 0.0:
-            zb = q_rotate_inverse(q, (0.0, 0.0, 1.0))
-            for k in range(3):
-                rate[k] += zb[k] * yawspeed_ff
-        return tuple(_clamp(rate[k], -self.rate_limit[k], self.rate_limit[k]) for k in range(3))
+        return IK.attitude_control(_f4(q), _f4(qd), float(yawspeed_ff), self._g)
 
 
 class PositionControl:
-    """Position P -> velocity PID -> thrust vector, NWU, normalized thrust (PX4 PositionControl)."""
+    """Position P -> velocity PID -> thrust vector, NWU, normalized thrust (PX4 PositionControl;
+    the arithmetic is `inner_kernel.position_control`, compiled)."""
 
     def __init__(self, hover_thrust: float, g: float):
         self.hover = hover_thrust
         self.g = g
+        self._mem = np.zeros(IK.N_PM)  # integrator, last setpoints (inner_kernel.PM_*)
         self.set_gains(InnerGains())
         self.reset()
 
     def set_gains(self, gn: InnerGains) -> None:
-        self.pos_p = (gn.mpc_xy_p, gn.mpc_xy_p, gn.mpc_z_p)
-        self.vel_p = (gn.mpc_xy_vel_p_acc, gn.mpc_xy_vel_p_acc, gn.mpc_z_vel_p_acc)
-        self.vel_i = (gn.mpc_xy_vel_i_acc, gn.mpc_xy_vel_i_acc, gn.mpc_z_vel_i_acc)
-        self.vel_d = (gn.mpc_xy_vel_d_acc, gn.mpc_xy_vel_d_acc, gn.mpc_z_vel_d_acc)
-        self.vel_xy_max = gn.mpc_xy_vel_max
-        self.vel_up_max = gn.mpc_z_vel_max_up
-        self.vel_dn_max = gn.mpc_z_vel_max_dn
-        self.tilt_max = math.radians(gn.mpc_tiltmax_air)
         self.thr_min = gn.mpc_thr_min
         self.thr_max = gn.mpc_thr_max
-        self.thr_xy_marg = gn.mpc_thr_xy_marg
+        g = np.empty(IK.N_PG)
+        g[IK.PG_POS_P:IK.PG_POS_P + 3] = (gn.mpc_xy_p, gn.mpc_xy_p, gn.mpc_z_p)
+        g[IK.PG_VEL_P:IK.PG_VEL_P + 3] = (gn.mpc_xy_vel_p_acc, gn.mpc_xy_vel_p_acc, gn.mpc_z_vel_p_acc)
+        g[IK.PG_VEL_I:IK.PG_VEL_I + 3] = (gn.mpc_xy_vel_i_acc, gn.mpc_xy_vel_i_acc, gn.mpc_z_vel_i_acc)
+        g[IK.PG_VEL_D:IK.PG_VEL_D + 3] = (gn.mpc_xy_vel_d_acc, gn.mpc_xy_vel_d_acc, gn.mpc_z_vel_d_acc)
+        g[IK.PG_VEL_XY_MAX] = gn.mpc_xy_vel_max
+        g[IK.PG_VEL_UP_MAX] = gn.mpc_z_vel_max_up
+        g[IK.PG_VEL_DN_MAX] = gn.mpc_z_vel_max_dn
+        g[IK.PG_TILT_MAX] = math.radians(gn.mpc_tiltmax_air)
+        g[IK.PG_THR_MIN] = gn.mpc_thr_min
+        g[IK.PG_THR_MAX] = gn.mpc_thr_max
+        g[IK.PG_THR_XY_MARG] = gn.mpc_thr_xy_marg
+        g[IK.PG_HOVER] = self.hover
+        g[IK.PG_G] = self.g
+        self._g = g
 
     def reset(self) -> None:
-        self.vel_int = [0.0, 0.0, 0.0]
-        self.vel_sp = NAN3
-        self.acc_sp = ZERO3
+        self._mem[:] = 0.0
+        self._mem[IK.PM_VEL_SP:IK.PM_VEL_SP + 3] = NAN
+
+    @property
+    def vel_int(self) -> np.ndarray:
+        """The velocity integrator [m/s^2], NWU (a view: writes reach the loop)."""
+        return self._mem[IK.PM_VEL_INT:IK.PM_VEL_INT + 3]
+
+    vel_sp = property(lambda self: tuple(self._mem[IK.PM_VEL_SP:IK.PM_VEL_SP + 3].tolist()))
+    acc_sp = property(lambda self: tuple(self._mem[IK.PM_ACC_SP:IK.PM_ACC_SP + 3].tolist()))
 
     def update(self, pos: Vec3, vel: Vec3, vel_dot: Vec3, d: PositionDemand, dt: float) -> Vec3:
         """Returns the normalized thrust vector in NWU (its norm is the collective thrust)."""
-        # position P -> velocity setpoint (NaN where neither position nor velocity is set)
-        vel_sp = list(d.vel_nwu_m_s)
-        for k in range(3):
-            if not math.isnan(d.pos_nwu_m[k]):
-                vp = (d.pos_nwu_m[k] - pos[k]) * self.pos_p[k]
-                vel_sp[k] = vp if math.isnan(vel_sp[k]) else vel_sp[k] + vp
-        if not (math.isnan(vel_sp[0]) or math.isnan(vel_sp[1])):
-            n = math.hypot(vel_sp[0], vel_sp[1])
-            if n > self.vel_xy_max:
-                vel_sp[0] *= self.vel_xy_max / n
-                vel_sp[1] *= self.vel_xy_max / n
-        up = d.vel_up_max_m_s if math.isfinite(d.vel_up_max_m_s) else self.vel_up_max
-        dn = d.vel_dn_max_m_s if math.isfinite(d.vel_dn_max_m_s) else self.vel_dn_max
-        if not math.isnan(vel_sp[2]):
-            vel_sp[2] = _clamp(vel_sp[2], -dn, up)
-        # velocity PID -> acceleration setpoint (adds to the acceleration feed-forward)
-        self.vel_int[2] = _clamp(self.vel_int[2], -self.g, self.g)
-        vel_err = [0.0, 0.0, 0.0]
-        acc_sp = [0.0 if math.isnan(a) else a for a in d.acc_nwu_m_s2]
-        for k in range(3):
-            if not math.isnan(vel_sp[k]):
-                vel_err[k] = vel_sp[k] - vel[k]
-                acc_sp[k] += self.vel_p[k] * vel_err[k] + self.vel_int[k] - self.vel_d[k] * vel_dot[k]
-        # acceleration -> thrust (horizontal/vertical decoupled, as MPC_ACC_DECOUPLE=1)
-        bz = (acc_sp[0], acc_sp[1], self.g)
-        n = math.sqrt(bz[0] ** 2 + bz[1] ** 2 + bz[2] ** 2)
-        bz = (bz[0] / n, bz[1] / n, bz[2] / n)
-        bz = _limit_tilt(bz, self.tilt_max)
-        thr_z = (acc_sp[2] + self.g) * (self.hover / self.g)
-        collective = max(thr_z / bz[2], self.thr_min)
-        thr = [bz[0] * collective, bz[1] * collective, bz[2] * collective]
-        # vertical anti-windup
-        if (thr[2] <= self.thr_min and vel_err[2] <= 0.0) or (thr[2] >= self.thr_max and vel_err[2] >= 0.0):
-            vel_err[2] = 0.0
-        # prioritise vertical thrust, keep a horizontal margin
-        xy = math.hypot(thr[0], thr[1])
-        alloc_xy = min(xy, self.thr_xy_marg)
-        thr[2] = min(thr[2], math.sqrt(max(0.0, self.thr_max ** 2 - alloc_xy ** 2)))
-        xy_max_sq = self.thr_max ** 2 - thr[2] ** 2
-        xy_max = math.sqrt(xy_max_sq) if xy_max_sq > 0.0 else 0.0
-        if xy > xy_max:
-            thr[0] *= xy_max / xy
-            thr[1] *= xy_max / xy
-        # horizontal tracking anti-windup (Rundqwist)
-        scale = self.g / self.hover
-        prod = (thr[0] * scale, thr[1] * scale)
-        if self.vel_p[0] > 0.0:
-            arw = 2.0 / self.vel_p[0]
-            if acc_sp[0] ** 2 + acc_sp[1] ** 2 > prod[0] ** 2 + prod[1] ** 2:
-                vel_err[0] -= arw * (acc_sp[0] - prod[0])
-                vel_err[1] -= arw * (acc_sp[1] - prod[1])
-        for k in range(3):
-            if not math.isnan(vel_sp[k]):
-                self.vel_int[k] += vel_err[k] * self.vel_i[k] * dt
-        self.vel_sp = tuple(vel_sp)
-        self.acc_sp = tuple(acc_sp)
-        return (thr[0], thr[1], thr[2])
+        return self.update_axes(pos, vel, vel_dot, d.pos_nwu_m, d.vel_nwu_m_s, d.acc_nwu_m_s2,
+                                d.vel_up_max_m_s, d.vel_dn_max_m_s, dt)
+
+    def update_axes(self, pos: Vec3, vel: Vec3, vel_dot: Vec3, pos_sp: Vec3, vel_sp: Vec3,
+                    acc_sp: Vec3, vel_up_max: float, vel_dn_max: float, dt: float) -> Vec3:
+        """`update` with the demand's fields as arguments (no demand record built per tick)."""
+        return IK.position_control(_f3(pos), _f3(vel), _f3(vel_dot), _f3(pos_sp), _f3(vel_sp),
+                                   _f3(acc_sp), float(vel_up_max), float(vel_dn_max), float(dt),
+                                   self._g, self._mem)
 
 
 def _angle_boosted(thrust: float, x, cos_tilt_target: float) -> float:
@@ -430,17 +297,6 @@ def _angle_boosted(thrust: float, x, cos_tilt_target: float) -> float:
     cos_tilt = math.cos(x[6]) * math.cos(x[7])
     inverted_factor = _clamp(10.0 * cos_tilt, 0.0, 1.0)
     return min(1.0, thrust * inverted_factor / _clamp(cos_tilt_target, 0.1, 1.0))
-
-
-def _limit_tilt(bz: Vec3, max_angle: float) -> Vec3:
-    dot = _clamp(bz[2], -1.0, 1.0)
-    angle = min(math.acos(dot), max_angle)
-    rej = (bz[0], bz[1], 0.0)
-    n = math.hypot(rej[0], rej[1])
-    if n < 1e-7:
-        rej, n = (1.0, 0.0, 0.0), 1.0
-    s, c = math.sin(angle), math.cos(angle)
-    return (s * rej[0] / n, s * rej[1] / n, c)
 
 
 class InnerLoops:
@@ -508,7 +364,7 @@ class InnerLoops:
                                      float(dt), float(self.gains.mc_dterm_cutoff), self._st)
         if landed:
             self.rate.reset()
-            self.pos.vel_int = [0.0, 0.0, 0.0]
+            self.pos.vel_int[:] = 0.0
         if isinstance(demand, IdleDemand):
             self.status = InnerStatus()
             return self._out(0.0, ZERO3)
@@ -568,9 +424,9 @@ class InnerLoops:
         self._climb_shaped += dv
         v = self._climb_shaped
         self._z_target = _clamp(self._z_target + v * dt, z - self.Z_LEASH_M, z + self.Z_LEASH_M)
-        d = PositionDemand(pos_nwu_m=(NAN, NAN, self._z_target), vel_nwu_m_s=(NAN, NAN, v),
-                           acc_nwu_m_s2=(NAN, NAN, dv / dt))
-        thr = self.pos.update((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot, d, dt)
+        thr = self.pos.update_axes((x[0], x[1], x[2]), (x[3], x[4], x[5]), self._vel_dot,
+                                   (NAN, NAN, self._z_target), (NAN, NAN, v), (NAN, NAN, dv / dt),
+                                   NAN, NAN, dt)
         cos_tilt = max(0.5, math.cos(x[6]) * math.cos(x[7]))
         return _clamp(thr[2] / cos_tilt, self.pos.thr_min, self.pos.thr_max)
 
