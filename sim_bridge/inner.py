@@ -218,6 +218,10 @@ class RateControl:
                                (f(ang_accel[0]), f(ang_accel[1]), f(ang_accel[2])), f(dt),
                                bool(landed or saturated), self._g, self._int)
 
+    def update_floats(self, rate: Vec3, rate_sp: Vec3, ang_accel: Vec3, dt: float, frozen: bool) -> Vec3:
+        """`update` for callers whose vectors are float tuples already (the glue, per tick)."""
+        return IK.rate_control(rate, rate_sp, ang_accel, dt, frozen, self._g, self._int)
+
 
 class AttitudeControl:
     """Quaternion attitude P with reduced-attitude yaw weighting (PX4 AttitudeControl; the
@@ -326,6 +330,7 @@ class InnerLoops:
 
     def set_gains(self, gn: InnerGains) -> None:
         self.gains = gn
+        self._dterm_cutoff_hz = float(gn.mc_dterm_cutoff)
         self.rate.set_gains((gn.mc_rollrate_p, gn.mc_pitchrate_p, gn.mc_yawrate_p),
                             (gn.mc_rollrate_i, gn.mc_pitchrate_i, gn.mc_yawrate_i),
                             (gn.mc_rollrate_d, gn.mc_pitchrate_d, gn.mc_yawrate_d),
@@ -361,7 +366,7 @@ class InnerLoops:
             self._kind = kind
         euler = (x[6], x[7], x[8])
         rate = IK.filter_derivatives(x if type(x) is tuple else tuple(float(v) for v in x),
-                                     float(dt), float(self.gains.mc_dterm_cutoff), self._st)
+                                     float(dt), self._dterm_cutoff_hz, self._st)
         if landed:
             self.rate.reset()
             self.pos.vel_int[:] = 0.0
@@ -374,7 +379,7 @@ class InnerLoops:
         q = frames.euler_to_quat(euler)
         att_tracked = True
         if isinstance(demand, RateDemand):
-            rate_sp, thrust, q_sp, att_tracked = demand.rate_flu_rad_s, demand.thrust_norm, q, False
+            rate_sp, thrust, q_sp, att_tracked = _f3(demand.rate_flu_rad_s), demand.thrust_norm, q, False
             if math.isfinite(climb):
                 thrust = self._climb_thrust(x, climb, dt)
             elif demand.angle_boost:
@@ -403,7 +408,7 @@ class InnerLoops:
                     yff = 0.0
                 q_sp = body_z_yaw_to_quat(thr, yaw)
             rate_sp = self.att.update(q, q_sp, yff)
-        torque = self.rate.update(rate, rate_sp, self._ang_acc, dt, landed, saturated)
+        torque = self.rate.update_floats(rate, rate_sp, self._ang_acc, float(dt), bool(landed or saturated))
         self.status = InnerStatus(q_sp_nwu=q_sp, rate_sp_flu_rad_s=rate_sp, thrust_norm=thrust,
                                   torque_flu_norm=torque, attitude_tracked=att_tracked,
                                   rates_tracked=True)
@@ -448,7 +453,8 @@ class InnerLoops:
         thrust_n = thrust_norm * self.thrust_max_n
         m = (torque_norm[0] * self.torque_norm_nm[0], torque_norm[1] * self.torque_norm_nm[1],
              torque_norm[2] * self.torque_norm_nm[2])
-        if not (math.isfinite(thrust_n) and all(math.isfinite(v) for v in m)):
+        if not math.isfinite(thrust_n + m[0] + m[1] + m[2]) and not (  # one test for the common case
+                math.isfinite(thrust_n) and all(math.isfinite(v) for v in m)):
             self.nonfinite_outputs += 1
             return self._last_thrust_n, ZERO3
         self._last_thrust_n = thrust_n
