@@ -17,11 +17,12 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from . import offline  # noqa: E402
 from . import sweep  # noqa: E402
+from . import vehicle  # noqa: E402
 from .core import table  # noqa: E402
 
 
 def sections():
-    out = list(offline.SECTIONS) + list(sweep.SECTIONS)
+    out = list(offline.SECTIONS) + list(vehicle.SECTIONS) + list(sweep.SECTIONS)
     import importlib.util
     if importlib.util.find_spec("benchmarks.network") is not None:
         from . import network
