@@ -171,7 +171,7 @@ class InnerStatus:
 q_mul = IK.q_mul
 q_conj = IK.q_conj
 q_normalized = IK.q_normalized
-q_canonical = IK.q_canonical  # the representative with w >= 0 (q and -q: the same rotation)
+q_canonical = IK.q_canonical  # first non-zero component positive (q and -q: the same rotation)
 q_dcm_z = IK.q_dcm_z  # body z expressed in the world frame
 q_from_two_vectors = IK.q_from_two_vectors
 q_from_dcm_columns = IK.q_from_dcm_columns
