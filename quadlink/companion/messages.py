@@ -2,6 +2,7 @@
 the numbers in the answers."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -17,6 +18,17 @@ def command_long(target: Target, command: int, p1=0.0, p2=0.0, p3=0.0, p4=0.0, p
                  p7=0.0, confirmation: int = 0):
     return mavlink2.MAVLink_command_long_message(target.sysid, target.compid, command, confirmation,
                                                  p1, p2, p3, p4, p5, p6, p7)
+
+
+def reposition(target: Target, lat_e7: int | None, lon_e7: int | None, alt_amsl_m: float):
+    """MAV_CMD_DO_REPOSITION as COMMAND_INT (a float parameter would round a latitude to
+    decimetres): hold at this point, or with None / NaN where the vehicle is now. param2 = 1
+    (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE): PX4 refuses the command without it."""
+    unset = 0x7FFFFFFF  # INT32_MAX: "no latitude/longitude" (COMMAND_INT)
+    return mavlink2.MAVLink_command_int_message(
+        target.sysid, target.compid, mavlink2.MAV_FRAME_GLOBAL, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0,
+        -1.0, float(mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), 0.0, math.nan,
+        unset if lat_e7 is None else int(lat_e7), unset if lon_e7 is None else int(lon_e7), float(alt_amsl_m))
 
 
 def param_set(target: Target, name: str, value: float):

@@ -17,6 +17,7 @@ protocol in quadlink.companion.commands.
 """
 from __future__ import annotations
 
+import math
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -65,6 +66,7 @@ class Mission:
         self.cmds = Commands(config.command_retry_s, config.command_attempts, self.tel, self._emit)
         self.watch = PreflightWatch(config, profile, vehicle, self._emit)
         self.hold_msg = None  # the position target a hold in offboard streams (hold_by_position_target)
+        self._hold_here = None  # None, "sent", "done": Hold's target moved to the rest point (hold_reposition)
         self._ground_since = None  # since when the autopilot has said ON_GROUND
         self._disarm_retry_t = None  # when to ask again after a refused disarm
         self._arm_retry_t = None  # when to ask again after a refused arm (within preflight's time)
@@ -422,6 +424,8 @@ class Mission:
 
         elif ph is P.HOLDING:
             hold = 0.5 if self.abort_outcome is not None else cfg.hold_s
+            if self.profile.hold_reposition and self.hold_msg is None:
+                self._hold_where_braked(now)
             if age >= hold:
                 self._go(now, "hold_done")
 
@@ -465,6 +469,27 @@ class Mission:
                              f"still armed {cfg.disarm_timeout_s:g} s after landing ({why or 'no disarm reported'}): "
                              f"disarm it from the ground station")
         return self._drain()
+
+    def _hold_where_braked(self, now: float) -> None:
+        """Once the vehicle has braked, move the autopilot's hold target to where it is
+        (PX4Profile.hold_reposition); a refusal leaves the autopilot's own hold."""
+        t, cmd = self.tel, mavlink2.MAV_CMD_DO_REPOSITION
+        if self._hold_here is None:
+            p = t.position
+            if p is None or math.hypot(p.vx, p.vy) > self.cfg.hold_settled_m_s:
+                return
+            fresh = now - t.global_position_t <= self.cfg.telemetry_fresh_s
+            self._hold_here = "sent"
+            self.cmds.request(now, cmd, self.profile.hold_here(self.vehicle, t.global_position if fresh else None))
+            self._emit(Notice(f"hold: braked at ({p.x:.2f}, {p.y:.2f}) m NED, holding there "
+                              f"(DO_REPOSITION{'' if fresh else ' to the current position: no GLOBAL_POSITION_INT'})"))
+        elif self._hold_here == "sent":
+            ok, why = self.cmds.result(cmd)
+            if ok is not None:
+                self._hold_here = "done"
+            if ok is False:
+                self._emit(Notice(f"hold: moving the hold target to where the vehicle braked failed "
+                                  f"({why}): the autopilot's own hold goes on", "warn"))
 
     def _complete(self, now: float, event: str) -> None:
         if self.abort_outcome is not None:

@@ -16,6 +16,9 @@ class MissionConfig:
     takeoff_alt_m: float = 1.0
     duration_s: float = 30.0  # trajectory time flown in offboard
     hold_s: float = 2.0
+    # In the hold, slower than this sideways the vehicle has braked: an autopilot whose hold
+    # aims at a predicted braking point (PX4) is told to hold where the vehicle is instead.
+    hold_settled_m_s: float = 0.2
     rate_hz: float = 100.0  # setpoint rate: message intervals and the lockstep step
     priming_s: float = 0.5  # stream setpoints this long (and >= priming_min setpoints) first
     priming_min: int = 10

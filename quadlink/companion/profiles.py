@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.companion.messages import command_long, param_set
+from quadlink.companion.messages import command_long, param_set, reposition
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,13 @@ class PX4Profile:
     def arm(self, target, arm: bool):
         return command_long(target, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
 
+    def hold_here(self, target, global_position):
+        """Hold at this GLOBAL_POSITION_INT (None: where the vehicle is when PX4 reads it)."""
+        gp = global_position
+        if gp is None:
+            return reposition(target, None, None, math.nan)
+        return reposition(target, gp.lat, gp.lon, gp.alt * 1e-3)
+
     def takeoff_setup(self, target, alt_m: float) -> list:
         """Messages to send once before the takeoff command (PX4: the takeoff altitude)."""
         return [param_set(target, self.takeoff_alt_param, alt_m)]
@@ -90,9 +97,14 @@ class PX4Profile:
     torque_setpoints: bool = True  # SET_ACTUATOR_CONTROL_TARGET (the bundled vehicle; PX4 < 1.14)
     # Hold is a mode of its own: PX4 Hold (AUTO.LOITER) brakes and hovers with no pilot input
     # needed (a moved stick would switch to Position; without a radio none moves). A position
-    # target in OFFBOARD held worse in PX4 1.15.4 SITL (1.6 m, 0.47 m of height vs 0.78 m,
-    # 0.22 m from where the trajectory ended, most of it braking from the helix's speed).
+    # target in OFFBOARD, set where the trajectory ended, is passed at the helix's speed and
+    # flown back to (1.6 m in PX4 1.15.4 SITL): the hold is not where the vehicle stopped.
     hold_by_position_target: bool = False
+    # Hold aims at a braking point PX4 predicts from the speed on entry (navigator
+    # calculate_breaking_stop), not where the vehicle comes to rest: it creeps on to it
+    # (0.6-0.8 m in SITL). Once braked, MAV_CMD_DO_REPOSITION moves Hold's target to where the
+    # vehicle is (navigator: a reposition in Hold with a latitude/longitude loiters there).
+    hold_reposition: bool = True
     TORQUE_REMOVED_IN = (1, 14)  # PX4 v1.14 removed SET_ACTUATOR_CONTROL_TARGET
 
     def setpoint_refusal(self, level: str, version) -> str | None:
@@ -163,6 +175,7 @@ class ArduPilotProfile:
     # descend as fast as allowed. The hold stays in GUIDED with a position target where the
     # vehicle is; BRAKE (pilot input ignored) is the hold asked for when the link is in doubt.
     hold_by_position_target: bool = True
+    hold_reposition: bool = False  # the position target is where the vehicle is
 
     MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
                   6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",

@@ -64,6 +64,8 @@ class Telemetry:
         self.position_count = 0
         self.heartbeat_count = 0
         self.gps = None  # GPS_RAW_INT
+        self.global_position = None  # GLOBAL_POSITION_INT (latitude, longitude, altitude AMSL)
+        self.global_position_t = -math.inf
         self.sys_status = None  # SYS_STATUS
         self.version: AutopilotVersion | None = None  # AUTOPILOT_VERSION
         self.home_z_ned: float | None = None  # HOME_POSITION z: the take-off point, local frame [m]
@@ -104,6 +106,8 @@ class Telemetry:
             self.gps = msg
         elif kind == "SYS_STATUS":
             self.sys_status = msg
+        elif kind == "GLOBAL_POSITION_INT":
+            self.global_position, self.global_position_t = msg, now
         elif kind == "HOME_POSITION":
             if math.isfinite(msg.z) and abs(msg.z) < HOME_Z_MAX_M:
                 self.home_z_ned = float(msg.z)
