@@ -101,3 +101,12 @@ def test_another_component_of_the_system_has_its_own_clock():
     assert w.feed(att(30_010), 0.02) and w.restart is None
     assert w.feed(att(3), 0.03) == [] and w.restart is not None
     assert w.feed(att(6, compid=100), 0.04) == []    # and nothing of the system after it
+
+
+def test_a_setpoint_echo_with_an_old_stamp_is_not_a_restart():
+    # PX4 flying rate setpoints repeats its last attitude setpoint's time in ATTITUDE_TARGET
+    w = BootWatch(1)
+    assert w.feed(att(46_780), 0.0)
+    echo = decoded(mavlink2.MAVLink_attitude_target_message(45_684, 0, [1, 0, 0, 0], 0, 0, 0, 0.5))
+    assert w.feed(echo, 0.01) == [echo] and w.restart is None
+    assert w.feed(att(46_790), 0.02) and w.restart is None

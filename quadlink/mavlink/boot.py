@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import dataclasses
 
+# Stamped with when the setpoint was made, not when sent: PX4 repeats its last attitude
+# setpoint's time in ATTITUDE_TARGET while rate setpoints fly (streams/ATTITUDE_TARGET.hpp).
+SETPOINT_ECHOES = frozenset({"ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT"})
 REORDER_WINDOW_MS = 1000
 SILENCE_S = 0.25
 HOLD_MAX_S = 1.5
@@ -88,7 +91,7 @@ class BootWatch:
             return []
         silence = 0.0 if self._last_rx is None else now - self._last_rx
         self._last_rx = now
-        t_ms = getattr(msg, "time_boot_ms", None)
+        t_ms = None if msg.get_type() in SETPOINT_ECHOES else getattr(msg, "time_boot_ms", None)
         if t_ms is None:
             return self._untimed(msg, now, silence)
         silence = 0.0 if self._last_timed is None else now - self._last_timed
