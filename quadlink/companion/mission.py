@@ -67,6 +67,7 @@ class Mission:
         self.watch = PreflightWatch(config, profile, vehicle, self._emit)
         self.hold_msg = None  # the position target a hold in offboard streams (hold_by_position_target)
         self._hold_here = None  # None, "sent", "done": Hold's target moved to the rest point (hold_reposition)
+        self._hold_min_speed = None  # (the lowest sideways speed in the hold, when) [m/s, s]
         self._ground_since = None  # since when the autopilot has said ON_GROUND
         self._disarm_retry_t = None  # when to ask again after a refused disarm
         self._arm_retry_t = None  # when to ask again after a refused arm (within preflight's time)
@@ -476,7 +477,15 @@ class Mission:
         t, cmd = self.tel, mavlink2.MAV_CMD_DO_REPOSITION
         if self._hold_here is None:
             p = t.position
-            if p is None or math.hypot(p.vx, p.vy) > self.cfg.hold_settled_m_s:
+            if p is None:
+                return
+            # Braked: slow enough, or no longer slowing (PX4 then flies on to its predicted
+            # point at 0.4-0.7 m/s in SITL, never as slow as hold_settled_m_s).
+            speed = math.hypot(p.vx, p.vy)
+            if self._hold_min_speed is None or speed < self._hold_min_speed[0] - 0.01:
+                self._hold_min_speed = (speed, now)
+            lowest, since = self._hold_min_speed
+            if speed > self.cfg.hold_settled_m_s and now - since < self.cfg.hold_braked_s:
                 return
             fresh = now - t.global_position_t <= self.cfg.telemetry_fresh_s
             self._hold_here = "sent"
