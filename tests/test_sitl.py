@@ -84,6 +84,7 @@ def test_whole_mission_against_sitl(name, tmp_path):
     print(f"\n{name} SITL ({flight['autopilot']['profile']} {flight['autopilot']['version']}): "
           f"hold height error {tl['hold_alt_err_m']:.3f} m, position {tl['hold_pos_err_m']:.3f} m; "
           f"touchdown {tl['touchdown_m_s']:.2f} m/s; steady RMS {1e3 * metrics['steady_rms_error_m']:.1f} mm")
+    assert tl["held"], tl  # slowed to a hold at all before the landing (else 0 m says nothing)
     assert tl["hold_alt_err_m"] <= HOLD_ALT_M, tl
     assert tl["hold_pos_err_m"] <= HOLD_POS_M, tl
     assert tl["touchdown_m_s"] <= TOUCHDOWN_M_S, tl
