@@ -134,8 +134,9 @@ def test_a_refused_reposition_leaves_the_autopilots_hold_and_lands():
 
 
 def test_px4_flying_on_to_its_braking_point_faster_than_settled_is_caught_when_braking_ends():
-    # PX4 1.15.4 SITL: braked to 0.37 m/s, then on at 0.4-0.7 m/s to its predicted point
-    v = CreepingPX4(creep_m_s=0.5, predict_s=1.2)
+    # PX4 1.15.4 SITL: braked to 0.37 m/s, then on at 0.4-0.7 m/s to its predicted point; the
+    # fake flies on at 0.4
+    v = CreepingPX4(creep_m_s=0.4, predict_s=1.2)
     p = Pair(mission(hold_s=5.0), v)
     fin = p.run()
     assert fin.outcome is Outcome.COMPLETED, p.notices()[-5:]
@@ -143,7 +144,14 @@ def test_px4_flying_on_to_its_braking_point_faster_than_settled_is_caught_when_b
     t_sent = next(t for t, kind in p.sent if kind == "COMMAND_INT")
     x_sent = next(x for t, x, _ in v.track if t >= t_sent)
     t_hold = next(t for t, ph, ev, nxt in p.m.history if nxt is Phase.HOLDING)
-    x_braked = next(x for t, x, vx in v.track if t > t_hold and abs(vx) <= 0.5 + 1e-9)
+    x_braked = next(x for t, x, vx in v.track if t > t_hold and abs(vx) <= 0.4 + 1e-9)
     assert (r.x - LAT0_E7) / E7_PER_M == pytest.approx(x_sent, abs=0.05)
     assert x_sent - x_braked < 0.25  # within 0.3 s of the end of braking, not at the far point
     assert abs(v.x - x_sent) < 0.05  # and held there
+
+
+def test_no_reposition_while_still_fast():
+    v = CreepingPX4(creep_m_s=0.8, predict_s=2.0)  # flying on faster than hold_braked_max_m_s
+    p = Pair(mission(hold_s=2.0), v)
+    assert p.run().outcome is Outcome.COMPLETED
+    assert v.repositions == []

@@ -485,8 +485,9 @@ class Mission:
             if self._hold_min_speed is None or speed < self._hold_min_speed[0] - 0.01:
                 self._hold_min_speed = (speed, now)
             lowest, since = self._hold_min_speed
-            if speed > self.cfg.hold_settled_m_s and now - since < self.cfg.hold_braked_s:
-                return
+            if speed > self.cfg.hold_settled_m_s and (now - since < self.cfg.hold_braked_s
+                                                     or speed > self.cfg.hold_braked_max_m_s):
+                return  # (moved while fast, PX4 passes the point and flies back: 0.59 m in SITL)
             fresh = now - t.global_position_t <= self.cfg.telemetry_fresh_s
             self._hold_here = "sent"
             self.cmds.request(now, cmd, self.profile.hold_here(self.vehicle, t.global_position if fresh else None))

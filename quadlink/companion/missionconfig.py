@@ -20,6 +20,7 @@ class MissionConfig:
     # aims at a predicted braking point (PX4) is told to hold where the vehicle is instead.
     hold_settled_m_s: float = 0.2
     hold_braked_s: float = 0.3  # ... or its speed has not fallen for this long
+    hold_braked_max_m_s: float = 0.5  # ... and is no faster than this
     rate_hz: float = 100.0  # setpoint rate: message intervals and the lockstep step
     priming_s: float = 0.5  # stream setpoints this long (and >= priming_min setpoints) first
     priming_min: int = 10
