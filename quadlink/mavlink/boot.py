@@ -37,7 +37,8 @@ SILENCE_S = 0.25
 HOLD_MAX_S = 1.5
 _WRAP_MS = 1 << 32
 _WRAP_MARGIN_MS = 600_000
-# stamped with when the setpoint was made, not when the message was sent
+# Stamped with when the setpoint was made, not when sent: PX4 repeats its last attitude
+# setpoint's time in ATTITUDE_TARGET while rate setpoints fly.
 UNCLOCKED = frozenset({"ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "POSITION_TARGET_GLOBAL_INT"})
 
 
