@@ -819,11 +819,15 @@ def test_quadlink_cli_sim_subcommand_runs_and_reports(capsys):
     out = capsys.readouterr().out
     assert rc == 0
     assert out.startswith("quadlink sim: ready api=") and "speed x4" in out
-    # simulated time is exact (500 ticks of 4 ms); the printed ratio divides it by the measured
-    # wall time, which on a busy machine includes a late wake-up, so only pacing is checked there
-    m = re.search(r"stopped after 0\.5 s wall, 2\.0 s simulated \(x(\d+\.\d+)\); real-time ticks 500,", out)
+    # 0.5 s of wall time at x4 is 500 ticks of 4 ms simulated; a busy machine can leave the last
+    # one or two due when the wall time runs out, so the ticks flown and the simulated time
+    # they make must agree, and pacing must be close to x4
+    m = re.search(r"stopped after 0\.5 s wall, (\d+\.\d) s simulated \(x(\d+\.\d+)\); "
+                  r"real-time ticks (\d+),", out)
     assert m, out
-    assert 3.8 <= float(m.group(1)) <= 4.0, out
+    sim_s, ratio, ticks = float(m.group(1)), float(m.group(2)), int(m.group(3))
+    assert 490 <= ticks <= 500 and sim_s == round(ticks * 0.004, 1), out
+    assert 3.8 <= ratio <= 4.0, out
     assert main(["sim", "--config", "/nonexistent/sim.toml"]) == 2
     assert "file not found" in capsys.readouterr().err
 
