@@ -40,24 +40,22 @@ def _probability(text):
     return value
 
 
-def _milliseconds(text):
+def _finite_non_negative(text, unit: str, symbol: str, example: str):
     try:
         value = float(text)
     except ValueError:
-        raise ConfigError(f"{text!r} is not a number of milliseconds, e.g. 20") from None
+        raise ConfigError(f"{text!r} is not a number of {unit}{example}") from None
     if not (value >= 0.0) or value == float("inf"):
-        raise ConfigError(f"{text} ms: must be a finite number of milliseconds >= 0, e.g. 20")
+        raise ConfigError(f"{text} {symbol}: must be a finite number of {unit} >= 0{example}")
     return value
+
+
+def _milliseconds(text):
+    return _finite_non_negative(text, "milliseconds", "ms", ", e.g. 20")
 
 
 def _seconds(text):
-    try:
-        value = float(text)
-    except ValueError:
-        raise ConfigError(f"{text!r} is not a number of seconds") from None
-    if not (value >= 0.0) or value == float("inf"):
-        raise ConfigError(f"{text} s: must be a finite number of seconds >= 0")
-    return value
+    return _finite_non_negative(text, "seconds", "s", "")
 
 
 def _seed(text):
