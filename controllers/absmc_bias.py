@@ -54,16 +54,27 @@ class AbsmcBiasGains(AbsmcExtGains):
 
     gamma_b_pos_1_s2: rate of db_hat/dt = gamma_b S for position (b_hat [m/s^2], S [m/s]);
     gamma_b_att_1_s2: for attitude (b_hat [rad/s^2], S [rad/s]). bias_max_*: the projection
-    bounds, b_hat in [-bias_max, bias_max].
+    bounds, b_hat in [-bias_max, bias_max]. filter_read_at: where in the control period the
+    attitude layer reads the command filter (phi_d, theta_d and their derivatives), as a
+    fraction of dt. The paper's laws read it at the end of the period (1.0) while the state is
+    at its start and the command is then held over the period; that half-sample lead puts a
+    term in phase with the rates into S, which the attitude rho learns as drag. 0.5, the middle
+    of the hold, removes it (docs/paper.md, section 9).
     """
 
+    gamma_att_s2_rad4: tuple = (20.0, 20.0, 1.0)  # absmc-ext's is (1, 1, 1): configs/controllers.toml
     gamma_b_pos_1_s2: tuple = (60.0, 60.0, 10.0)
     gamma_b_att_1_s2: tuple = (0.0, 0.0, 0.0)
     bias_max_pos_m_s2: tuple = (1.2, 1.2, 3.0)
     bias_max_att_rad_s2: tuple = (5.0, 5.0, 1.0)
+    filter_read_at: float = 0.5
 
     def __post_init__(self):
         AbsmcExtGains.__post_init__(self)
+        f = self.filter_read_at
+        if not (isinstance(f, (int, float)) and isfinite(f) and 0.0 < f <= 1.0):
+            raise ValueError(f"filter_read_at must be in (0, 1] (a fraction of the control "
+                             f"period: 1 the end, as the paper's laws; 0.5 the middle), not {f!r}")
         for n in ("gamma_b_pos_1_s2", "gamma_b_att_1_s2", "bias_max_pos_m_s2", "bias_max_att_rad_s2"):
             v = getattr(self, n)
             if not (len(v) == 3 and all(isinstance(x, (int, float)) and isfinite(x) and x >= 0.0
@@ -71,9 +82,10 @@ class AbsmcBiasGains(AbsmcExtGains):
                 raise ValueError(f"{n} must be three non-negative finite numbers, not {v!r}")
 
 
-# gains after absmc's block (G_LAW + 37 values): gamma_b[6], b_max[6]
+# gains after absmc's block (G_LAW + 37 values): gamma_b[6], b_max[6], filter_read_at
 A_GB = G_LAW + 37
 A_BMAX = A_GB + 6
+A_FREAD = A_BMAX + 6
 # memory after absmc's (N_MEM_ABSMC values): b_hat[6], its derivative[6]
 B_BIAS = M_LAW + N_MEM_ABSMC
 B_BIASDOT = B_BIAS + 6
@@ -134,7 +146,11 @@ def absmc_bias_law(inp, dt, g, mem, out):
     v2 = -ey - c0y * dey + ayd - c1[1] * wy + rho[1] * vy - b[1]
     v3 = -ez - c0z * dez + azd - c1[2] * wz + rho[2] * vz - b[2]
     u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, g)
-    phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+    # the filter's state at the end of the period is stored; the law reads it at filter_read_at
+    phin, dphin, ddphid, thn, dthn, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+    phid, dphid, thd, dthd = phin, dphin, thn, dthn
+    if g[A_FREAD] != 1.0:
+        phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, g[A_FREAD] * dt, g)
 
     # attitude layer: u = I (nu - f^0 + rho w - b_hat)
     ef = phi - phid
@@ -194,7 +210,7 @@ def absmc_bias_law(inp, dt, g, mem, out):
         mem[B_C1 + i] = c1[i]
         mem[B_RHO + i] = rho[i]
         mem[B_BIAS + i] = b[i]
-    return commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt)
+    return commit(mem, out, u1, u2, u3, u4, phin, dphin, thn, dthn, psid, p, q, r, wr, sat, dt)
 
 
 @njit(cache=True)
@@ -224,7 +240,7 @@ class ABSMCBias(ABSMC):
 
     def _law_gains(self, g: AbsmcBiasGains) -> list:
         return (ABSMC._law_gains(self, g) + [*g.gamma_b_pos_1_s2, *g.gamma_b_att_1_s2]
-                + [*g.bias_max_pos_m_s2, *g.bias_max_att_rad_s2])
+                + [*g.bias_max_pos_m_s2, *g.bias_max_att_rad_s2, float(g.filter_read_at)])
 
     def set_gains(self, gains: AbsmcBiasGains) -> None:
         """Swap gains; the estimates are kept, projected onto the new bounds."""

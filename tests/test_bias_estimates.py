@@ -12,6 +12,7 @@ import pytest
 import controllers
 from controllers import make_controller
 from controllers.types import Reference, State
+from quadlink.base.gains import load_gains
 from quadlink.base.metrics import true_drag_targets
 from quadlink.offline.scenarios import load_scenario
 from quadlink.offline.simulate import simulate
@@ -102,6 +103,21 @@ def test_disturbed_unknown_drag_bias_learns_the_constant_part():
         assert abs(float(np.mean(res.log[key][w])) - true) <= 0.25 * abs(true), key
 
 
+def test_why_no_estimator_fed_by_the_track_can_meet_the_position_rho_check():
+    """The scenario itself, not the law, rules the position rho check out on y and z: along
+    the reference, the y disturbance's sine is exactly 0.6 y_dot_ref (so the data fit a drag
+    of kf/m - 0.6 as well as kf/m plus that sine), and z_dot_ref is a constant after take-off
+    (so rho_z z_dot and b_z are one unknown). If the scenario changes, this test says so."""
+    from sim_bridge.disturbances import constant_part
+    scn = load_scenario("disturbed_unknown_drag")
+    d = scn.disturbance()
+    b = constant_part(d)
+    for t in np.linspace(20.0, scn.timing.duration_s, 401):
+        v = scn.trajectory.sample(float(t)).vel_w_m_s
+        assert d(float(t))[1] - b[1] == pytest.approx(0.6 * v[1], abs=1e-12)
+        assert v[2] == scn.trajectory.sample(20.0).vel_w_m_s[2]
+
+
 @pytest.mark.xfail(strict=True, reason=(
     "not met (docs/paper.md): on this helix the disturbance's y sine, 0.3 cos 0.5t, equals "
     "0.6 y_dot_ref, so no estimator fed by the track can tell it from -0.6 1/s of drag "
@@ -133,11 +149,9 @@ def test_wind_bias_learns_the_steady_wind_push():
         assert abs(float(np.mean(res.log[key][w])) - true) <= 0.25 * true, key
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "not met with the default gains (docs/paper.md): over t >= 30 s absmc-bias roll rho is "
-    "0.78-0.92 x ka/I but pitch 1.48-1.53 (at its bound 2); absmc-ext roll 0.55-0.72, pitch "
-    "1.15-1.21 and rising. With gamma_b_pos 20 both axes were within (1.08-1.20)"))
 def test_attitude_excite_roll_and_pitch_rho_within_25_percent_over_the_last_third():
+    """Measured: roll 1.003-1.007, pitch 0.987-0.999 of ka/I over t >= 30 s (absmc-ext:
+    roll 0.55-0.72, pitch 1.15-1.21)."""
     res = run("absmc-bias", "attitude_excite")
     t = res.log["t"]
     w = t >= t[-1] * 2.0 / 3.0
@@ -146,6 +160,27 @@ def test_attitude_excite_roll_and_pitch_rho_within_25_percent_over_the_last_thir
     for key, true in zip(("rho_phi", "rho_theta"), truth):
         lo, hi = _span(res.log, key, w, true)
         assert 0.75 <= lo and hi <= 1.25, (key, lo, hi)
+
+
+@pytest.mark.parametrize("read_at, bound", [(1.0, "rho_max_att_1_rad"), (1e-9, "rho_min_att_1_rad")])
+def test_attitude_rho_learns_the_hold_timing_when_the_filter_is_read_off_the_middle(read_at, bound):
+    """Why filter_read_at is 0.5: read at the end of the control period (the paper laws'
+    timing) the attitude layer leads its held command by half a sample, and S gains a term in
+    phase with the rates that rho takes for drag; read at the start, it lags by as much. At the
+    same adaptation gain both drive roll and pitch rho to a bound over the last third."""
+    scn = load_scenario("attitude_excite")
+    g = dataclasses.replace(load_gains("absmc-bias"), filter_read_at=read_at)
+    res = simulate("absmc-bias", scn, controller=make_controller("absmc-bias", scn.model, g))
+    w = res.log["t"] >= res.log["t"][-1] * 2.0 / 3.0
+    edge = getattr(g, bound)
+    for key in ("rho_phi", "rho_theta"):
+        assert np.all(np.abs(res.log[key][w] - edge) <= 0.05 * max(abs(edge), 1.0)), key
+
+
+def test_filter_read_at_is_validated_naming_the_fix():
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="filter_read_at must be in"):
+            controllers.AbsmcBiasGains(filter_read_at=bad)
 
 
 @pytest.mark.parametrize("scenario", ["nominal", "sensor_noise"])

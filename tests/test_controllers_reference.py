@@ -250,7 +250,16 @@ class PlainABSMCBias(PlainABSMCExt):
         v = [-e[i] - c0[i] * de[i] + r.acc_w_m_s2[i] - c1[i] * self.sw(S[i], eps[i], sign_pos)
              + rho[i] * s.vel_w_m_s[i] - b[i] for i in range(3)]
         u1, phi_r, th_r, sat = self.thrust(v, r.yaw_rad)
-        phid, dphid, ddphid, thd, dthd, ddthd = self.filter.update(phi_r, th_r, dt)
+        end = self.filter.update(phi_r, th_r, dt)
+        phid, dphid, ddphid, thd, dthd, ddthd = end
+        if g.filter_read_at != 1.0:  # read the filter part-way, keep its end-of-period state
+            stored = self.filter.state
+            self.filter.undo()
+            phid, dphid, ddphid, thd, dthd, ddthd = self.filter.update(phi_r, th_r,
+                                                                        g.filter_read_at * dt)
+            self.filter.undo()
+            self.filter.update(phi_r, th_r, dt)
+            assert self.filter.state == stored
         phi, th, psi = s.euler_rad
         dphi, dth, dpsi = s.euler_rate_rad_s
         e += [phi - phid, th - thd, wrap_pi(psi - r.yaw_rad)]
@@ -279,7 +288,7 @@ class PlainABSMCBias(PlainABSMCExt):
             self.rhodot = tuple(-k * x * reg for k, x, reg in zip(gam, S, (*s.vel_w_m_s, *w)))
             self.bdot = tuple(k * x for k, x in zip(g.gamma_b_pos_1_s2 + g.gamma_b_att_1_s2, S))
         self.c1, self.rho, self.b = c1, rho, b
-        return self.record(u1, u2, u3, u4, rates, phid, thd, r.yaw_rad,
+        return self.record(u1, u2, u3, u4, rates, end[0], end[3], r.yaw_rad,
                            Diagnostics(tuple(S), c1, rho, sat, False, b))
 
 
@@ -394,7 +403,9 @@ def _same(a, b) -> bool:
 VARIANTS = [(n, None) for n in controllers.NAMES] + [
     ("absmc", controllers.AbsmcGains(switch="sign")),
     ("absmc-ext", controllers.AbsmcExtGains(switch="sign", sign_in_position=True)),
-    ("absmc-bias", controllers.AbsmcBiasGains(switch="sign", sign_in_position=True))]
+    ("absmc-bias", controllers.AbsmcBiasGains(switch="sign", sign_in_position=True)),
+    ("absmc-bias", controllers.AbsmcBiasGains(filter_read_at=1.0)),
+    ("absmc-bias", controllers.AbsmcBiasGains(filter_read_at=0.3))]
 
 
 @pytest.mark.parametrize("name, gains", VARIANTS)

@@ -20,6 +20,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -42,6 +43,7 @@ class Spoofer:
     def __init__(self, port: int, rate: float = 500.0):
         self.port, self.rate = port, rate
         self.proc = None
+        self.t_go = self.seconds = None
 
     def spawn(self) -> "Spoofer":
         self.proc = subprocess.Popen([sys.executable, str(SPOOFER), str(self.port), "--rate", str(self.rate),
@@ -52,6 +54,8 @@ class Spoofer:
         return self
 
     def go(self) -> None:
+        if self.t_go is None:
+            self.t_go = time.monotonic()
         if self.proc.stdin is not None:
             self.proc.stdin.write("go\n")
             self.proc.stdin.close()
@@ -60,6 +64,7 @@ class Spoofer:
     def stop(self) -> int:
         """Frames sent."""
         self.go()                       # a spoofer never set going sends nothing and exits
+        self.seconds = time.monotonic() - self.t_go
         self.proc.terminate()
         out, err = self.proc.communicate(timeout=10)
         m = re.search(r"sent (\d+)", out)
@@ -134,7 +139,8 @@ def flight(tmp_path, name, *, key_file=None, spoof=None, lockstep=True, duration
     # The counters as the flight's JSON carries them (metrics.json, `quadlink fly --json`).
     drops = json.loads((tmp_path / name / "metrics.json").read_text())["flight"]["link"]
     assert drops == {**fl.link.drops(), "bound_to": drops["bound_to"]} == {**res.link, "bound_to": drops["bound_to"]}
-    return res, drops, sent, events, bad_sigs
+    spoof_s = spoofer.seconds if spoofer is not None else 0.0
+    return res, drops, (sent, spoof_s), events, bad_sigs
 
 
 def key(tmp_path):
@@ -162,7 +168,8 @@ def matched_ratio(res, duration_s) -> float:
     return res.metrics["steady_rms_error_m"] / off["steady_rms_error_m"]
 
 
-def check_spoofed(res, drops, sent, clean, duration_s=DURATION_S):
+def check_spoofed(res, drops, spoofed, clean, duration_s=DURATION_S):
+    sent, spoof_s = spoofed
     assert res.outcome is Outcome.COMPLETED and res.outcome.exit_code == 0, res.reason
     rms, rms0 = res.metrics["steady_rms_error_m"], clean.metrics["steady_rms_error_m"]
     r, r0 = matched_ratio(res, duration_s), matched_ratio(clean, duration_s)
@@ -172,7 +179,9 @@ def check_spoofed(res, drops, sent, clean, duration_s=DURATION_S):
     assert abs(r - r0) <= 0.10 * r0, (r, r0)
     if abs(res.log["t_vehicle_s"][0] - clean.log["t_vehicle_s"][0]) < 0.1:   # the same start
         assert abs(rms - rms0) <= 0.10 * rms0, (rms, rms0)
-    assert sent > 200              # a lockstep flight is faster than real time: ~1 s of it
+    # The spoofer kept up its 500 frames/s over the flight (wall time: a lockstep flight runs
+    # faster than real time, so it lasts a fraction of a second to a few seconds of wall time).
+    assert sent >= 0.5 * 500.0 * spoof_s and sent >= 50, (sent, spoof_s)
     # Counted: by address once bound, as not believed before (the rest were sent after the
     # companion closed its socket).
     assert drops["dropped_source"] + drops["dropped_before_bind"] > 0.5 * sent
@@ -217,4 +226,4 @@ def test_spoofer_against_a_real_time_signed_flight(tmp_path, when):
     assert res0.outcome is Outcome.COMPLETED, res0.reason
     res, drops, sent, _, _ = flight(tmp_path, when, key_file=kf, spoof=when, lockstep=False, duration_s=10.0)
     check_spoofed(res, drops, sent, res0, duration_s=10.0)
-    assert sent > 4000
+    assert sent[0] > 4000
