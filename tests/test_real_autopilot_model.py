@@ -111,3 +111,50 @@ def test_bad_loop_options_are_refused_naming_the_option(argv, names, tmp_path):
     from quadlink.cli.fly import build_config
     with pytest.raises(ConfigError, match=names):
         build_config(parse(*argv, "--log", str(tmp_path / "log")))
+
+
+def test_a_vehicle_description_replaces_only_the_keys_it_names(tmp_path):
+    """--vehicle NAME (configs/vehicles) or FILE: the model the laws are told; what it leaves
+    out stays the paper vehicle's."""
+    import dataclasses
+    from quadlink.cli.fly import build_config
+    paper = build_config(parse("--scenario", "nominal", "--log", str(tmp_path / "a"))).model
+    sih = build_config(parse("--scenario", "nominal", "--vehicle", "px4-sih", "--log", str(tmp_path / "b"))).model
+    assert sih.kfx_n_s_m / sih.mass_kg == pytest.approx(1.0)  # SIH_KDV / SIH_MASS
+    assert sih.kfz_n_s_m / sih.mass_kg == pytest.approx(1.0)
+    changed = {f.name for f in dataclasses.fields(paper) if getattr(paper, f.name) != getattr(sih, f.name)}
+    assert changed == {"kfx_n_s_m", "kfy_n_s_m", "kfz_n_s_m"}
+    own = tmp_path / "mine.toml"
+    own.write_text("[vehicle]\nkfy_n_s_m = 0.2\n")
+    m = build_config(parse("--vehicle", str(own), "--log", str(tmp_path / "c"))).model
+    assert m.kfy_n_s_m == 0.2 and m.kfx_n_s_m == paper.kfx_n_s_m and m.mass_kg == paper.mass_kg
+    ac = build_config(parse("--vehicle", "arducopter-sitl", "--log", str(tmp_path / "d"))).model
+    assert ac.kfx_n_s_m / ac.mass_kg == pytest.approx(0.25) and ac.kfz_n_s_m == paper.kfz_n_s_m
+
+
+@pytest.mark.parametrize("argv, match", [(("--vehicle", "px4-shi"), "unknown vehicle 'px4-shi'.*did you mean 'px4-sih'"),
+                                         (("--gains", "autopilt"), "unknown gains file 'autopilt'.*did you mean 'autopilot'")])
+def test_an_unknown_vehicle_or_gains_name_is_refused_naming_the_valid_ones(argv, match, tmp_path):
+    from quadlink.base.config import ConfigError
+    from quadlink.cli.fly import build_config
+    with pytest.raises(ConfigError, match=match):
+        build_config(parse(*argv, "--log", str(tmp_path / "log")))
+
+
+def test_a_bad_key_in_a_vehicle_description_names_its_line(tmp_path):
+    from quadlink.base.config import ConfigError
+    from quadlink.cli.fly import build_config
+    bad = tmp_path / "v.toml"
+    bad.write_text("[vehicle]\nkfx_n_s = 0.1\n")
+    with pytest.raises(ConfigError, match=r"v.toml:2.*kfx_n_s.*did you mean 'kfx_n_s_m'"):
+        build_config(parse("--vehicle", str(bad), "--log", str(tmp_path / "log")))
+
+
+def test_the_autopilot_gains_slow_only_the_bias_of_absmc_bias():
+    import dataclasses
+    from quadlink.base.gains import load_gains
+    for name in ("bsc", "absmc", "absmc-ext", "pid"):
+        assert load_gains(name, "autopilot") == load_gains(name)
+    a, d = load_gains("absmc-bias", "autopilot"), load_gains("absmc-bias")
+    assert a.gamma_b_pos_1_s2 == (5.0, 5.0, 2.0) and d.gamma_b_pos_1_s2 == (60.0, 60.0, 10.0)
+    assert dataclasses.replace(a, gamma_b_pos_1_s2=d.gamma_b_pos_1_s2) == d

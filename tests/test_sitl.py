@@ -32,7 +32,8 @@ from test_fly_support import ENV, REPO
 
 SITLS = {
     "arducopter": ("QUADLINK_ARDUCOPTER_SITL", "QUADLINK_ARDUCOPTER_URL", "tcp:127.0.0.1:5760",
-                   ["--allow-param-write", "--learn-hover"]),
+                   ["--allow-param-write", "--learn-hover", "--velocity-from-position", "1",
+                    "--vehicle", "arducopter-sitl", "--gains", "autopilot"]),
     "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
             ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
              "--velocity-from-position", "1"]),

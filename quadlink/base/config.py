@@ -34,6 +34,20 @@ class ConfigError(ValueError):
     """A configuration file or value is invalid; the message says where and how to fix it."""
 
 
+def named_or_path(name_or_path, directory: Path, what: str) -> Path:
+    """A .toml path (or any existing file), or NAME for directory/NAME.toml; an unknown name is
+    a ConfigError listing the names there."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    path = directory / f"{name_or_path}.toml"
+    if not path.exists():
+        names = sorted(q.stem for q in directory.glob("*.toml"))
+        raise ConfigError(f"unknown {what} {str(name_or_path)!r}{suggest(str(name_or_path), names)} "
+                          f"(a .toml path, or a name in {directory})")
+    return path
+
+
 def find_line(path: Path, dotted_key: str) -> int | None:
     """Best-effort line number of `dotted_key` (e.g. 'gains.position.a0') in a TOML file."""
     try:

@@ -9,9 +9,10 @@ import controllers
 from controllers.common import SWITCHES
 from controllers.params import ModelParams
 
-from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, named_or_path, suggest, where
 
 GAINS_FILE = CONFIG_DIR / "controllers.toml"
+GAINS_DIR = CONFIG_DIR / "gains"  # named gains files (--gains NAME): only what differs from GAINS_FILE
 
 
 def controller_names() -> tuple[str, ...]:
@@ -21,7 +22,7 @@ def controller_names() -> tuple[str, ...]:
 def load_gains(name: str, path: Path | str | None = None, *, switch: str | None = None):
     if name not in controllers.REGISTRY:
         raise ConfigError(f"unknown controller {name!r}{suggest(name, controllers.REGISTRY)}")
-    path = Path(path) if path else GAINS_FILE
+    path = named_or_path(path, GAINS_DIR, "gains file") if path else GAINS_FILE
     data = load_toml(path)
     for k in data:
         if k not in controllers.REGISTRY:

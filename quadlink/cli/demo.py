@@ -12,13 +12,15 @@ import socket
 import time
 from pathlib import Path
 
+from quadlink.base.gains import controller_names
+
 
 def add_parser(sub):
     p = sub.add_parser("demo", help="fly the paper's helix against the bundled vehicle (no setup needed)",
                        description="Start the bundled MAVLink vehicle in the background (lockstep), "
                                    "fly the paper's helix with a controller over MAVLink, print the "
                                    "metrics and write the figures. No arguments needed.")
-    p.add_argument("--controller", default="absmc-ext", help="bsc, absmc, absmc-ext or pid (default absmc-ext)")
+    p.add_argument("--controller", default="absmc-ext", help=f"{', '.join(controller_names())} (default absmc-ext)")
     p.add_argument("--scenario", default="disturbed_unknown_drag",
                    help="vehicle truth, disturbance and helix (default disturbed_unknown_drag: "
                         "the controller is told the wrong drag and must learn it)")

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from quadlink.base.gains import controller_names
 from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
 
 EPILOG = """\
@@ -53,7 +54,7 @@ def add_parser(sub):
                    help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE,BAUD "
                         "(default udpin:0.0.0.0:14540, where PX4 SITL and `quadlink sim` send; "
                         "ArduPilot SITL: tcp:127.0.0.1:5760 or udpin:0.0.0.0:14550)")
-    p.add_argument("--controller", default="absmc-ext", help="bsc, absmc, absmc-ext or pid (default absmc-ext)")
+    p.add_argument("--controller", default="absmc-ext", help=f"{', '.join(controller_names())} (default absmc-ext)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--trajectory", default=None,
                      help="hover, step, circle, helix or figure8 (default helix), anchored where the "
@@ -86,7 +87,16 @@ def add_parser(sub):
                         "estimates, its pre-arm checks, its version (default 90: a cold EKF takes "
                         "30-40 s); progress every 5 s says what is still missing")
     p.add_argument("--switch", choices=("tanh", "sign"), default=None, help="sliding-mode switch (absmc, absmc-ext)")
-    p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
+    p.add_argument("--gains", default=None, metavar="NAME|FILE",
+                   help="controller gains: a TOML in the format of configs/controllers.toml (the keys it leaves "
+                        "out keep those defaults), or a name in configs/gains (autopilot: for a real "
+                        "autopilot's rate loop)")
+    p.add_argument("--vehicle", default=None, metavar="NAME|FILE",
+                   help="what the controllers are told about the vehicle, instead of the paper's: a "
+                        "name in configs/vehicles (arducopter-sitl, px4-sih) or a TOML in the format of "
+                        "configs/vehicle.toml whose [vehicle] keys replace those defaults (e.g. only "
+                        "the drag: kfx_n_s_m = rho * mass_kg from an absmc-ext flight's rho estimates; "
+                        "docs/autopilots.md)")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly in real time even if the vehicle offers lockstep")
     p.add_argument("--rate-loop-delay", type=float, default=None, metavar="S",
@@ -127,7 +137,7 @@ def build_config(args, *, notice=None, status=None):
     """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
     from quadlink.base.config import ConfigError, check_output_dir, suggest
     from quadlink.companion.offboard import FlyConfig
-    from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle
+    from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle, vehicle_path
     from quadlink.base.trajectories import TRAJECTORIES, make_trajectory
     from quadlink.base.gains import load_gains
     from quadlink.mavlink.link import BadUrl, parse_url
@@ -150,6 +160,8 @@ def build_config(args, *, notice=None, status=None):
         traj, traj_name = make_trajectory(name), name
         model = model_from_vehicle(load_vehicle())
         duration, steady_from = 30.0, 10.0
+    if args.vehicle:
+        model = model_from_vehicle(load_vehicle(vehicle_path(args.vehicle), base=load_vehicle()))
     if args.duration is not None:
         duration = args.duration
     signing_key = None

@@ -6,18 +6,21 @@ import json
 import sys
 from pathlib import Path
 
-from quadlink.base.gains import SWITCHES
+from quadlink.base.gains import SWITCHES, controller_names
 
 
 def add_parser(sub):
     p = sub.add_parser("simulate", help="fly one controller on one scenario offline",
                        description="Fly one controller through one scenario of configs/scenarios "
                                    "with the paper's model, no network.")
-    p.add_argument("--controller", default="absmc-ext", help="bsc, absmc, absmc-ext or pid (default absmc-ext)")
+    p.add_argument("--controller", default="absmc-ext", help=f"{', '.join(controller_names())} (default absmc-ext)")
     p.add_argument("--scenario", default="nominal", help="a name in configs/scenarios or a .toml path (default nominal)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="seconds (default: the scenario's)")
     p.add_argument("--switch", choices=SWITCHES, default=None, help="sliding-mode switch function (absmc, absmc-ext)")
-    p.add_argument("--gains", default=None, metavar="FILE", help="controller gains TOML (default configs/controllers.toml)")
+    p.add_argument("--gains", default=None, metavar="NAME|FILE",
+                   help="controller gains: a TOML in the format of configs/controllers.toml (the keys it leaves "
+                        "out keep those defaults), or a name in configs/gains (autopilot: for a real "
+                        "autopilot's rate loop)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="write the figures (FILE.png is the 3-D path; the others beside it)")
     p.add_argument("--log", default=None, metavar="FILE.csv", help="write the time series as CSV")

@@ -16,7 +16,8 @@ from sim_bridge import disturbances
 from sim_bridge.noise import NoiseSpec
 from sim_bridge.params import VehicleParams
 
-from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
+from quadlink.base.config import (CONFIG_DIR, ConfigError, build_dataclass, load_toml, named_or_path,
+                                  suggest, where)
 from quadlink.base.trajectories import make_trajectory
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
@@ -73,14 +74,24 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_vehicle(path: Path | str | None = None) -> VehicleParams:
+VEHICLES_DIR = CONFIG_DIR / "vehicles"
+
+
+def vehicle_path(name_or_path: str | Path) -> Path:
+    """A vehicle description: a .toml path, or a name in configs/vehicles."""
+    return named_or_path(name_or_path, VEHICLES_DIR, "vehicle")
+
+
+def load_vehicle(path: Path | str | None = None, *, base: VehicleParams | None = None) -> VehicleParams:
+    """configs/vehicle.toml, or another file in its format; with `base`, the keys the file
+    leaves out keep base's values (a partial description: e.g. only the drag)."""
     path = Path(path) if path else VEHICLE_FILE
     data = load_toml(path)
     unknown = set(data) - {"vehicle"}
     if unknown:
         k = sorted(unknown)[0]
         raise ConfigError(f"{where(path, k)}: unknown table{suggest(k, ['vehicle'])}")
-    return build_dataclass(VehicleParams, data.get("vehicle", {}), path, "vehicle")
+    return build_dataclass(VehicleParams, data.get("vehicle", {}), path, "vehicle", base=base)
 
 
 def model_from_vehicle(v: VehicleParams) -> ModelParams:
