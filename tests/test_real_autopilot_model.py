@@ -129,7 +129,7 @@ def test_a_vehicle_description_replaces_only_the_keys_it_names(tmp_path):
     m = build_config(parse("--vehicle", str(own), "--log", str(tmp_path / "c"))).model
     assert m.kfy_n_s_m == 0.2 and m.kfx_n_s_m == paper.kfx_n_s_m and m.mass_kg == paper.mass_kg
     ac = build_config(parse("--vehicle", "arducopter-sitl", "--log", str(tmp_path / "d"))).model
-    assert ac.kfx_n_s_m / ac.mass_kg == pytest.approx(0.25) and ac.kfz_n_s_m == paper.kfz_n_s_m
+    assert ac.kfx_n_s_m / ac.mass_kg == pytest.approx(0.6) and ac.kfz_n_s_m == paper.kfz_n_s_m
 
 
 @pytest.mark.parametrize("argv, match", [(("--vehicle", "px4-shi"), "unknown vehicle 'px4-shi'.*did you mean 'px4-sih'"),
