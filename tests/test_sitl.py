@@ -36,7 +36,7 @@ SITLS = {
                     "--vehicle", "arducopter-sitl", "--gains", "autopilot"]),
     "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
             ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
-             "--velocity-from-position", "1"]),
+             "--velocity-from-position", "0.5", "--vehicle", "px4-sih"]),
 }
 # Measured on ArduCopter 4.7 SITL: telling the predictor the rate loop (30 ms + 15 ms) ends
 # bsc's roll limit cycle but costs absmc-ext and pid (docs/autopilots.md)
