@@ -137,7 +137,7 @@ def build_config(args, *, notice=None, status=None):
     """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
     from quadlink.base.config import ConfigError, check_output_dir, suggest
     from quadlink.companion.offboard import FlyConfig
-    from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle, vehicle_path
+    from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle, vehicle_file
     from quadlink.base.trajectories import TRAJECTORIES, make_trajectory
     from quadlink.base.gains import load_gains
     from quadlink.mavlink.link import BadUrl, parse_url
@@ -161,7 +161,7 @@ def build_config(args, *, notice=None, status=None):
         model = model_from_vehicle(load_vehicle())
         duration, steady_from = 30.0, 10.0
     if args.vehicle:
-        model = model_from_vehicle(load_vehicle(vehicle_path(args.vehicle), base=load_vehicle()))
+        model = model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle()))
     if args.duration is not None:
         duration = args.duration
     signing_key = None

@@ -8,7 +8,7 @@ vehicle of configs/vehicle.toml.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from controllers.params import ModelParams
@@ -77,7 +77,7 @@ def scenario_names() -> list[str]:
 VEHICLES_DIR = CONFIG_DIR / "vehicles"
 
 
-def vehicle_path(name_or_path: str | Path) -> Path:
+def vehicle_file(name_or_path: str | Path) -> Path:
     """A vehicle description: a .toml path, or a name in configs/vehicles."""
     return named_or_path(name_or_path, VEHICLES_DIR, "vehicle")
 
@@ -105,13 +105,7 @@ SCENARIO_KEYS = {"name", "description"}
 
 
 def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = None) -> Scenario:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        path = p
-    else:
-        path = SCENARIO_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            raise ConfigError(f"unknown scenario {str(name_or_path)!r}{suggest(str(name_or_path), scenario_names())}")
+    path = named_or_path(name_or_path, SCENARIO_DIR, "scenario")
     data = load_toml(path)
     for k in data:
         if k not in TOP_KEYS:

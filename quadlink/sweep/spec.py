@@ -31,7 +31,7 @@ from pathlib import Path
 
 import controllers
 
-from quadlink.base.config import CONFIG_DIR, ConfigError, load_toml, suggest, where
+from quadlink.base.config import CONFIG_DIR, ConfigError, load_toml, named_or_path, suggest, where
 from quadlink.base.gains import GAINS_FILE
 from quadlink.offline.scenarios import VEHICLE_FILE, load_scenario
 
@@ -150,13 +150,7 @@ def sweep_names() -> list[str]:
 
 
 def resolve_spec_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        return p
-    q = SWEEP_DIR / f"{name_or_path}.toml"
-    if not q.exists():
-        raise ConfigError(f"unknown sweep {str(name_or_path)!r}{suggest(str(name_or_path), sweep_names())}")
-    return q
+    return named_or_path(name_or_path, SWEEP_DIR, "sweep")
 
 
 def _number(v, path, key, *, integer=False) -> float:
