@@ -212,7 +212,7 @@ class RotorModel:
         self.inv_kp = 1.0 / model.kp_n_s2
         self.inv_kl = 1.0 / (model.kp_n_s2 * model.arm_m)
         self.inv_cd = 1.0 / model.cd_nm_s2
-        self.w2_max = model.rotor_speed_max_rad_s ** 2
+        self.w2_max = model.rotor_speed_max_rad_s ** 2 if model.rotor_limits else math.inf
 
     def omega_r(self, u1: float, u2: float, u3: float, u4: float):
         """(omega_r [rad/s], rotor_saturated) for command (u1 [N], u2, u3, u4 [N m]), each
@@ -241,7 +241,7 @@ class RotorModel:
         if w4 < 0.0 or w4 > top:
             w4 = 0.0 if w4 < 0.0 else top
             sat = True
-        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
+        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat and self.w2_max < math.inf
 
     def shape(self, u1: float, u2: float, u3: float, u4: float):
         """Yaw priority, then omega_r: returns (u4 [N m] limited, omega_r [rad/s], saturated),
@@ -263,7 +263,8 @@ class RotorModel:
         hi2 = top4 - a - 2.0 * ab
         if hi2 < hi:
             hi = hi2
-        if lo <= d <= hi:
+        limited = self.w2_max < math.inf  # else the autopilot allocates: nothing to cut or flag
+        if lo <= d <= hi or not limited:
             sat = False
         else:
             sat = True
@@ -279,16 +280,16 @@ class RotorModel:
         w4 = 0.5 * (s24 + b)
         if w1 < 0.0 or w1 > top:
             w1 = 0.0 if w1 < 0.0 else top
-            sat = True
+            sat = sat or limited
         if w2 < 0.0 or w2 > top:
             w2 = 0.0 if w2 < 0.0 else top
-            sat = True
+            sat = sat or limited
         if w3 < 0.0 or w3 > top:
             w3 = 0.0 if w3 < 0.0 else top
-            sat = True
+            sat = sat or limited
         if w4 < 0.0 or w4 > top:
             w4 = 0.0 if w4 < 0.0 else top
-            sat = True
+            sat = sat or limited
         return u4, sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
 
 

@@ -116,7 +116,8 @@ def model_block(model: ModelParams) -> list:
     m = model
     thrust_max = m.thrust_max_n
     a_max = thrust_max / m.mass_kg
-    w2_max = m.rotor_speed_max_rad_s ** 2
+    # no rotor range (the autopilot allocates): rotor_shape reads an infinite top as "no limits"
+    w2_max = m.rotor_speed_max_rad_s ** 2 if m.rotor_limits else math.inf
     ix, iy, iz = m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2
     return [m.mass_kg, m.g_m_s2, thrust_max, math.tan(m.tilt_max_rad), ix, iy, iz,
             (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz, m.jr_kg_m2 / ix, m.jr_kg_m2 / iy,
@@ -247,7 +248,8 @@ def command_filter(mem, phi_r, th_r, dt, g):
 @njit(cache=True)
 def rotor_shape(u1, u2, u3, u4, g, sat):
     """Yaw gives way first, then omega_r from the clipped rotor speeds (RotorModel.shape).
-    Returns (u4, omega_r, saturated)."""
+    Returns (u4, omega_r, saturated). An infinite top (ModelParams.rotor_limits False) cuts
+    nothing and flags nothing; omega_r still uses speeds clipped at zero."""
     icd = g[G_ICD]
     top = g[G_TOP]
     top4 = g[G_TOP4]
@@ -265,7 +267,8 @@ def rotor_shape(u1, u2, u3, u4, g, sat):
     hi2 = top4 - a - ab2
     if hi2 < hi:
         hi = hi2
-    if not lo <= d <= hi:
+    limited = top < math.inf
+    if limited and not lo <= d <= hi:
         sat = True
         d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
         u4 = d / icd
@@ -277,7 +280,8 @@ def rotor_shape(u1, u2, u3, u4, g, sat):
     w4 = 0.5 * (s24 + b)
     if (w1 < 0.0 or w1 > top or w2 < 0.0 or w2 > top
             or w3 < 0.0 or w3 > top or w4 < 0.0 or w4 > top):
-        sat = True  # a rotor out of range: clipped as the vehicle's mixer does
+        if limited:
+            sat = True  # a rotor out of range: clipped as the vehicle's mixer does
         w1 = 0.0 if w1 < 0.0 else top if w1 > top else w1
         w2 = 0.0 if w2 < 0.0 else top if w2 > top else w2
         w3 = 0.0 if w3 < 0.0 else top if w3 > top else w3

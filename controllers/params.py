@@ -28,6 +28,10 @@ class ModelParams:
     kaz_nm_s2: float = 6.3540e-4
     rotor_speed_max_rad_s: float = 400.0
     tilt_max_rad: float = math.radians(35.0)
+    # False: the autopilot allocates (rate or attitude setpoints) and its rotors are not these:
+    # the rotor range neither cuts the yaw moment nor counts as saturation (which freezes the
+    # adaptation); thrust and tilt still do.
+    rotor_limits: bool = True
 
     @property
     def thrust_max_n(self) -> float:

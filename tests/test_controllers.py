@@ -458,6 +458,19 @@ def test_rotor_model_omega_r_matches_the_vehicle_mixer():
         assert sat == sat_vehicle
 
 
+def test_without_rotor_limits_nothing_is_cut_or_flagged_but_omega_r_is_the_same_where_in_range():
+    """ModelParams.rotor_limits False (the autopilot allocates, its rotors are not the model's):
+    a moment beyond the model rotors' range is neither cut nor counted as saturation."""
+    free = RotorModel(dataclasses.replace(MODEL, rotor_limits=False))
+    rm = RotorModel(MODEL)
+    big = (4.0, 0.6, -0.4, 0.05)  # far beyond what these rotors give beside 4 N
+    assert rm.shape(*big)[2] and rm.omega_r(*big)[1]
+    u4, wr, sat = free.shape(*big)
+    assert (u4, sat) == (big[3], False) and not free.omega_r(*big)[1] and math.isfinite(wr)
+    ok = (5.5, 0.05, -0.03, 0.01)
+    assert free.shape(*ok) == rm.shape(*ok) and free.omega_r(*ok) == rm.omega_r(*ok)
+
+
 def test_fast_constructors_build_the_same_frozen_objects():
     d = new_diagnostics((0.1,) * 6, (0.2,) * 6, None, True, False)
     assert d == Diagnostics((0.1,) * 6, (0.2,) * 6, None, True, False)

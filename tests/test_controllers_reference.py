@@ -408,10 +408,15 @@ VARIANTS = [(n, None) for n in controllers.NAMES] + [
     ("absmc-bias", controllers.AbsmcBiasGains(filter_read_at=0.3))]
 
 
+# The autopilot allocates (rate setpoints on a real vehicle): no rotor range to cut or flag.
+ALLOCATED = dataclasses.replace(MODEL, rotor_limits=False)
+
+
+@pytest.mark.parametrize("model", [MODEL, ALLOCATED], ids=["rotors", "allocated"])
 @pytest.mark.parametrize("name, gains", VARIANTS)
-def test_fast_update_equals_the_plain_law_bit_for_bit(name, gains):
-    fast = make_controller(name, MODEL, gains)
-    plain = PLAIN[name](MODEL, fast.gains)
+def test_fast_update_equals_the_plain_law_bit_for_bit(name, gains, model):
+    fast = make_controller(name, model, gains)
+    plain = PLAIN[name](model, fast.gains)
     seen = {"held": 0, "raised": 0, "free": 0}
     for k, (s, r, dt) in enumerate(_random_inputs(3000)):
         if k == 1500:
@@ -447,6 +452,8 @@ def test_fast_update_equals_the_plain_law_bit_for_bit(name, gains):
         seen["held"] += got.diag.held
         seen["free"] += not got.diag.saturated
     seen["limit"], seen["rotor"] = plain.n_limit, plain.n_rotor
+    if not model.rotor_limits:
+        assert seen.pop("rotor") == 0, seen  # never cut, never flagged
     assert all(v >= 10 for v in seen.values()), seen  # every branch was taken
 
 

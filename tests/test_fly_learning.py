@@ -30,3 +30,34 @@ def test_the_learned_hover_thrust_stays_on_the_vehicles_truth(tmp_path):
     assert loop["hover_thrust"] == pytest.approx(loop["hover_thrust_autopilot"], rel=0.01)
     assert plain["flight"]["loop"]["hover_thrust_autopilot"] is None  # off unless asked for
     assert learned["steady_rms_error_m"] <= 1.5 * plain["steady_rms_error_m"] + 1e-3
+
+
+def read_log(d):
+    import numpy as np
+    from quadlink.companion.flightlog import CSV_NAME
+    return np.genfromtxt(d / CSV_NAME, delimiter=",", names=True)
+
+
+def test_the_integral_trim_removes_bscs_downwind_offset_and_scores_on_the_true_reference(tmp_path):
+    """bsc has no integral action: in the wind scenario's steady push it sits downwind
+    (143 mm here). --track-integral gives it a shifted reference until it sits on the real one;
+    the log and the metrics still score against the real reference."""
+    def wind(name, **kw):
+        with vehicle_thread("wind", lockstep=True) as server:
+            res = fly(fly_config(server.ports["api"], tmp_path / name, controller="bsc", scenario="wind",
+                                 duration_s=DURATION_S, **kw))
+        assert res.outcome is Outcome.COMPLETED, (res.reason, res.events)
+        return res.metrics, read_log(tmp_path / name)
+    plain, plain_log = wind("plain")
+    trimmed, log = wind("trimmed", track_integral_per_s=0.5)
+    assert trimmed["steady_rms_error_m"] <= 0.3 * plain["steady_rms_error_m"]
+    assert (plain_log["trim_x"] == 0).all() and (plain_log["trim_y"] == 0).all()
+    assert plain["flight"]["loop"]["track_integral_m"] is None
+    assert trimmed["flight"]["loop"]["track_integral_m"] == pytest.approx([log[f"trim_{a}"][-1] for a in "xyz"])
+    # the wind blows the vehicle towards +x, +y: the law is given a reference upwind of the real one
+    assert log["trim_x"][-1] < -0.01 and log["trim_y"][-1] < -0.01
+    # scored on the real reference: the vehicle sits on it, not on the shifted one it was given
+    steady = log["t"] >= DURATION_S / 2
+    for a in ("x", "y"):
+        assert abs(log[f"e{a}_m"][steady].mean()) < 0.2 * abs(log[f"trim_{a}"][steady].mean())
+    assert log["ex_m"] == pytest.approx(log["x"] - log["x_ref"], abs=1e-6)

@@ -93,19 +93,28 @@ def test_the_options_reach_the_flight_config(tmp_path):
     from quadlink.cli.fly import build_config
     cfg = build_config(parse("--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05", "--learn-hover",
                              "--velocity-from-position", "1", "--position-delay", "0.1",
-                             "--log", str(tmp_path / "log")))
+                             "--track-integral", "0.5", "--log", str(tmp_path / "log")))
     assert cfg.predict.extra_s == 0.06 and cfg.predict.rate_tau_s == 0.05
     assert cfg.predict.max_horizon_s == pytest.approx(0.16) and cfg.predict.position_extra_s == 0.1
     assert cfg.hover_learn.enabled and cfg.velocity_from_position_s == 1.0
+    assert cfg.track_integral_per_s == 0.5 and cfg.model.rotor_limits
+    free = build_config(parse("--no-rotor-limits", "--vehicle", "px4-sih", "--log", str(tmp_path / "log3")))
+    assert not free.model.rotor_limits and free.model.kfx_n_s_m == 0.486
+    from quadlink.base.config import ConfigError
+    with pytest.raises(ConfigError, match="--no-rotor-limits.*torque"):
+        build_config(parse("--no-rotor-limits", "--setpoint", "torque", "--log", str(tmp_path / "log4")))
     plain = build_config(parse("--log", str(tmp_path / "log2")))
     assert plain.predict.extra_s == 0.0 and not plain.hover_learn.enabled
-    assert plain.velocity_from_position_s == 0.0
+    assert plain.velocity_from_position_s == 0.0 and plain.track_integral_per_s == 0.0
 
 
 @pytest.mark.parametrize("argv, names", [(("--rate-loop-delay", "2"), "--rate-loop-delay"),
                                          (("--rate-loop-tau", "nan"), "--rate-loop-tau"),
                                          (("--velocity-from-position", "-1"), "--velocity-from-position"),
-                                         (("--position-delay", "-0.1"), "--position-delay")])
+                                         (("--position-delay", "-0.1"), "--position-delay"),
+                                         (("--track-integral", "nan"), "--track-integral"),
+                                         (("--track-integral", "-0.5"), "--track-integral"),
+                                         (("--track-integral", "3"), "--track-integral")])
 def test_bad_loop_options_are_refused_naming_the_option(argv, names, tmp_path):
     from quadlink.base.config import ConfigError
     from quadlink.cli.fly import build_config
@@ -158,3 +167,13 @@ def test_the_autopilot_gains_slow_only_the_bias_of_absmc_bias():
     a, d = load_gains("absmc-bias", "autopilot"), load_gains("absmc-bias")
     assert a.gamma_b_pos_1_s2 == (5.0, 5.0, 2.0) and d.gamma_b_pos_1_s2 == (60.0, 60.0, 10.0)
     assert dataclasses.replace(a, gamma_b_pos_1_s2=d.gamma_b_pos_1_s2) == d
+
+
+def test_the_px4_sih_gains_quicken_only_absmc_exts_position_loop():
+    import dataclasses
+    from quadlink.base.gains import load_gains
+    for name in ("bsc", "absmc", "absmc-bias", "pid"):
+        assert load_gains(name, "px4-sih") == load_gains(name)
+    a, d = load_gains("absmc-ext", "px4-sih"), load_gains("absmc-ext")
+    assert a.c0_pos_1_s == (3.0, 3.0, 3.0) and d.c0_pos_1_s == (2.0, 2.0, 2.0)
+    assert dataclasses.replace(a, c0_pos_1_s=d.c0_pos_1_s) == d

@@ -33,10 +33,11 @@ from test_fly_support import ENV, REPO
 SITLS = {
     "arducopter": ("QUADLINK_ARDUCOPTER_SITL", "QUADLINK_ARDUCOPTER_URL", "tcp:127.0.0.1:5760",
                    ["--allow-param-write", "--learn-hover", "--velocity-from-position", "1",
-                    "--vehicle", "arducopter-sitl", "--gains", "autopilot"]),
+                    "--vehicle", "arducopter-sitl", "--gains", "autopilot", "--track-integral", "0.5"]),
     "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
             ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
-             "--velocity-from-position", "0.5", "--vehicle", "px4-sih"]),
+             "--velocity-from-position", "0.5", "--vehicle", "px4-sih", "--gains", "px4-sih",
+             "--no-rotor-limits", "--track-integral", "1"]),
 }
 # Measured on ArduCopter 4.7 SITL: telling the predictor the rate loop (30 ms + 15 ms) ends
 # bsc's roll limit cycle but costs absmc-ext and pid (docs/autopilots.md)

@@ -117,6 +117,14 @@ def add_parser(sub):
                    help="take the velocity's slow part (time constant TAU s) from the autopilot's "
                         "position estimate, where its velocity estimate disagrees with it (PX4 "
                         "SIH: TAU 1; default 0: off; docs/autopilots.md)")
+    p.add_argument("--no-rotor-limits", action="store_true",
+                   help="the autopilot allocates (rate or attitude setpoints) and its rotors are not "
+                        "the model's: their range neither cuts the laws' yaw moment nor counts as "
+                        "saturation (which freezes the adaptation); thrust and tilt limits still do")
+    p.add_argument("--track-integral", type=float, default=0.0, metavar="KI",
+                   help="an integral loop around the law [1/s]: it is given the reference shifted "
+                        "until the vehicle sits on it, for a steady push it has no term for (wind; "
+                        "0.5 suits the bundled gains; default 0: off; docs/autopilots.md)")
     p.add_argument("--max-error", type=float, default=5.0, metavar="M",
                    help="abort to hold and land (exit 7) when the tracking error exceeds this "
                         "(default 5 m, where a flight counts as diverged)")
@@ -135,6 +143,7 @@ class _Formatter(__import__("argparse").RawDescriptionHelpFormatter):
 
 def build_config(args, *, notice=None, status=None):
     """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
+    from dataclasses import replace
     from quadlink.base.config import ConfigError, check_output_dir, suggest
     from quadlink.companion.offboard import FlyConfig
     from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle, vehicle_file
@@ -162,6 +171,12 @@ def build_config(args, *, notice=None, status=None):
         duration, steady_from = 30.0, 10.0
     if args.vehicle:
         model = model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle()))
+    if args.no_rotor_limits:
+        if args.setpoint == "torque":
+            raise ConfigError("--no-rotor-limits: under --setpoint torque the companion's moments "
+                              "are the ones the rotors must give; drop --no-rotor-limits or send "
+                              "rates or attitude")
+        model = replace(model, rotor_limits=False)
     if args.duration is not None:
         duration = args.duration
     signing_key = None
@@ -170,7 +185,6 @@ def build_config(args, *, notice=None, status=None):
         signing_key = load_key(args.signing_key)
     log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
     check_output_dir(log_dir, "--log")  # the log opens before connecting: fail here, with exit 2
-    from dataclasses import replace
     from quadlink.companion.hover import HoverLearnConfig
     from quadlink.companion.predict import PredictConfig
     pc = PredictConfig()
@@ -202,7 +216,7 @@ def build_config(args, *, notice=None, status=None):
                          notice=notice, status=status,
                          max_error_m=args.max_error, predict=pc,
                          hover_learn=HoverLearnConfig(enabled=args.learn_hover),
-                         velocity_from_position_s=vfp)
+                         velocity_from_position_s=vfp, track_integral_per_s=args.track_integral)
     except ValueError as e:
         raise ConfigError(str(e)) from None
 

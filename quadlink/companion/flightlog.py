@@ -40,7 +40,8 @@ EXTRA_FIELDS = ("t_companion_s", "t_vehicle_s", "vx_ref", "vy_ref", "vz_ref",
                 "ex_m", "ey_m", "ez_m",
                 "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",
                 "sp_0", "sp_1", "sp_2", "sp_3", "sp_thrust",
-                "telemetry_age_s", "late_s", "stale", "held")
+                "telemetry_age_s", "late_s", "stale", "held",
+                "trim_x", "trim_y", "trim_z")
 FIELDS = SIM_FIELDS + EXTRA_FIELDS
 
 

@@ -15,6 +15,7 @@ from quadlink.companion.setpoints import SETPOINT_LEVELS
 from quadlink.mavlink.link import DEFAULT_URL
 
 RATE_MIN_HZ, RATE_MAX_HZ = 10.0, 500.0
+TRIM_MAX_PER_S = 2.0  # the trim loop stays below the laws' position loop (c0 = 2 1/s)
 
 
 @dataclass
@@ -53,6 +54,9 @@ class FlyConfig:
     # > 0: the velocity's slow part taken from the position over this time constant [s]
     # (quadlink.companion.velocity; 0: the autopilot's velocity as it is)
     velocity_from_position_s: float = 0.0
+    # > 0: an integral loop around the law, gain [1/s]: the law is given the reference shifted
+    # until the vehicle sits on it (quadlink.companion.trim; 0: off)
+    track_integral_per_s: float = 0.0
     # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
     rate_limit_fallback_rad_s: float = math.radians(220.0)
     status: object | None = None  # callable(dict) ~4 times a second of wall time
@@ -79,6 +83,10 @@ class FlyConfig:
         if not (0.0 < self.preflight_timeout_s < math.inf):
             raise ValueError(f"--preflight-timeout must be a finite number of seconds > 0, "
                              f"not {self.preflight_timeout_s!r}")
+        if not (math.isfinite(self.track_integral_per_s) and 0.0 <= self.track_integral_per_s <= TRIM_MAX_PER_S):
+            raise ValueError(f"--track-integral: {self.track_integral_per_s!r} is not a gain in "
+                             f"[0, {TRIM_MAX_PER_S:g}] 1/s (0 turns it off; 0.5 suits the bundled "
+                             f"position gains, docs/autopilots.md)")
         if not (0.0 < self.connect_timeout_s < math.inf):
             raise ValueError(f"--connect-timeout must be a finite number of seconds > 0, "
                              f"not {self.connect_timeout_s!r}")

@@ -47,6 +47,7 @@ from quadlink.companion.predict import ClockOffset, RoundTrip, predict_state
 from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, SetpointEncoder, ThrustScale,
                                           TorqueScale, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
+from quadlink.companion.trim import TrackIntegral
 from quadlink.companion.timing import LoopTiming, Scheduler, SpinTuner, fine_timer_slack, wait_until
 from quadlink.companion.velocity import VelocityBlend
 from quadlink.mavlink.boot import BootWatch
@@ -107,6 +108,8 @@ class Flight:
         self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
         vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
         self.vblend = VelocityBlend(vt) if vt > 0 else None
+        ki = cfg.track_integral_per_s  # an integral loop around the law (0: off)
+        self.trim = TrackIntegral(ki) if ki > 0 else None
 
     # -------------------------------------------------------------- clocks
 
@@ -400,8 +403,9 @@ class Flight:
                 state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
             state_c = self._predicted(state, now)
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
+            ref_law = ref if self.trim is None else self.trim.apply(ref)
             try:
-                cmd = self.ctrl.update(state_c, ref, dt)
+                cmd = self.ctrl.update(state_c, ref_law, dt)
                 self.last_update_t = now
             except NonFiniteInput as e:
                 cmd = None
@@ -418,6 +422,8 @@ class Flight:
                 held = True
         if sent is not None and self.hover is not None:
             learn_hover(self.hover, self.encoder, self.cfg.model, now, cmd, state)
+        if sent is not None and self.trim is not None and not self.ref.frozen:
+            self.trim.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, ref, cmd.diag.saturated)
         if sent is not None:
             self.nonfinite_run = 0
             self.last_safe = sent
@@ -476,7 +482,8 @@ class Flight:
                          *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0,
                          *(d.bias or NAN6),
                          now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
-                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0))
+                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
+                         *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0))))
         self.last_err = err
 
     def status(self, now: float) -> None:

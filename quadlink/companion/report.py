@@ -86,7 +86,9 @@ def loop_stats(flight) -> dict:
                                        else None),
                "rate_hz": flight.cfg.rate_hz,
                "hover_thrust": flight.encoder.thrust.hover_thrust if flight.encoder else None,
-               "hover_thrust_autopilot": flight.hover.hover0 if flight.hover is not None else None})
+               "hover_thrust_autopilot": flight.hover.hover0 if flight.hover is not None else None,
+               "track_integral_m": list(flight.trim.delta) if flight.trim is not None else None,
+               "track_integral_held_ticks": flight.trim.held_ticks if flight.trim is not None else None})
     if flight.lockstep and flight.lock_base is not None:
         wall = time.monotonic() - flight.mono0 - flight.lock_base
         st["sim_s"] = flight.lock_steps / flight.cfg.rate_hz
