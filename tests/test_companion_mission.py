@@ -366,6 +366,42 @@ def test_autopilot_leaving_offboard_is_a_takeover():
     assert fin.outcome is Outcome.TOOK_OVER and "AUTO.LOITER" in fin.reason
 
 
+class StaleHeartbeatPX4(FakePX4):
+    """PX4 as measured on SIH: right after the accepted switch to offboard, one heartbeat on
+    the wire still names the old mode (composed before the switch). With `falls_back`, the
+    vehicle really does return to LOITER at once and stays there."""
+
+    def __init__(self, *, falls_back=False, **kw):
+        super().__init__(**kw)
+        self.falls_back = falls_back
+
+    def handle(self, msg, now):
+        old = self.mode
+        out = super().handle(msg, now)
+        if self.mode == PX4_OFFBOARD and old != PX4_OFFBOARD:
+            base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+            out.append(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                                                          base, old, mavlink2.MAV_STATE_ACTIVE, 3))
+            if self.falls_back:
+                self.mode = old
+        return out
+
+
+def test_a_stale_heartbeat_just_after_the_switch_is_not_a_takeover():
+    p = Pair(mission(), StaleHeartbeatPX4())
+    fin = p.run()
+    assert fin.outcome is Outcome.COMPLETED, fin.reason
+    assert any("still says AUTO.LOITER: the next one decides" in n for n in p.notices()), p.notices()
+
+
+def test_an_autopilot_that_really_falls_back_at_once_is_still_a_takeover():
+    p = Pair(mission(), StaleHeartbeatPX4(falls_back=True))
+    fin = p.run()
+    assert fin.outcome is Outcome.TOOK_OVER and "AUTO.LOITER" in fin.reason
+    tracking = next(t for t, _, _, nxt in p.m.history if nxt is Phase.TRACKING)
+    assert p.now - tracking <= 1.1  # decided by the next heartbeat (1 Hz), not later
+
+
 def test_priming_times_out_if_the_loop_never_streams():
     p = Pair(mission(), FakePX4(), stream=False)
     fin = p.run()

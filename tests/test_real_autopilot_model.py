@@ -169,11 +169,12 @@ def test_the_autopilot_gains_slow_only_the_bias_of_absmc_bias():
     assert dataclasses.replace(a, gamma_b_pos_1_s2=d.gamma_b_pos_1_s2) == d
 
 
-def test_the_px4_sih_gains_quicken_only_absmc_exts_position_loop():
+def test_the_px4_sih_gains_change_only_absmc_exts_position_loop():
     import dataclasses
     from quadlink.base.gains import load_gains
     for name in ("bsc", "absmc", "absmc-bias", "pid"):
         assert load_gains(name, "px4-sih") == load_gains(name)
     a, d = load_gains("absmc-ext", "px4-sih"), load_gains("absmc-ext")
     assert a.c0_pos_1_s == (3.0, 3.0, 3.0) and d.c0_pos_1_s == (2.0, 2.0, 2.0)
-    assert dataclasses.replace(a, c0_pos_1_s=d.c0_pos_1_s) == d
+    assert a.c1_max_pos_m_s2 == (2.0, 2.0, 2.0) and d.c1_max_pos_m_s2 == (4.0, 4.0, 4.0)
+    assert dataclasses.replace(a, c0_pos_1_s=d.c0_pos_1_s, c1_max_pos_m_s2=d.c1_max_pos_m_s2) == d

@@ -44,6 +44,8 @@ __all__ = ["ARDUPILOT", "AIRBORNE_ABORT", "EXIT_CODES", "EXIT_CONNECT_FAILED", "
            "param_request", "param_set", "profile_for", "result_name"]
 
 _TELEMETRY_ONLY = frozenset({"ATTITUDE", "LOCAL_POSITION_NED"})
+# A heartbeat this soon after the accepted switch to offboard may have been composed before it.
+STALE_HEARTBEAT_S = 0.25
 
 
 class Mission:
@@ -78,6 +80,8 @@ class Mission:
         self._tracked = False
         self._loop_ready = not config.wait_for_loop
         self._phase_hb_count = 0
+        self._offboard_seen = False  # a heartbeat in TRACKING has said offboard
+        self._stale_noted = False
         self._low_since = None
         self._interrupts = 0
         self._out: list = []
@@ -401,7 +405,20 @@ class Mission:
 
         elif ph is P.TRACKING:
             # Only a heartbeat sent after the switch can say the autopilot has left offboard.
-            if self.tel.heartbeat_count > self._phase_hb_count and not self._offboard_now():
+            # PX4 can put one on the wire just after its accepted ack that still names the old
+            # mode (measured: LOITER 8 ms after the ack): a first heartbeat that close to the
+            # switch, before any has said offboard, waits for the next one to decide.
+            fresh = self.tel.heartbeat_count > self._phase_hb_count
+            if fresh and self._offboard_now():
+                self._offboard_seen = True
+            stale_first = (not self._offboard_seen and self.tel.heartbeat_count == self._phase_hb_count + 1
+                           and t.heartbeat_t - self.phase_t < STALE_HEARTBEAT_S)
+            if fresh and stale_first and not self._offboard_now() and not self._stale_noted:
+                self._stale_noted = True
+                self._emit(Notice(f"a heartbeat {1e3 * (t.heartbeat_t - self.phase_t):.0f} ms after the "
+                                  f"accepted switch still says {self.profile.mode_name(t.heartbeat)}: "
+                                  f"the next one decides"))
+            if fresh and not stale_first and not self._offboard_now():
                 mode = self.profile.mode_name(t.heartbeat) if t.heartbeat else "?"
                 texts = t.texts_since(now - 2.0)
                 self._emit(StopTrajectory(now))
