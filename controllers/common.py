@@ -206,13 +206,14 @@ class RotorModel:
     The compiled laws use controllers.kernel.rotor_shape, the same arithmetic;
     tests/test_controllers_reference.py pins the two."""
 
-    __slots__ = ("inv_kp", "inv_kl", "inv_cd", "w2_max")
+    __slots__ = ("inv_kp", "inv_kl", "inv_cd", "w2_max", "limited")
 
     def __init__(self, model: ModelParams):
         self.inv_kp = 1.0 / model.kp_n_s2
         self.inv_kl = 1.0 / (model.kp_n_s2 * model.arm_m)
         self.inv_cd = 1.0 / model.cd_nm_s2
         self.w2_max = model.rotor_speed_max_rad_s ** 2 if model.rotor_limits else math.inf
+        self.limited = model.rotor_limits  # else the autopilot allocates: nothing to cut or flag
 
     def omega_r(self, u1: float, u2: float, u3: float, u4: float):
         """(omega_r [rad/s], rotor_saturated) for command (u1 [N], u2, u3, u4 [N m]), each
@@ -241,7 +242,7 @@ class RotorModel:
         if w4 < 0.0 or w4 > top:
             w4 = 0.0 if w4 < 0.0 else top
             sat = True
-        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat and self.w2_max < math.inf
+        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat and self.limited
 
     def shape(self, u1: float, u2: float, u3: float, u4: float):
         """Yaw priority, then omega_r: returns (u4 [N m] limited, omega_r [rad/s], saturated),
@@ -263,7 +264,7 @@ class RotorModel:
         hi2 = top4 - a - 2.0 * ab
         if hi2 < hi:
             hi = hi2
-        limited = self.w2_max < math.inf  # else the autopilot allocates: nothing to cut or flag
+        limited = self.limited
         if lo <= d <= hi or not limited:
             sat = False
         else:

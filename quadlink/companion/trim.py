@@ -9,8 +9,9 @@ the velocity; docs/autopilots.md). The trim closes an integral loop *around* the
     delta_dot = -ki * (p - p_ref),   the law tracks p_ref + delta
 
 so the law itself is unchanged and sees only a different reference (`--track-integral KI`,
-off by default). At steady state p = p_ref whatever the push. With the law's position loop
-at c0 (2 1/s for the bundled gains) the trim stays well damped for ki up to about c0 / 4.
+off by default). At steady state p = p_ref whatever the push. It stays well damped while ki
+is well below the law's position loop c0 (2 1/s for the bundled gains; flown: 0.5 at c0 2 on
+ArduCopter SITL, 1 at c0 3 on PX4 SIH).
 
 Anti-windup: the trim is held (not integrated) while the law reports saturation, while the
 error is larger than `window_m` (a take-off transient is the law's to remove), and each axis
