@@ -41,6 +41,8 @@ FILES = {
     "dist_nan.toml": '[disturbance]\nkind = "constant"\nvalue = {x = nan}\n',
     "dist_kind.toml": '[disturbance]\nkind = "gust"\n',
     "timing.toml": '[timing]\nduration_s = 30.0\nsteady_from_s = 40.0\n',
+    "rate300.toml": '[timing]\ncontrol_rate_hz = 300.0\n',
+    "neg_duration.toml": '[timing]\nduration_s = -5.0\n',
     "scn_name.toml": '[scenario]\nname = 3\n',
     "scn_table.toml": '[scenario]\nname = "x"\n[timng]\nduration_s = 1.0\n',
     "truth_typo.toml": '[true_vehicle]\nmass_kg = 0.5\nkfx_n_sm = 0.1\n',
@@ -83,6 +85,12 @@ CASES = [
     ("simulate --scenario {d}/dist_nan.toml", ["dist_nan.toml:1", "value.x", "finite"]),
     ("simulate --scenario {d}/dist_kind.toml", ["dist_kind.toml", "'gust'", "step_gust"]),
     ("simulate --scenario {d}/timing.toml", ["timing.toml:3", "timing.steady_from_s"]),
+    # the controller runs every n-th physics step: 300 Hz at 1 kHz would fly at 333 Hz
+    ("simulate --scenario {d}/rate300.toml", ["rate300.toml:2", "key 'timing.control_rate_hz'",
+                                             "(it would fly at 333.333 Hz)",
+                                             "valid rates: 1000, 500, 250, 200, 125, 100, 50"]),
+    ("simulate --scenario {d}/neg_duration.toml", ["neg_duration.toml:2", "key 'timing.duration_s'",
+                                                  "positive number of seconds, got -5"]),
     ("simulate --scenario {d}/scn_name.toml", ["scn_name.toml:2", "scenario.name", "expected a string"]),
     ("simulate --scenario {d}/scn_table.toml", ["scn_table.toml:3", "did you mean 'timing'"]),
     ("simulate --scenario {d}/truth_typo.toml", ["truth_typo.toml:3", "did you mean 'kfx_n_s_m'"]),
@@ -140,6 +148,7 @@ CASES = [
     ("fly --trajectory helx", ["--trajectory", "did you mean 'helix'", "figure8"]),
     ("fly --scenario nominl", ["did you mean 'nominal'"]),
     ("fly --scenario {d}/traj_type.toml", ["traj_type.toml:3", "trajectory.radius_m"]),
+    ("fly --scenario {d}/rate300.toml", ["rate300.toml:2", "timing.control_rate_hz", "333.333 Hz"]),
     ("fly --connect bogus", ["bad connection URL 'bogus'", "udpin:HOST:PORT"]),
     ("fly --connect udpin:0.0.0.0:70000", ["bad connection URL"]),
     ("fly --signing-key {d}/missing.key", ["missing.key", "quadlink keygen"]),
@@ -225,6 +234,7 @@ SUBPROCESS_CASES = [
     ("sim --speed -1 --api-port 0 --gcs-port 0", ["--speed"]),
     ("demo --rate 5000", ["--rate"]),
     ("simulate --scenario {d}/traj_type.toml", ["traj_type.toml:3"]),
+    ("simulate --scenario {d}/rate300.toml", ["rate300.toml:2", "timing.control_rate_hz", "valid rates"]),
     ("relay --listen 127.0.0.1:0 --to 127.0.0.1:1 --loss 7", ["--loss"]),
 ]
 

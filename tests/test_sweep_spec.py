@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from quadlink.base.config import ConfigError
+from quadlink.offline.scenarios import load_scenario
 from quadlink.sweep.sampling import draw, make_flight, sample_values
 from quadlink.sweep.spec import Dist, load_spec, sweep_names
 
@@ -28,6 +29,8 @@ def test_the_bundled_specs_load():
     (("mass_scale = {", "mas_scale = {"), "vary.mas_scale", "unknown quantity (did you mean 'mass_scale'?)"),
     (('dist = "loguniform"', 'dist = "lognormal"'), "vary.drag_pos_scale", "unknown distribution 'lognormal'"),
     (("flights = 4", "flights = -3"), "sweep.flights", "must be in [1,"),
+    (("duration_s = 3.0", "duration_s = -5.0"), "sweep.duration_s", "must be a positive number of seconds, got -5"),
+    (("steady_from_s = 1.5", "steady_from_s = 4.0"), "sweep.steady_from_s", "must lie inside (0, duration_s) = (0, 3) s"),
     (("seed = 7", "seed = 7\nworkers = 2"), "sweep.workers", "unknown key"),
     (("low = 0.8, high = 1.2", "low = 1.2, high = 0.8"), "vary.mass_scale", "must not exceed high"),
     (("low = 1.0, high = 500.0", "low = 0.0, high = 500.0"), "vary.drag_pos_scale", "log-uniform distribution needs low > 0"),
@@ -66,6 +69,31 @@ def test_the_cli_exits_2_with_file_line_key_before_flying(tmp_path, edit, key, m
     line = next(n for n, s in enumerate(text.splitlines(), 1) if edit[1] in s)
     assert f"quadlink sweep: error: {path}:{line}: key '{key}': {message}" in r.stderr
     assert not (tmp_path / "out").exists()  # nothing started
+
+
+def test_a_scenario_and_a_sweep_refuse_a_control_rate_with_one_check(tmp_path):
+    """One validation of the timing (quadlink.base.timing): a rate the scenario loader refuses
+    is refused by a sweep in the same words, and a sweep on that scenario names its file."""
+    scn = tmp_path / "rate300.toml"
+    scn.write_text("[timing]\ncontrol_rate_hz = 300.0\n")
+    with pytest.raises(ConfigError) as from_scenario:
+        load_scenario(scn)
+    text = SMALL.format(flights=4, extra="")
+    with pytest.raises(ConfigError) as from_sweep:
+        load_spec(write_spec(tmp_path / "a", text=text.replace("values = [200, 250]", "values = [200, 300]")))
+    assert str(from_scenario.value).startswith(f"{scn}:2: key 'timing.control_rate_hz': 300 Hz does not divide")
+    assert str(from_sweep.value).split("control_rate_hz': ")[1] == str(from_scenario.value).split("control_rate_hz': ")[1]
+    on_it = write_spec(tmp_path / "b", text=text.replace('base_scenario = "disturbed"', f'base_scenario = "{scn}"'))
+    with pytest.raises(ConfigError) as based:
+        load_spec(on_it)
+    assert str(based.value) == f"{on_it}:3: key 'sweep.base_scenario': {from_scenario.value}"
+
+
+def test_a_steady_window_the_spec_leaves_to_its_scenario_says_so(tmp_path):
+    text = SMALL.format(flights=4, extra="").replace("steady_from_s = 1.5\n", "")
+    with pytest.raises(ConfigError) as e:  # disturbed's steady window starts at 10 s: after 3 s
+        load_spec(write_spec(tmp_path, text=text))
+    assert "key 'sweep.steady_from_s' (not set: the base scenario's steady_from_s): must lie inside" in str(e.value)
 
 
 def test_bad_command_line_values_exit_2(tmp_path):

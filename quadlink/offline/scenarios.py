@@ -18,6 +18,7 @@ from sim_bridge.params import VehicleParams
 
 from quadlink.base.config import (CONFIG_DIR, ConfigError, build_dataclass, load_toml, named_or_path,
                                   suggest, where)
+from quadlink.base.timing import check_timing
 from quadlink.base.trajectories import make_trajectory
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
@@ -118,10 +119,8 @@ def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = No
             raise ConfigError(f"{where(path, 'scenario.' + k)}: expected a string, got {meta[k]!r}")
     nominal = load_vehicle(vehicle_path)
     timing = build_dataclass(Timing, data.get("timing", {}), path, "timing")
-    if not (0 < timing.steady_from_s < timing.duration_s):
-        raise ConfigError(f"{where(path, 'timing.steady_from_s')}: must lie inside (0, duration_s)")
-    if not (1.0 <= timing.control_rate_hz <= timing.physics_rate_hz):
-        raise ConfigError(f"{where(path, 'timing.control_rate_hz')}: must be in [1, physics_rate_hz]")
+    check_timing(timing.duration_s, timing.steady_from_s, timing.control_rate_hz,
+                 timing.physics_rate_hz, where=lambda key: where(path, f"timing.{key}"))
     if timing.control_delay_s < 0:
         raise ConfigError(f"{where(path, 'timing.control_delay_s')}: must be >= 0")
     truth = build_dataclass(VehicleParams, data.get("true_vehicle", {}), path, "true_vehicle",

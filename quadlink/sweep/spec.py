@@ -33,6 +33,7 @@ import controllers
 
 from quadlink.base.config import CONFIG_DIR, ConfigError, load_toml, named_or_path, suggest, where
 from quadlink.base.gains import GAINS_FILE
+from quadlink.base.timing import check_control_rate, check_timing
 from quadlink.offline.scenarios import VEHICLE_FILE, load_scenario
 
 SWEEP_DIR = CONFIG_DIR / "sweeps"
@@ -224,18 +225,14 @@ def _gains(table, path, vary: list, ctrls) -> None:
 
 
 def _check_rates(dist: Dist, physics_hz: float, path) -> None:
-    """The controller runs every n-th physics step: a rate that does not divide the physics
-    rate would fly at another rate than its row says."""
+    """The controller runs every n-th physics step (quadlink.base.timing): a rate that does not
+    divide the physics rate would fly at another rate than its row says."""
     if dist.kind not in ("fixed", "choice"):
         raise ConfigError(f"{where(path, 'vary.control_rate_hz')}: the control rate runs every n-th "
                           f"physics step; give dist = \"choice\" of rates that divide "
                           f"{physics_hz:g} Hz (e.g. [100, 250, 500, 1000])")
     for r in dist.values or (dist.low,):
-        n = physics_hz / r
-        if abs(n - round(n)) > 1e-9:
-            raise ConfigError(f"{where(path, 'vary.control_rate_hz')}: {r:g} Hz does not divide the "
-                              f"physics rate {physics_hz:g} Hz (it would fly at "
-                              f"{physics_hz / max(1, round(n)):g} Hz)")
+        check_control_rate(r, physics_hz, where=lambda key: where(path, f"vary.{key}"))
 
 
 def load_spec(name_or_path: str | Path, *, flights: int | None = None) -> SweepSpec:
@@ -283,15 +280,17 @@ def load_spec(name_or_path: str | Path, *, flights: int | None = None) -> SweepS
     duration = meta.get("duration_s")
     if duration is not None:
         duration = _number(duration, path, "sweep.duration_s")
-        if not duration > 0:
-            raise ConfigError(f"{where(path, 'sweep.duration_s')}: must be > 0, got {duration:g}")
     steady = meta.get("steady_from_s")
     if steady is not None:
         steady = _number(steady, path, "sweep.steady_from_s")
-    d, s = duration or tm.duration_s, steady or tm.steady_from_s
-    if not 0 < s < d:
-        raise ConfigError(f"{where(path, 'sweep.steady_from_s' if steady is not None else 'sweep.duration_s')}: "
-                          f"the steady window must start inside the flight: steady_from_s {s:g} s, duration {d:g} s")
+    given = {"duration_s": duration, "steady_from_s": steady}
+
+    def at(key):  # a value the spec leaves out is the base scenario's, and the spec can set it
+        return where(path, f"sweep.{key}") + ("" if given.get(key) is not None else
+                                             f" (not set: the base scenario's {key})")
+
+    check_timing(tm.duration_s if duration is None else duration,
+                 tm.steady_from_s if steady is None else steady, where=at)
     success = _number(meta.get("success_steady_rms_m", 0.05), path, "sweep.success_steady_rms_m")
     if not success > 0:
         raise ConfigError(f"{where(path, 'sweep.success_steady_rms_m')}: must be > 0, got {success:g}")
