@@ -1,9 +1,11 @@
 """A real `python -m quadlink sweep` process killed with SIGKILL halfway loses at most the parts
 in flight, and `--resume` completes it to the very dataset of an uninterrupted run without
-flying a finished flight again; Ctrl-C (SIGINT) and SIGTERM stop it cleanly."""
+flying a finished flight again; Ctrl-C (SIGINT) and SIGTERM stop it cleanly, at any moment,
+with the summary and a hint that finishes the sweep that was started."""
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -13,6 +15,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from quadlink.sweep import storage
 from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
 
@@ -153,5 +156,62 @@ def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.communicate()
-    r = quadlink("sweep", spec_path, "--out", out, "--resume", "--no-plots", "--flights", 3, timeout=120)
-    assert r.returncode == 0, r.stderr  # the kernel dropped the killed sweep's lock
+    storage.SweepLock(out).close()  # the kernel dropped the killed sweep's lock (else ConfigError)
+
+
+# A Ctrl-C at each moment of a sweep, sent by the sweep's own process at that very moment
+# (tests/sweep_signal_driver.py), so each case is the same every run. The spec says 1000
+# flights and the sweep flies 8 (one per task): the hint must finish those 8.
+DRIVER = Path(__file__).resolve().parent / "sweep_signal_driver.py"
+HINTED = 8
+
+
+@pytest.fixture(scope="module")
+def hinted_spec_and_whole(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("hinted")
+    path = write_spec(tmp, flights=1000)
+    run_sweep(load_spec(path, flights=HINTED), tmp / "whole", workers=1)
+    return path, rows(tmp / "whole")
+
+
+@pytest.mark.parametrize("moment,group,kept", [
+    ("start", False, 0),     # OUT made, nothing flown yet
+    ("part2", False, 2),     # mid-sweep
+    ("write2", False, 2),    # while a part is written: that part is finished work, kept whole
+    ("twice", False, 2),     # a second Ctrl-C while the workers are stopped
+    ("part2", True, 2),      # a terminal's Ctrl-C: to the workers too
+    ("summary", False, HINTED),  # after the last flight, while the summary is computed
+])
+def test_every_ctrl_c_gives_the_summary_and_a_hint_that_finishes_the_sweep(
+        tmp_path, hinted_spec_and_whole, moment, group, kept):
+    spec_path, whole = hinted_spec_and_whole
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, str(DRIVER), moment, *(["--group"] if group else []),
+                        str(spec_path), "--flights", str(HINTED), "--out", str(out), "--workers", "2",
+                        "--no-plots"], env=ENV, cwd=REPO, capture_output=True, text=True, timeout=120,
+                       start_new_session=True)  # --group signals this session's group only
+    assert r.returncode == 130, r.stderr
+    assert "Traceback" not in r.stderr
+    assert f"sweep small on disturbed: {kept} of {HINTED} flights" in r.stdout  # the summary
+    assert f"quadlink sweep: interrupted; {kept} of {HINTED} flights are kept in {out}" in r.stderr
+    flown = sorted(i for ids in part_ids(out).values() for i in ids)
+    assert len(flown) == kept and not list((out / "flights").glob(".tmp-*"))
+    if kept == HINTED:
+        assert "every flight had finished: nothing is left to fly" in r.stderr
+        return
+    hint = r.stderr.split("finish with: ")[1].splitlines()[0]
+    assert hint == f"quadlink sweep --out {out} --resume"
+    done = quadlink(*shlex.split(hint)[1:], "--workers", 1, "--no-plots")
+    assert done.returncode == 0, done.stderr
+    assert f"resumed: {kept} flights were done already, {HINTED - kept} flown now" in done.stderr
+    assert same_rows(rows(out), whole)  # those 8, not the spec's 1000
+
+
+def test_a_ctrl_c_before_the_sweep_starts_writes_nothing_and_says_so(tmp_path, hinted_spec_and_whole):
+    spec_path, _ = hinted_spec_and_whole
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, str(DRIVER), "setup", str(spec_path), "--out", str(out),
+                        "--no-plots"], env=ENV, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 130, r.stderr
+    assert "interrupted before the sweep started: nothing was flown or written" in r.stderr
+    assert "Traceback" not in r.stderr and not out.exists()

@@ -37,7 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from quadlink.base.config import ConfigError
-    parser = build_parser()
+    try:
+        parser = build_parser()  # imports every command: long enough for a Ctrl-C to land in
+    except KeyboardInterrupt:
+        print("quadlink: interrupted", file=sys.stderr)
+        return 130
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -2,9 +2,11 @@
 a Dask cluster, results as a Parquet dataset; `--replay DIR ID` re-flies one flight."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -53,12 +55,14 @@ def check_scheduler(address: str) -> str:
 
 
 def run(args) -> int:
-    from quadlink.base.config import ConfigError, check_output_dir
     if args.replay:
         return run_replay(args)
-    if args.spec is None:
-        raise ConfigError("give a sweep SPEC (a name in configs/sweeps or a .toml path), or --replay DIR ID")
-    from quadlink.sweep.spec import load_spec
+    with Interrupts() as stop:
+        return _sweep(args, stop)
+
+
+def _sweep(args, stop) -> int:
+    from quadlink.base.config import ConfigError, check_output_dir
     if args.flights is not None and args.flights < 1:
         raise ConfigError(f"--flights must be at least 1, got {args.flights}")
     if args.workers is not None and args.workers < 1:
@@ -69,48 +73,111 @@ def run(args) -> int:
         check_scheduler(args.scheduler)
         if args.workers is not None:
             raise ConfigError("--workers sets local processes; with --scheduler the cluster's workers fly")
-    spec = load_spec(args.spec, flights=args.flights)
-    out = Path(args.out) if args.out else Path("runs") / f"sweep-{spec.name}"
+    spec, out, notes = plan(args.spec, args.out, flights=args.flights, resume=args.resume)
     check_output_dir(out, "--out")
     return fly_sweep(spec, out, workers=args.workers or _usable_cores(), scheduler=args.scheduler,
                      resume=args.resume, threshold=args.threshold, plots=not args.no_plots,
-                     as_json=args.json)
+                     as_json=args.json, stop=stop, notes=notes)
+
+
+def plan(spec_arg, out_arg, *, flights: int | None, resume: bool):
+    """(spec, OUT, notes): the sweep to fly, with the flight count to reach. A resume takes the
+    spec and the count from OUT (spec.json), so that it finishes the sweep that was started;
+    `flights` only ever extends it."""
+    from quadlink.base.config import ConfigError
+    from quadlink.sweep import storage
+    from quadlink.sweep.spec import MAX_FLIGHTS, load_spec
+    if spec_arg is None and not (resume and out_arg):
+        raise ConfigError("give a sweep SPEC (a name in configs/sweeps or a .toml path), "
+                          "--resume --out DIR to complete a sweep, or --replay DIR ID")
+    out = Path(out_arg) if out_arg else Path("runs") / f"sweep-{load_spec(spec_arg).name}"
+    if not resume or not (out / "spec.json").exists():
+        if spec_arg is None:
+            raise ConfigError(f"--resume --out {out}: holds no sweep to complete (no spec.json); "
+                              f"give a SPEC to start one there")
+        return load_spec(spec_arg, flights=flights), out, []  # a new sweep
+    stored = storage.load_stored_spec(out)
+    n, notes = stored.flights, []
+    if flights is not None and flights < n:
+        raise ConfigError(f"--flights {flights}: the sweep in {out} has {n} flights, and --resume "
+                          f"never shrinks a sweep; drop --flights to complete those {n}, or give "
+                          f"more than {n} to extend it")
+    if flights is not None and flights > n:
+        if flights > MAX_FLIGHTS:
+            raise ConfigError(f"--flights: the number of flights must be in [1, {MAX_FLIGHTS}], got {flights}")
+        notes.append(f"extending the sweep in {out} from {n} to {flights} flights "
+                     f"(flights 0-{n - 1} stay as they are)")
+        n = flights
+    if spec_arg is None:
+        return dataclasses.replace(stored, flights=n), out, notes
+    spec = load_spec(spec_arg)  # its hash is checked against OUT's before anything is read
+    if spec.flights != n and flights is None:
+        notes.append(f"the sweep in {out} has {n} flights ({spec.path} says {spec.flights}): "
+                     f"completing those {n}; --flights N extends it")
+    return dataclasses.replace(spec, flights=n), out, notes
+
+
+def resume_hint(out: Path) -> str:
+    """The command that finishes the sweep in OUT: OUT holds its spec and flight count."""
+    return f"quadlink sweep --out {shlex.quote(str(out))} --resume"
 
 
 def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, threshold, plots: bool,
-              as_json: bool) -> int:
+              as_json: bool, stop=None, notes=()) -> int:
     from quadlink.sweep import storage
     from quadlink.sweep.progress import Progress
-    from quadlink.sweep.runner import ENGINE, SweepError, run_sweep
+    from quadlink.sweep.runner import ENGINE, Outcome, SweepError, run_sweep
     from quadlink.sweep.summary import summarize, text
+    stop = stop if stop is not None else Interrupts()
     th = spec.success_steady_rms_m if threshold is None else threshold
     where = scheduler or f"{workers} local worker{'s' if workers != 1 else ''}"
+    for note in notes:
+        print(f"quadlink sweep: {note}", file=sys.stderr)
     print(f"quadlink sweep {spec.name}: {spec.flights} flights x {len(spec.controllers)} controllers "
           f"on {where} ({ENGINE} engine) -> {out}", file=sys.stderr, flush=True)
     bar = Progress(spec.flights, spec.controllers, th)
-    if resume and storage.check_sweep(out, spec, resume=True):  # the spec first: nothing read before
-        prior = storage.read_rows(out, spec).to_pylist()
-        bar.count(prior)
-        bar.done = bar.done0 = len({r["flight_id"] for r in prior if r["flight_id"] < spec.flights})
-    previous = signal.signal(signal.SIGTERM, _stop)  # a batch system's stop (scancel): as Ctrl-C
+    outcome = None
     try:
-        outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=bar)
+        try:
+            stop.live = True  # then the check: a signal just before is noted, one after raises
+            if stop.requested:
+                raise KeyboardInterrupt
+            done0 = 0
+            if resume and storage.check_sweep(out, spec, resume=True):  # the spec first: nothing read before
+                prior = storage.read_rows(out, spec).to_pylist()
+                bar.count(prior)
+                done0 = len({r["flight_id"] for r in prior if r["flight_id"] < spec.flights})
+                bar.done = bar.done0 = done0
+            if done0 == spec.flights:
+                print(f"quadlink sweep: nothing to do: {done0} of {spec.flights} flights are in {out}",
+                      file=sys.stderr)
+                outcome = Outcome(0, done0, False, 0.0)
+            else:
+                outcome = run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume,
+                                    progress=bar)
+        finally:
+            stop.live = False  # from here on a Ctrl-C is only noted: the summary is printed whole
+    except KeyboardInterrupt:
+        pass  # before the flights (or between them and here): the summary below says what is kept
     except SweepError as e:
         bar.close()
         print(f"quadlink sweep: error: {e}", file=sys.stderr)
         return 1
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     bar.close()
-    if outcome.skipped:
+    cut_short = stop.requested or (outcome is not None and outcome.interrupted)  # the flights
+    if resume and outcome is not None and outcome.flown:
         print(f"resumed: {outcome.skipped} flights were done already, {outcome.flown} flown now",
               file=sys.stderr)
+    if not (out / "spec.json").exists():  # stopped before OUT was made
+        print("quadlink sweep: interrupted before the sweep started: nothing was flown or written",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     import pyarrow.compute as pc
     table = storage.read_rows(out, spec)
-    table = table.filter(pc.less(table.column("flight_id"), spec.flights))  # a shortened --flights
+    table = table.filter(pc.less(table.column("flight_id"), spec.flights))
     summary = summarize(table, spec, th)
-    summary.update(interrupted=outcome.interrupted, wall_s=outcome.wall_s, flown_now=outcome.flown,
-                   engine=ENGINE, out=str(out))
+    summary.update(interrupted=cut_short, wall_s=outcome.wall_s if outcome else 0.0,
+                   flown_now=outcome.flown if outcome else 0, engine=ENGINE, out=str(out))
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     paths = []
     if plots and table.num_rows:
@@ -122,16 +189,47 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
         print(text(summary))
         print(f"rows: {storage.parts_dir(out)}/ (Parquet); summary: {out / 'summary.json'}"
               + (f"; figures: {', '.join(str(p) for p in paths)}" if paths else ""))
-    if outcome.interrupted:
-        print(f"quadlink sweep: interrupted; {summary['flights']} of {spec.flights} flights are kept "
-              f"in {out}; finish with: quadlink sweep {spec.path or spec.name} --out {out} --resume",
+    if stop.requested or cut_short:  # read last: a Ctrl-C during the summary counts too
+        kept = summary["flights"]
+        rest = (f"finish with: {resume_hint(out)}" if kept < spec.flights else
+                "every flight had finished: nothing is left to fly")
+        print(f"quadlink sweep: interrupted; {kept} of {spec.flights} flights are kept in {out}; {rest}",
               file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
 
 
-def _stop(signum, frame):
-    raise KeyboardInterrupt
+class Interrupts:
+    """Ctrl-C and SIGTERM (a batch system's stop, as scancel sends) for one sweep command.
+
+    While `live` (the sweep setting up and flying) the first one raises KeyboardInterrupt: it
+    must wake the wait for results and stop the workers. Any later one, and any outside that
+    phase (reading the arguments; the summary and figures), is only noted: a KeyboardInterrupt
+    landing in the stopping or the summary would leave no summary and no resume hint. Writes
+    of OUT hold a signal until they are whole (quadlink.sweep.storage)."""
+
+    def __init__(self):
+        self.requested = False
+        self.live = False
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(s) == signal.SIG_IGN:
+                continue  # a background job's Ctrl-C is not meant for it
+            self._old[s] = signal.signal(s, self._on_signal)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        return False
+
+    def _on_signal(self, signum, frame):
+        first = not self.requested
+        self.requested = True
+        if first and self.live:
+            raise KeyboardInterrupt
 
 
 def run_replay(args) -> int:

@@ -270,19 +270,17 @@ def run_sweep(spec: SweepSpec, out: Path, *, workers: int = 1, scheduler: str | 
         if lock is not None:
             lock.close()
         raise
-    todo = [i for i in range(spec.flights) if i not in done]
-    n_workers = workers
-    if dask is not None:
-        backend = dask
-        n_workers = max(1, len(backend.client.scheduler_info().get("workers", {})))
-    elif workers <= 1 or len(todo) <= 1:
-        backend = InlineBackend()
-    else:
-        backend = LocalBackend(min(workers, len(todo)))
-    tasks = make_tasks(todo, per_task or flights_per_task(spec, len(todo), n_workers))
     t0 = time.perf_counter()
     flown, interrupted = 0, False
-    try:
+    backend = dask or InlineBackend()
+    try:  # from the lock on, a Ctrl-C anywhere is the interrupted outcome (the CLI's summary)
+        todo = [i for i in range(spec.flights) if i not in done]
+        n_workers = workers
+        if dask is not None:
+            n_workers = max(1, len(backend.client.scheduler_info().get("workers", {})))
+        elif workers > 1 and len(todo) > 1:
+            backend = LocalBackend(min(workers, len(todo)))
+        tasks = make_tasks(todo, per_task or flights_per_task(spec, len(todo), n_workers))
         for ids, rows, worker_digest in backend.run(spec, tasks):
             if worker_digest != digest:
                 raise SweepError(f"a worker flew flights {ids[0]}-{ids[-1]} with other configs or "

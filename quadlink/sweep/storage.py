@@ -12,10 +12,13 @@ The dataset reads as one table: `pandas.read_parquet(OUT / "flights")`,
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
 import shutil
+import signal
+import threading
 from pathlib import Path
 
 import pyarrow as pa
@@ -79,6 +82,34 @@ def _spec_difference(stored: dict, spec: SweepSpec) -> str:
             "configs/controllers.toml or the offline engine changed since")
 
 
+@contextlib.contextmanager
+def _whole():
+    """A Ctrl-C or SIGTERM while OUT is made or a part is written lands when the write is whole:
+    a half-written part is a finished task lost, a half-made OUT a sweep that cannot be resumed.
+    A held signal goes to the handler that was there before, right after the write."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signals run in the main thread only: this write cannot be interrupted by one
+        return
+    held: list[int] = []
+    old = {}
+    try:
+        for s in (signal.SIGINT, signal.SIGTERM):
+            h = signal.getsignal(s)
+            if h is None or h == signal.SIG_IGN:
+                continue  # ignored (a background job's Ctrl-C), or not Python's to restore
+            old[s] = h
+            signal.signal(s, lambda signum, frame: held.append(signum))
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        for s in dict.fromkeys(held):
+            if callable(old[s]):
+                old[s](s, None)
+            else:
+                signal.raise_signal(s)  # SIG_DFL: as if it came now
+
+
 class SweepLock:
     """Held while a sweep writes into OUT: two sweeps in one directory would fly the same
     flights twice. A POSIX record lock, so the kernel drops it when the process dies (SIGKILL
@@ -134,20 +165,23 @@ def open_sweep(out: Path, spec: SweepSpec, *, resume: bool) -> SweepLock:
     """Create OUT for `spec`, or check that it holds this very sweep when resuming; the lock
     returned is held until closed."""
     out = Path(out)
-    if check_sweep(out, spec, resume=resume):
+    resuming = check_sweep(out, spec, resume=resume)
+    with _whole():
+        if resuming:
+            lock = SweepLock(out)
+            for p in parts_dir(out).glob(TMP_PREFIX + "*"):
+                p.unlink()  # a part being written when the sweep was killed
+            # the flight count to reach (an extension's), read by the next --resume
+            _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
+            return lock
+        parts_dir(out).mkdir(parents=True, exist_ok=True)
         lock = SweepLock(out)
-        for p in parts_dir(out).glob(TMP_PREFIX + "*"):
-            p.unlink()  # a part being written when the sweep was killed
+        if spec.path is not None:
+            shutil.copyfile(spec.path, out / "spec.toml")
         _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
+        _write_atomic(out / "spec.sha256", (spec.digest() + "\n").encode())
+        _fsync_dir(out)
         return lock
-    parts_dir(out).mkdir(parents=True, exist_ok=True)
-    lock = SweepLock(out)
-    if spec.path is not None:
-        shutil.copyfile(spec.path, out / "spec.toml")
-    _write_atomic(out / "spec.json", json.dumps(spec.to_json(), indent=1).encode())
-    _write_atomic(out / "spec.sha256", (spec.digest() + "\n").encode())
-    _fsync_dir(out)
-    return lock
 
 
 def load_stored_spec(out: Path) -> SweepSpec:
@@ -168,11 +202,12 @@ def write_part(out: Path, spec: SweepSpec, flight_ids, rows: list[dict]) -> Path
     table = pa.Table.from_pylist(rows, schema=schema(spec))
     path = parts_dir(out) / part_name(flight_ids)
     tmp = path.with_name(TMP_PREFIX + path.name)
-    pq.write_table(table, tmp)
-    with open(tmp, "rb+") as f:
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)  # the rename itself survives a power cut too
+    with _whole():
+        pq.write_table(table, tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)  # the rename itself survives a power cut too
     return path
 
 
