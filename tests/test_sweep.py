@@ -15,7 +15,7 @@ from quadlink.sweep.progress import Progress
 from quadlink.sweep.replay import replay
 from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
-from quadlink.sweep.summary import summarize
+from quadlink.sweep.summary import summarize, text
 
 from test_sweep_support import quadlink, rows, same_rows, write_spec
 
@@ -191,3 +191,39 @@ def test_a_worker_with_other_configs_stops_the_sweep_before_its_rows_are_written
     with pytest.raises(runner.SweepError, match="with other configs or another engine"):
         run_sweep(spec, tmp_path / "out", workers=1)
     assert storage.part_files(tmp_path / "out") == []
+
+
+def _synthetic(spec, n: int, success_of) -> "pa.Table":
+    """n flights of bsc whose success is success_of(i, mass_scale), the other quantities drawn
+    at random: a summary's input with a known answer."""
+    import numpy as np
+    import pyarrow as pa
+    rng = np.random.default_rng(3)
+    out = []
+    for i in range(n):
+        values = {c: float(rng.uniform(0.0, 1.0)) for c in spec.columns}
+        err = 0.01 if success_of(i, values["mass_scale"]) else 1.0
+        out.append({"flight_id": i, "controller": "bsc", **values, "steady_rms_error_m": err + 1e-6 * i,
+                    "diverged": False, "crashed": False, "crash": None, "error": None})
+    return pa.Table.from_pylist(out, schema=storage.schema(spec))
+
+
+def test_a_small_sample_summary_says_what_it_cannot_show(tmp_path, cli_sweep):
+    _, _, summary, _ = cli_sweep  # a real 4-flight sweep: p90 and p99 are its maximum
+    for s in summary["controllers"].values():
+        assert s["quantiles_at_max"] == ["p90", "p99"] and s["p99"] == s["p90"] == s["max"]
+    assert "p90 and p99 of 4 flights per controller are the maximum, not a percentile " \
+           "(flights needed: p90 10, p99 100)" in summary["notes"]
+    spec = load_spec(write_spec(tmp_path, flights=400, text=write_spec(tmp_path).read_text()
+                                .replace('controllers = ["bsc", "absmc-ext"]', 'controllers = ["bsc"]')))
+    coin = summarize(_synthetic(spec, 40, lambda i, m: i % 2 == 0), spec)  # success unrelated to all
+    s = coin["controllers"]["bsc"]
+    assert s["quantiles_at_max"] == ["p99"] and s["p99"] == s["max"]
+    assert s["breaks_on"] is not None and s["breaks_on_noise"]  # some quarter split, by chance
+    assert any("'breaks on' of bsc is within noise" in n for n in coin["notes"])
+    assert f"{s['breaks_on']} (" in text(coin) and "; noise?)" in text(coin)
+    assert "note: p99 of 40 flights per controller is the maximum" in text(coin)
+    real = summarize(_synthetic(spec, 400, lambda i, m: m < 0.5), spec)  # heavier vehicles fail
+    s = real["controllers"]["bsc"]
+    assert s["breaks_on"] == "mass_scale" and not s["breaks_on_noise"]
+    assert s["quantiles_at_max"] == [] and s["p99"] < s["max"] and real["notes"] == []

@@ -3,7 +3,8 @@ divergences; which sampled quantity breaks whom; the worst flights.
 
 A flight succeeds when it did not diverge and its steady RMS error is at most the threshold.
 Percentiles are over every flight (the empirical quantile, no interpolation): a flight that
-crashed before its steady window has an infinite steady error, written null in JSON.
+crashed before its steady window has an infinite steady error, written null in JSON. A sample
+too small for a percentile (it is the maximum) or for the sensitivity ranking gets a note.
 """
 from __future__ import annotations
 
@@ -13,6 +14,19 @@ import numpy as np
 
 QUANTILES = (("p50", 0.50), ("p90", 0.90), ("p99", 0.99))
 WORST = 10
+
+# `breaks on` ranks quantities by the difference of success between their lowest and highest
+# quarters. With no effect at all, that difference has a standard error of
+# sqrt(r (1 - r) (1/n_low + 1/n_high)) (r: the two quarters' pooled rate), and the largest of
+# some 20 quantities' differences passes 3 of those by chance only about 5 % of the time
+# (Bonferroni: 0.05 / 20, two-sided, is z = 3.0). Below that the ranking is noise.
+BREAKS_ON_MIN_Z = 3.0
+
+
+def flights_for(p: float) -> int:
+    """Fewest flights for which the empirical p-quantile (inverted CDF: the ceil(p n)-th
+    smallest) is not the maximum: n >= 1 / (1 - p), so 100 for p99, 10 for p90."""
+    return math.ceil(1.0 / (1.0 - p) - 1e-9)
 
 
 def columns(table) -> dict[str, np.ndarray]:
@@ -56,8 +70,18 @@ def sensitivity(cols, sel: np.ndarray, quantities, ok: np.ndarray) -> dict:
         out[q] = {"success_low_quarter": float(ok[sel][low].mean()) if low.any() else None,
                   "success_high_quarter": float(ok[sel][high].mean()) if high.any() else None,
                   "low_quarter_max": float(lo), "high_quarter_min": float(hi),
-                  "spearman": _spearman(x, err)}
+                  "spearman": _spearman(x, err), "z": _z(ok[sel][low], ok[sel][high])}
     return out
+
+
+def _z(low: np.ndarray, high: np.ndarray) -> float | None:
+    """The quarters' difference of success in standard errors of a no-effect difference."""
+    if not (len(low) and len(high)):
+        return None
+    r = (low.sum() + high.sum()) / (len(low) + len(high))
+    se = math.sqrt(r * (1.0 - r) * (1.0 / len(low) + 1.0 / len(high)))
+    d = abs(float(low.mean()) - float(high.mean()))
+    return d / se if se > 0 else (0.0 if d == 0 else math.inf)
 
 
 def breaker(sens: dict) -> str | None:
@@ -95,6 +119,9 @@ def summarize(table, spec, threshold_m: float | None = None) -> dict:
         if n:
             s["sensitivity"] = sensitivity(cols, sel, quantities, ok)
             s["breaks_on"] = breaker(s["sensitivity"])
+            z = s["sensitivity"][s["breaks_on"]]["z"] if s["breaks_on"] else None
+            s["breaks_on_noise"] = z is not None and z < BREAKS_ON_MIN_Z
+            s["quantiles_at_max"] = [k for k, p in QUANTILES if n < flights_for(p)]
         per[c] = s
     worst = []
     if table.num_rows:
@@ -107,7 +134,26 @@ def summarize(table, spec, threshold_m: float | None = None) -> dict:
     flights = len(set(cols["flight_id"].tolist())) if table.num_rows else 0
     return {"sweep": spec.name, "base_scenario": spec.base_scenario, "flights": flights,
             "flights_planned": spec.flights, "seed": spec.seed, "threshold_m": threshold,
-            "controllers": per, "worst": worst}
+            "controllers": per, "worst": worst, "notes": notes(per)}
+
+
+def notes(per: dict) -> list[str]:
+    """What a small sample cannot show: a percentile that is the maximum, a ranking that is
+    noise."""
+    out = []
+    at_max = sorted({k for s in per.values() for k in s.get("quantiles_at_max", ())},
+                    key=[k for k, _ in QUANTILES].index)
+    if at_max:
+        n = min(s["flights"] for s in per.values() if s.get("quantiles_at_max"))
+        need = ", ".join(f"{k} {flights_for(p)}" for k, p in QUANTILES if k in at_max)
+        out.append(f"{' and '.join(at_max)} of {n} flights per controller {'is' if len(at_max) == 1 else 'are'} "
+                   f"the maximum, not a percentile (flights needed: {need})")
+    noisy = [c for c, s in per.items() if s.get("breaks_on_noise")]
+    if noisy:
+        out.append(f"'breaks on' of {', '.join(noisy)} is within noise: the success rates of the "
+                   f"lowest and highest quarters differ by less than {BREAKS_ON_MIN_Z:g} standard "
+                   f"errors, as one of many quantities does by chance; fly more flights to rank them")
+    return out
 
 
 def _mm(v) -> str:
@@ -129,10 +175,12 @@ def text(summary: dict) -> str:
         why = "-"
         if b:
             q = s["sensitivity"][b]
-            why = f"{b} ({100 * q['success_low_quarter']:.0f}% -> {100 * q['success_high_quarter']:.0f}%)"
+            why = (f"{b} ({100 * q['success_low_quarter']:.0f}% -> {100 * q['success_high_quarter']:.0f}%"
+                   + ("; noise?)" if s.get("breaks_on_noise") else ")"))
         err = f"  ({s['errors']} raised)" if s["errors"] else ""
         lines.append(f"{c:<10} {100 * s['success_rate']:8.1f} {_mm(s['p50']):>8} {_mm(s['p90']):>8} "
                      f"{_mm(s['p99']):>8} {_mm(s['max']):>8} {s['diverged']:8d} {s['crashed']:7d}  {why}{err}")
+    lines += [f"note: {n}" for n in summary.get("notes", ())]
     if summary["worst"]:
         lines.append("worst flights (flight id, controller, steady RMS):")
         lines += [f"  #{w['flight_id']:<6} {w['controller']:<10} {_mm(w['steady_rms_error_m']):>9} mm"
