@@ -21,14 +21,17 @@ def add_parser(sub):
                                    "trajectory, gains) and summarise who keeps the track. "
                                    "Rows go to DIR/flights/*.parquet as flights finish.")
     p.add_argument("spec", nargs="?", default=None, metavar="SPEC",
-                   help="a name in configs/sweeps (e.g. robustness) or a .toml path")
-    p.add_argument("--flights", type=int, default=None, metavar="N", help="fly N flights (default: the spec's)")
+                   help="a name in configs/sweeps (e.g. robustness) or a .toml path (with --resume: "
+                        "optional, the one --out was made from)")
+    p.add_argument("--flights", type=int, default=None, metavar="N",
+                   help="fly N flights (default: the spec's; with --resume: the sweep's, and N only extends it)")
     p.add_argument("--out", default=None, metavar="DIR", help="output directory (default runs/sweep-NAME)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="local worker processes (default: every usable core)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run on an existing Dask cluster, e.g. tcp://HOST:8786")
-    p.add_argument("--resume", action="store_true", help="complete the sweep in --out, flying only what is missing")
+    p.add_argument("--resume", action="store_true",
+                   help="complete the sweep in --out (its own spec and flight count), flying only what is missing")
     p.add_argument("--threshold", type=float, default=None, metavar="M",
                    help="success threshold on steady RMS error [m] (default: the spec's, 0.05)")
     p.add_argument("--no-plots", action="store_true", help="write no figures")
