@@ -3,12 +3,19 @@ come from the output folder (spec.json), `--flights` only ever extends it and sa
 finished sweep flies nothing. Real sweeps through the CLI, a few 3 s flights each."""
 from __future__ import annotations
 
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
 from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
 
-from test_sweep_support import quadlink, rows, same_rows, write_spec
+from test_sweep_support import ENV, REPO, quadlink, rows, same_rows, write_spec
+
+DRIVER = Path(__file__).resolve().parent / "sweep_signal_driver.py"  # a Ctrl-C at one moment
 
 SPEC_FLIGHTS = 1000  # what the spec file says; every sweep here flies a few of them
 
@@ -64,3 +71,19 @@ def test_resume_without_a_spec_needs_a_sweep_in_out(tmp_path):
     assert f"--resume --out {tmp_path / 'empty'}: holds no sweep to complete (no spec.json); give a SPEC" in r.stderr
     r = sweep("--resume")
     assert r.returncode == 2 and "--resume --out DIR to complete a sweep" in r.stderr
+
+
+def test_an_extension_stopped_before_it_began_hints_its_own_count(tmp_path, reference):
+    """A Ctrl-C before OUT records the larger count: the hint carries it, so it still extends."""
+    spec, whole = reference
+    out = tmp_path / "out"
+    assert sweep(spec, "--flights", 2, "--out", out).returncode == 0
+    r = subprocess.run([sys.executable, str(DRIVER), "setup", str(spec), "--out", str(out), "--resume",
+                        "--flights", "4", "--no-plots"], env=ENV, cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 130, r.stderr
+    assert f"interrupted; 2 of 4 flights are kept in {out}; finish with: quadlink sweep --out {out} " \
+           f"--resume --flights 4" in r.stderr
+    hint = r.stderr.split("finish with: ")[1].splitlines()[0]
+    assert sweep(*shlex.split(hint)[2:]).returncode == 0
+    assert same_rows(rows(out), whole)

@@ -120,9 +120,12 @@ def plan(spec_arg, out_arg, *, flights: int | None, resume: bool):
     return dataclasses.replace(spec, flights=n), out, notes
 
 
-def resume_hint(out: Path) -> str:
-    """The command that finishes the sweep in OUT: OUT holds its spec and flight count."""
-    return f"quadlink sweep --out {shlex.quote(str(out))} --resume"
+def resume_hint(out: Path, flights: int) -> str:
+    """The command that flies the rest of `flights` in OUT. OUT holds the spec and the flight
+    count (--flights only when an extension was stopped before OUT recorded it)."""
+    from quadlink.sweep import storage
+    extend = storage.load_stored_spec(out).flights < flights
+    return f"quadlink sweep --out {shlex.quote(str(out))} --resume" + (f" --flights {flights}" if extend else "")
 
 
 def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, threshold, plots: bool,
@@ -194,7 +197,7 @@ def fly_sweep(spec, out: Path, *, workers: int, scheduler, resume: bool, thresho
               + (f"; figures: {', '.join(str(p) for p in paths)}" if paths else ""))
     if stop.requested or cut_short:  # read last: a Ctrl-C during the summary counts too
         kept = summary["flights"]
-        rest = (f"finish with: {resume_hint(out)}" if kept < spec.flights else
+        rest = (f"finish with: {resume_hint(out, spec.flights)}" if kept < spec.flights else
                 "every flight had finished: nothing is left to fly")
         print(f"quadlink sweep: interrupted; {kept} of {spec.flights} flights are kept in {out}; {rest}",
               file=sys.stderr)
