@@ -220,6 +220,9 @@ class Interrupts:
         self._old = {}
 
     def __enter__(self):
+        import threading
+        if threading.current_thread() is not threading.main_thread():
+            return self  # only the main thread may set handlers (and receives the signals)
         for s in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(s) == signal.SIG_IGN:
                 continue  # a background job's Ctrl-C is not meant for it
