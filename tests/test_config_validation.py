@@ -159,6 +159,7 @@ CASES = [
     # demo: the bundled vehicle does not start before these fail
     ("demo --rate 5000", ["--rate", "[10, 500]"]),
     ("demo --rate nan", ["--rate"]),
+    ("demo --rate 300", ["--rate: 300 Hz does not divide the physics rate 1000 Hz", "valid rates: 1000, 500"]),
     ("demo --controller bsk", ["did you mean 'bsc'"]),
     ("demo --scenario nominl", ["did you mean 'nominal'"]),
     ("demo --out {d}/not_toml.toml", ["--out", "not a directory"]),

@@ -52,6 +52,7 @@ def run(args) -> int:
     from quadlink.cli.sim import make_server
     from quadlink.base.config import ConfigError, check_output_dir
     from quadlink.base.gains import load_gains
+    from quadlink.base.timing import check_control_rate
     from quadlink.companion.offboard import FlyConfig, fly
     from quadlink.offline.report import table
     from quadlink.offline.scenarios import load_scenario
@@ -69,6 +70,9 @@ def run(args) -> int:
                         status=con.status)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    # the bundled vehicle advances its physics 1/rate per setpoint and the offline flight beside
+    # it runs the controller every n-th physics step: a rate that does not divide it flies neither
+    check_control_rate(args.rate, scn.timing.physics_rate_hz, where=lambda key: "--rate")
     wall0 = time.perf_counter()
     dead = _dead_port()
     server = make_server(None, scn.name, lockstep=True, api_bind_port=0, gcs_bind_port=0,
