@@ -15,6 +15,7 @@ import pytest
 
 from quadlink.companion.mission import Outcome
 from quadlink.companion.offboard import fly
+from quadlink.mavlink.link import ConnectError, connect
 
 from test_fly_support import (ENV, fly_config, free_udp_port, sim_config_file, vehicle_process,
                               vehicle_thread, wait_for)
@@ -63,6 +64,27 @@ def test_no_vehicle_is_a_clear_connect_error_in_bounded_time(kind, tmp_path):
     want = "nothing is sending" if kind == "udpin" else "nothing listening at"
     assert "cannot connect" in r.stderr and want in r.stderr, r.stderr
     assert time.monotonic() - t0 < 20  # 1 s timeout + interpreter start-up
+    assert not (tmp_path / "log").exists()  # the flight never started: no log folder
+    assert "log:" not in r.stdout
+
+
+def test_a_refused_udpout_port_fails_at_once_naming_the_endpoint_and_the_fix():
+    port = free_udp_port()  # nothing listens there: the kernel answers ICMP port unreachable
+    t0 = time.monotonic()
+    with pytest.raises(ConnectError) as e:
+        connect(f"udpout:127.0.0.1:{port}", timeout_s=5.0)
+    waited = time.monotonic() - t0
+    assert waited < 1.0, waited  # not the 5 s timeout
+    text = str(e.value)
+    assert f"udpout:127.0.0.1:{port}" in text and "ICMP port unreachable" in text, text
+    assert "start the autopilot first" in text and "14580" in text, text
+
+
+def test_a_failed_connect_in_the_default_log_place_leaves_no_folder(tmp_path):
+    r = subprocess.run(quadlink_cmd() + ["fly", "--connect", f"udpout:127.0.0.1:{free_udp_port()}"],
+                       capture_output=True, text=True, env=ENV, cwd=tmp_path, timeout=60)
+    assert r.returncode == 3 and "nothing listening at" in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []  # no quadlink-logs/fly-<time>/ with an empty flight.csv
 
 
 # --------------------------------------------------------------------------- vehicle killed

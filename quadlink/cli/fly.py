@@ -184,7 +184,7 @@ def build_config(args, *, notice=None, status=None):
         from quadlink.mavlink.signing import load_key
         signing_key = load_key(args.signing_key)
     log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
-    check_output_dir(log_dir, "--log")  # the log opens before connecting: fail here, with exit 2
+    check_output_dir(log_dir, "--log")  # a bad directory fails here (exit 2), not once connected
     from quadlink.companion.hover import HoverLearnConfig
     from quadlink.companion.predict import PredictConfig
     pc = PredictConfig()
@@ -286,9 +286,9 @@ def run(args) -> int:
 def report(res, cfg, args, out=None) -> None:
     from quadlink.offline.report import table
     out = out or sys.stdout
-    if args.plot and res.log is not None and cfg.log_dir is not None:
+    if args.plot and res.log is not None and res.log_dir is not None:
         from quadlink.cli.plot import plot_dir
-        figs = plot_dir(cfg.log_dir)
+        figs = plot_dir(res.log_dir)
         res.figures = figs
     if args.json:
         obj = res.metrics if res.metrics is not None else {
@@ -306,8 +306,8 @@ def report(res, cfg, args, out=None) -> None:
     print(f"outcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}", file=out)
     if res.loop.get("ticks"):
         print(loop_line(res.loop), file=out)
-    if cfg.log_dir is not None:
-        print(f"log: {cfg.log_dir}/ (flight.csv, flight.tlog, metrics.json, events.log)", file=out)
+    if res.log_dir is not None:
+        print(f"log: {res.log_dir}/ (flight.csv, flight.tlog, metrics.json, events.log)", file=out)
     if getattr(res, "figures", None):
         print(f"figures: {Path(res.figures[0]).parent}/", file=out)
 

@@ -46,21 +46,42 @@ FIELDS = SIM_FIELDS + EXTRA_FIELDS
 
 
 class TlogWriter:
-    """Raw MAVLink frames with 8-byte big-endian microsecond timestamps."""
+    """Raw MAVLink frames with 8-byte big-endian microsecond timestamps.
 
-    def __init__(self, path: Path | str):
+    `deferred`: frames are kept in memory (up to `DEFERRED_MAX_BYTES`) until `open()`, so that
+    a connection that never reaches an autopilot leaves no file or directory behind."""
+
+    DEFERRED_MAX_BYTES = 4 << 20  # a few seconds of connect traffic is far less
+
+    def __init__(self, path: Path | str, *, deferred: bool = False):
         self.path = Path(path)
+        self._pack = struct.Struct(">Q").pack
+        self._f = None
+        self._early: bytearray | None = bytearray() if deferred else None
+        if not deferred:
+            self.open()
+
+    def open(self) -> None:
+        if self._f is not None:
+            return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = self.path.open("wb", buffering=1 << 16)
-        self._pack = struct.Struct(">Q").pack
+        if self._early:
+            self._f.write(self._early)
+        self._early = None
 
     def write(self, frame: bytes, t_unix_s: float) -> None:
+        if self._f is None:
+            if len(self._early) < self.DEFERRED_MAX_BYTES:
+                self._early += self._pack(int(t_unix_s * 1e6)) + frame
+            return
         self._f.write(self._pack(int(t_unix_s * 1e6)))
         self._f.write(frame)
 
     def close(self) -> None:
-        if not self._f.closed:
+        if self._f is not None and not self._f.closed:
             self._f.close()
+        self._early = None
 
 
 class FlightCsv:
@@ -69,18 +90,24 @@ class FlightCsv:
     ~0.5 MB/s); `arrays()` reads the file back at the end. Without one (tests, embedding),
     rows are kept in memory."""
 
-    def __init__(self, path: Path | str | None):
+    def __init__(self, path: Path | str | None, *, deferred: bool = False):
         self.path = Path(path) if path is not None else None
         self._rows: list[tuple] | None = None
         self._n = 0
         self._f = None
         if self.path is None:
             self._rows = []
-        else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = self.path.open("w", newline="")
-            self._w = csv.writer(self._f)
-            self._w.writerow(FIELDS)
+        elif not deferred:
+            self.open()
+
+    def open(self) -> None:
+        """Create the file (and its directory) with the header; a deferred log waits for this."""
+        if self._f is not None or self.path is None:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("w", newline="")
+        self._w = csv.writer(self._f)
+        self._w.writerow(FIELDS)
 
     def __len__(self) -> int:
         return self._n

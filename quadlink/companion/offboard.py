@@ -85,8 +85,11 @@ class Flight:
         self._diverged = False  # the divergence guard fired (once)
         self.stale_ticks = 0
         self.lockstep_resends = 0
-        self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None)
-        self.tlog = TlogWriter(cfg.log_dir / TLOG_NAME) if cfg.log_dir else None
+        # The log directory appears once an autopilot has answered (`_connect`): a failed
+        # connect leaves nothing behind.
+        self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None, deferred=True)
+        self.tlog = TlogWriter(cfg.log_dir / TLOG_NAME, deferred=True) if cfg.log_dir else None
+        self.logs_open = False
         self.last_status_wall = 0.0
         self._next_hb = -math.inf
         self.finished: Finished | None = None
@@ -167,6 +170,10 @@ class Flight:
         cfg = self.cfg
         self.link, ident, early = connect_autopilot(cfg, self.tlog, self.say)
         self.mission = mission_for(cfg, ident, self.link.endpoint, self.say)
+        if self.tlog is not None:
+            self.tlog.open()
+            self.csv.open()
+            self.logs_open = True
         self.boot = BootWatch(ident.sysid, ident.compid)
         now = self.now()
         for m in early:

@@ -50,7 +50,7 @@ def flight_result(flight) -> FlightResult:
     log = flight.csv.arrays() if len(flight.csv) else None
     loop = loop_stats(flight)
     metrics = flight_metrics(flight, log, outcome, reason, loop)
-    if flight.cfg.log_dir is not None:
+    if flight.logs_open:
         d = flight.cfg.log_dir
         d.mkdir(parents=True, exist_ok=True)
         if metrics is not None:
@@ -58,7 +58,8 @@ def flight_result(flight) -> FlightResult:
         with (d / EVENTS_NAME).open("w") as f:
             for t, level, text in flight.events:
                 f.write(f"{t:10.3f} {level:<5} {text}\n")
-    return FlightResult(outcome, reason, metrics, log, flight.cfg.log_dir, flight.lockstep, loop,
+    return FlightResult(outcome, reason, metrics, log, flight.cfg.log_dir if flight.logs_open else None,
+                        flight.lockstep, loop,
                         flight.events, flight.link.drops() if flight.link is not None else None,
                         autopilot_info(flight))
 

@@ -242,6 +242,10 @@ def connect(url: str, *, timeout_s: float = 5.0, tlog=None, target_sysid: int | 
             if hb is not None:
                 ident = VehicleIdentity(hb.get_srcSystem(), hb.get_srcComponent(), hb.autopilot, hb.type)
                 return link, ident, seen
+            if ep.kind == "udpout" and transport.refused and link.stats.rx_bytes == 0:
+                # The kernel has the ICMP port-unreachable: waiting out the timeout would not
+                # bring a heartbeat, only the same answer later.
+                raise ConnectError(refused_reason(ep))
             if isinstance(transport, TcpTransport) and transport.closed_by_peer:
                 raise ConnectError(f"tcp:{ep.host}:{ep.port} closed the connection before any autopilot heartbeat")
             if now - t0 >= timeout_s:
@@ -263,12 +267,18 @@ def unsigned_warning(ep: Endpoint) -> str:
             f"(--signing-key) where that matters")
 
 
+def refused_reason(ep: Endpoint) -> str:
+    return (f"nothing listening at {ep.host}:{ep.port} ({ep}: the port refused the first datagram, "
+            f"ICMP port unreachable): start the autopilot first, or give its MAVLink port "
+            f"(PX4 SITL and `quadlink sim` listen on udpout:HOST:14580; ArduPilot SITL: "
+            f"tcp:HOST:5760)")
+
+
 def _no_heartbeat_reason(ep: Endpoint, link: Link, heard: dict, timeout_s: float) -> str:
     st = link.stats
     within = f"within {timeout_s:.1f} s"
     if ep.kind == "udpout" and link.transport.refused and st.rx_bytes == 0:
-        return (f"nothing listening at {ep.host}:{ep.port} (ICMP port unreachable): is the "
-                f"autopilot running, and is {ep.port} its MAVLink port?")
+        return refused_reason(ep)
     if st.rx_bytes == 0:
         if ep.kind == "udpin":
             return (f"no MAVLink traffic on {ep} {within}: nothing is sending to UDP port {ep.port}. "
