@@ -225,3 +225,29 @@ def test_rate_setpoints_are_encoded_with_the_angle_boost_cancelled():
         0.25 * math.cos(tilt[0]) * math.cos(tilt[1]))  # the vehicle's tilt under rate setpoints
     att = SetpointEncoder("attitude", Target(), scale, cancel_angle_boost=True)
     assert att.encode(cmd, tilt)[0].thrust == pytest.approx(0.25 * math.cos(0.3))  # the commanded tilt
+
+
+@pytest.mark.parametrize("profile, own, foreign", [
+    (ARDUPILOT, "ATC_RATE_R_MAX", "MC_ROLLRATE_MAX"),
+    (PX4, "MC_ROLLRATE_MAX", "ATC_RATE_R_MAX"),
+])
+def test_the_rate_limit_fallback_names_the_connected_autopilots_own_parameters(profile, own, foreign):
+    """An autopilot that serves no QL_SP_RATE_MAX (any real one): the console names its own
+    rate-limit parameters, not PX4's on ArduCopter."""
+    from types import SimpleNamespace
+    from quadlink.companion.missionconfig import ParamValue
+    from quadlink.companion.offboard import FlyConfig
+    from quadlink.companion.setpoints import setup_loop
+    from quadlink.offline.scenarios import load_scenario
+    scn = load_scenario("nominal")
+    params = {profile.hover_thrust_param: ParamValue(0.4, "autopilot"),
+              profile.offboard_loss_param: ParamValue(1.0, "autopilot")}
+    ms = SimpleNamespace(profile=profile, params=params, vehicle=Target(1, 1),
+                         param=lambda name: params[name].value if name in params else None,
+                         cfg=SimpleNamespace(hover_thrust=0.4))
+    said = []
+    cfg = FlyConfig(trajectory=scn.trajectory, trajectory_name="helix", model=scn.model)
+    s = setup_loop(ms, cfg, lambda text, level="info": said.append(text), lambda: 0)
+    line = next(t for t in said if t.startswith("body-rate setpoints limited"))
+    assert s.encoder.rate_limit_rad_s == pytest.approx(math.radians(220.0))
+    assert own in line and foreign not in line and "not read" in line, line

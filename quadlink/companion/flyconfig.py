@@ -57,7 +57,8 @@ class FlyConfig:
     # > 0: an integral loop around the law, gain [1/s]: the law is given the reference shifted
     # until the vehicle sits on it (quadlink.companion.trim; 0: off)
     track_integral_per_s: float = 0.0
-    # Body-rate setpoint limit when the autopilot serves none (PX4 MC_ROLLRATE_MAX 220 deg/s)
+    # Body-rate setpoint limit when the autopilot serves no QL_SP_RATE_MAX (220 deg/s: PX4's
+    # MC_ROLLRATE_MAX default; the autopilot's own limits are named, not read)
     rate_limit_fallback_rad_s: float = math.radians(220.0)
     status: object | None = None  # callable(dict) ~4 times a second of wall time
     notice: object | None = None  # callable(text, level)

@@ -90,6 +90,9 @@ class PX4Profile:
         return command_long(target, mavlink2.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, nan, nan, nan, nan)
 
     # What differs from ArduPilot (see ArduPilotProfile)
+    # The autopilot's own body-rate limits, named when the companion uses its fallback
+    # instead (it reads none of them: their meaning under offboard rates differs by version).
+    rate_limit_params: tuple = ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX")
     config_params: tuple = ()  # read in preflight besides the hover-thrust and loss parameters
     # PX4 refuses OFFBOARD without a setpoint stream and leaves it (failsafe) when the stream
     # stops: stream before the request and until Hold is confirmed.
@@ -169,6 +172,8 @@ class ArduPilotProfile:
     thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
                              "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
     config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
+    # ArduCopter's own rate limits [deg/s, 0: none]; copter.parm leaves them at 0
+    rate_limit_params: tuple = ("ATC_RATE_R_MAX", "ATC_RATE_P_MAX", "ATC_RATE_Y_MAX")
     offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT
     torque_setpoints: bool = False
     # LOITER and ALT_HOLD read the pilot's throttle: with no pilot (RC throttle at minimum) they

@@ -209,7 +209,9 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
     lim = ms.param("QL_SP_RATE_MAX")
     lim_src = "QL_SP_RATE_MAX"
     if lim is None or not lim > 0:
-        lim, lim_src = cfg.rate_limit_fallback_rad_s, "config default (PX4 MC_ROLLRATE_MAX)"
+        lim = cfg.rate_limit_fallback_rad_s
+        lim_src = (f"config default {math.degrees(lim):.0f} deg/s; {pr.name}'s own "
+                   f"{', '.join(pr.rate_limit_params)} not read")
     encoder.rate_limit_rad_s = lim
     if cfg.setpoint == "rates":
         say(f"body-rate setpoints limited to +-{lim:g} rad/s ({lim_src})")
