@@ -49,7 +49,7 @@ def run(args) -> int:
             logs[c] = r.log
         if args.plot_dir:
             paths = figure_set(logs, Path(args.plot_dir) / scn.name, title=scn.name,
-                               targets=plot_targets(results[-1]))
+                               targets=plot_targets(*results[-len(ctrls):]))
             print(f"figures for {scn.name}: {paths[0].parent}/", file=sys.stderr)
     if args.json:
         print(json.dumps({"results": results}))

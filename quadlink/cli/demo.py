@@ -99,7 +99,11 @@ def run(args) -> int:
     else:
         print()
         if rows:
+            from quadlink.offline.report import sent_note
             print(table(rows))
+            note = sent_note(rows[0])
+            if note:
+                print(note)
         print(f"\noutcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}")
         if res.loop.get("ticks"):
             print(loop_line(res.loop))

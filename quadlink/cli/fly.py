@@ -16,6 +16,8 @@ from pathlib import Path
 from quadlink.base.gains import controller_names
 from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
 
+DEFAULT_STEADY_FROM_S = 10.0  # without a scenario: the paper's steady window, t >= 10 s
+
 EPILOG = """\
 setpoint levels:
   rates     SET_ATTITUDE_TARGET body rates + normalized thrust (PX4, ArduPilot, bundled vehicle)
@@ -168,7 +170,7 @@ def build_config(args, *, notice=None, status=None):
             raise ConfigError(f"--trajectory: unknown trajectory {name!r}{suggest(name, TRAJECTORIES)}")
         traj, traj_name = make_trajectory(name), name
         model = model_from_vehicle(load_vehicle())
-        duration, steady_from = 30.0, 10.0
+        duration, steady_from = 30.0, DEFAULT_STEADY_FROM_S
     if args.vehicle:
         model = model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle()))
     if args.no_rotor_limits:
@@ -177,8 +179,14 @@ def build_config(args, *, notice=None, status=None):
                               "are the ones the rotors must give; drop --no-rotor-limits or send "
                               "rates or attitude")
         model = replace(model, rotor_limits=False)
+    default_steady = steady_from
     if args.duration is not None:
         duration = args.duration
+    steady_from = steady_window(duration, steady_from)
+    if steady_from != default_steady and notice is not None:
+        notice(f"steady window: t >= {steady_from:g} s of the {duration:g} s flown (the default, "
+               f"t >= {default_steady:g} s, needs --duration {2 * default_steady:g} or more); the "
+               f"steady figures are over it")
     signing_key = None
     if args.signing_key:
         from quadlink.mavlink.signing import load_key
@@ -207,7 +215,7 @@ def build_config(args, *, notice=None, status=None):
         return FlyConfig(trajectory=traj, trajectory_name=traj_name, model=model, url=args.connect,
                          controller=args.controller, scenario=scn, setpoint=args.setpoint,
                          rate_hz=args.rate, duration_s=duration,
-                         steady_from_s=min(steady_from, 0.5 * duration),
+                         steady_from_s=steady_from,
                          takeoff_alt_m=args.takeoff_alt, hold_s=args.hold, log_dir=log_dir,
                          connect_timeout_s=args.connect_timeout, preflight_timeout_s=args.preflight_timeout,
                          signing_key=signing_key,
@@ -221,6 +229,17 @@ def build_config(args, *, notice=None, status=None):
         raise ConfigError(str(e)) from None
 
 
+def steady_window(duration_s: float, default_from_s: float) -> float:
+    """Where the steady window starts for a flight of `duration_s`: the default, or half the
+    flight when that is shorter than twice the default. Raises ConfigError on a duration that
+    is not a positive number of seconds."""
+    from quadlink.base.config import ConfigError
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"--duration: {duration_s!r} is not a positive number of seconds: give "
+                          f"the seconds of trajectory to fly, e.g. --duration 20")
+    return min(default_from_s, 0.5 * duration_s)
+
+
 class Console:
     """Notices as lines on stderr; on a terminal, one status line rewritten in place."""
 
@@ -230,6 +249,7 @@ class Console:
         self.tty = self.stream.isatty()
         self._line = False
         self._t0 = time.monotonic()
+        self._plain_span = None  # which 5 s of flight the last plain progress line was in
 
     def notice(self, text: str, level: str = "info") -> None:
         if self.quiet and level == "info":
@@ -239,8 +259,24 @@ class Console:
         print(f"[{time.monotonic() - self._t0:7.2f}] {tag}{text}", file=self.stream, flush=True)
 
     def status(self, s: dict) -> None:
-        if self.quiet or not self.tty:
+        if self.quiet:
             return
+        if not self.tty:
+            # No line to rewrite in a log: one plain line in each 5 s of flight instead (flight
+            # time: simulated in lockstep; the flight calls at least once in each), so a long
+            # track is not silence.
+            from quadlink.companion.report import STATUS_EVERY_S
+            span = math.floor(s["t_s"] / STATUS_EVERY_S)
+            if span == self._plain_span:
+                return
+            self._plain_span = span
+            self.notice("progress: " + "  ".join(" ".join(p.split()) for p in self._parts(s)))
+            return
+        print("\r" + "  ".join(self._parts(s))[:150].ljust(150), end="", file=self.stream, flush=True)
+        self._line = True
+
+    @staticmethod
+    def _parts(s: dict) -> list[str]:
         parts = [f"{s['phase']:<16}", f"mode {s['mode']:<12}", f"alt {s['alt_m']:5.2f} m"]
         if s.get("tau_s") is not None:
             parts.append(f"t {min(s['tau_s'], s['duration_s']):5.1f}/{s['duration_s']:g} s")
@@ -250,8 +286,7 @@ class Console:
             parts.append(f"late p99 {s['late_p99_ms']:.2f} ms, {s['misses']} missed")
         if s.get("realtime_factor"):
             parts.append(f"lockstep {s['realtime_factor']:.0f}x real time")
-        print("\r" + "  ".join(parts)[:150].ljust(150), end="", file=self.stream, flush=True)
-        self._line = True
+        return parts
 
     def _clear(self) -> None:
         if self._line:
@@ -298,7 +333,15 @@ def report(res, cfg, args, out=None) -> None:
         print(json.dumps(obj, default=_json_default), file=out)
         return
     if res.metrics is not None:
+        from quadlink.offline.report import sent_note
         print(table([res.metrics]), file=out)
+        note = sent_note(res.metrics)
+        if note:
+            print(note, file=out)
+        default = cfg.scenario.timing.steady_from_s if cfg.scenario is not None else DEFAULT_STEADY_FROM_S
+        if cfg.steady_from_s != default:
+            print(f"steady window: t >= {cfg.steady_from_s:g} s (default {default:g} s: --duration "
+                  f"{cfg.duration_s:g} is shorter than {2 * default:g})", file=out)
     ap = res.autopilot
     if ap is not None:
         print(f"autopilot: {ap['profile']} {ap['version'] or '(version not reported)'}, system "

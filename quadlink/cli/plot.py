@@ -67,7 +67,8 @@ def plot_dir(*paths, out=None, title=None) -> list[Path]:
         fl = m0.get("flight", {}) if m0 else {}
         if fl:
             title = f"{title} ({fl.get('setpoint')} setpoints, {fl.get('rate_hz', 0):g} Hz, MAVLink)"
-    return figure_set(logs, out, title=title, targets=plot_targets(m0))
+    setpoint = (m0.get("flight") or {}).get("setpoint") if m0 else None
+    return figure_set(logs, out, title=title, targets=plot_targets(*metas), setpoint=setpoint)
 
 
 def run(args) -> int:

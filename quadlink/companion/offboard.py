@@ -90,7 +90,7 @@ class Flight:
         self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None, deferred=True)
         self.tlog = TlogWriter(cfg.log_dir / TLOG_NAME, deferred=True) if cfg.log_dir else None
         self.logs_open = False
-        self.last_status_wall = 0.0
+        self.last_status_wall, self.last_status_bucket = 0.0, None
         self._next_hb = -math.inf
         self.finished: Finished | None = None
         self.ctrl = None

@@ -3,6 +3,7 @@ metrics (quadlink.base.metrics, as the offline simulation computes them) and the
 figures (ticks, lateness, stale telemetry, held setpoints, lockstep resends, prediction)."""
 from __future__ import annotations
 
+import math
 import time
 
 from quadlink.companion.flightlog import EVENTS_NAME, METRICS_NAME, write_json
@@ -10,14 +11,20 @@ from quadlink.companion.flyconfig import FlightResult
 from quadlink.companion.outcome import Outcome
 
 
+STATUS_EVERY_S = 5.0  # flight time [s]: each such span of a flight gets a status call
+
+
 def status(flight, now: float) -> None:
     """The live status for `FlyConfig.status`, at most four times a second of wall time."""
     if flight.cfg.status is None:
         return
     w = time.perf_counter()
-    if w - flight.last_status_wall < 0.25:
+    # At most four times a second of wall time, and once in every 5 s of flight time (a
+    # lockstep flight runs many seconds in one: a log's progress lines count flight time).
+    bucket = math.floor(now / STATUS_EVERY_S)
+    if w - flight.last_status_wall < 0.25 and bucket == flight.last_status_bucket:
         return
-    flight.last_status_wall = w
+    flight.last_status_wall, flight.last_status_bucket = w, bucket
     ms = flight.mission
     hb = ms.tel.heartbeat
     info = {"phase": ms.phase.value, "t_s": now,
@@ -98,7 +105,7 @@ def loop_stats(flight) -> dict:
 
 
 def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> dict | None:
-    from quadlink.base.metrics import compute_metrics
+    from quadlink.base.metrics import compute_metrics, estimate_bounds
     import numpy as np
     cfg = flight.cfg
     if log is None or len(log["t"]) == 0:
@@ -106,6 +113,13 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
     moments = np.column_stack([log["mx_nm"], log["my_nm"], log["mz_nm"]])
     met = compute_metrics(log["t"], log["err_m"], moments, log["thrust_n"],
                           steady_from_s=cfg.steady_from_s, crashed=False)
+    sent = None
+    if cfg.setpoint != "torque":
+        # Under rate or attitude setpoints the law's moments are its own numbers, never sent:
+        # chattering and effort then describe what was.
+        met["law_chattering_nm_s"], met["law_effort_nm"] = met["chattering"], met["effort"]
+        met["chattering"] = met["effort"] = None
+        sent = sent_metrics(cfg.setpoint, log, cfg.steady_from_s)
     d = flight.last_cmd.diag if flight.last_cmd is not None else None
     truth = {}  # unknown: a real vehicle's drag is what the estimates are for
     if cfg.scenario is not None:
@@ -117,9 +131,12 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         "scenario": cfg.scenario.name if cfg.scenario is not None else cfg.trajectory_name,
         "switch": getattr(getattr(flight.ctrl, "gains", None), "switch", None),
         "duration_s": float(log["t"][-1] + dt),
+        "steady_from_s": cfg.steady_from_s,
         **met,
+        "sent": sent,
         "estimates": {"c1_hat": list(d.c1_hat) if d and d.c1_hat else None,
                       "rho": list(d.rho) if d and d.rho else None},
+        "estimate_bounds": estimate_bounds(getattr(flight.ctrl, "gains", None)),
         "true_drag_over_inertia": truth,
         "bias_estimates": list(d.bias) if d and d.bias else None,
         "true_bias": cfg.scenario.bias_targets() if cfg.scenario is not None else None,
@@ -131,6 +148,28 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
                    "link": flight.link.drops() if flight.link is not None else None,
                    **flight.monitor.report()},
     }
+
+
+def sent_metrics(level: str, log: dict, steady_from_s: float) -> dict:
+    """Chattering and effort of the setpoints as sent (held and limited ones included) over
+    the steady window: body rates (FRD) [rad/s], or the attitude (NED Euler angles, from the
+    quaternion sent) [rad]; and the normalized thrust T."""
+    import numpy as np
+    from quadlink.base import frames
+    from quadlink.base.metrics import chatter_and_effort
+    t = log["t"]
+    if level == "rates":
+        sp = np.column_stack([log["sp_0"], log["sp_1"], log["sp_2"]])
+        names = ("rate_chatter_rad_s2", "rate_effort_rad_s")
+    else:
+        quats = zip(log["sp_0"], log["sp_1"], log["sp_2"], log["sp_3"])
+        sp = np.array([frames.quat_to_euler(q) for q in quats]).reshape(-1, 3)
+        sp[:, 2] = np.unwrap(sp[:, 2])  # a heading across +-pi is no jump
+        names = ("attitude_chatter_rad_s", "attitude_effort_rad")
+    chatter, effort = chatter_and_effort(t, sp, steady_from_s=steady_from_s)
+    thrust_chatter, thrust_rms = chatter_and_effort(t, log["sp_thrust"], steady_from_s=steady_from_s)
+    return {"setpoint": level, names[0]: chatter, names[1]: effort,
+            "thrust_chatter_1_s": thrust_chatter, "thrust_rms": thrust_rms}
 
 
 def autopilot_info(flight) -> dict | None:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadlink.base.metrics import compute_metrics, true_drag_targets
+from quadlink.base.metrics import compute_metrics, estimate_bounds, true_drag_targets
 
 LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "phi_dot", "theta_dot", "psi_dot",
@@ -65,6 +65,7 @@ def finish(controller_name: str, scn, ctrl, cols: np.ndarray, dt_ctrl: float, cr
         **met,
         "estimates": {"c1_hat": c1 if c1 and not math.isnan(c1[0]) else None,
                       "rho": rho if rho and not math.isnan(rho[0]) else None},
+        "estimate_bounds": estimate_bounds(getattr(ctrl, "gains", None)),
         "true_drag_over_inertia": true_drag_targets(scn),
         # beside "estimates" (whose keys are the paper's): absmc-bias's b_hat, and what it
         # should learn where the scenario knows it (Scenario.bias_targets)
