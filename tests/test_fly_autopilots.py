@@ -4,7 +4,7 @@ sockets on 127.0.0.1 (free ports per test), in lockstep.
 - The same flight on both: connect, arm, take off, enter the offboard mode (PX4 OFFBOARD,
   ArduPilot GUIDED), fly the `nominal` helix with absmc-ext at 100 Hz rate setpoints, hold,
   land, disarm. ArduPilot starts with GUID_OPTIONS = 0 and the companion, allowed to, sets bit 3
-  and reads it back. Both steady RMS are printed (-s) and must agree within 20 %.
+  and reads it back (and restores it after). Both steady RMS are printed (-s) and must agree within 20 %.
 - Refusals: ArduCopter reading thrust as a climb rate (the CLI stops, exit 2, with the exact
   message), arming refused (the autopilot's own text in the companion's reason, both
   autopilots), and a pilot's LOITER mid-flight (ArduCopter then rejects the rate setpoints with
@@ -66,8 +66,9 @@ def test_nominal_helix_flies_alike_on_px4_and_ardupilot(tmp_path):
             assert ap.stats.setpoints_accepted >= DURATION_S * 100
             texts = " | ".join(t for _, _, t in res.events)
             if autopilot == "ardupilot":
-                assert ap.params["GUID_OPTIONS"] == 8.0 and ap.mode_name == "LAND"
+                assert ap.params["GUID_OPTIONS"] == 0.0 and ap.mode_name == "LAND"  # put back
                 assert "GUID_OPTIONS set to 8 (was 0) and read back" in texts
+                assert "GUID_OPTIONS restored to 0" in texts
                 assert "profile ArduPilot" in texts and "MOT_THST_HOVER, from autopilot" in texts
                 assert "GUID_TIMEOUT, from autopilot" in texts
             else:

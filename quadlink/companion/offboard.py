@@ -30,7 +30,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from controllers.types import Command, NonFiniteInput, Reference, State
 
-from quadlink.base import frames
 from quadlink.base.stats import Distribution, Intervals
 from quadlink.companion import report
 from quadlink.companion.actions import Finished, Notice, Send, SetpointMode, StartTrajectory, StopTrajectory
@@ -43,7 +42,8 @@ from quadlink.companion.lockstep import probe_lockstep, run_lockstep, switch_off
 from quadlink.companion.mission import Mission
 from quadlink.companion.monitor import FlightMonitor
 from quadlink.companion.outcome import Outcome
-from quadlink.companion.predict import ClockOffset, RoundTrip, predict_state
+from quadlink.companion.predict import ClockOffset, RoundTrip, predicted_state
+from quadlink.companion.restore import restore_params
 from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, SetpointEncoder, ThrustScale,
                                           TorqueScale, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
@@ -90,6 +90,7 @@ class Flight:
         self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None, deferred=True)
         self.tlog = TlogWriter(cfg.log_dir / TLOG_NAME, deferred=True) if cfg.log_dir else None
         self.logs_open = False
+        self.params_restored: list[dict] = []  # quadlink.companion.restore's report
         self.last_status_wall, self.last_status_bucket = 0.0, None
         self._next_hb = -math.inf
         self.finished: Finished | None = None
@@ -162,9 +163,18 @@ class Flight:
                 raise
             finally:
                 if self.link is not None:
+                    self._restore_params()
                     self.link.close()
                 self.csv.close()
         return self._result()
+
+    def _restore_params(self) -> None:
+        """What the flight changed on the autopilot goes back, once no thrust setpoint follows
+        (a second Ctrl-C: one unconfirmed write, the companion leaves at once)."""
+        if self.mission is not None and self.mission.prm.changed:
+            fin = self.finished
+            hurry = fin is not None and fin.outcome is Outcome.INTERRUPTED_UNCONFIRMED
+            self.params_restored = restore_params(self, wait=not hurry)
 
     def _connect(self) -> None:
         cfg = self.cfg
@@ -408,7 +418,7 @@ class Flight:
             if self.vblend is not None:
                 vel = self.vblend.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, state.vel_w_m_s)
                 state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
-            state_c = self._predicted(state, now)
+            state_c = predicted_state(self, state, now)
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
             ref_law = ref if self.trim is None else self.trim.apply(ref)
             try:
@@ -452,30 +462,6 @@ class Flight:
                                            f"--max-error {self.cfg.max_error_m:g} m: aborting to hold and land"))
         self.last_state = state or self.last_state
         return msg
-
-    def _predicted(self, state: State, now: float) -> State:
-        """The state when this tick's setpoint acts (quadlink.companion.predict); real time only."""
-        pc = self.cfg.predict
-        cmd = self.last_cmd
-        if not pc.enabled or self.lockstep or cmd is None or not self.clock_offset.ready:
-            return state
-        tel, co = self.mission.tel, self.clock_offset
-        trip = co.uplink_excess_s + self.round_trip.fastest_s + pc.extra_s
-        h_att = co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip
-        h_pos = co.age(tel.position.time_boot_ms / 1000.0, now) + trip
-        h_att = min(h_att, pc.max_horizon_s)
-        h_pos = min(h_pos, pc.max_horizon_s) + pc.position_extra_s
-        self.horizons.add(h_att)
-        a = tel.attitude
-        rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
-        lim = self.encoder.rate_limit_rad_s
-        rate_c = tuple(max(-lim, min(lim, v)) for v in cmd.rate_d_b_rad_s)
-        if self.cfg.setpoint != "rates":
-            rate_c = rate  # no commanded rate: hold the measured one
-        m = self.cfg.model
-        att = predict_state(state, rate, rate_c, cmd.thrust_n, h_att, m, pc.rate_tau_s, pc.step_s)
-        pos = predict_state(state, rate, rate_c, cmd.thrust_n, h_pos, m, pc.rate_tau_s, pc.step_s)
-        return State(pos.pos_w_m, pos.vel_w_m_s, att.euler_rad, att.euler_rate_rad_s)
 
     def _log(self, now, st: State, ref: Reference, cmd: Command, values, age, late, stale, held):
         tau = self.ref.tau(now)

@@ -24,6 +24,8 @@ class Parameters:
         self.lockstep_pending = False  # QL_LOCKSTEP_HZ written, echo awaited
         self.lockstep_rate_ok = False
         self.fix: ParamFix | None = None  # a parameter write in progress (allow_param_write)
+        # what this flight changed and read back: name -> the value before (restored at the end)
+        self.changed: dict[str, float | None] = {}
         self.fix_stage = ""  # "set": waiting for the echo, "verify": for the read-back
 
     def value(self, name: str) -> float | None:
@@ -92,6 +94,7 @@ class Parameters:
             return
         self.pending.pop(fix.name, None)
         self.fix = None
+        self.changed[fix.name] = fix.current
         cur = "not set" if fix.current is None else f"{fix.current:g}"
         self._emit(Notice(f"{fix.name} set to {fix.wanted:g} (was {cur}) and read back: "
                           f"{self.profile.name} now takes SET_ATTITUDE_TARGET thrust as thrust"))

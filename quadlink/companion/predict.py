@@ -156,3 +156,28 @@ def predict_state(state: State, body_rate_flu, cmd_rate_flu, thrust_n: float, ho
         p, q, r = p1, q1, r1
     er = frames.body_rates_to_euler_rates((phi, th, psi), (p, q, r))
     return State((x, y, z), (vx, vy, vz), (phi, th, psi), tuple(er))
+
+
+def predicted_state(flight, state: State, now: float) -> State:
+    """The state when this tick's setpoint acts, for the flight's loop
+    (quadlink.companion.offboard); real time only, and the state as measured until the
+    clock offset is known. The horizon used is added to `flight.horizons`."""
+    pc = flight.cfg.predict
+    cmd = flight.last_cmd
+    if not pc.enabled or flight.lockstep or cmd is None or not flight.clock_offset.ready:
+        return state
+    tel, co = flight.mission.tel, flight.clock_offset
+    trip = co.uplink_excess_s + flight.round_trip.fastest_s + pc.extra_s
+    h_att = min(co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip, pc.max_horizon_s)
+    h_pos = min(co.age(tel.position.time_boot_ms / 1000.0, now) + trip, pc.max_horizon_s) + pc.position_extra_s
+    flight.horizons.add(h_att)
+    a = tel.attitude
+    rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
+    lim = flight.encoder.rate_limit_rad_s
+    rate_c = tuple(max(-lim, min(lim, v)) for v in cmd.rate_d_b_rad_s)
+    if flight.cfg.setpoint != "rates":
+        rate_c = rate  # no commanded rate: hold the measured one
+    m = flight.cfg.model
+    att = predict_state(state, rate, rate_c, cmd.thrust_n, h_att, m, pc.rate_tau_s, pc.step_s)
+    pos = predict_state(state, rate, rate_c, cmd.thrust_n, h_pos, m, pc.rate_tau_s, pc.step_s)
+    return State(pos.pos_w_m, pos.vel_w_m_s, att.euler_rad, att.euler_rate_rad_s)

@@ -146,6 +146,7 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
                    "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,
                    "url": cfg.url, "autopilot": autopilot_info(flight), "loop": loop,
                    "link": flight.link.drops() if flight.link is not None else None,
+                   "params_restored": flight.params_restored,
                    **flight.monitor.report()},
     }
 
