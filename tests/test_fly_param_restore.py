@@ -72,3 +72,16 @@ def test_ctrl_c_lands_then_restores_guid_options(tmp_path):
         assert "GUID_OPTIONS restored to 0" in err
     finally:
         srv.stop()
+
+
+def test_px4s_takeoff_altitude_is_put_back_after_the_flight(tmp_path):
+    srv, port = start_vehicle("px4")
+    try:
+        ap = srv.vehicle.ap
+        before = ap.params["MIS_TAKEOFF_ALT"]
+        res = fly(fly_config(port, tmp_path, duration_s=2.0))  # takes off to 1.5 m
+        assert res.outcome is Outcome.COMPLETED, res.reason
+        assert before != 1.5 and ap.params["MIS_TAKEOFF_ALT"] == before, texts(res)
+        assert f"MIS_TAKEOFF_ALT restored to {before:g} (this flight had set it to 1.5)" in texts(res)
+    finally:
+        srv.stop()

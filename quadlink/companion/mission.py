@@ -24,8 +24,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from quadlink.companion.actions import (Finished, Notice, Send, SetpointMode, StartTrajectory,
                                         StopTrajectory)
 from quadlink.companion.commands import Commands
-from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_request,
-                                         param_set, position_target, result_name)
+from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_id,
+                                         param_request, param_set, position_target, result_name)
 from quadlink.companion.missionconfig import OPTIONAL_PARAMS, TELEMETRY_MAX_HZ, MissionConfig, ParamValue
 from quadlink.companion.outcome import EXIT_CODES, EXIT_CONNECT_FAILED, EXIT_INTERNAL_ERROR, EXIT_USAGE, Outcome
 from quadlink.companion.params import Parameters
@@ -263,6 +263,7 @@ class Mission:
             # Heights from here are from where the vehicle armed, not the estimator's origin.
             self.tel.mark_takeoff_point()
             for m in pr.takeoff_setup(v, cfg.takeoff_alt_m):
+                self.prm.written(param_id(m), m.param_value)
                 self._emit(Send(m))
             self.cmds.request(now, mavlink2.MAV_CMD_NAV_TAKEOFF, pr.takeoff(v, cfg.takeoff_alt_m))
         elif ph is P.OFFBOARD_REQUEST:

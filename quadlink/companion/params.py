@@ -1,6 +1,7 @@
 """The parameters a flight depends on, read before anything is armed, and the few writes the
 companion makes (the lockstep rate; with `allow_param_write`, ArduPilot's GUID_OPTIONS bit 3),
-each confirmed by its echo and, for a fix, read back. Sans-I/O: fed PARAM_VALUE messages and
+each confirmed by its echo and, for a fix, read back. `changed` keeps what the autopilot had
+before, for quadlink.companion.restore at the end of the flight. Sans-I/O: fed PARAM_VALUE messages and
 `now`, it emits Send and Notice actions through `emit`."""
 from __future__ import annotations
 
@@ -24,8 +25,8 @@ class Parameters:
         self.lockstep_pending = False  # QL_LOCKSTEP_HZ written, echo awaited
         self.lockstep_rate_ok = False
         self.fix: ParamFix | None = None  # a parameter write in progress (allow_param_write)
-        # what this flight changed and read back: name -> the value before (restored at the end)
-        self.changed: dict[str, float | None] = {}
+        # what this flight changed: name -> (the value before, the value written); restored at the end
+        self.changed: dict[str, tuple[float | None, float]] = {}
         self.fix_stage = ""  # "set": waiting for the echo, "verify": for the read-back
 
     def value(self, name: str) -> float | None:
@@ -42,8 +43,9 @@ class Parameters:
 
     def request_all(self, now: float) -> None:
         cfg = self.cfg
+        takeoff_alt = getattr(self.profile, "takeoff_alt_param", None)  # written at take-off: restored
         names = (self.profile.hover_thrust_param, self.profile.offboard_loss_param,
-                 *self.profile.config_params, *cfg.extra_params)
+                 *self.profile.config_params, *cfg.extra_params, *([takeoff_alt] if takeoff_alt else []))
         for name in names:
             if name in self.values:
                 continue
@@ -51,7 +53,8 @@ class Parameters:
             # optional ones are asked once more only (a vehicle that lacks them stays quiet or
             # says so; either way a second silence is an answer)
             self.pending[name] = Pending(name, msg, now,
-                                         attempts=cfg.param_attempts - 1 if name in OPTIONAL_PARAMS else 1)
+                                         attempts=cfg.param_attempts - 1 if name in OPTIONAL_PARAMS
+                                         or name == takeoff_alt else 1)
             self._emit(Send(msg))
 
     def on_text(self, text: str) -> None:
@@ -94,7 +97,7 @@ class Parameters:
             return
         self.pending.pop(fix.name, None)
         self.fix = None
-        self.changed[fix.name] = fix.current
+        self.changed[fix.name] = (fix.current, fix.wanted)
         cur = "not set" if fix.current is None else f"{fix.current:g}"
         self._emit(Notice(f"{fix.name} set to {fix.wanted:g} (was {cur}) and read back: "
                           f"{self.profile.name} now takes SET_ATTITUDE_TARGET thrust as thrust"))
@@ -141,6 +144,13 @@ class Parameters:
             self.lockstep_pending = False
             return True
         return False
+
+    def written(self, name: str, value: float) -> None:
+        """A parameter the flight wrote without asking (PX4's MIS_TAKEOFF_ALT): its value before
+        is restored at the end, when the autopilot had served one that differs."""
+        old = self.value(name) if name in self.served() else None
+        if old is not None and abs(old - value) > 1e-6 and name not in self.changed:
+            self.changed[name] = (old, value)
 
     def start_thrust_fix(self, now: float) -> str | None:
         """Does the autopilot read thrust as thrust? None if it does or a fix is under way;

@@ -1,7 +1,8 @@
-"""Putting back the parameters a flight changed on the autopilot (with `allow_param_write`:
-ArduPilot's GUID_OPTIONS bit 3), once no thrust setpoint will follow: at the end of every
-flight that wrote one, completed, aborted or interrupted. Each value is written back, its
-echo awaited and read back, as the write itself was (quadlink.companion.params).
+"""Putting back the parameters a flight changed on the autopilot (ArduPilot's GUID_OPTIONS
+bit 3, written with `allow_param_write`; PX4's MIS_TAKEOFF_ALT, written before every take-off),
+once no thrust setpoint will follow: at the end of every flight that wrote one, completed,
+aborted or interrupted. Each value is written back, its echo awaited and read back, as the
+write itself was (quadlink.companion.params).
 
 `ParamRestore` is sans-I/O (fed PARAM_VALUE messages and `now`, it returns what to send);
 `restore_params(flight)` runs it over the flight's link for at most `timeout_s`."""
@@ -18,7 +19,7 @@ class ParamRestore:
     def __init__(self, vehicle, changed: dict):
         self.vehicle = vehicle
         # name -> [value to restore, stage ("set": the echo awaited, "verify": the read-back), last sent]
-        self.todo = {name: [old, "set", -1e9] for name, old in changed.items() if old is not None}
+        self.todo = {name: [old, "set", -1e9] for name, (old, _) in changed.items() if old is not None}
         self.restored: list[str] = []
 
     @property
@@ -67,8 +68,7 @@ def restore_params(flight, timeout_s: float = 3.0, wait: bool = True) -> list[di
         for out in r.tick(time.monotonic() - t0):
             link.send(out)
     report = []
-    for name, old in prm.changed.items():
-        set_to = prm.value(name)
+    for name, (old, set_to) in prm.changed.items():
         ok = name in r.restored
         report.append({"name": name, "was": old, "set": set_to, "restored": ok})
         if ok:
