@@ -170,10 +170,10 @@ class Flight:
 
     def _restore_params(self) -> None:
         """What the flight changed on the autopilot goes back, once no thrust setpoint follows
-        (a second Ctrl-C: one unconfirmed write, the companion leaves at once)."""
+        (a second Ctrl-C or a lost link: one unconfirmed write, no waiting for an answer)."""
         if self.mission is not None and self.mission.prm.changed:
             fin = self.finished
-            hurry = fin is not None and fin.outcome is Outcome.INTERRUPTED_UNCONFIRMED
+            hurry = fin is not None and fin.outcome in (Outcome.INTERRUPTED_UNCONFIRMED, Outcome.LINK_LOST)
             self.params_restored = restore_params(self, wait=not hurry)
 
     def _connect(self) -> None:

@@ -52,7 +52,7 @@ class ParamRestore:
 
 def restore_params(flight, timeout_s: float = 3.0, wait: bool = True) -> list[dict]:
     """Write back what the flight changed; says what was restored, or what to set by hand.
-    `wait` false (leaving at once, a second Ctrl-C): one write each, unconfirmed."""
+    `wait` false (a second Ctrl-C, a lost link): one write each, unconfirmed."""
     prm = flight.mission.prm
     link, say = flight.link, flight.say
     r = ParamRestore(flight.mission.vehicle, prm.changed)
@@ -76,7 +76,7 @@ def restore_params(flight, timeout_s: float = 3.0, wait: bool = True) -> list[di
         elif old is None:
             say(f"{name} was not served before this flight set it; left at {set_to:g}", "warn")
         else:
-            why = "not confirmed: left at once" if not wait else f"no confirmation within {timeout_s:g} s"
+            why = "written once, unconfirmed" if not wait else f"no confirmation within {timeout_s:g} s"
             say(f"{name} not restored to {old:g} ({why}): set it back yourself, e.g. param set "
                 f"{name} {old:g}", "warn")
     return report
