@@ -132,8 +132,9 @@ def add_parser(sub):
                         "(default 5 m, where a flight counts as diverged)")
     p.add_argument("--allow-param-write", action="store_true",
                    help="let the companion set the autopilot parameters the flight needs and read "
-                        "them back before arming (ArduPilot: GUID_OPTIONS bit 3, thrust as thrust); "
-                        "without it the flight stops naming the parameter to set")
+                        "them back before arming (ArduPilot: GUID_OPTIONS bit 3, thrust as thrust), "
+                        "and put them back after the flight; without it the flight stops naming "
+                        "the parameter to set")
     p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
     p.set_defaults(func=run)
     return p
