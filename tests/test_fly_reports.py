@@ -84,3 +84,17 @@ def test_a_torque_flight_still_measures_the_moments_it_sent(tmp_path):
     assert (m["chattering"], m["effort"]) == pytest.approx(
         tv_and_rms(log["t"], moments, 2.0), rel=1e-9)
     assert m.get("sent") is None and "law_chattering_nm_s" not in m
+
+
+def test_an_attitude_flight_measures_the_attitude_it_sent(tmp_path):
+    with vehicle_thread("nominal", lockstep=True) as server:
+        res = fly(fly_config(server.ports["api"], tmp_path, setpoint="attitude", duration_s=4.0))
+    assert res.exit_code == 0, res.reason
+    m, log = res.metrics, res.log
+    assert m["chattering"] is None and m["sent"]["setpoint"] == "attitude"
+    # the law's desired attitude (NWU Euler angles): the quaternion sent is of the same angles in
+    # NED (theta and psi change sign, which total variation and RMS do not see)
+    desired = np.column_stack([log["phi_d"], log["theta_d"], log["psi_d"]])
+    tv, rms = tv_and_rms(log["t"], desired, 2.0)
+    assert m["sent"]["attitude_chatter_rad_s"] == pytest.approx(tv, rel=1e-6)
+    assert m["sent"]["attitude_effort_rad"] == pytest.approx(rms, rel=1e-6)

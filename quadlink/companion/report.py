@@ -15,7 +15,8 @@ STATUS_EVERY_S = 5.0  # flight time [s]: each such span of a flight gets a statu
 
 
 def status(flight, now: float) -> None:
-    """The live status for `FlyConfig.status`, at most four times a second of wall time."""
+    """The live status for `FlyConfig.status`: at most four times a second of wall time, and at
+    least once in every STATUS_EVERY_S of flight time."""
     if flight.cfg.status is None:
         return
     w = time.perf_counter()
@@ -116,7 +117,7 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
     sent = None
     if cfg.setpoint != "torque":
         # Under rate or attitude setpoints the law's moments are its own numbers, never sent:
-        # chattering and effort then describe what was.
+        # chattering and effort (of moments) are then null, and `sent` measures what was sent.
         met["law_chattering_nm_s"], met["law_effort_nm"] = met["chattering"], met["effort"]
         met["chattering"] = met["effort"] = None
         sent = sent_metrics(cfg.setpoint, log, cfg.steady_from_s)
@@ -167,8 +168,11 @@ def sent_metrics(level: str, log: dict, steady_from_s: float) -> dict:
         sp = np.array([frames.quat_to_euler(q) for q in quats]).reshape(-1, 3)
         sp[:, 2] = np.unwrap(sp[:, 2])  # a heading across +-pi is no jump
         names = ("attitude_chatter_rad_s", "attitude_effort_rad")
+    # a placeholder row before the first safe setpoint is NaN: it was never a setpoint
+    ok = np.all(np.isfinite(sp), axis=1) & np.isfinite(log["sp_thrust"])
+    t, sp, thrust = t[ok], sp[ok], log["sp_thrust"][ok]
     chatter, effort = chatter_and_effort(t, sp, steady_from_s=steady_from_s)
-    thrust_chatter, thrust_rms = chatter_and_effort(t, log["sp_thrust"], steady_from_s=steady_from_s)
+    thrust_chatter, thrust_rms = chatter_and_effort(t, thrust, steady_from_s=steady_from_s)
     return {"setpoint": level, names[0]: chatter, names[1]: effort,
             "thrust_chatter_1_s": thrust_chatter, "thrust_rms": thrust_rms}
 
