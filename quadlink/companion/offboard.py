@@ -174,7 +174,11 @@ class Flight:
         if self.mission is not None and self.mission.prm.changed:
             fin = self.finished
             hurry = fin is not None and fin.outcome in (Outcome.INTERRUPTED_UNCONFIRMED, Outcome.LINK_LOST)
-            self.params_restored = restore_params(self, wait=not hurry)
+            try:
+                self.params_restored = restore_params(self, wait=not hurry)
+            except Exception as e:  # never in place of the flight's own outcome or error
+                self.say(f"could not restore {', '.join(self.mission.prm.changed)} ({type(e).__name__}: "
+                         f"{e}): set them back yourself", "error")
 
     def _connect(self) -> None:
         cfg = self.cfg
