@@ -32,7 +32,7 @@ def figure_set(logs: dict[str, dict], out_dir: Path | str, *, title: str = "",
 
 
 AXIS_COLORS = {"x": "tab:blue", "y": "tab:orange", "z": "tab:green",
-               "phi": "tab:red", "theta": "tab:purple", "psi": "tab:brown"}
+               "phi": "tab:red", "theta": "tab:purple", "psi": "tab:cyan"}
 LOG_STYLES = ("-", "--", "-.", ":")  # one per log when several share the axes
 
 
@@ -159,6 +159,7 @@ def plot_commands(logs, path, title="", setpoint=None):
     for a, ylabel in zip(axes, labels):
         a.set_ylabel(ylabel, fontsize=8)
         a.grid(True, alpha=0.3)
+        _min_span(a, 0.01)
     axes[0].legend(fontsize=8)
     axes[4].legend(fontsize=7, ncol=3)
     axes[0].set_title(_title(f"Setpoints sent ({setpoint}) and the law's internal moments {title}"))
@@ -265,6 +266,15 @@ def _draw_bounds(ax, keys, bounds) -> None:
     shown = [v for v in values if lo - 0.5 * span <= v <= hi + 0.5 * span]
     for j, v in enumerate(shown):
         ax.axhline(v, color="0.45", ls="--", lw=0.9, label="projection bound" if j == 0 else None)
+
+
+def _min_span(ax, span: float) -> None:
+    """A flat signal (a constant yaw) drawn on a readable scale, not as 1e-16 offsets."""
+    lo, hi = ax.get_ylim()
+    if hi - lo < span:
+        mid = 0.5 * (lo + hi)
+        ax.set_ylim(mid - 0.5 * span, mid + 0.5 * span)
+    ax.ticklabel_format(axis="y", useOffset=False)
 
 
 def _title(text: str) -> str:
