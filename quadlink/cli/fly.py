@@ -232,13 +232,13 @@ def build_config(args, *, notice=None, status=None):
 
 def steady_window(duration_s: float, default_from_s: float) -> float:
     """Where the steady window starts for a flight of `duration_s`: the default, or half the
-    flight when that is shorter than twice the default. Raises ConfigError on a duration that
-    is not a positive number of seconds."""
-    from quadlink.base.config import ConfigError
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"--duration: {duration_s!r} is not a positive number of seconds: give "
-                          f"the seconds of trajectory to fly, e.g. --duration 20")
-    return min(default_from_s, 0.5 * duration_s)
+    flight when that is shorter than twice the default. Raises ConfigError (the scenarios' and
+    sweeps' own timing check) on a duration that is not a positive number of seconds."""
+    from quadlink.base.timing import check_timing
+    steady = min(default_from_s, 0.5 * duration_s) if math.isfinite(duration_s) else default_from_s
+    check_timing(duration_s, steady,
+                 where=lambda key: "--duration" if key == "duration_s" else f"steady window ({key})")
+    return steady
 
 
 class Console:
