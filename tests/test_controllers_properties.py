@@ -1,8 +1,11 @@
 """Property tests of the controllers' building blocks and of every controller's outputs over
-many inputs (hypothesis), plus a convergence grid over start states (PX4 style)."""
+many inputs (hypothesis), and the return to hover from drawn start states."""
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
+import os
 
 import pytest
 from hypothesis import example, given, settings
@@ -14,7 +17,9 @@ from controllers.common import (CommandFilter, RotorModel, body_rates, switch,
 from controllers.params import ModelParams
 from controllers.types import Reference, State
 from quadlink.base.frames import euler_rates_to_body_rates, rotation_matrix
-from sim_bridge.dynamics import rk4_step
+from quadlink.base.trajectories import Hover
+from quadlink.offline.engine import fly
+from quadlink.offline.scenarios import load_scenario
 from sim_bridge.mixer import mix, rotor_speeds_sq
 from sim_bridge.params import VehicleParams
 
@@ -134,34 +139,69 @@ def test_every_controller_gives_finite_bounded_commands_and_bounded_estimates(se
 
 
 # ---------------------------------------------------------------------------------------------
-# convergence grid over start states: hover at (0, 0, 1), from displaced, tilted, moving starts
+# return to hover from drawn start states: displaced, moving, tilted, yawed, rotating
+
+# Examples per run: 100 in CI (derandomized, conftest.py); more on demand, e.g.
+#     QUADLINK_HYPOTHESIS_EXAMPLES=2000 HYPOTHESIS_PROFILE=explore python -m pytest -k hover
+HOVER_EXAMPLES = int(os.environ.get("QUADLINK_HYPOTHESIS_EXAMPLES", "100"))
 
 
-def _hover_flight(name: str, x0: tuple, duration_s: float = 5.0) -> float:
-    """Fly the bare model (no ground) and return the final position error [m]."""
-    p = VehicleParams()
-    ctrl = make_controller(name, MODEL)
-    ref = Reference((0.0, 0.0, 1.0))
-    x = x0
-    for k in range(round(duration_s / 2e-3)):
-        cmd = ctrl.update(State(x[0:3], x[3:6], x[6:9], x[9:12]), ref, 2e-3)
-        m = cmd.moment_b_nm
-        u, _ = mix(cmd.thrust_n, m[0], m[1], m[2], p)
-        x = rk4_step(k * 2e-3, x, u, p, 2e-3)
-    return math.dist(x[0:3], (0.0, 0.0, 1.0))
+@functools.lru_cache(maxsize=1)
+def _hover_scenario():
+    nominal = load_scenario("nominal")
+    return dataclasses.replace(nominal, trajectory=Hover((0.0, 0.0, 1.0)),
+                               timing=dataclasses.replace(nominal.timing, duration_s=5.0))
 
 
-@settings(max_examples=6, deadline=None)
-@given(dp=st.tuples(*[st.floats(-0.5, 0.5)] * 3), dv=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
-       eul=st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.5, 0.5)),
-       rates=st.tuples(*[st.floats(-1.0, 1.0)] * 3))
-def test_every_controller_returns_to_hover_from_many_start_states(dp, dv, eul, rates):
-    """Within 5 cm after 5 s. Worst measured over 12 corner starts: pid 1.6 cm, absmc 0.3 mm.
-    (This test found that a 0.5 rad yaw error made pid ask for ~7x the yaw authority and the
-    vehicle's per-rotor clipping took roll/pitch with it; hence RotorModel.shape.)"""
-    x0 = (dp[0], dp[1], 1.0 + dp[2], *dv, *eul, *rates)
+def _hover_error(name: str, x0: tuple) -> float:
+    """Fly the ideal model (the nominal scenario's vehicle, no disturbance, the law told the
+    truth) for 5 s towards hover at (0, 0, 1) from x0, in the compiled engine (physics and
+    control at 1 kHz); the final position error [m] (inf if it crashed)."""
+    res = fly(name, _hover_scenario(), x0=x0)
+    return math.inf if res.metrics["crash"] else float(res.log["err_m"][-1])
+
+
+def _component(bound: float):
+    """A start-state component in [-bound, bound]: no NaN, no infinity, no subnormal, and no
+    tiny magnitude (below 1e-6 it is exactly zero: a real state is either off or on)."""
+    return st.floats(-bound, bound, allow_nan=False, allow_infinity=False,
+                     allow_subnormal=False).map(lambda v: v if abs(v) >= 1e-6 else 0.0)
+
+
+# the box drawn from: position offset, velocity, (roll, pitch, yaw), Euler rates
+_BOX = (0.5,) * 3 + (0.5,) * 3 + (0.3, 0.3, 0.5) + (1.0,) * 3
+start_states = st.tuples(*map(_component, _BOX)).filter(
+    lambda d: max(abs(v) for v in d) >= 0.01)  # never at (or a hair from) hover
+# Final error after 5 s, per law: about 2x the worst over the box, measured on all 4096 of its
+# corners (where the worst lies: 1000 uniform draws inside it stay below), bsc 5.02e-6 m,
+# absmc 3.57e-4, absmc-ext 3.07e-4, absmc-bias 2.12e-3, pid 2.02e-2 (medians over the corners
+# 1.8e-6, 1.0e-4, 8.3e-5, 2.5e-4, 1.2e-2).
+HOVER_BOUND_M = {"bsc": 1e-5, "absmc": 7.5e-4, "absmc-ext": 6.5e-4, "absmc-bias": 4.5e-3,
+                 "pid": 0.042}
+# each law's worst corner, always among the examples: there each law sits at about half its bound
+_WORST_CORNERS = ((0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0),  # bsc
+                  (-0.5, -0.5, -0.5, -0.5, -0.5, -0.5, 0.3, -0.3, -0.5, 1.0, -1.0, -1.0),  # absmc
+                  (0.5, 0.5, -0.5, 0.5, 0.5, -0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0),  # absmc-ext
+                  (-0.5, 0.5, 0.5, -0.5, 0.5, 0.5, -0.3, -0.3, -0.5, -1.0, -1.0, -1.0),  # absmc-bias
+                  (0.5, 0.5, 0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0))  # pid
+
+
+@settings(max_examples=HOVER_EXAMPLES, deadline=None)
+@given(d=start_states)
+@example(d=_WORST_CORNERS[0])
+@example(d=_WORST_CORNERS[1])
+@example(d=_WORST_CORNERS[2])
+@example(d=_WORST_CORNERS[3])
+@example(d=_WORST_CORNERS[4])
+def test_every_controller_returns_to_hover_from_many_start_states(d):
+    """Within HOVER_BOUND_M of hover after 5 s, each law against its own measured worst.
+    (An earlier 12-corner version found that a 0.5 rad yaw error made pid ask for ~7x the yaw
+    authority and the vehicle's per-rotor clipping took roll/pitch with it; hence
+    RotorModel.shape.)"""
+    x0 = (d[0], d[1], 1.0 + d[2], *d[3:])
     for name in NAMES:
-        assert _hover_flight(name, x0) < 0.05, name
+        err = _hover_error(name, x0)
+        assert err <= HOVER_BOUND_M[name], (name, err, x0)
 
 
 huge = st.floats(-1e300, 1e300, allow_nan=False, allow_infinity=False)
