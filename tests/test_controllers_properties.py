@@ -75,6 +75,9 @@ def test_switches_are_odd_and_bounded(s, eps):
     assert switch(s, eps, "sign") in (-1.0, 0.0, 1.0)
 
 
+# no deadline: the first example loads the vehicle's compiled mixer from numba's cache, which
+# took 350 ms on a busy machine (hypothesis's default deadline is 200 ms: a wall-clock flake)
+@settings(deadline=None)
 @given(u1=st.floats(0.0, TMAX), u2=st.floats(-1.0, 1.0), u3=st.floats(-1.0, 1.0),
        u4=st.floats(-0.5, 0.5))
 @example(u1=0.001, u2=0.0, u3=0.000125, u4=2.7689670440256264e-117)  # rotors 1, 3 at exactly 0
