@@ -323,31 +323,52 @@ UPDATE_BOUND = {"absmc": {"c1": 3e-5}, "absmc-ext": {"c1": 3e-5, "rho": 6e-5},
                 "absmc-bias": {"c1": 1.5e-4, "rho": 0.3, "bias": 1e-11}}
 
 
+def _free_ticks(f, key):
+    """Per axis, the ticks at which the law adapts freely: nothing saturated at the tick (the
+    law freezes its estimates then) and the estimate's next value strictly inside its bounds
+    (no projection: departure 7). The update laws hold there even when the rest of the flight
+    leaves the design's premise, as a wrong sign makes it do."""
+    g, nxt = f["gains"], f[f"{key}_next"]
+    if key == "c1":  # c1_hat only grows by design, so only its upper bound is enforced
+        inside = nxt < _gain6(g, "c1_max_pos_m_s2", "c1_max_att_rad_s2")
+    elif key == "rho":
+        inside = ((nxt > np.array((g.rho_min_pos_1_s,) * 3 + (g.rho_min_att_1_rad,) * 3)[:, None])
+                  & (nxt < np.array((g.rho_max_pos_1_s,) * 3 + (g.rho_max_att_1_rad,) * 3)[:, None]))
+    else:
+        inside = np.abs(nxt) < _gain6(g, "bias_max_pos_m_s2", "bias_max_att_rad_s2")
+    return inside & (f["sat"] == 0.0)
+
+
 @pytest.mark.parametrize("name", ADAPTIVE)
 def test_each_estimate_moves_as_its_adaptation_law_says(name):
     """The logged estimates' forward differences against the laws, with S and the regressors
     computed here: dc1_hat/dt = r |S| (eq. 27), drho/dt = -gamma S w (eqs. 33, 38; w = q' on
-    position, q'|q'| on attitude), db_hat/dt = +gamma_b S (section 9). The sign is the design:
-    a flipped one doubles the residual to the size of the update itself."""
-    def law(key):
-        def residual(f):
-            g, S, dt = f["gains"], _surface(f), f["dt"]
-            rate = (f[f"{key}_next"] - f[key]) / dt
-            if key == "c1":
-                return rate - _gain6(g, "r_pos_1_s2", "r_att_1_s2") * np.abs(S)
-            if key == "rho":
-                return rate + _gain6(g, "gamma_pos_1_m2", "gamma_att_s2_rad4") * S * f["w"]
-            return rate - _gain6(g, "gamma_b_pos_1_s2", "gamma_b_att_1_s2") * S
-        return residual
+    position, q'|q'| on attitude), db_hat/dt = +gamma_b S (section 9), at every tick where the
+    law adapts freely (in these flights: all of them). The sign is the design: a flipped one
+    makes the residual twice the update itself."""
+    def residual(f, key):
+        g, S, dt = f["gains"], _surface(f), f["dt"]
+        rate = (f[f"{key}_next"] - f[key]) / dt
+        if key == "c1":
+            return rate - _gain6(g, "r_pos_1_s2", "r_att_1_s2") * np.abs(S)
+        if key == "rho":
+            return rate + _gain6(g, "gamma_pos_1_m2", "gamma_att_s2_rad4") * S * f["w"]
+        return rate - _gain6(g, "gamma_b_pos_1_s2", "gamma_b_att_1_s2") * S
     for key, bound in UPDATE_BOUND[name].items():
-        per_axis = _per_axis(name, law(key))
-        for axis, (r1, r2) in enumerate(per_axis):
+        worst = []
+        for hz in RATES_HZ:
+            f = flight(name, hz)
+            free = _free_ticks(f, key)
+            assert (free.sum(axis=1) >= 100).all(), f"{name} {key}: hardly ever adapting freely"
+            worst.append(np.max(np.where(free, np.abs(residual(f, key)), 0.0), axis=1))
+        for axis, (r1, r2) in enumerate(zip(*worst)):
             assert r1 <= bound, f"{name} {key}, axis {axis}: residual {r1:.3g} above {bound:.3g}"
             # position: rounding only; attitude: second order in dt
             assert r2 <= SHRINK * r1 + 1e-11, f"{name} {key}, axis {axis}: {r1:.3g}, {r2:.3g}"
-    moved = flight(name, RATES_HZ[0])
+    f = flight(name, RATES_HZ[0])
+    _ideal(f)  # (and so every tick was checked)
     for key in UPDATE_BOUND[name]:  # every estimate did move: the check is not vacuous
-        assert np.max(np.abs(moved[f"{key}_next"] - moved[key])[:3]) > 1e-5, key
+        assert np.max(np.abs(f[f"{key}_next"] - f[key])[:3]) > 1e-5, key
 
 
 # V' residual bounds (1 kHz), position / attitude, 3x the measured worst axis: absmc 1.6e-3 /
