@@ -354,6 +354,7 @@ def test_each_estimate_moves_as_its_adaptation_law_says(name):
         if key == "rho":
             return rate + _gain6(g, "gamma_pos_1_m2", "gamma_att_s2_rad4") * S * f["w"]
         return rate - _gain6(g, "gamma_b_pos_1_s2", "gamma_b_att_1_s2") * S
+    wrong = []  # every estimate is checked before failing: the message names each wrong one
     for key, bound in UPDATE_BOUND[name].items():
         worst = []
         for hz in RATES_HZ:
@@ -362,9 +363,11 @@ def test_each_estimate_moves_as_its_adaptation_law_says(name):
             assert (free.sum(axis=1) >= 100).all(), f"{name} {key}: hardly ever adapting freely"
             worst.append(np.max(np.where(free, np.abs(residual(f, key)), 0.0), axis=1))
         for axis, (r1, r2) in enumerate(zip(*worst)):
-            assert r1 <= bound, f"{name} {key}, axis {axis}: residual {r1:.3g} above {bound:.3g}"
             # position: rounding only; attitude: second order in dt
-            assert r2 <= SHRINK * r1 + 1e-11, f"{name} {key}, axis {axis}: {r1:.3g}, {r2:.3g}"
+            if r1 > bound or r2 > SHRINK * r1 + 1e-11:
+                wrong.append(f"{key} axis {axis}: residual {r1:.3g} (bound {bound:.3g}), "
+                             f"{r2:.3g} at 2 kHz")
+    assert not wrong, f"{name}: " + "; ".join(wrong)
     f = flight(name, RATES_HZ[0])
     _ideal(f)  # (and so every tick was checked)
     for key in UPDATE_BOUND[name]:  # every estimate did move: the check is not vacuous
