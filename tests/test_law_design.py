@@ -36,13 +36,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import numpy as np
 import pytest
 
 from controllers import REGISTRY, make_controller
-from controllers.params import ModelParams
 from quadlink.base.trajectories import Hover
 from quadlink.offline.engine import fly
 from quadlink.offline.scenarios import load_scenario
@@ -184,18 +182,6 @@ def flight(name: str, hz: float) -> dict:
         filt.append((xm, x1, x2, out["r_att"][j]))
     out["filter"] = filt
     return out
-
-
-def _ratio_and_max(name, residual_fn):
-    """(max |residual| at 1 kHz, at 2 kHz) for residual_fn(flight) -> array."""
-    return tuple(float(np.max(np.abs(residual_fn(flight(name, hz))))) for hz in RATES_HZ)
-
-
-def _check(vals, bound, what):
-    r1, r2 = vals
-    assert r1 <= bound, f"{what}: residual {r1:.3g} above {bound:.3g} at 1 kHz"
-    assert r2 <= SHRINK * r1, (f"{what}: residual {r1:.3g} at 1 kHz, {r2:.3g} at 2 kHz: it does "
-                               f"not shrink with dt, so it is not discretisation")
 
 
 def _ideal(f):
