@@ -150,9 +150,11 @@ def test_the_mavlink_vehicle_gets_the_scenarios_wind():
 def test_a_lockstep_mavlink_flight_in_the_wind_matches_the_offline_one(tmp_path):
     """`quadlink sim --scenario wind --lockstep` as a process, absmc-ext flying it over
     MAVLink/UDP with torque setpoints: the steady error agrees with the offline loop started
-    where the flight started (within 20 %, as for the paper's scenarios). Without the wind in
-    the vehicle it would be two orders of magnitude smaller (absmc-ext: 37 mm in this wind,
-    0.4 mm without)."""
+    where the flight started within 0.05 %. Measured over three runs: 45.48 vs 45.47,
+    45.68 vs 45.67, 46.18 vs 46.18 mm (+0.004 to +0.007 %; the start, and so the level, moves
+    with the wall-clock preflight). A vehicle whose wind is 30 % weaker than the scenario's
+    reads ~20 % lower. The offline figure is held to 40-60 mm so that the wind is seen in both
+    loops: without it absmc-ext gets 0.4 mm here."""
     from quadlink.companion.flightlog import CSV_NAME, read_csv
     from quadlink.companion.mission import Outcome
     from quadlink.companion.offboard import fly
@@ -167,5 +169,7 @@ def test_a_lockstep_mavlink_flight_in_the_wind_matches_the_offline_one(tmp_path)
     log = read_csv(tmp_path / CSV_NAME)
     ref = offline_matched("absmc-ext", "wind", log, rate_hz=100.0, duration_s=20.0)["steady_rms_error_m"]
     steady = res.metrics["steady_rms_error_m"]
-    assert ref > 0.01, ref  # the wind is in the offline loop: centimetres, not millimetres
-    assert abs(steady - ref) <= 0.2 * ref, (steady, ref)
+    print(f"\nwind lockstep: MAVLink {1e3 * steady:.4f} mm, offline matched {1e3 * ref:.4f} mm, "
+          f"{100 * (steady / ref - 1):+.4f} %")
+    assert 0.040 < ref < 0.060, ref
+    assert abs(steady - ref) <= 5e-4 * ref, (steady, ref)
