@@ -519,9 +519,8 @@ def test_drag_estimates_move_toward_more_drag_when_the_vehicle_lags():
 def test_drag_estimates_converge_near_the_truth_in_closed_loop():
     f = fly("absmc-ext", "unknown_drag")
     rho = f.diag.rho
-    for i in range(3):
-        assert abs(rho[i] - RHO_POS_TRUE) <= 0.25 * RHO_POS_TRUE, (i, rho)
-    # measured 0.499, 0.506, 0.512 against 0.514 (within 3 %)
+    for i in range(3):  # measured 0.499, 0.506, 0.512 against 0.514 (within 3 %)
+        assert abs(rho[i] - RHO_POS_TRUE) <= 0.06 * RHO_POS_TRUE, (i, rho)
 
 
 def test_projection_holds_even_with_tight_bounds_and_fast_adaptation():
@@ -546,15 +545,30 @@ def test_adaptation_freezes_while_thrust_or_tilt_is_saturated(name):
 
 
 # ---------------------------------------------------------------------------------------------
-# the paper's claims on the scenarios (acceptance criteria of the controllers' defaults)
+# the paper's claims on the scenarios (acceptance criteria of the controllers' defaults). Each
+# claim as the paper states it, and every flight it uses within 1.5x its measured steady RMS
+# (this harness is deterministic: the figures repeat to the last digit), so that doubling one
+# law's error fails even where a ratio between two laws would still hold.
+
+HARNESS_RMS_MM = {("bsc", "nominal"): 0.551, ("absmc", "nominal"): 0.333, ("absmc-ext", "nominal"): 0.303,
+                  ("bsc", "disturbed"): 71.86, ("absmc", "disturbed"): 26.37,
+                  ("absmc", "unknown_drag"): 11.50, ("absmc-ext", "unknown_drag"): 0.362,
+                  ("absmc-ext", "disturbed_unknown_drag"): 23.66}
+
+
+def _tracks(f: Flight, name: str, scenario: str) -> None:
+    measured = HARNESS_RMS_MM[name, scenario]
+    assert f.crash is None and f.all_finite, (name, scenario, f.crash)
+    assert f.rms_m <= 1.5e-3 * measured, (name, scenario, 1e3 * f.rms_m, measured)
 
 
 @pytest.mark.parametrize("name", ["bsc", "absmc", "absmc-ext"])
 def test_c1_nominal_tracking_error_is_millimetric(name):
-    """Steady RMS <= 5 mm on nominal. Measured: bsc 0.55, absmc 0.33, absmc-ext 0.30 mm."""
+    """Steady RMS <= 5 mm on nominal, and within 1.5x of the measured bsc 0.55, absmc 0.33,
+    absmc-ext 0.30 mm."""
     f = fly(name, "nominal")
-    assert f.crash is None and f.all_finite
     assert f.rms_m <= 5e-3, f
+    _tracks(f, name, "nominal")
 
 
 def test_c2_absmc_rejects_the_disturbance_at_least_twice_as_well_as_bsc():
@@ -564,30 +578,38 @@ def test_c2_absmc_rejects_the_disturbance_at_least_twice_as_well_as_bsc():
     19.9 mm."""
     a, b = fly("absmc", "disturbed"), fly("bsc", "disturbed")
     assert a.rms_m <= 0.5 * b.rms_m, (a.rms_m, b.rms_m)
+    _tracks(a, "absmc", "disturbed")
+    _tracks(b, "bsc", "disturbed")
 
 
 def test_c3_extended_absmc_beats_absmc_with_unknown_drag():
     """Ratio <= 0.5. Measured: absmc-ext 0.36 mm, absmc 11.5 mm (ratio 0.03)."""
     e, a = fly("absmc-ext", "unknown_drag"), fly("absmc", "unknown_drag")
     assert e.rms_m <= 0.5 * a.rms_m, (e.rms_m, a.rms_m)
+    _tracks(e, "absmc-ext", "unknown_drag")
+    _tracks(a, "absmc", "unknown_drag")
 
 
 def test_extended_absmc_tracks_within_3_cm_with_disturbance_and_unknown_drag():
     """<= 30 mm. Measured 23.7 mm (21 % margin)."""
     f = fly("absmc-ext", "disturbed_unknown_drag")
     assert f.crash is None and f.rms_m <= 0.030, f
+    _tracks(f, "absmc-ext", "disturbed_unknown_drag")
 
 
-@pytest.mark.parametrize("name, scenario", [("absmc", "disturbed"), ("absmc-ext", "nominal")])
-def test_c4_sign_chatters_ten_times_more_than_tanh_at_similar_tracking(name, scenario):
+@pytest.mark.parametrize("name, scenario, measured", [("absmc", "disturbed", 1.0057),
+                                                       ("absmc-ext", "nominal", 1.714)])
+def test_c4_sign_chatters_ten_times_more_than_tanh_at_similar_tracking(name, scenario, measured):
     """switch = "sign" (attitude layer; the position layer keeps tanh, sign_in_position =
-    false). Measured: chattering 472-478 N m/s against 0.0000-0.0037, RMS 0.41 vs 0.30 mm
-    (absmc-ext nominal) and 26.5 vs 26.4 mm (absmc disturbed)."""
+    false). Measured: chattering 472-478 N m/s against 0.0000-0.0037, RMS 0.520 vs 0.303 mm
+    (absmc-ext nominal: the sign law's ripple is the error there) and 26.52 vs 26.37 mm (absmc
+    disturbed). The sign / tanh ratio is held within 1.2x its measured value (and >= 0.97)."""
     t = fly(name, scenario)
     s = fly(name, scenario, sign_gains(name))
     assert s.crash is None
     assert s.chatter_nm_s >= 10.0 * t.chatter_nm_s, (s.chatter_nm_s, t.chatter_nm_s)
-    assert s.rms_m <= 1.2 * t.rms_m + 1e-3, (s.rms_m, t.rms_m)  # similar tracking
+    _tracks(t, name, scenario)
+    assert 0.97 <= s.rms_m / t.rms_m <= 1.2 * measured, (s.rms_m, t.rms_m)  # similar tracking
 
 
 # ---------------------------------------------------------------------------------------------
@@ -602,16 +624,25 @@ def _drag(factor: float) -> tuple:
 
 
 GRID = [(k, dr, mf) for k in (0.0, 2.0) for dr in (1.0, 500.0) for mf in (0.8, 1.2)]
+# steady max error [mm] measured at each grid point, in GRID's order (deterministic flights)
+GRID_MAX_MM = {
+    "bsc":        (245.3, 163.6, 255.8, 159.7, 372.7, 231.3, 376.2, 220.5),
+    "absmc":      (52.12, 49.66, 56.76, 51.10, 92.27, 70.92, 91.83, 67.15),
+    "absmc-ext":  (49.36, 49.09, 51.65, 48.48, 89.73, 72.39, 85.42, 63.17),
+    "absmc-bias": (0.412, 0.607, 1.297, 2.122, 41.31, 14.07, 24.07, 12.92),
+    "pid":        (7.297, 5.335, 42.18, 27.46, 142.3, 87.19, 122.9, 72.09),
+}
 
 
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("scale, drag, mass_factor", GRID)
 def test_robustness_grid_no_divergence_estimates_in_bounds_finite(name, scale, drag, mass_factor):
-    """16 s flights from the ground, steady from 10 s (the full 30 s grid, with 1x disturbance
-    too, is in the report: worst steady max error bsc 0.40 m -- no integral action, the 20 %
-    mass error alone costs 0.16-0.26 m --, absmc/-ext 0.10, pid 0.14, absmc-bias (16 s) 0.04 m)."""
+    """16 s flights from the ground, steady from 10 s; the steady max error within 1.5x of what
+    each law achieves at each point (GRID_MAX_MM: worst bsc 0.38 m -- no integral action, the
+    20 % mass error alone costs 0.16-0.26 m --, absmc/-ext 0.09, pid 0.14, absmc-bias 0.04 m)."""
     f = fly(name, "nominal", dist_scale=scale, truth=_drag(drag),
             model=dataclasses.replace(MODEL, mass_kg=MODEL.mass_kg * mass_factor), duration_s=16.0)
     assert f.crash is None, f.crash
     assert f.all_finite and f.in_bounds
-    assert f.max_m < 0.6, f
+    measured = GRID_MAX_MM[name][GRID.index((scale, drag, mass_factor))]
+    assert f.max_m <= 1.5e-3 * measured, (1e3 * f.max_m, measured)
