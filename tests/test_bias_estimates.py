@@ -95,12 +95,13 @@ def test_disturbed_unknown_drag_at_most_half_of_absmc_ext():
 
 def test_disturbed_unknown_drag_bias_learns_the_constant_part():
     """b_hat x, y against the disturbance's constant part (0.5, -0.4) m/s^2, averaged over
-    t >= 20 s (the disturbance's sines move it around that)."""
+    t >= 20 s (the disturbance's sines move it around that). Measured 0.490, -0.365 (2 % and
+    9 % off); held within 15 %."""
     res = run("absmc-bias", "disturbed_unknown_drag")
     w = res.log["t"] >= 20.0
     truth = load_scenario("disturbed_unknown_drag").bias_targets()["position"]
     for key, true in zip(("bias_x", "bias_y"), truth):
-        assert abs(float(np.mean(res.log[key][w])) - true) <= 0.25 * abs(true), key
+        assert abs(float(np.mean(res.log[key][w])) - true) <= 0.15 * abs(true), key
 
 
 def test_why_no_estimator_fed_by_the_track_can_meet_the_position_rho_check():
@@ -140,18 +141,19 @@ def test_wind_steady_rms_within_5_mm():
 
 
 def test_wind_bias_learns_the_steady_wind_push():
-    """kf w / m = (1.03, 0.77) m/s^2, averaged over 10-20 s (before the gust)."""
+    """kf w / m = (1.03, 0.77) m/s^2, averaged over 10-20 s (before the gust). Measured 1.067,
+    0.756 (4 % and 2 % off); held within 8 %."""
     res = run("absmc-bias", "wind")
     t = res.log["t"]
     w = (t >= 10.0) & (t < 20.0)
     truth = res.metrics["true_bias"]["position"]
     for key, true in zip(("bias_x", "bias_y"), truth):
-        assert abs(float(np.mean(res.log[key][w])) - true) <= 0.25 * true, key
+        assert abs(float(np.mean(res.log[key][w])) - true) <= 0.08 * true, key
 
 
 def test_attitude_excite_roll_and_pitch_rho_within_25_percent_over_the_last_third():
     """Measured: roll 1.003-1.007, pitch 0.987-0.999 of ka/I over t >= 30 s (absmc-ext:
-    roll 0.55-0.72, pitch 1.15-1.21)."""
+    roll 0.55-0.72, pitch 1.15-1.21); held within 3 % (the name's 25 % is the requirement)."""
     res = run("absmc-bias", "attitude_excite")
     t = res.log["t"]
     w = t >= t[-1] * 2.0 / 3.0
@@ -159,7 +161,7 @@ def test_attitude_excite_roll_and_pitch_rho_within_25_percent_over_the_last_thir
     assert not res.metrics["diverged"]
     for key, true in zip(("rho_phi", "rho_theta"), truth):
         lo, hi = _span(res.log, key, w, true)
-        assert 0.75 <= lo and hi <= 1.25, (key, lo, hi)
+        assert 0.97 <= lo and hi <= 1.03, (key, lo, hi)
 
 
 @pytest.mark.parametrize("read_at, bound", [(1.0, "rho_max_att_1_rad"), (1e-9, "rho_min_att_1_rad")])
