@@ -19,7 +19,13 @@ def test_simulate_json_plot_and_log(tmp_path):
     assert r.returncode == 0, r.stderr
     m = json.loads(r.stdout)
     assert m["controller"] == "absmc-ext" and m["scenario"] == "nominal"
-    assert m["duration_s"] == pytest.approx(12.0) and m["steady_rms_error_m"] < 0.05
+    assert m["duration_s"] == pytest.approx(12.0)
+    # the command flies what the library flies (0.265 mm here), to the last digit
+    from quadlink.offline.scenarios import load_scenario
+    from quadlink.offline.simulate import simulate
+    want = simulate("absmc-ext", load_scenario("nominal"), duration_s=12.0).metrics
+    for key in ("steady_rms_error_m", "steady_max_error_m", "rms_error_m", "chattering"):
+        assert m[key] == pytest.approx(want[key], rel=1e-12), key
     assert png.stat().st_size > 10_000
     assert (tmp_path / "run_figures" / "estimates.png").exists()
     rows = list(csv.DictReader(log.open()))

@@ -27,6 +27,7 @@ def test_quadlink_demo_flies_and_writes_figures_in_under_a_minute(tmp_path):
     for name in ("flight.csv", "flight.tlog", "metrics.json", "events.log"):
         assert (tmp_path / "quadlink-demo" / name).exists()
     m = json.loads((tmp_path / "quadlink-demo" / "metrics.json").read_text())
-    assert m["controller"] == "absmc-ext" and not m["diverged"] and m["steady_rms_error_m"] < 0.05
+    # lockstep, so the same figure every run: 28.97 mm in three runs; held to 1.5x
+    assert m["controller"] == "absmc-ext" and not m["diverged"] and m["steady_rms_error_m"] < 0.0435
     print(f"\nquadlink demo: {wall:.1f} s wall, steady RMS {1e3 * m['steady_rms_error_m']:.1f} mm")
     assert wall < 60

@@ -42,7 +42,9 @@ def test_real_time_flight(rate_hz, tmp_path):
     assert res.outcome is Outcome.COMPLETED, (res.reason, res.events[-5:])
     assert not res.lockstep, "a real-time vehicle was taken for a lockstep one"
     m = res.metrics
-    assert not m["diverged"] and m["steady_rms_error_m"] < 0.1
+    # steady RMS measured at 250 Hz: 41.9-42.4 mm in three runs, 36.7-45.0 mm in three more run
+    # side by side with a lockstep test (191-198 Hz achieved, 835-935 deadlines missed); 1.5x
+    assert not m["diverged"] and m["steady_rms_error_m"] < 0.065
     loop = m["flight"]["loop"]
     # every tick of the trajectory is logged unless telemetry was stale (then the last safe
     # setpoint is repeated and nothing is logged); a stall can skip deadlines
