@@ -79,9 +79,10 @@ def test_nominal_helix_flies_alike_on_px4_and_ardupilot(tmp_path):
     print("\nnominal helix, absmc-ext, 100 Hz rate setpoints over UDP, lockstep: steady RMS "
           "t in [10, 20] s")
     for autopilot, (rms, wall, rtf) in results.items():
-        print(f"  {autopilot:<9} {1e3 * rms:8.3f} mm   (flight {wall:4.1f} s wall, tracking at {rtf:.1f}x real time)")
+        print(f"  {autopilot:<9} {1e3 * rms:9.5f} mm   (flight {wall:4.1f} s wall, tracking at {rtf:.1f}x real time)")
     px4, ap = results["px4"][0], results["ardupilot"][0]
-    assert abs(ap - px4) <= 0.2 * px4, (px4, ap)
+    # the same laws through either personality: 0.36770 vs 0.36811 mm (0.11 %) in two runs
+    assert abs(ap - px4) <= 5e-3 * px4, (px4, ap)
 
 
 def test_cli_stops_before_arming_when_arducopter_reads_thrust_as_a_climb_rate(tmp_path, capsys):

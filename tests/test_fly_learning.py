@@ -1,7 +1,8 @@
 """--learn-hover and --velocity-from-position through the whole flight loop, against the
 bundled vehicle in lockstep over UDP: the vehicle serves its true hover thrust, so the
 learner must stay on it (a wrong sign, frame or scale in what it is fed walks it to its
-bound), and the flight must track as well as without either."""
+bound), and the flight must track within 1.5x of what it does with them (0.94 mm; 0.38 mm
+without)."""
 from __future__ import annotations
 
 import pytest
@@ -27,9 +28,12 @@ def test_the_learned_hover_thrust_stays_on_the_vehicles_truth(tmp_path):
                      velocity_from_position_s=1.0)
     loop = learned["flight"]["loop"]
     assert loop["hover_thrust_autopilot"] == pytest.approx(plain["flight"]["loop"]["hover_thrust"])
-    assert loop["hover_thrust"] == pytest.approx(loop["hover_thrust_autopilot"], rel=0.01)
+    # measured 0.2496327 learned against 0.2496303 served (1e-5)
+    assert loop["hover_thrust"] == pytest.approx(loop["hover_thrust_autopilot"], rel=5e-5)
     assert plain["flight"]["loop"]["hover_thrust_autopilot"] is None  # off unless asked for
-    assert learned["steady_rms_error_m"] <= 1.5 * plain["steady_rms_error_m"] + 1e-3
+    # measured 0.94 mm learning against 0.38 mm without (lockstep: the same every run): 1.5x
+    assert plain["steady_rms_error_m"] <= 1.5 * 0.38e-3, plain["steady_rms_error_m"]
+    assert learned["steady_rms_error_m"] <= 1.5 * 0.94e-3, learned["steady_rms_error_m"]
 
 
 def read_log(d):
@@ -40,7 +44,7 @@ def read_log(d):
 
 def test_the_integral_trim_removes_bscs_downwind_offset_and_scores_on_the_true_reference(tmp_path):
     """bsc has no integral action: in the wind scenario's steady push it sits downwind
-    (143 mm here). --track-integral gives it a shifted reference until it sits on the real one;
+    (124.5 mm here). --track-integral gives it a shifted reference until it sits on the real one;
     the log and the metrics still score against the real reference."""
     def wind(name, **kw):
         with vehicle_thread("wind", lockstep=True) as server:
@@ -50,7 +54,7 @@ def test_the_integral_trim_removes_bscs_downwind_offset_and_scores_on_the_true_r
         return res.metrics, read_log(tmp_path / name)
     plain, plain_log = wind("plain")
     trimmed, log = wind("trimmed", track_integral_per_s=0.5)
-    assert trimmed["steady_rms_error_m"] <= 0.3 * plain["steady_rms_error_m"]
+    assert trimmed["steady_rms_error_m"] <= 0.3 * plain["steady_rms_error_m"]  # 21.4 vs 124.5 mm
     assert (plain_log["trim_x"] == 0).all() and (plain_log["trim_y"] == 0).all()
     assert plain["flight"]["loop"]["track_integral_m"] is None
     assert trimmed["flight"]["loop"]["track_integral_m"] == pytest.approx([log[f"trim_{a}"][-1] for a in "xyz"])
