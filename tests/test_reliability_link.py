@@ -30,13 +30,14 @@ SCENARIO = "disturbed_unknown_drag"
 PX4_OFFBOARD = 6 << 16
 
 
-def relayed_flight(tmp_path, name, faults: FaultSpec | None, *, duration_s=12.0, seed=5):
-    with vehicle_process(SCENARIO, lockstep=False) as (proc, port):
+def relayed_flight(tmp_path, name, faults: FaultSpec | None, *, duration_s=12.0, seed=5, config=None,
+                   **fly_kw):
+    with vehicle_process(SCENARIO, lockstep=False, config=config) as (proc, port):
         cfg_relay = RelayConfig.symmetric(("127.0.0.1", 0), ("127.0.0.1", port),
                                           faults or FaultSpec(), seed=seed)
         with Relay(cfg_relay) as relay:
             cfg = fly_config(relay.listen_address[1], tmp_path / name, scenario=SCENARIO,
-                             duration_s=duration_s, use_lockstep=False)
+                             duration_s=duration_s, use_lockstep=False, **fly_kw)
             res = fly(cfg)
             stats = relay.stats()
     return res, cfg, stats
@@ -89,6 +90,30 @@ def test_lossy_delayed_link_still_tracks(tmp_path):
     assert r1 < 0.1 and r1 < 2.0 * r0 + 0.01, (r0, r1)
     # the compensation was at work: ~20 ms each way plus the telemetry's own age
     assert 0.025 < loop["predict_horizon_p50_ms"] / 1e3 < 0.09, loop["predict_horizon_p50_ms"]
+    assert loop["telemetry_out_of_order"] > 0   # the jitter reorders; those samples are not used
+    assert_estimates_in_bounds(res, cfg.controller_obj)
+
+
+@pytest.mark.slow
+def test_a_short_lossy_delayed_flight_completes_with_latency_compensation(tmp_path):
+    """The default run's check of docs/reliability.md's claim "20 % loss + 20 ms +- 10 ms delay
+    each way: completed, with latency compensation" (the soak above flies it for 12 s). A 6 s
+    trajectory; low take-off and a faster landing (the vehicle's MIS_TAKEOFF_ALT and
+    MPC_LAND_SPEED) keep it near 15 s of wall time. Measured over eleven runs (three beside
+    other flights, load average ~5): steady RMS (t >= 3 s) 63-98 mm, steady max 82-110 mm,
+    prediction horizon p50 47-58 ms, 21-22 % of each direction dropped. Without the
+    compensation this flight oscillates and flips (1.9 m). Bounds: 1.5x the worst."""
+    conf = sim_config_file(tmp_path, takeoff_alt_m=0.5, land_speed_m_s=1.2)
+    res, cfg, stats = relayed_flight(tmp_path, "short", FaultSpec(loss=0.2, delay_ms=20.0, jitter_ms=10.0),
+                                     duration_s=6.0, config=conf, takeoff_alt_m=0.5)
+    assert res.outcome is Outcome.COMPLETED, res.reason
+    for d in (stats.to_vehicle, stats.to_companion):
+        assert 0.15 < d.dropped / d.received < 0.25, (d.dropped, d.received)
+    m, loop = res.metrics, res.loop
+    print(f"\nshort lossy delayed flight: steady RMS {1e3 * m['steady_rms_error_m']:.1f} mm, max "
+          f"{1e3 * m['steady_max_error_m']:.1f} mm, horizon p50 {loop['predict_horizon_p50_ms']:.1f} ms")
+    assert m["steady_rms_error_m"] < 0.15 and m["steady_max_error_m"] < 0.165, m
+    assert 30.0 < loop["predict_horizon_p50_ms"] < 87.0, loop["predict_horizon_p50_ms"]
     assert loop["telemetry_out_of_order"] > 0   # the jitter reorders; those samples are not used
     assert_estimates_in_bounds(res, cfg.controller_obj)
 
