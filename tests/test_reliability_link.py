@@ -99,8 +99,8 @@ def test_a_short_lossy_delayed_flight_completes_with_latency_compensation(tmp_pa
     """The default run's check of docs/reliability.md's claim "20 % loss + 20 ms +- 10 ms delay
     each way: completed, with latency compensation" (the soak above flies it for 12 s). A 6 s
     trajectory; low take-off and a faster landing (the vehicle's MIS_TAKEOFF_ALT and
-    MPC_LAND_SPEED) keep it near 15 s of wall time. Measured over eleven runs (three beside
-    other flights, load average ~5): steady RMS (t >= 3 s) 63-98 mm, steady max 82-110 mm,
+    MPC_LAND_SPEED) keep it near 15 s of wall time. Measured over eighteen runs (fault seeds 1-5,
+    take-off 0.5-1.5 m, five beside other flights at a load average of ~5): steady RMS (t >= 3 s) 63-98 mm, steady max 82-110 mm,
     prediction horizon p50 47-58 ms, 21-22 % of each direction dropped. Without the
     compensation this flight oscillates and flips (1.9 m). Bounds: 1.5x the worst."""
     conf = sim_config_file(tmp_path, takeoff_alt_m=0.5, land_speed_m_s=1.2)
