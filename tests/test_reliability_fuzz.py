@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadlink.mavlink.link import Link, UdpTransport
-from quadlink.companion.mission import PX4, Mission, MissionConfig, Phase, Target
+from quadlink.companion.mission import PX4, Mission, MissionConfig, Phase, Send, SetpointMode, Target
 
 from test_fly_support import free_udp_port
 
@@ -313,6 +313,12 @@ foreign_address = st.tuples(st.sampled_from(("127.0.0.1", "127.0.0.2", "10.0.0.7
 source_address = st.one_of(st.just(_VEHICLE_ADDR), foreign_address)
 
 
+# what a companion in preflight may send: requests, never an order
+_ASKING = {"PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "HEARTBEAT", "TIMESYNC"}
+_ASKING_COMMANDS = {mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                    mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES}
+
+
 def companion():
     link = Link(QueueTransport())
     ms = Mission(PX4, MissionConfig(), Target(1, 1))
@@ -381,12 +387,24 @@ def spoofed_vehicle_frame(draw):
 @given(msgs=st.lists(spoofed_vehicle_frame(), min_size=1, max_size=8),
        sources=st.lists(source_address, min_size=8, max_size=8))
 def test_companion_mission_never_raises_on_absurd_vehicle_messages(msgs, sources):
+    """The vehicle's own address may say anything (unsigned): NaN attitude, acks for commands
+    never sent, parameters with garbage names, critical heartbeats. In preflight, with none of
+    the parameters it reads served, the mission must stay there and only ask: no arm, take-off,
+    mode change, parameter write or setpoint, and no outcome decided on such input."""
     link, ms = companion()
     link.transport.inbox.extend((frame(m, _VEHICLE), a) for m, a in zip(msgs, sources))
+    out = []
     for m in link.receive():
-        ms.handle(m, 0.2)
-    ms.tick(0.3)
-    assert ms.phase in Phase
+        out += ms.handle(m, 0.2)
+    out += ms.tick(0.3)
+    assert ms.phase is Phase.PREFLIGHT and ms.outcome is None, (ms.phase, ms.outcome, ms.history)
+    assert ms.setpoints is SetpointMode.NONE
+    sent = [a.msg for a in out if isinstance(a, Send)]
+    assert sent, "preflight asks for the parameters and streams it needs"
+    for msg in sent:
+        kind = msg.get_type()
+        assert kind in _ASKING or (kind == "COMMAND_LONG" and msg.command in _ASKING_COMMANDS), \
+            (kind, getattr(msg, "command", None))
     assert link.transport.peer == _VEHICLE_ADDR
 
 
