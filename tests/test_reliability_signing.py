@@ -180,15 +180,38 @@ def test_unsigned_heartbeat_does_not_redirect_the_link(tmp_path):
 
 
 def test_signing_key_is_wired_on_sim_fly_and_relay_command_lines(tmp_path):
-    import argparse
+    """`--signing-key FILE` on each command that takes one reaches what signs or verifies:
+    `quadlink sim` -> the vehicle's links sign with it (sim_bridge/links.py); `quadlink fly` ->
+    FlyConfig.signing_key, which quadlink/companion/connection.py hands to the link;
+    `quadlink relay` -> RelayConfig.signing_key -> the relay's DatagramGate
+    (quadlink/mavlink/relay.py, quadlink/mavlink/binding.py), which verifies the companion's
+    heartbeats and never signs. The relay through real UDP: tests/test_relay_binding.py."""
+    from quadlink.cli.main import build_parser
+    from quadlink.cli.fly import build_config as fly_config_of
+    from quadlink.cli.relay import build_config as relay_config_of
+    from quadlink.cli.sim import make_server
+    from quadlink.mavlink.relay import Relay
 
-    from quadlink.cli import fly as cmd_fly
-    from quadlink.cli import sim as cmd_sim
-    # (the relay forwards bytes and takes no key: cmd_relay's docstring; a signed flight through
-    # it is in test_reliability_link.py)
-    for mod in (cmd_sim, cmd_fly):
-        p = argparse.ArgumentParser()
-        sub = p.add_subparsers()
-        mod.add_parser(sub)
-        helps = " ".join(a.format_help() for a in sub.choices.values())
-        assert "--signing-key" in helps, mod.__name__
+    kf = key_file(tmp_path)
+    key = load_key(kf)
+    parser = build_parser()
+    sim_args = parser.parse_args(["sim", "--signing-key", str(kf)])
+    dead = free_udp_port()
+    server = make_server(None, "nominal", signing_key_file=sim_args.signing_key, api_bind_port=0,
+                         gcs_bind_port=0, api_remote_port=dead, gcs_remote_port=dead)
+    try:
+        for name, lk in server.links.items():
+            assert lk.signing is not None and bytes(lk.mav.signing.secret_key) == key, name
+    finally:
+        server.close()
+    fly_args = parser.parse_args(["fly", "--signing-key", str(kf), "--log", str(tmp_path / "log")])
+    assert fly_config_of(fly_args).signing_key == key
+    relay_args = parser.parse_args(["relay", "--listen", "127.0.0.1:0", "--to", "127.0.0.1:9",
+                                    "--signing-key", str(kf)])
+    rcfg = relay_config_of(relay_args)
+    assert rcfg.signing_key == key
+    gate = Relay(rcfg)._gate   # sans-I/O: which sender binds the companion side
+    hb = mavlink2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3)
+    unsigned = mavlink2.MAVLink(None, srcSystem=245, srcComponent=191)
+    assert not gate.admit(hb.pack(unsigned), ("127.0.0.1", 1), 0.0)
+    assert gate.admit(hb.pack(signed_codec(key)), ("127.0.0.1", 2), 0.1)
