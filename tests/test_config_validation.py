@@ -303,8 +303,34 @@ def test_sim_config_errors_point_at_the_line_of_the_key(tmp_path):
 def test_bundled_configs_pass_their_own_checks():
     cfg = load_sim_config()
     assert cfg.links.api_remote_port == 14540
-    for name in ("nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise"):
-        load_scenario(name)
+
+
+SCENARIO_FILES = sorted((CONFIG_DIR / "scenarios").glob("*.toml"))
+
+
+def test_every_bundled_scenario_file_is_checked():
+    """The glob finds the seven shipped today (a new file is checked without a test edit)."""
+    assert {"nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise", "wind",
+            "attitude_excite"} <= {f.stem for f in SCENARIO_FILES}
+
+
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=lambda p: p.stem)
+def test_every_bundled_scenario_loads_offline_and_in_the_vehicle(path):
+    import math
+
+    from quadlink.cli.sim import apply_scenario
+    from sim_bridge.vehicle_config import SimConfig
+    by_name, by_path = load_scenario(path.stem), load_scenario(path)
+    assert by_name.name == by_path.name == path.stem
+    assert by_name.timing == by_path.timing and by_name.true_vehicle == by_path.true_vehicle
+    assert 0.0 < by_name.timing.steady_from_s < by_name.timing.duration_s
+    for t in (0.0, 0.5 * by_name.timing.duration_s, by_name.timing.duration_s):
+        r = by_name.trajectory.sample(t)
+        assert all(math.isfinite(v) for v in (*r.pos_w_m, *r.vel_w_m_s, *r.acc_w_m_s2, r.yaw_rad)), t
+        d = by_name.disturbance()
+        assert d is None or all(math.isfinite(v) for v in d(t)), t
+    vehicle = apply_scenario(SimConfig(), path.stem)   # `quadlink sim --scenario NAME`
+    assert vehicle.vehicle == by_name.true_vehicle
 
 
 def test_trajectory_values_are_typed_and_finite():
