@@ -204,10 +204,36 @@ def test_unknown_engine_is_refused_with_the_valid_names():
         simulate("bsc", load_scenario("nominal"), engine="fast")
 
 
-def test_a_trajectory_from_config_compiles():
+CONFIG_TRAJECTORIES = ["hover", "step", "circle", "helix", "figure8",
+                       {"kind": "figure8", "yaw_amp_rad": 0.6, "yaw_omega_rad_s": 0.9},
+                       {"kind": "step", "waypoints_w_m": [[0, 0, 1], [1.5, -0.5, 2], [0.2, 0.3, 1.2]],
+                        "segment_s": 2.5, "dwell_s": 0.7, "yaw_rad": 0.4}]
+
+
+@pytest.mark.parametrize("table", CONFIG_TRAJECTORIES, ids=lambda t: t if isinstance(t, str) else t["kind"] + "+")
+@pytest.mark.parametrize("anchor", [None, ((0.3, -0.4, 0.2), 0.7)], ids=["plain", "anchored"])
+def test_a_trajectory_from_config_compiles(table, anchor):
+    """What the compiled engine samples is what trajectory.sample(t) gives, to 1e-12, at 2001
+    instants over 40 s (segments, dwells and the end of a step included)."""
+    from quadlink.offline.refs import compile_trajectory, reference, sample_table
+    traj = make_trajectory(table)
+    if anchor is not None:
+        traj = anchored(traj, *anchor)
+    tr = compile_trajectory(traj)
+    assert tr is not None
+    times = np.linspace(0.0, 40.0, 2001)
+    want = sample_table(traj, times)
+    got = np.zeros_like(want)
+    inp = np.zeros(24)
+    for i, t in enumerate(times):
+        reference(tr, np.zeros((1, 12)), 0, float(t), inp)
+        got[i] = inp[12:24]
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    assert np.ptp(want[:, :3], axis=0).max() > 0.1 or table == "hover"   # the reference moves
+
+
+def test_an_unknown_trajectory_does_not_compile():
     from quadlink.offline.refs import compile_trajectory
-    for kind in ("hover", "step", "circle", "helix", "figure8"):
-        assert compile_trajectory(make_trajectory(kind)) is not None
     assert compile_trajectory(_Wobble()) is None
 
 
