@@ -2,9 +2,11 @@
 the same path as `quadlink simulate` / `quadlink compare`.
 
 Each claim is checked as the paper states it, and each law on each scenario is also held to
-1.5x the steady RMS it achieves (STEADY_RMS_MM), so that a change that doubles one law's error
-on one scenario fails even where the claim (a ratio, or 5 mm) would still hold. The offline
-flights are deterministic (the noise is seeded): the figures repeat to the last digit."""
+MARGIN (1.1x) the steady RMS it achieves (STEADY_RMS_MM), so that a change that makes one law
+10 % worse on one scenario fails even where the claim (a ratio, or 5 mm) would still hold. The
+offline flights are deterministic (the noise is seeded): the figures repeat to the last digit,
+so the margin is for other machines and compilers, not for noise. A 20 % change of one gain
+moves the worst scenario's figure by 0-40 % (most position-layer gains by 10-30 %)."""
 import functools
 import math
 
@@ -15,6 +17,7 @@ from quadlink.offline.simulate import simulate
 
 PAPER = ("bsc", "absmc", "absmc-ext")
 LAWS = PAPER + ("absmc-bias", "pid")
+MARGIN = 1.1
 
 # steady RMS [mm] measured with `quadlink compare --scenario all` (and wind, attitude_excite)
 STEADY_RMS_MM = {
@@ -35,20 +38,20 @@ def run(controller, scenario, switch=None):
 
 @pytest.mark.parametrize("ctrl", PAPER)
 def test_c1_nominal_tracking_within_5_mm(ctrl):
-    """The claim (<= 5 mm), and each law within 1.5x its own figure: bsc 0.55, absmc 0.33,
+    """The claim (<= 5 mm), and each law within MARGIN of its own figure: bsc 0.55, absmc 0.33,
     absmc-ext 0.30 mm."""
     m = run(ctrl, "nominal")
     assert not m["diverged"]
     assert m["steady_rms_error_m"] <= 0.005, m
-    assert m["steady_rms_error_m"] <= 1.5e-3 * STEADY_RMS_MM["nominal"][ctrl], m
+    assert m["steady_rms_error_m"] <= 1e-3 * MARGIN * STEADY_RMS_MM["nominal"][ctrl], m
 
 
 @pytest.mark.parametrize("scenario", sorted(STEADY_RMS_MM))
 @pytest.mark.parametrize("ctrl", LAWS)
-def test_every_law_tracks_every_scenario_within_1_5x_its_measured_figure(ctrl, scenario):
+def test_every_law_tracks_every_scenario_within_10_percent_of_its_measured_figure(ctrl, scenario):
     m = run(ctrl, scenario)
     assert not m["diverged"]
-    assert m["steady_rms_error_m"] <= 1.5e-3 * STEADY_RMS_MM[scenario][ctrl], \
+    assert m["steady_rms_error_m"] <= 1e-3 * MARGIN * STEADY_RMS_MM[scenario][ctrl], \
         (m["steady_rms_error_m"], STEADY_RMS_MM[scenario][ctrl])
 
 

@@ -546,10 +546,12 @@ def test_adaptation_freezes_while_thrust_or_tilt_is_saturated(name):
 
 # ---------------------------------------------------------------------------------------------
 # the paper's claims on the scenarios (acceptance criteria of the controllers' defaults). Each
-# claim as the paper states it, and every flight it uses within 1.5x its measured steady RMS
-# (this harness is deterministic: the figures repeat to the last digit), so that doubling one
-# law's error fails even where a ratio between two laws would still hold.
+# claim as the paper states it, and every flight it uses within MARGIN (1.1x) its measured steady
+# RMS (this harness is deterministic: the figures repeat to the last digit; the margin is for
+# other machines and compilers), so that one law 10 % worse fails even where a ratio between
+# two laws would still hold.
 
+MARGIN = 1.1
 HARNESS_RMS_MM = {("bsc", "nominal"): 0.551, ("absmc", "nominal"): 0.333, ("absmc-ext", "nominal"): 0.303,
                   ("bsc", "disturbed"): 71.86, ("absmc", "disturbed"): 26.37,
                   ("absmc", "unknown_drag"): 11.50, ("absmc-ext", "unknown_drag"): 0.362,
@@ -559,12 +561,12 @@ HARNESS_RMS_MM = {("bsc", "nominal"): 0.551, ("absmc", "nominal"): 0.333, ("absm
 def _tracks(f: Flight, name: str, scenario: str) -> None:
     measured = HARNESS_RMS_MM[name, scenario]
     assert f.crash is None and f.all_finite, (name, scenario, f.crash)
-    assert f.rms_m <= 1.5e-3 * measured, (name, scenario, 1e3 * f.rms_m, measured)
+    assert f.rms_m <= 1e-3 * MARGIN * measured, (name, scenario, 1e3 * f.rms_m, measured)
 
 
 @pytest.mark.parametrize("name", ["bsc", "absmc", "absmc-ext"])
 def test_c1_nominal_tracking_error_is_millimetric(name):
-    """Steady RMS <= 5 mm on nominal, and within 1.5x of the measured bsc 0.55, absmc 0.33,
+    """Steady RMS <= 5 mm on nominal, and within MARGIN of the measured bsc 0.55, absmc 0.33,
     absmc-ext 0.30 mm."""
     f = fly(name, "nominal")
     assert f.rms_m <= 5e-3, f
@@ -637,7 +639,7 @@ GRID_MAX_MM = {
 @pytest.mark.parametrize("name", NAMES)
 @pytest.mark.parametrize("scale, drag, mass_factor", GRID)
 def test_robustness_grid_no_divergence_estimates_in_bounds_finite(name, scale, drag, mass_factor):
-    """16 s flights from the ground, steady from 10 s; the steady max error within 1.5x of what
+    """16 s flights from the ground, steady from 10 s; the steady max error within MARGIN of what
     each law achieves at each point (GRID_MAX_MM: worst bsc 0.38 m -- no integral action, the
     20 % mass error alone costs 0.16-0.26 m --, absmc/-ext 0.09, pid 0.14, absmc-bias 0.04 m)."""
     f = fly(name, "nominal", dist_scale=scale, truth=_drag(drag),
@@ -645,4 +647,4 @@ def test_robustness_grid_no_divergence_estimates_in_bounds_finite(name, scale, d
     assert f.crash is None, f.crash
     assert f.all_finite and f.in_bounds
     measured = GRID_MAX_MM[name][GRID.index((scale, drag, mass_factor))]
-    assert f.max_m <= 1.5e-3 * measured, (1e3 * f.max_m, measured)
+    assert f.max_m <= 1e-3 * MARGIN * measured, (1e3 * f.max_m, measured)

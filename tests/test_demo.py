@@ -27,7 +27,8 @@ def test_quadlink_demo_flies_and_writes_figures_in_under_a_minute(tmp_path):
     for name in ("flight.csv", "flight.tlog", "metrics.json", "events.log"):
         assert (tmp_path / "quadlink-demo" / name).exists()
     m = json.loads((tmp_path / "quadlink-demo" / "metrics.json").read_text())
-    # lockstep, so the same figure every run: 28.97 mm in three runs; held to 1.5x
+    # lockstep: 28.97 mm in three runs; 1.5x, as the figure moves with the disturbance's phase
+    # when offboard begins (another phase: 36.7 against 43.3 mm for absmc, tests/test_fly_lockstep.py)
     assert m["controller"] == "absmc-ext" and not m["diverged"] and m["steady_rms_error_m"] < 0.0435
     print(f"\nquadlink demo: {wall:.1f} s wall, steady RMS {1e3 * m['steady_rms_error_m']:.1f} mm")
     assert wall < 60

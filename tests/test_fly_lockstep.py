@@ -16,7 +16,7 @@ On disturbed_unknown_drag the disturbance's response is the position layer's, wh
 loops share: the rate flight's steady RMS is within 4 % of the matched torque loop (measured
 -0.13 to +1.39 % over four runs). On nominal the two differ by design (the rate loop tracks
 the virtual rates more tightly: 0.37-0.55 mm against 0.58-1.03 mm), so each law is held to
-1.5x its own figure, which every run reproduces to the micrometre (the start is the hover at
+1.2x its own figure, which every run reproduces to the micrometre (the start is the hover at
 the anchor, and nothing else varies). The goal stays: absmc-ext <= 5 cm on
 disturbed_unknown_drag at 100 Hz.
 
@@ -40,7 +40,7 @@ CONTROLLERS = ("bsc", "absmc", "absmc-ext", "pid")
 SCENARIOS = ("nominal", "disturbed_unknown_drag")
 DURATION_S = 20.0  # steady window 10-20 s
 RESULTS: list[dict] = []
-# nominal, rate setpoints: steady RMS [mm] measured (identical in four runs); bound 1.5x
+# nominal, rate setpoints: steady RMS [mm] measured (identical in four runs); bound 1.2x
 RATES_NOMINAL_MM = {"bsc": 0.440, "absmc": 0.421, "absmc-ext": 0.368, "pid": 0.546}
 
 
@@ -95,7 +95,7 @@ def test_lockstep_flight(vehicle, controller, setpoint, tmp_path):
     if setpoint == "torque":
         assert abs(steady - ref) <= 3e-3 * ref, (steady, ref)
     elif scenario == "nominal":
-        assert steady <= 1.5e-3 * RATES_NOMINAL_MM[controller], (steady, RATES_NOMINAL_MM[controller])
+        assert steady <= 1.2e-3 * RATES_NOMINAL_MM[controller], (steady, RATES_NOMINAL_MM[controller])
     else:
         assert abs(steady - ref) <= 0.04 * ref, (steady, ref)
         if controller == "absmc-ext":
