@@ -71,10 +71,12 @@ def test_prediction_matches_the_rigid_body_model(seed):
     horizon, tau = 0.06, 0.02
     p = predict_state(s, w0, wc, thrust, horizon, M, rate_tau_s=tau)
     y = reference_model(s, w0, wc, thrust, horizon, tau)
+    # Euler steps of 5 ms against RK4: worst over the six seeds 7.9e-5 m, 4.5e-3 m/s, 9.7e-4 rad,
+    # 2.7e-3 rad/s
     assert p.pos_w_m == pytest.approx(y[0:3], abs=2e-4)
     assert p.vel_w_m_s == pytest.approx(y[3:6], abs=5e-3)
     assert p.euler_rad == pytest.approx(y[6:9], abs=2e-3)
-    assert p.euler_rate_rad_s == pytest.approx(frames.body_rates_to_euler_rates(y[6:9], y[9:12]), abs=2e-2)
+    assert p.euler_rate_rad_s == pytest.approx(frames.body_rates_to_euler_rates(y[6:9], y[9:12]), abs=5e-3)
     # and the prediction moves the attitude by what the rates imply (not a no-op)
     assert max(abs(a - b) for a, b in zip(p.euler_rad, e)) > 0.02
 
