@@ -4,12 +4,19 @@ and no clock.
 Physics runs at 1 kHz; every 4th physics step (250 Hz) the autopilot's mode logic and
 failsafes run and the inner loops compute a new command, held over the next four steps
 (zero-order hold).
+
+sim.toml [imperfections] (sim_bridge.imperfections): a motor lag replaces `Physics` by
+`LaggedPhysics`; a wandering estimate is what the autopilot and its loops see (`_estimate`);
+a telemetry latency keeps the last steps' states so that telemetry describes the one that
+long ago (`_sample`). With none of them the paths below are those of the ideal vehicle.
 """
 from __future__ import annotations
 
 import traceback
+from collections import deque
 
 from .autopilot import SEV_CRITICAL, Autopilot, VehicleState
+from .imperfections import LaggedPhysics, Wander, steps_of
 from .inner import InnerLoops
 from .physics import Physics
 from .vehicle_config import CONTROL_RATE_HZ, PHYSICS_RATE_HZ, SimConfig
@@ -35,6 +42,7 @@ class SimVehicle:
                                 v.rotor_speed_max_rad_s, self.ap.gains)
         self._gains_version = self.ap.gains_version
         self.dt_s = 1.0 / PHYSICS_RATE_HZ
+        self._latency_steps = steps_of(cfg.imperfections.telemetry_latency_s, self.dt_s)
         self._new_physics()
         self._down_until: int | None = None   # physics step at which the autopilot boots again
         self._down_kind = ""                  # "reboot" or "brownout"
@@ -48,9 +56,21 @@ class SimVehicle:
 
     def _new_physics(self) -> None:
         dist = self.cfg.disturbance() if self.cfg.disturbance_table is not None else None
-        self.physics = Physics(self.cfg.vehicle, disturbance=dist, dt_s=self.dt_s, wind=self.cfg.wind())
+        imp = self.cfg.imperfections
+        kw = dict(disturbance=dist, dt_s=self.dt_s, wind=self.cfg.wind())
+        if imp.motor_tau_s > 0.0:
+            self.physics = LaggedPhysics(self.cfg.vehicle, imp.motor_tau_s, **kw)
+        else:
+            self.physics = Physics(self.cfg.vehicle, **kw)
+        self.wander = Wander(imp, self.dt_s) if imp.wanders else None  # the same from every boot
         self.steps = 0
         self._boot_step = 0
+        self._new_history()
+
+    def _new_history(self) -> None:
+        """The true states of the last telemetry_latency_s, oldest first (None: no latency)."""
+        n = self._latency_steps
+        self._history = deque([self.physics.x], maxlen=n + 1) if n > 0 else None
 
     @property
     def now(self) -> float:
@@ -62,10 +82,25 @@ class SimVehicle:
         """Rebooting: silent, deaf, motors off."""
         return self._down_until is not None
 
-    def _snapshot(self) -> VehicleState:
+    def _snapshot(self, x=None) -> VehicleState:
+        """What the autopilot knows now: the estimate `x` (default: of the physics' state)."""
         ph = self.physics
-        return VehicleState(self.now, ph.x, ph.landed, ph.crash.reason if ph.crash else None,
+        if x is None:
+            x = ph.x if self.wander is None else self.wander.estimate(ph.x, self.steps)
+        return VehicleState(self.now, x, ph.landed, ph.crash.reason if ph.crash else None,
                             ph.applied[0] / self.inner.thrust_max_n, self.inner.status)
+
+    def _sample(self) -> VehicleState | None:
+        """The estimate telemetry_latency_s ago (or since boot, if less), stamped with its own
+        time; landed, crash, thrust and loop status stay current. None: no latency."""
+        h = self._history
+        if h is None:
+            return None
+        step = self.steps - (len(h) - 1)
+        x = h[0] if self.wander is None else self.wander.estimate(h[0], step)
+        s = self.state
+        return VehicleState((step - self._boot_step) * self.dt_s, x, s.landed, s.crash_reason,
+                            s.thrust_norm, s.inner_status)
 
     def handle(self, msg, link: str) -> None:
         if self._down_until is not None:
@@ -103,10 +138,11 @@ class SimVehicle:
             self._new_physics()
         else:
             self._boot_step = self.steps
+            self._new_history()  # no telemetry from before the restart
         self.state = self._snapshot()
 
     def advance(self, n_steps: int) -> None:
-        if self._down_until is not None or self._brownout_step is not None:
+        if self._down_until is not None or self._brownout_step is not None or self._history is not None:
             self._advance_with_events(n_steps)
             return
         ph = self.physics
@@ -118,7 +154,8 @@ class SimVehicle:
         self.state = self._snapshot()
 
     def _advance_with_events(self, n_steps: int) -> None:
-        """`advance` while a reboot or a brown-out is pending (the common path stays lean)."""
+        """`advance` while a reboot or a brown-out is pending, or with a telemetry latency
+        (each step's state kept): the common path stays lean."""
         for _ in range(n_steps):
             if self._brownout_step is not None and self.steps >= self._brownout_step:
                 self._brownout_step = None
@@ -129,11 +166,14 @@ class SimVehicle:
                 self._control()
             self.physics.step()
             self.steps += 1
+            if self._history is not None:
+                self._history.append(self.physics.x)
         self.state = self._snapshot()
 
     def _control(self) -> None:
         ph = self.physics
-        demand = self.ap.tick(self.now, self._snapshot())
+        x = ph.x if self.wander is None else self.wander.estimate(ph.x, self.steps)
+        demand = self.ap.tick(self.now, self._snapshot(x))
         if self.ap.gains_version != self._gains_version:
             self.inner.set_gains(self.ap.gains)
             self._gains_version = self.ap.gains_version
@@ -141,12 +181,12 @@ class SimVehicle:
             self.inner.reset()
             ph.set_command(0.0, 0.0, 0.0, 0.0)
             return
-        thrust, m = self.inner.update(ph.x, demand, STEPS_PER_TICK * self.dt_s, ph.landed, ph.saturated)
+        thrust, m = self.inner.update(x, demand, STEPS_PER_TICK * self.dt_s, ph.landed, ph.saturated)
         ph.set_command(thrust, m[0], m[1], m[2])
 
     def telemetry(self, force_link: str | None = None, force=()) -> None:
         if self._down_until is None:
-            self.ap.telemetry(self.now, self.state, force_link, force)
+            self.ap.telemetry(self.now, self.state, force_link, force, self._sample(), self.physics.x)
 
     def drain(self) -> list:
         return self.ap.drain()

@@ -19,6 +19,7 @@ from pathlib import Path
 from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
 
 from . import disturbances
+from .imperfections import Imperfections
 from .inner import InnerGains
 from .param_defs import (ARDUPILOT_PARAM_DEFS, PARAM_BY_NAME, PARAM_DEFS, PX4_PARAM_DEFS,  # noqa: F401
                          ParamDef)
@@ -29,7 +30,8 @@ SIM_FILE = CONFIG_DIR / "sim.toml"
 # Telemetry the vehicle can stream (and send once on MAV_CMD_REQUEST_MESSAGE).
 STREAM_NAMES = ("HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION",
                 "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION",
-                "EXTENDED_SYS_STATE", "ALTITUDE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME")
+                "EXTENDED_SYS_STATE", "ALTITUDE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME",
+                "HIL_STATE_QUATERNION")  # the last: the ground truth, as PX4 SIH's GROUND_TRUTH stream
 LINK_NAMES = ("api", "gcs")
 CONTROL_RATE_HZ = 250.0  # inner loops, failsafe logic and real-time pacing tick
 PHYSICS_RATE_HZ = 1000.0
@@ -272,6 +274,7 @@ class SimConfig:
     battery: Battery = field(default_factory=Battery)
     ardupilot: ArduPilotSettings = field(default_factory=ArduPilotSettings)
     gains: InnerGains = field(default_factory=InnerGains)
+    imperfections: Imperfections = field(default_factory=Imperfections)
     rates: dict = field(default_factory=dict)  # link -> {message name: Hz}
     disturbance_table: object = None
     wind_table: object = None  # a scenario's [wind] (drag on the airspeed)
@@ -299,7 +302,7 @@ class SimConfig:
 
 _TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
            "failsafe": Failsafe, "estimator": Estimator, "reboot": Reboot, "flight": Flight, "limits": Limits, "battery": Battery,
-           "ardupilot": ArduPilotSettings, "gains": InnerGains}
+           "ardupilot": ArduPilotSettings, "gains": InnerGains, "imperfections": Imperfections}
 TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates", "autopilot"}
 
 

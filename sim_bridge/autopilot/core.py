@@ -43,6 +43,8 @@ class Autopilot:
         self.q = self.param_server.q
         self.battery = Battery(cfg.battery)
         self.state = VehicleState.at_rest()
+        self.sample = None   # what the telemetry last described, when it lags (SimVehicle)
+        self.truth_x = None  # the physics' true state at the last telemetry (ground truth)
         self.estimator = Estimator(self)
         self.commander = Commander(self)
         self.navigator = Navigator(self)
@@ -75,6 +77,7 @@ class Autopilot:
         self.estimator.reset()
         self._last_tick = None
         self.state = VehicleState.at_rest()
+        self.sample = self.truth_x = None
 
     def reboot(self) -> None:
         """Back to power-on: parameters are kept (PX4 stores them), stream rates return to
@@ -220,16 +223,21 @@ class Autopilot:
         self.state = state
         self.battery.update(dt, self.commander.armed, state.thrust_norm)
         self.estimator.tick(now, self.commander.armed)
+        if self.setpoints.delay_s > 0.0:
+            self.setpoints.release(now)
         if not self.commander.tick(now, state):
             return None
         return self.navigator.demand(now, state)
 
     def telemetry(self, now: float, state: VehicleState, force_link: str | None = None,
-                  force=()) -> None:
+                  force=(), sample: VehicleState | None = None, truth_x: tuple | None = None) -> None:
         """Queue every stream message due at `now` on every link (at most one of each per
-        call), plus the `force`d ones on `force_link` (lockstep's ATTITUDE and LOCAL_POSITION_NED)."""
+        call), plus the `force`d ones on `force_link` (lockstep's ATTITUDE and LOCAL_POSITION_NED).
+        `sample`: the state the telemetry describes when it lags (None: `state`); `truth_x`:
+        the physics' true 12-state, for the ground-truth stream (None: `state`'s)."""
         self.state = state
-        self.telemetry_scheduler.due(now, state, force_link, force)
+        self.sample, self.truth_x = sample, truth_x
+        self.telemetry_scheduler.due(now, state, force_link, force, sample, truth_x)
 
     # ------------------------------------------------------------------ introspection
 

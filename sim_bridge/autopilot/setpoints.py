@@ -9,6 +9,7 @@ message is the personality's (`accepts_setpoint`); PX4 takes every one in every 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from quadlink.base import frames
 
@@ -21,22 +22,37 @@ ATTITUDE_TARGET_TYPEMASK_THRUST_BODY_SET = 32  # newer common.xml; not in pymavl
 
 
 class Setpoints:
-    """The latest accepted demand (`demand`) and when it came (`last_t_s`)."""
+    """The latest accepted demand (`demand`) and when it came (`last_t_s`).
+
+    With [imperfections] rate_loop_delay_s an accepted demand waits that long (rounded to the
+    1 ms physics step) before `release` hands it to the loops; the stream counts as refreshed
+    on receipt, as the autopilot's input is (only the path to the loops is slow)."""
 
     def __init__(self, ap):
         self.ap = ap  # the Autopilot: personality, parameters, commander, navigator, outbox
+        self.delay_s = round(ap.cfg.imperfections.rate_loop_delay_s * 1000.0) / 1000.0
         self.reset()
 
     def reset(self) -> None:
         self.last_t_s = -math.inf
         self.demand = None
+        self._pending: deque = deque()  # (time it reaches the loops, demand)
         self._reject_text_t = -math.inf
         self._reject_suppressed = 0
         self._said_once: set[str] = set()
 
     def fresh(self, now: float) -> bool:
         """A setpoint recent enough to enter OFFBOARD (PX4: "a stream at > 2 Hz")."""
-        return now - self.last_t_s <= self.ap.cfg.failsafe.offboard_entry_fresh_s
+        fresh = now - self.last_t_s <= self.ap.cfg.failsafe.offboard_entry_fresh_s
+        if self.delay_s > 0.0:  # and one has reached the loops (else OFFBOARD would idle)
+            return fresh and self.demand is not None
+        return fresh
+
+    def release(self, now: float) -> None:
+        """The delayed demands whose time has come reach the loops (the latest one wins)."""
+        p = self._pending
+        while p and p[0][0] <= now + 1e-9:
+            self.demand = p.popleft()[1]
 
     def handle(self, now: float, msg) -> None:
         kind = msg.get_type()
@@ -54,7 +70,10 @@ class Setpoints:
             return
         ap.stats.setpoints_accepted += 1
         self.last_t_s = now
-        self.demand = demand
+        if self.delay_s > 0.0:
+            self._pending.append((now + self.delay_s, demand))
+        else:
+            self.demand = demand
         cmdr = ap.commander
         if cmdr.can(Event.SETPOINT_TAKES_OVER):  # ArduPilot: GUIDED's takeoff gives way to it
             cmdr.fire(Event.SETPOINT_TAKES_OVER)

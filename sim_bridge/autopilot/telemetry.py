@@ -4,7 +4,13 @@ the encoding of each message from the vehicle state and the autopilot's status.
 
 Rates start from sim.toml [rates.<link>]; SET_MESSAGE_INTERVAL changes them per link (not
 persistent: a reboot restores them). A late or just-enabled stream is sent once, never as a
-burst. Every time field is simulation time.
+burst. Every time field is simulation time. With a telemetry latency ([imperfections]) the
+state-derived messages describe an older `sample` and carry its time, as PX4 stamps a
+message with the time of the data in it, not the time it is sent.
+
+HIL_STATE_QUATERNION is the ground truth (the physics' state, never the wandering estimate,
+never late), a stream off by default as PX4 SIH's GROUND_TRUTH: SET_MESSAGE_INTERVAL or
+REQUEST_MESSAGE 115 (or [rates.<link>]) turn it on.
 """
 from __future__ import annotations
 
@@ -12,7 +18,7 @@ import math
 
 from quadlink.base import frames
 
-from .common import ACCEPTED, DENIED, SEV_INFO, UNSUPPORTED, NedView, as_int, i16, mavlink
+from .common import ACCEPTED, DENIED, SEV_INFO, UNSUPPORTED, NedView, VehicleState, as_int, i16, mavlink
 from .geodesy import local_to_global
 from ..personality import Mode
 from ..vehicle_config import CONTROL_RATE_HZ, LINK_NAMES, STREAM_NAMES
@@ -52,11 +58,15 @@ class Telemetry:
         period = self.streams[link][name][0]
         return 0.0 if period is None else 1.0 / period
 
-    def due(self, now: float, state, force_link: str | None = None, force=()) -> None:
+    def due(self, now: float, state, force_link: str | None = None, force=(), sample=None,
+            truth_x=None) -> None:
         """Queue every stream message due at `now` on every link (at most one of each per
-        call), plus the `force`d ones on `force_link` (lockstep's ATTITUDE and LOCAL_POSITION_NED)."""
+        call), plus the `force`d ones on `force_link` (lockstep's ATTITUDE and LOCAL_POSITION_NED).
+        `sample`: the state described when telemetry lags (None: `state`, stamped `now`)."""
         send = self.ap.out.send
         ned = None
+        described = state if sample is None else sample
+        t_sample = None if sample is None else sample.t_s
         eps = 1e-9
         no_position = not self.ap.estimator.ready(now)
         for link, streams in self.streams.items():
@@ -72,8 +82,8 @@ class Telemetry:
                 if no_position and name in NEEDS_POSITION:
                     continue  # the estimator has no position yet: nothing to say
                 if ned is None:
-                    ned = NedView.of(state)
-                send(self.encode(name, now, ned), link)
+                    ned = NedView.of(described)
+                send(self.encode(name, now, ned, t_sample, truth_x), link)
 
     # ------------------------------------------------------------------ commands
 
@@ -126,7 +136,9 @@ class Telemetry:
                     f"{name}: no position estimate yet", SEV_INFO)
             return
         out.ack(msg, link, mavlink.MAV_CMD_REQUEST_MESSAGE, ACCEPTED)
-        out.send(self.encode(name, now, NedView.of(self.ap.state)), link)
+        sample = self.ap.sample
+        ned = NedView.of(self.ap.state if sample is None else sample)
+        out.send(self.encode(name, now, ned, None if sample is None else sample.t_s, self.ap.truth_x), link)
 
     def cmd_request_autopilot_version(self, msg, link, now, p, frame):
         self.ap.out.ack(msg, link, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, ACCEPTED)
@@ -142,7 +154,10 @@ class Telemetry:
 
     # ------------------------------------------------------------------ encoding
 
-    def encode(self, name: str, now: float, ned: NedView | None):
+    def encode(self, name: str, now: float, ned: NedView | None, t_sample: float | None = None,
+               truth_x: tuple | None = None):
+        """`ned` is the state described, of time `t_sample` (None: now); `truth_x` the true
+        12-state for HIL_STATE_QUATERNION (None: the state described)."""
         ap = self.ap
         s = ap.state
         cmdr = ap.commander
@@ -216,6 +231,11 @@ class Telemetry:
             r = frames.flu_to_frd(st.rate_sp_flu_rad_s)
             return mavlink.MAVLink_attitude_target_message(t_ms, mask, list(q), r[0], r[1], r[2],
                                                            st.thrust_norm if cmdr.armed else 0.0)
+        if name == "HIL_STATE_QUATERNION":
+            return self._ground_truth(now, ned if truth_x is None else NedView.of(VehicleState(now, truth_x)))
+        if t_sample is not None:  # the data's own time
+            t_ms = int(t_sample * 1000.0) & 0xFFFFFFFF
+            t_us = int(t_sample * 1e6)
         pos, vel, e = ned.pos, ned.vel, ned.euler
         if name == "ATTITUDE":
             r = ned.rate_frd
@@ -253,3 +273,19 @@ class Telemetry:
             return mavlink.MAVLink_vfr_hud_message(gs, gs, int(hdg_deg) % 360,
                                                    int(round(100.0 * s.thrust_norm)), alt_amsl, -vel[2])
         raise KeyError(name)
+
+    def _ground_truth(self, now: float, g: NedView):
+        """HIL_STATE_QUATERNION as PX4 SIH sends its ground truth: the true attitude, body
+        rates, position (lat/lon/alt AMSL from the take-off point, no estimator origin) and
+        velocity, stamped now; acceleration = the rotors' specific force along body z."""
+        home = self.cfg.home
+        lat, lon = local_to_global(g.pos[0], g.pos[1], home.lat_deg, home.lon_deg)
+        v = g.vel
+        speed_cm_s = min(65535, int(round(100.0 * math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2))))
+        v = self.cfg.vehicle
+        z_mg = i16(-self.ap.state.thrust_norm * self.ap.thrust_max_n / v.mass_kg / 9.80665 * 1000.0)
+        r = g.rate_frd
+        return mavlink.MAVLink_hil_state_quaternion_message(
+            int(now * 1e6), list(g.q), r[0], r[1], r[2], round(lat * 1e7), round(lon * 1e7),
+            round((home.alt_m - g.pos[2]) * 1000.0), i16(g.vel[0] * 100.0), i16(g.vel[1] * 100.0),
+            i16(g.vel[2] * 100.0), speed_cm_s, speed_cm_s, 0, 0, z_mg)
