@@ -109,22 +109,25 @@ def test_telemetry_latency_against_the_ground_truth(tmp_path):
     assert np.ptp(truth) > 0.15  # it did roll (0.17 rad)
 
 
-# Over 300 seeds (sim_bridge.imperfections.Wander sampled as here: 1500 samples 0.2 s apart, three
-# axes), the RMS estimate had a relative standard deviation of 3.8 % and the time-constant
-# estimate RMS(offset) / RMS(its rate) 3.3 %: the test allows three of them.
-WANDER_RMS_REL, WANDER_TAU_REL = 3 * 0.038, 3 * 0.033
+# Over 300 seeds (sim_bridge.imperfections.Wander sampled as here: 1500 samples tau / 5 apart,
+# three axes), the RMS estimate had a relative standard deviation of 3.9 % and the time-constant
+# estimate RMS(offset) / RMS(its rate) 3.6 %: the test allows three of them.
+WANDER_RMS_REL, WANDER_TAU_REL = 3 * 0.039, 3 * 0.036
 
 
 def test_estimate_wander_rms_and_time_constant_against_the_ground_truth(tmp_path):
-    """On the ground for 300 s (5 Hz lockstep): LOCAL_POSITION_NED minus the ground truth is
+    """On the ground for 300 time constants (a short one, 0.25 s, to keep the test short:
+    the statistics depend on duration / tau only), sampled at 20 Hz lockstep:
+    LOCAL_POSITION_NED minus the ground truth is
     the wander: its RMS and its time constant (RMS of the offset over RMS of its rate, the
     velocity estimate's error) are the configured ones within three standard errors; it stays
     within its bound of 4 RMS."""
-    sigma, tau = 0.2, 1.0
+    sigma, tau = 0.2, 0.25
     with flying(tmp_path, wander_m=sigma, wander_z_m=sigma, wander_tau_s=tau, wander_seed=7) as api:
         _ground_truth_on(api)
-        set_lockstep_hz(api, 5.0)
-        home = api.wait_type("HOME_POSITION", 5.0)
+        set_lockstep_hz(api, 20.0)
+        assert api.command(512, mavlink.MAVLINK_MSG_ID_HOME_POSITION).result == mavlink.MAV_RESULT_ACCEPTED
+        home = api.wait_type("HOME_POSITION", 2.0)
         lat0, lon0 = math.radians(home.latitude * 1e-7), math.radians(home.longitude * 1e-7)
         pos, vel = [], []
         for _ in range(1500):
