@@ -1,7 +1,7 @@
 """Vehicle-side settings of the bundled MAVLink vehicle (configs/sim.toml) and its parameters.
 
 The physical truth comes from configs/vehicle.toml (`vehicle_file` in sim.toml, relative to
-sim.toml); quadlink.cli.sim.apply_scenario replaces it with a scenario's true vehicle and
+sim.toml), with sim.toml's own [vehicle] keys on top; quadlink.cli.sim.apply_scenario replaces it with a scenario's true vehicle and
 disturbance (the glue does that, so sim_bridge never imports the scenario loader, which
 imports controllers).
 Every table is a frozen dataclass; unknown keys are rejected with file, line and key
@@ -303,7 +303,7 @@ class SimConfig:
 _TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
            "failsafe": Failsafe, "estimator": Estimator, "reboot": Reboot, "flight": Flight, "limits": Limits, "battery": Battery,
            "ardupilot": ArduPilotSettings, "gains": InnerGains, "imperfections": Imperfections}
-TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates", "autopilot"}
+TOP_KEYS = set(_TABLES) | {"vehicle_file", "vehicle", "rates", "autopilot"}
 
 
 def load_sim_config(path: Path | str | None = None) -> SimConfig:
@@ -327,7 +327,10 @@ def load_sim_config(path: Path | str | None = None) -> SimConfig:
     for k in vdata:
         if k != "vehicle":
             raise ConfigError(f"{where(vpath, k)}: unknown table{suggest(k, ['vehicle'])}")
-    kwargs["vehicle"] = build_dataclass(VehicleParams, vdata.get("vehicle", {}), vpath, "vehicle")
+    vehicle = build_dataclass(VehicleParams, vdata.get("vehicle", {}), vpath, "vehicle")
+    # sim.toml's own [vehicle] keys replace the vehicle file's: the truth, whatever the
+    # companion is told (its --vehicle)
+    kwargs["vehicle"] = build_dataclass(VehicleParams, data.get("vehicle", {}), path, "vehicle", base=vehicle)
     kwargs["rates"] = _load_rates(data.get("rates", {}), path)
     autopilot = data.get("autopilot", "px4")
     if autopilot not in AUTOPILOTS:

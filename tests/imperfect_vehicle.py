@@ -16,20 +16,15 @@ NAN = float("nan")
 
 
 def imperfect_config(tmp_path: Path, vehicle: dict | None = None, **imperfections) -> Path:
-    """configs/sim.toml with [imperfections] keys replaced; `vehicle`: [vehicle] keys of the
-    true vehicle that differ from configs/vehicle.toml (written to a vehicle file beside it)."""
+    """configs/sim.toml with [imperfections] keys replaced; `vehicle`: the true vehicle's keys
+    that differ from configs/vehicle.toml, as sim.toml's own [vehicle] table."""
     text = (REPO / "configs" / "sim.toml").read_text()
     for key, value in imperfections.items():
         text, n = re.subn(rf"(?m)^{key}\s*=\s*[^#\n]*", f"{key} = {value} ", text)
         assert n == 1, key
-    vfile = REPO / "configs" / "vehicle.toml"
     if vehicle:
-        vtext = vfile.read_text()
-        for key, value in vehicle.items():
-            vtext, n = re.subn(rf"(?m)^{key}\s*=.*$", f"{key} = {value}", vtext)
-            assert n == 1, key
-        vfile = tmp_path / "true_vehicle.toml"
-        vfile.write_text(vtext)
+        text += "\n[vehicle]\n" + "".join(f"{k} = {v}\n" for k, v in vehicle.items())
+    vfile = REPO / "configs" / "vehicle.toml"
     path = tmp_path / "sim.toml"
     path.write_text(text.replace('vehicle_file = "vehicle.toml"', f'vehicle_file = "{vfile}"'))
     return path
@@ -96,7 +91,7 @@ def hover_in_offboard(api: Client, hover: float, alt_m: float = 2.5) -> None:
     for _ in range(60):
         step(api, rates(thrust=hover))
     assert api.command(176, 1, 6).result == mavlink.MAV_RESULT_ACCEPTED, api.texts
-    for _ in range(50):
+    for _ in range(150):  # HEARTBEAT says so within 1 s
         step(api, rates(thrust=hover))
         if api.mode == OFFBOARD:
             return
