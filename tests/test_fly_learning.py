@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from quadlink.companion.hover import HoverLearnConfig
+from quadlink.companion.hover import HoverLearnConfig, HoverLearner
 from quadlink.companion.offboard import fly
 from quadlink.companion.outcome import Outcome
 from test_fly_support import fly_config, vehicle_thread
@@ -21,13 +21,28 @@ def flight(tmp_path, **kw):
     return res.metrics
 
 
-def test_the_learned_hover_thrust_stays_on_the_vehicles_truth(tmp_path):
+def test_the_learned_hover_thrust_stays_on_the_vehicles_truth(tmp_path, monkeypatch):
+    """Judged at every tick once believed, not only at the end: in the descent from take-off
+    to the helix the vertical acceleration is what keeps the estimate on the truth (fed the
+    vertical velocity with the wrong sign it strays 3.8e-4 here; right, 1e-5)."""
+    believed = []
+    update = HoverLearner.update
+
+    def recording(self, now, *sample):
+        hover = update(self, now, *sample)
+        if now - self._t0 >= self.cfg.warmup_s:
+            believed.append(hover)
+        return hover
+
     plain = flight(tmp_path / "plain")
+    monkeypatch.setattr(HoverLearner, "update", recording)
     learned = flight(tmp_path / "learned", hover_learn=HoverLearnConfig(enabled=True),
                      velocity_from_position_s=1.0)
     loop = learned["flight"]["loop"]
     assert loop["hover_thrust_autopilot"] == pytest.approx(plain["flight"]["loop"]["hover_thrust"])
     assert loop["hover_thrust"] == pytest.approx(loop["hover_thrust_autopilot"], rel=0.01)
+    assert len(believed) > 500
+    assert max(abs(h - loop["hover_thrust_autopilot"]) for h in believed) <= 1e-4
     assert plain["flight"]["loop"]["hover_thrust_autopilot"] is None  # off unless asked for
     assert learned["steady_rms_error_m"] <= 1.5 * plain["steady_rms_error_m"] + 1e-3
 

@@ -14,20 +14,27 @@ from quadlink.companion.velocity import VelocityBlend
 G = 9.81
 
 
-def fly_vertical(true_hover, said_hover, seconds=20.0, dt=0.01, cfg=None):
-    """A point mass whose collective T gives a_z = g (T cos / true_hover - 1), held near a
-    height by a PD law that believes `learner.hover` (as the companion's scaling does)."""
+def fly_vertical(true_hover, said_hover, seconds=20.0, dt=0.01, cfg=None, amp_m=0.0, period_s=8.0,
+                 history=None):
+    """A point mass whose collective T gives a_z = g (T cos / true_hover - 1), held on a
+    height reference (0, or a sine of amp_m) by a PD law with the reference's acceleration
+    fed forward, believing `learner.hover` (as the companion's scaling does). `history`:
+    (t, hover) of every tick appended."""
     lr = HoverLearner(said_hover, G, cfg or HoverLearnConfig(enabled=True))
     z = vz = 0.0
     t = 0.0
+    w = 2.0 * math.pi / period_s
     while t < seconds:
-        a_cmd = -2.0 * z - 3.0 * vz
+        zr, vr, ar = amp_m * math.sin(w * t), amp_m * w * math.cos(w * t), -amp_m * w * w * math.sin(w * t)
+        a_cmd = ar - 2.0 * (z - zr) - 3.0 * (vz - vr)
         T = lr.hover * (1.0 + a_cmd / G)
         lr.update(t, T, 1.0, vz)
         az = G * (T / true_hover - 1.0)
         vz += az * dt
         z += vz * dt
         t += dt
+        if history is not None:
+            history.append((t, lr.hover))
     return lr, z
 
 
@@ -36,6 +43,17 @@ def test_the_hover_thrust_is_learned_from_the_climb_it_gives():
     lr, z = fly_vertical(0.365, 0.39)
     assert lr.hover == pytest.approx(0.365, abs=0.002)
     assert abs(z) < 0.005 and not lr.clamped
+
+
+def test_the_learned_hover_thrust_stays_on_the_truth_while_the_vehicle_accelerates_up_and_down():
+    """Climbing and sinking (a 1 m sine, 8 s): the climb's acceleration is what tells a
+    thrust that accelerates from one that hovers, so the estimate must stay on the truth
+    throughout, not only once the vehicle is still (a learner fed the vertical velocity with
+    the wrong sign is off by 0.016 here)."""
+    history = []
+    fly_vertical(0.365, 0.39, seconds=30.0, amp_m=1.0, history=history)
+    after_warmup = [h for t, h in history if t >= 10.0]
+    assert max(abs(h - 0.365) for h in after_warmup) <= 0.002
 
 
 def test_believing_the_parameter_leaves_the_height_offset_the_learner_removes():
