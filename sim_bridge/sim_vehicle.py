@@ -6,9 +6,9 @@ failsafes run and the inner loops compute a new command, held over the next four
 (zero-order hold).
 
 sim.toml [imperfections] (sim_bridge.imperfections): a motor lag replaces `Physics` by
-`LaggedPhysics`; a wandering estimate is what the autopilot and its loops see (`_estimate`);
-a telemetry latency keeps the last steps' states so that telemetry describes the one that
-long ago (`_sample`). With none of them the paths below are those of the ideal vehicle.
+`LaggedPhysics`; a wandering estimate is what the autopilot and its loops see (`_snapshot`,
+`_control`); a telemetry latency keeps the last steps' states so that telemetry describes
+the one that long ago (`_sample`). With none of them the paths below are those of the ideal vehicle.
 """
 from __future__ import annotations
 

@@ -2,6 +2,7 @@
 of what a companion is told, found from the outside; the ideal vehicle unchanged by
 [imperfections] at their defaults; the new settings validated as every other."""
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -76,7 +77,10 @@ def _scripted_flight(cfg) -> list:
             out.extend(m.pack(codec) for _, m in veh.drain())
 
     hover = cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
-    sp = lambda p=0.0, t=hover: mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 128, [1, 0, 0, 0], p, 0, 0, t)  # noqa: E731
+
+    def sp(p=0.0, t=hover):
+        return mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 128, [1, 0, 0, 0], p, 0, 0, t)
+
     run(5, sp(t=0.0))
     run(1, mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
     run(1, mavlink.MAVLink_command_long_message(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, float("nan")))
@@ -103,7 +107,8 @@ def test_default_imperfections_are_the_ideal_vehicle(tmp_path):
     start = text.index("[imperfections]")
     without = text[:start] + text[text.index("[reboot]"):]
     path = tmp_path / "sim.toml"
-    path.write_text(without.replace('vehicle_file = "vehicle.toml"', f'vehicle_file = "{REPO / "configs" / "vehicle.toml"}"'))
+    path.write_text(without.replace('vehicle_file = "vehicle.toml"',
+                                    f'vehicle_file = "{REPO / "configs" / "vehicle.toml"}"'))
     assert _scripted_flight(cfg) == _scripted_flight(load_sim_config(path))
 
 
@@ -127,7 +132,6 @@ def test_bad_imperfections_name_file_line_key_and_fix(tmp_path, line, words):
     text = (REPO / "configs" / "sim.toml").read_text().replace(
         'vehicle_file = "vehicle.toml"', f'vehicle_file = "{REPO / "configs" / "vehicle.toml"}"')
     key = line.split()[0].replace("dealy", "delay")
-    import re
     text, n = re.subn(rf"(?m)^{key}\s*=[^#\n]*", line + " ", text)
     assert n == 1
     path = tmp_path / "sim.toml"
