@@ -66,14 +66,16 @@ def steps_of(seconds: float, dt_s: float) -> int:
 # --------------------------------------------------------------------------- motor lag
 
 @njit(cache=True)
-def motor_lag(ps, target, lagged, a, beta):
+def motor_lag(ps, o, target, lagged, a, beta):
     """Before one physics step: the rotors' lagged (u1..u4, omega_r) move towards the command
-    `target`; what the step applies is their exact mean over the step (a = e^(-h/tau),
-    beta = tau/h (1 - a)), so the thrust integrates as the continuous lag does."""
+    `target`; what the step applies, ps[o:o+5], is their exact mean over the step
+    (a = e^(-h/tau), beta = tau/h (1 - a)), so the thrust integrates as the continuous lag
+    does. (`o` is kernel.S_U, passed in: numba's cache stamps this file alone, so a compiled
+    function here must not read another file's constants.)"""
     for i in range(5):
         c = target[i]
         s = lagged[i]
-        ps[K.S_U + i] = c + (s - c) * beta
+        ps[o + i] = c + (s - c) * beta
         lagged[i] = c + (s - c) * a
 
 
@@ -89,7 +91,7 @@ class LaggedPhysics(Physics):
         self._a, self._beta = a, tau_s / h * (1.0 - a)
         self._target = np.zeros(5)
         self._lagged = np.zeros(5)
-        motor_lag(self._ps, self._target, self._lagged, 1.0, 1.0)  # compiled now, not mid-flight
+        motor_lag(self._ps, K.S_U, self._target, self._lagged, 1.0, 1.0)  # compiled now, not mid-flight
 
     def set_command(self, thrust_n: float, mx: float, my: float, mz: float) -> None:
         applied = self._ps[K.S_U:K.S_U + 5].copy()
@@ -99,7 +101,7 @@ class LaggedPhysics(Physics):
 
     def step(self) -> None:
         if self.crash is None:
-            motor_lag(self._ps, self._target, self._lagged, self._a, self._beta)
+            motor_lag(self._ps, K.S_U, self._target, self._lagged, self._a, self._beta)
         super().step()
 
 
