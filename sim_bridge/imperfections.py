@@ -57,6 +57,16 @@ class Imperfections:
     def wanders(self) -> bool:
         return self.wander_m > 0.0 or self.wander_z_m > 0.0
 
+    def describe(self) -> str:
+        """The ones that are on, in a few words ("" for the ideal vehicle)."""
+        parts = [f"{what} {1e3 * v:g} ms" for what, v in (
+            ("rate-loop delay", self.rate_loop_delay_s), ("motor lag", self.motor_tau_s),
+            ("telemetry latency", self.telemetry_latency_s)) if v > 0.0]
+        if self.wanders:
+            parts.append(f"estimate wander {self.wander_m:g}/{self.wander_z_m:g} m (xy/z) "
+                         f"tau {self.wander_tau_s:g} s seed {self.wander_seed}")
+        return ", ".join(parts)
+
 
 def steps_of(seconds: float, dt_s: float) -> int:
     """A delay in whole physics steps (rounded to the nearest)."""

@@ -97,7 +97,7 @@ def test_default_imperfections_are_the_ideal_vehicle(tmp_path):
     (plain Physics, no wander, no state history, setpoints straight to the loops), and a flight
     with the table written out at its defaults is byte for byte a flight without it."""
     cfg = load_sim_config()
-    assert cfg.imperfections == Imperfections()
+    assert cfg.imperfections == Imperfections() and cfg.imperfections.describe() == ""
     assert all(getattr(cfg.imperfections, f.name) == 0 for f in dataclasses.fields(Imperfections)
                if f.name != "wander_tau_s")
     veh = SimVehicle(cfg)
@@ -118,6 +118,7 @@ def test_an_imperfect_vehicle_runs_the_lagged_physics_and_a_different_flight():
     cfg = load_sim_config()
     imp = dataclasses.replace(cfg, imperfections=Imperfections(rate_loop_delay_s=0.02, motor_tau_s=0.02))
     assert type(SimVehicle(imp).physics) is LaggedPhysics
+    assert imp.imperfections.describe() == "rate-loop delay 20 ms, motor lag 20 ms"
     assert _scripted_flight(cfg) != _scripted_flight(imp)
 
 

@@ -177,8 +177,10 @@ def run(args) -> int:
 def ready_line(server, args) -> str:
     lk, cfg = server.cfg.links, server.cfg
     timing = "lockstep" if args.lockstep else f"speed x{args.speed:g}"
+    imperfect = cfg.imperfections.describe()
     tail = (f"{timing}; scenario {cfg.scenario_name or 'none'}"
-            f"{'; signing on' if args.signing_key else ''})")
+            f"{'; signing on' if args.signing_key else ''}"
+            f"{'; imperfections: ' + imperfect if imperfect else ''})")
     if cfg.autopilot == "ardupilot":
         return (f"quadlink sim: ready tcp={server.ports['api']} udp={server.ports['gcs']} "
                 f"(ArduCopter; MAVLink over TCP on {lk.bind_host}:{server.ports['api']}, "
