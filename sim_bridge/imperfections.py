@@ -9,6 +9,9 @@ vehicle, flown bit for bit as without this module.
   (`LaggedPhysics`, discretised exactly over each 1 ms step).
 - `telemetry_latency_s`: the state-derived telemetry describes the vehicle this long ago,
   stamped with that sample's time (sim_bridge.sim_vehicle); rounded to the physics step.
+- `hover_param_error`: the hover thrust the autopilot serves (MPC_THR_HOVER / MOT_THST_HOVER)
+  and its own position loops believe is the truth's times (1 + this), as a user-set or
+  half-learned parameter is (sim_bridge.vehicle_config, sim_bridge.sim_vehicle).
 - `wander_m`, `wander_z_m`, `wander_tau_s`, `wander_seed`: the position estimate is the truth
   plus a seeded, stationary, second-order Gauss-Markov offset per axis (`Wander`), velocity
   its exact derivative; the autopilot's own loops and its telemetry use the estimate.
@@ -34,6 +37,7 @@ class Imperfections:
     rate_loop_delay_s: float = 0.0    # setpoint received -> the inner loops act on it [s]
     motor_tau_s: float = 0.0          # first-order lag of each rotor's thrust [s]
     telemetry_latency_s: float = 0.0  # telemetry describes the state this long ago [s]
+    hover_param_error: float = 0.0    # served and believed hover thrust = truth x (1 + this)
     wander_m: float = 0.0             # RMS of the estimate's offset from the truth, x and y each [m]
     wander_z_m: float = 0.0           # ... and in z [m]
     wander_tau_s: float = 20.0        # the offset's time constant [s] (autocorrelation (1 + t/tau) e^(-t/tau))
@@ -44,6 +48,9 @@ class Imperfections:
             v = getattr(self, name)
             if not (0.0 <= v <= hi):
                 raise ValueError(f"{name} must be in [0, {hi:g}] s (0: none), not {v!r}")
+        if not (-0.5 <= self.hover_param_error <= 0.5):
+            raise ValueError(f"hover_param_error must be a fraction in [-0.5, 0.5] (0: the truth; 0.07: "
+                             f"7 % above it), not {self.hover_param_error!r}")
         for name in ("wander_m", "wander_z_m"):
             v = getattr(self, name)
             if not (0.0 <= v <= 100.0):
@@ -62,6 +69,8 @@ class Imperfections:
         parts = [f"{what} {1e3 * v:g} ms" for what, v in (
             ("rate-loop delay", self.rate_loop_delay_s), ("motor lag", self.motor_tau_s),
             ("telemetry latency", self.telemetry_latency_s)) if v > 0.0]
+        if self.hover_param_error != 0.0:
+            parts.append(f"hover parameter {100.0 * self.hover_param_error:+g} %")
         if self.wanders:
             parts.append(f"estimate wander {self.wander_m:g}/{self.wander_z_m:g} m (xy/z) "
                          f"tau {self.wander_tau_s:g} s seed {self.wander_seed}")

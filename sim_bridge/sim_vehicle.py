@@ -38,7 +38,9 @@ class SimVehicle:
         self.cfg = cfg
         self.ap = Autopilot(cfg, unix_time_at_start_s)
         v = cfg.vehicle
-        self.inner = InnerLoops(v.mass_kg, v.g_m_s2, v.kp_n_s2, v.cd_nm_s2, v.arm_m,
+        # the loops' hover thrust is the mass's share of F_max: the one the autopilot believes
+        believed_mass_kg = v.mass_kg * (1.0 + cfg.imperfections.hover_param_error)
+        self.inner = InnerLoops(believed_mass_kg, v.g_m_s2, v.kp_n_s2, v.cd_nm_s2, v.arm_m,
                                 v.rotor_speed_max_rad_s, self.ap.gains)
         self._gains_version = self.ap.gains_version
         self.dt_s = 1.0 / PHYSICS_RATE_HZ

@@ -394,8 +394,9 @@ def _load_rates(table: dict, path) -> dict:
 def initial_param_values(cfg: SimConfig, defs: tuple[ParamDef, ...] = PX4_PARAM_DEFS) -> dict[str, float]:
     out = {}
     for d in defs:
-        if d.source == "derived":
-            v = cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
+        if d.source == "derived":  # the hover thrust, as the autopilot believes it
+            v = (cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
+                 * (1.0 + cfg.imperfections.hover_param_error))
         else:
             section, name = d.source.split(".")
             v = getattr(getattr(cfg, section), name)

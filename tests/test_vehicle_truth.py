@@ -23,12 +23,13 @@ STEP_S = 0.01  # 100 Hz lockstep (the default QL_LOCKSTEP_HZ)
 
 def test_true_vehicle_in_sim_toml_is_what_flies_whatever_the_companion_believes(tmp_path):
     """sim.toml [vehicle] makes a heavier, draggier, stiffer-to-roll vehicle than the paper's
-    (what `quadlink fly` is told by default). Thrust legs in offboard give the true mass
-    (F_max over the acceleration per unit thrust) and vertical drag; a torque pulse gives the
-    true roll inertia; the hover parameter the vehicle serves is the truth's."""
+    (what `quadlink fly` is told by default), and [imperfections] hover_param_error has it
+    serve a hover thrust 7 % high (ArduCopter SITL: 0.39 for 0.365). Thrust legs in offboard
+    give the true mass (F_max over the acceleration per unit thrust), the true hover thrust
+    and the vertical drag; a torque pulse gives the true roll inertia."""
     truth = dict(mass_kg=0.6, kfz_n_s_m=0.3, ixx_kg_m2=5.0e-3)
     told = VehicleParams(**load_toml(REPO / "configs" / "vehicle.toml")["vehicle"])
-    with flying(tmp_path, vehicle=truth) as api:
+    with flying(tmp_path, vehicle=truth, hover_param_error=0.07) as api:
         hover = param(api, "MPC_THR_HOVER")
         kp, w_max, arm = param(api, "QL_KP"), param(api, "QL_ROT_MAX"), param(api, "QL_ARM_M")
         f_max = 4.0 * kp * w_max ** 2
@@ -48,17 +49,20 @@ def test_true_vehicle_in_sim_toml_is_what_flies_whatever_the_companion_believes(
     t_mid, v_mid = thrust[1:-1], climb[1:-1]
     same = (thrust[2:] == thrust[1:-1]) & (thrust[:-2] == thrust[1:-1])  # not across a thrust change
     (c1, c0, c2), *_ = np.linalg.lstsq(np.c_[t_mid, np.ones_like(t_mid), v_mid][same], acc[same], rcond=None)
-    mass, drag_per_kg = f_max / c1, -c2
+    mass, drag_per_kg, true_hover = f_max / c1, -c2, -c0 / c1
     alpha = np.polyfit(STEP_S * np.arange(1, 6), roll_rate[1:], 1)[0]
     ixx = u_roll * kp * arm * w_max ** 2 / alpha
     print(f"true vehicle: mass {mass:.4f} kg (truth {truth['mass_kg']}, told {told.mass_kg}), "
           f"kfz/m {drag_per_kg:.4f} 1/s (truth {truth['kfz_n_s_m'] / truth['mass_kg']:.4f}), "
-          f"Ixx {ixx:.3e} (truth {truth['ixx_kg_m2']:.3e}), hover {hover:.4f}, g {-c0:.3f}")
+          f"Ixx {ixx:.3e} (truth {truth['ixx_kg_m2']:.3e}), hover {true_hover:.4f} (served {hover:.4f}), "
+          f"g {-c0:.3f}")
     assert mass == pytest.approx(truth["mass_kg"], rel=0.01)
     assert abs(mass - told.mass_kg) > 0.1
     assert drag_per_kg == pytest.approx(truth["kfz_n_s_m"] / truth["mass_kg"], rel=0.05)
     assert ixx == pytest.approx(truth["ixx_kg_m2"], rel=0.03)
-    assert hover == pytest.approx(truth["mass_kg"] * told.g_m_s2 / f_max, rel=1e-6)
+    exact_hover = truth["mass_kg"] * told.g_m_s2 / f_max
+    assert true_hover == pytest.approx(exact_hover, rel=0.01)
+    assert hover == pytest.approx(1.07 * exact_hover, rel=1e-6)  # what the vehicle says
 
 
 def _scripted_flight(cfg) -> list:
@@ -128,6 +132,7 @@ def test_an_imperfect_vehicle_runs_the_lagged_physics_and_a_different_flight():
     ("telemetry_latency_s = -0.01", ("imperfections.telemetry_latency_s", "[0, 0.5] s (0: none)")),
     ("wander_m = -1.0", ("imperfections.wander_m", "[0, 100] m")),
     ("rate_loop_delay_s = 0.3", ("imperfections.rate_loop_delay_s", "[0, 0.25] s")),
+    ("hover_param_error = 0.6", ("imperfections.hover_param_error", "[-0.5, 0.5]")),
 ])
 def test_bad_imperfections_name_file_line_key_and_fix(tmp_path, line, words):
     text = (REPO / "configs" / "sim.toml").read_text().replace(
