@@ -1,7 +1,7 @@
 """Vehicle-side settings of the bundled MAVLink vehicle (configs/sim.toml) and its parameters.
 
 The physical truth comes from configs/vehicle.toml (`vehicle_file` in sim.toml, relative to
-sim.toml); quadlink.cli.sim.apply_scenario replaces it with a scenario's true vehicle and
+sim.toml), with sim.toml's own [vehicle] keys on top; quadlink.cli.sim.apply_scenario replaces it with a scenario's true vehicle and
 disturbance (the glue does that, so sim_bridge never imports the scenario loader, which
 imports controllers).
 Every table is a frozen dataclass; unknown keys are rejected with file, line and key
@@ -19,6 +19,7 @@ from pathlib import Path
 from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, suggest, where
 
 from . import disturbances
+from .imperfections import Imperfections
 from .inner import InnerGains
 from .param_defs import (ARDUPILOT_PARAM_DEFS, PARAM_BY_NAME, PARAM_DEFS, PX4_PARAM_DEFS,  # noqa: F401
                          ParamDef)
@@ -29,7 +30,8 @@ SIM_FILE = CONFIG_DIR / "sim.toml"
 # Telemetry the vehicle can stream (and send once on MAV_CMD_REQUEST_MESSAGE).
 STREAM_NAMES = ("HEARTBEAT", "SYS_STATUS", "BATTERY_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION",
                 "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION",
-                "EXTENDED_SYS_STATE", "ALTITUDE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME")
+                "EXTENDED_SYS_STATE", "ALTITUDE", "ATTITUDE_TARGET", "VFR_HUD", "SYSTEM_TIME",
+                "HIL_STATE_QUATERNION")  # the last: the ground truth, as PX4 SIH's GROUND_TRUTH stream
 LINK_NAMES = ("api", "gcs")
 CONTROL_RATE_HZ = 250.0  # inner loops, failsafe logic and real-time pacing tick
 PHYSICS_RATE_HZ = 1000.0
@@ -272,6 +274,7 @@ class SimConfig:
     battery: Battery = field(default_factory=Battery)
     ardupilot: ArduPilotSettings = field(default_factory=ArduPilotSettings)
     gains: InnerGains = field(default_factory=InnerGains)
+    imperfections: Imperfections = field(default_factory=Imperfections)
     rates: dict = field(default_factory=dict)  # link -> {message name: Hz}
     disturbance_table: object = None
     wind_table: object = None  # a scenario's [wind] (drag on the airspeed)
@@ -299,8 +302,8 @@ class SimConfig:
 
 _TABLES = {"links": Links, "identity": Identity, "home": Home, "timing": Timing,
            "failsafe": Failsafe, "estimator": Estimator, "reboot": Reboot, "flight": Flight, "limits": Limits, "battery": Battery,
-           "ardupilot": ArduPilotSettings, "gains": InnerGains}
-TOP_KEYS = set(_TABLES) | {"vehicle_file", "rates", "autopilot"}
+           "ardupilot": ArduPilotSettings, "gains": InnerGains, "imperfections": Imperfections}
+TOP_KEYS = set(_TABLES) | {"vehicle_file", "vehicle", "rates", "autopilot"}
 
 
 def load_sim_config(path: Path | str | None = None) -> SimConfig:
@@ -324,7 +327,10 @@ def load_sim_config(path: Path | str | None = None) -> SimConfig:
     for k in vdata:
         if k != "vehicle":
             raise ConfigError(f"{where(vpath, k)}: unknown table{suggest(k, ['vehicle'])}")
-    kwargs["vehicle"] = build_dataclass(VehicleParams, vdata.get("vehicle", {}), vpath, "vehicle")
+    vehicle = build_dataclass(VehicleParams, vdata.get("vehicle", {}), vpath, "vehicle")
+    # sim.toml's own [vehicle] keys replace the vehicle file's: the truth, whatever the
+    # companion is told (its --vehicle)
+    kwargs["vehicle"] = build_dataclass(VehicleParams, data.get("vehicle", {}), path, "vehicle", base=vehicle)
     kwargs["rates"] = _load_rates(data.get("rates", {}), path)
     autopilot = data.get("autopilot", "px4")
     if autopilot not in AUTOPILOTS:
@@ -388,8 +394,9 @@ def _load_rates(table: dict, path) -> dict:
 def initial_param_values(cfg: SimConfig, defs: tuple[ParamDef, ...] = PX4_PARAM_DEFS) -> dict[str, float]:
     out = {}
     for d in defs:
-        if d.source == "derived":
-            v = cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
+        if d.source == "derived":  # the hover thrust, as the autopilot believes it
+            v = (cfg.vehicle.mass_kg * cfg.vehicle.g_m_s2 / cfg.vehicle.thrust_max_n
+                 * (1.0 + cfg.imperfections.hover_param_error))
         else:
             section, name = d.source.split(".")
             v = getattr(getattr(cfg, section), name)
