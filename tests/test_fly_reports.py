@@ -92,9 +92,15 @@ def test_an_attitude_flight_measures_the_attitude_it_sent(tmp_path):
     assert res.exit_code == 0, res.reason
     m, log = res.metrics, res.log
     assert m["chattering"] is None and m["sent"]["setpoint"] == "attitude"
-    # the law's desired attitude (NWU Euler angles): the quaternion sent is of the same angles in
-    # NED (theta and psi change sign, which total variation and RMS do not see)
-    desired = np.column_stack([log["phi_d"], log["theta_d"], log["psi_d"]])
-    tv, rms = tv_and_rms(log["t"], desired, 2.0)
+    # the attitude sent: the logged quaternion (FRD->NED) as ZYX Euler angles, computed here;
+    # it is the law's desired attitude led by its rate (quadlink.companion.setpoints), so it
+    # stays within a few hundredths of a radian of that
+    w, x, y, z = (log[f"sp_{i}"] for i in range(4))
+    sent = np.column_stack([np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                            np.arcsin(np.clip(2 * (w * y - z * x), -1, 1)),
+                            np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))])
+    desired = np.column_stack([log["phi_d"], -log["theta_d"], -log["psi_d"]])
+    assert np.max(np.abs(sent - desired)[log["t"] >= 2.0]) < 0.05
+    tv, rms = tv_and_rms(log["t"], sent, 2.0)
     assert m["sent"]["attitude_chatter_rad_s"] == pytest.approx(tv, rel=1e-6)
     assert m["sent"]["attitude_effort_rad"] == pytest.approx(rms, rel=1e-6)

@@ -45,7 +45,7 @@ from quadlink.companion.outcome import Outcome
 from quadlink.companion.predict import ClockOffset, RoundTrip, predicted_state
 from quadlink.companion.restore import restore_params
 from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, SetpointEncoder, ThrustScale,
-                                          TorqueScale, setup_loop)
+                                          TorqueScale, desired_euler_rates, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
 from quadlink.companion.trim import TrackIntegral
 from quadlink.companion.timing import LoopTiming, Scheduler, SpinTuner, fine_timer_slack, wait_until
@@ -434,7 +434,9 @@ class Flight:
         sent = None
         if cmd is not None:
             try:
-                sent = enc.encode(cmd, state_c.euler_rad)
+                # an attitude setpoint is led by the desired attitude's rate (setpoints.py)
+                rate_d = desired_euler_rates(self.ctrl, ref_law) if enc.attitude_lead_s else None
+                sent = enc.encode(cmd, state_c.euler_rad, rate_d)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1
                 if self.nonfinite_run == 0:

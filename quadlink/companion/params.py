@@ -44,8 +44,11 @@ class Parameters:
     def request_all(self, now: float) -> None:
         cfg = self.cfg
         takeoff_alt = getattr(self.profile, "takeoff_alt_param", None)  # written at take-off: restored
+        # the attitude loop's gains, which attitude setpoints are led over (with a default)
+        att_gains = self.profile.attitude_gain_params if cfg.setpoint == "attitude" else ()
         names = (self.profile.hover_thrust_param, self.profile.offboard_loss_param,
-                 *self.profile.config_params, *cfg.extra_params, *([takeoff_alt] if takeoff_alt else []))
+                 *self.profile.config_params, *cfg.extra_params, *([takeoff_alt] if takeoff_alt else []),
+                 *att_gains)
         for name in names:
             if name in self.values:
                 continue
@@ -54,7 +57,7 @@ class Parameters:
             # says so; either way a second silence is an answer)
             self.pending[name] = Pending(name, msg, now,
                                          attempts=cfg.param_attempts - 1 if name in OPTIONAL_PARAMS
-                                         or name == takeoff_alt else 1)
+                                         or name == takeoff_alt or name in att_gains else 1)
             self._emit(Send(msg))
 
     def on_text(self, text: str) -> None:

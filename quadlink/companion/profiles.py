@@ -94,6 +94,11 @@ class PX4Profile:
     # instead (it reads none of them: their meaning under offboard rates differs by version).
     rate_limit_params: tuple = ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX")
     config_params: tuple = ()  # read in preflight besides the hover-thrust and loss parameters
+    # The attitude loop's P gains [1/s] (mc_att_control: rate_sp = K e, and SET_ATTITUDE_TARGET's
+    # roll and pitch rates are dropped when it has an attitude): attitude setpoints are led
+    # by their rate over them (quadlink.companion.setpoints). Read with attitude setpoints.
+    attitude_gain_params: tuple = ("MC_ROLL_P", "MC_PITCH_P")
+    attitude_gain_default: float = 6.5  # PX4's MC_ROLL_P and MC_PITCH_P defaults
     # PX4 refuses OFFBOARD without a setpoint stream and leaves it (failsafe) when the stream
     # stops: stream before the request and until Hold is confirmed.
     offboard_needs_stream: bool = True
@@ -172,6 +177,10 @@ class ArduPilotProfile:
     thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
                              "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
     config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
+    # ArduCopter shapes its attitude input itself (ATC_INPUT_TC) and is not led here: its
+    # attitude setpoints go as the desired attitude (type_mask 7).
+    attitude_gain_params: tuple = ()
+    attitude_gain_default: float = math.nan
     # ArduCopter's own rate limits [deg/s, 0: none]; copter.parm leaves them at 0
     rate_limit_params: tuple = ("ATC_RATE_R_MAX", "ATC_RATE_P_MAX", "ATC_RATE_Y_MAX")
     offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT

@@ -7,8 +7,16 @@ Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
             F_max = m g / hover thrust (PX4 MPC_THR_HOVER, ArduPilot MOT_THST_HOVER; ArduPilot
             only once GUID_OPTIONS bit 3 makes thrust thrust, and times cos(tilt) when
             ATC_ANGLE_BOOST would divide it by that).
-  attitude  SET_ATTITUDE_TARGET, type_mask 7 (ignore body rates): the FRD->NED quaternion of the
-            desired attitude and the same T.
+  attitude  SET_ATTITUDE_TARGET: the FRD->NED quaternion of the desired attitude and the same
+            T. PX4 ignores the roll and pitch rates of an attitude setpoint (its receiver keeps
+            only the yaw rate, as yaw_sp_move_rate) and its attitude loop is a P on the
+            quaternion error, rate_sp = K e: sent plain (type_mask 7), the attitude lags the
+            desired one by its rate over K, and that lag is an error the law never sees
+            coming (absmc-ext's adaptive gain climbs on it until the loop oscillates). So for
+            an autopilot with such a loop (`attitude_lead_s`: 1/K per axis, PX4 MC_ROLL_P,
+            MC_PITCH_P) the desired attitude is led by its own body rate, q_d * exp(w_ff / K),
+            and the yaw rate goes as PX4's yaw feed-forward (type_mask 3): the P loop then
+            gives rate_sp = w_ff + K (q_d - q), the law's attitude layer.
   torque    SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] = FRD moments divided by
             (kp l w_max^2, kp l w_max^2, 2 cd w_max^2), controls[3] = T: the paper's full
             attitude laws in the companion. The bundled vehicle as PX4 only (PX4 ignores
@@ -33,6 +41,7 @@ from quadlink.companion.messages import Target
 SETPOINT_LEVELS = ("rates", "attitude", "torque")
 TYPEMASK_IGNORE_RATES = 0b0000_0111  # ATTITUDE_TARGET_TYPEMASK_BODY_{ROLL,PITCH,YAW}_RATE_IGNORE
 TYPEMASK_IGNORE_ATTITUDE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+TYPEMASK_IGNORE_ROLL_PITCH_RATES = 0b0000_0011  # the yaw rate is the attitude's feed-forward
 
 
 class NonFiniteSetpoint(ValueError):
@@ -75,7 +84,8 @@ class SetpointEncoder:
     """controllers.types.Command -> one MAVLink setpoint message, checking every float."""
 
     def __init__(self, level: str, target: Target, thrust: ThrustScale,
-                 torque: TorqueScale | None = None, clock_ms=None, cancel_angle_boost: bool = False):
+                 torque: TorqueScale | None = None, clock_ms=None, cancel_angle_boost: bool = False,
+                 attitude_lead_s: tuple[float, float] | None = None):
         if level not in SETPOINT_LEVELS:
             raise ValueError(f"unknown setpoint level {level!r}; valid: {', '.join(SETPOINT_LEVELS)}")
         if level == "torque" and torque is None:
@@ -93,10 +103,15 @@ class SetpointEncoder:
         # ArduCopter divides GUIDED thrust by cos(tilt of its attitude target) (ATC_ANGLE_BOOST):
         # multiplying by the same cosine sends the collective the controller meant.
         self.cancel_angle_boost = cancel_angle_boost
+        # Attitude setpoints: 1/K of the autopilot's roll and pitch attitude P [s], or None
+        # (the desired attitude is sent as it is, no feed-forward).
+        self.attitude_lead_s = attitude_lead_s
 
-    def encode(self, cmd: Command, euler_now_rad=None):
+    def encode(self, cmd: Command, euler_now_rad=None, euler_rate_d_rad_s=None):
         """Returns (message, values sent) or raises NonFiniteSetpoint. `euler_now_rad`: the
-        vehicle's attitude (NWU), the tilt an autopilot's angle boost sees under rate setpoints."""
+        vehicle's attitude (NWU), the tilt an autopilot's angle boost sees under rate setpoints.
+        `euler_rate_d_rad_s`: the rate of the desired attitude (NWU Euler rates: the law's
+        command filter and the reference's yaw rate), led by under attitude setpoints."""
         T = cmd.thrust_n / self.thrust.thrust_max_n
         _check((cmd.thrust_n, T), self.level + " thrust")
         if self.cancel_angle_boost:
@@ -117,11 +132,16 @@ class SetpointEncoder:
             return msg, (p, q, r, 0.0, T)
         if self.level == "attitude":
             _check(cmd.att_d_euler_rad, "attitude")
-            quat = frames.euler_to_quat(frames.euler_nwu_to_ned(cmd.att_d_euler_rad))
+            q = frames.euler_to_quat(cmd.att_d_euler_rad)
+            mask, yaw_rate_ned = TYPEMASK_IGNORE_RATES, 0.0
+            if self.attitude_lead_s is not None and euler_rate_d_rad_s is not None:
+                _check(euler_rate_d_rad_s, "attitude rate")
+                q = lead_attitude(q, cmd.att_d_euler_rad, euler_rate_d_rad_s, self.attitude_lead_s)
+                mask, yaw_rate_ned = TYPEMASK_IGNORE_ROLL_PITCH_RATES, -euler_rate_d_rad_s[2]
+            quat = frames.quat_nwu_to_ned(q)
             _check(quat, "attitude")
             msg = mavlink2.MAVLink_set_attitude_target_message(
-                self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_RATES, list(quat),
-                0.0, 0.0, 0.0, T)
+                self._ms(), ts.sysid, ts.compid, mask, list(quat), 0.0, 0.0, yaw_rate_ned, T)
             return msg, (*quat, T)
         _check(cmd.moment_b_nm, "torque")
         mx, my, mz = frames.flu_to_frd(cmd.moment_b_nm)
@@ -149,6 +169,35 @@ class SetpointEncoder:
 
     def _ms(self) -> int:
         return int(self._clock_ms()) & 0xFFFFFFFF
+
+
+def desired_euler_rates(controller, reference) -> tuple[float, float, float]:
+    """The rate of the attitude a controller last asked for (NWU Euler rates [rad/s]): its
+    command filter's roll and pitch rates (what att_d_euler_rad's roll and pitch come out of)
+    and the reference's yaw rate (its psi_d)."""
+    dphi, dth = controller.status.filter_rate_rad_s
+    return (dphi, dth, reference.yaw_rate_rad_s)
+
+
+def lead_attitude(q_d, euler_d, euler_rate_d, lead_s):
+    """q_d (FLU->NWU) turned on by its own roll/pitch body rate over K: a P attitude loop
+    rate_sp = K 2 imag(q_e) (PX4 AttitudeControl) about this target gives the desired rate
+    plus K times the error to q_d. The turn q_lead = (sqrt(1 - |v|^2 / 4), v / 2), v = w / K,
+    is about body x and y, so PX4's reduced attitude (tilt first) keeps it whole, and on q_d
+    its P gives w exactly. w is W(eta_d) eta_dot_d less its yaw-rate part, which the
+    autopilot's yaw feed-forward (about world z) adds itself, and less the small body-z part
+    of the pitch rate (-sin(phi) theta_dot: PX4 weighs yaw errors down, MC_YAW_WEIGHT)."""
+    phi = euler_d[0]
+    bx = 0.5 * euler_rate_d[0] * lead_s[0]
+    by = 0.5 * math.cos(phi) * euler_rate_d[1] * lead_s[1]
+    n2 = bx * bx + by * by
+    if n2 > 0.25:  # a turn beyond 60 deg (rates far past any limit): capped there
+        f = 0.5 / math.sqrt(n2)
+        bx, by, n2 = bx * f, by * f, 0.25
+    bw = math.sqrt(1.0 - n2)
+    aw, ax, ay, az = q_d
+    return (aw * bw - ax * bx - ay * by, aw * bx + ax * bw - az * by,
+            aw * by + ay * bw + az * bx, az * bw + ax * by - ay * bx)
 
 
 def _clip1(v: float) -> float:
@@ -204,8 +253,9 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"ATC_ANGLE_BOOST = {'1' if served else 'not served (ArduCopter default 1)'}: "
             f"{pr.name} divides the thrust by cos(tilt); the companion multiplies it by "
             f"cos(tilt) so that the collective is the controller's")
+    lead = attitude_lead(ms, say) if cfg.setpoint == "attitude" else None
     encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, thrust, torque, clock_ms=clock_ms,
-                              cancel_angle_boost=boost)
+                              cancel_angle_boost=boost, attitude_lead_s=lead)
     lim = ms.param("QL_SP_RATE_MAX")
     lim_src = "QL_SP_RATE_MAX"
     if lim is None or not lim > 0:
@@ -220,3 +270,23 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
     clock_msg = pr.clock_setpoint(ms.vehicle)
     stale_s = max(cfg.stale_periods / cfg.rate_hz, 0.025)
     return LoopSetup(encoder, thrust, loss_s, clock_msg, stale_s)
+
+
+def attitude_lead(mission, say) -> tuple[float, float] | None:
+    """1/K of the autopilot's roll and pitch attitude P (SetpointEncoder.attitude_lead_s), from
+    its parameters or its documented default; None for an autopilot that takes the rate
+    feed-forward some other way (the profile names no such gains)."""
+    pr = mission.profile
+    names = pr.attitude_gain_params
+    if not names:
+        return None
+    gains, srcs = [], []
+    for name in names:
+        k = mission.param(name)
+        ok = k is not None and math.isfinite(k) and k > 0
+        gains.append(k if ok else pr.attitude_gain_default)
+        srcs.append(f"{name} {gains[-1]:g}" + ("" if ok else f" ({pr.name}'s default: not served)"))
+    say(f"attitude setpoints led by their rate over the autopilot's attitude gain ({', '.join(srcs)}): "
+        f"{pr.name} drops an attitude setpoint's roll and pitch rates, so its P loop gets the "
+        f"feed-forward through the attitude")
+    return (1.0 / gains[0], 1.0 / gains[1])
