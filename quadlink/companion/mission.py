@@ -17,13 +17,13 @@ protocol in quadlink.companion.commands.
 """
 from __future__ import annotations
 
-import math
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadlink.companion.actions import (Finished, Notice, Send, SetpointMode, StartTrajectory,
                                         StopTrajectory)
 from quadlink.companion.commands import Commands
+from quadlink.companion.hold import HoldWhereBraked
 from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_id,
                                          param_request, param_set, position_target, result_name)
 from quadlink.companion.missionconfig import OPTIONAL_PARAMS, TELEMETRY_MAX_HZ, MissionConfig, ParamValue
@@ -68,8 +68,7 @@ class Mission:
         self.cmds = Commands(config.command_retry_s, config.command_attempts, self.tel, self._emit)
         self.watch = PreflightWatch(config, profile, vehicle, self._emit)
         self.hold_msg = None  # the position target a hold in offboard streams (hold_by_position_target)
-        self._hold_here = None  # None, "sent", "done": Hold's target moved to the rest point (hold_reposition)
-        self._hold_min_speed = None  # (the lowest sideways speed in the hold, when) [m/s, s]
+        self.hold_here = HoldWhereBraked(self)  # PX4: Hold's target moved to where it braked
         self._ground_since = None  # since when the autopilot has said ON_GROUND
         self._disarm_retry_t = None  # when to ask again after a refused disarm
         self._arm_retry_t = None  # when to ask again after a refused arm (within preflight's time)
@@ -444,7 +443,7 @@ class Mission:
         elif ph is P.HOLDING:
             hold = 0.5 if self.abort_outcome is not None else cfg.hold_s
             if self.profile.hold_reposition and self.hold_msg is None:
-                self._hold_where_braked(now)
+                self.hold_here.tick(now)
             if age >= hold:
                 self._go(now, "hold_done")
 
@@ -488,36 +487,6 @@ class Mission:
                              f"still armed {cfg.disarm_timeout_s:g} s after landing ({why or 'no disarm reported'}): "
                              f"disarm it from the ground station")
         return self._drain()
-
-    def _hold_where_braked(self, now: float) -> None:
-        """Once the vehicle has braked, move the autopilot's hold target to where it is
-        (PX4Profile.hold_reposition); a refusal leaves the autopilot's own hold."""
-        t, cmd = self.tel, mavlink2.MAV_CMD_DO_REPOSITION
-        if self._hold_here is None:
-            p = t.position
-            if p is None:
-                return
-            # Braked: slow enough, or no longer slowing (PX4 then flies on to its predicted
-            # point at 0.4-0.7 m/s in SITL, never as slow as hold_settled_m_s).
-            speed = math.hypot(p.vx, p.vy)
-            if self._hold_min_speed is None or speed < self._hold_min_speed[0] - 0.01:
-                self._hold_min_speed = (speed, now)
-            lowest, since = self._hold_min_speed
-            if speed > self.cfg.hold_settled_m_s and (now - since < self.cfg.hold_braked_s
-                                                     or speed > self.cfg.hold_braked_max_m_s):
-                return  # (moved while fast, PX4 passes the point and flies back: 0.59 m in SITL)
-            fresh = now - t.global_position_t <= self.cfg.telemetry_fresh_s
-            self._hold_here = "sent"
-            self.cmds.request(now, cmd, self.profile.hold_here(self.vehicle, t.global_position if fresh else None))
-            self._emit(Notice(f"hold: braked at ({p.x:.2f}, {p.y:.2f}) m NED, holding there "
-                              f"(DO_REPOSITION{'' if fresh else ' to the current position: no GLOBAL_POSITION_INT'})"))
-        elif self._hold_here == "sent":
-            ok, why = self.cmds.result(cmd)
-            if ok is not None:
-                self._hold_here = "done"
-            if ok is False:
-                self._emit(Notice(f"hold: moving the hold target to where the vehicle braked failed "
-                                  f"({why}): the autopilot's own hold goes on", "warn"))
 
     def _complete(self, now: float, event: str) -> None:
         if self.abort_outcome is not None:
