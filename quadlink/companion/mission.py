@@ -24,7 +24,7 @@ from quadlink.companion.actions import (Finished, Notice, Send, SetpointMode, St
                                         StopTrajectory)
 from quadlink.companion.commands import Commands
 from quadlink.companion.hold import HoldWhereBraked
-from quadlink.companion.messages import (Target, command_long, command_name, message_interval, param_id,
+from quadlink.companion.messages import (Target, command_long, command_name, message_interval,
                                          param_request, param_set, position_target, result_name)
 from quadlink.companion.missionconfig import OPTIONAL_PARAMS, TELEMETRY_MAX_HZ, MissionConfig, ParamValue
 from quadlink.companion.outcome import EXIT_CODES, EXIT_CONNECT_FAILED, EXIT_INTERNAL_ERROR, EXIT_USAGE, Outcome
@@ -261,9 +261,7 @@ class Mission:
         elif ph is P.TAKEOFF:
             # Heights from here are from where the vehicle armed, not the estimator's origin.
             self.tel.mark_takeoff_point()
-            for m in pr.takeoff_setup(v, cfg.takeoff_alt_m):
-                self.prm.written(param_id(m), m.param_value)
-                self._emit(Send(m))
+            # (PX4's MIS_TAKEOFF_ALT was confirmed in preflight: NAV_TAKEOFF climbs to it)
             self.cmds.request(now, mavlink2.MAV_CMD_NAV_TAKEOFF, pr.takeoff(v, cfg.takeoff_alt_m))
         elif ph is P.OFFBOARD_REQUEST:
             self.cmds.request(now, mavlink2.MAV_CMD_DO_SET_MODE, pr.set_offboard(v))
@@ -313,8 +311,9 @@ class Mission:
                     self._finish(now, "abort", Outcome.NOT_CONFIGURED, why)
                     return self._drain()
             why = prm.fix_failed()
-            if why is not None:
-                self._finish(now, "abort", Outcome.REFUSED, why)
+            failed = (True, why) if why is not None else prm.takeoff_alt_failed(now)
+            if failed is not None:  # a write the flight needs was refused or never confirmed
+                self._finish(now, "abort", Outcome.REFUSED if failed[0] else Outcome.ABORTED, failed[1])
                 return self._drain()
             if prm.lockstep_refused():
                 if self.lockstep:
@@ -334,7 +333,9 @@ class Mission:
                 if airborne and not t.ground_known:
                     self._emit(Notice("already flying and no HOME_POSITION: heights are from the "
                                       "estimator's origin", "warn"))
-                self._go(now, "ready_in_air" if airborne else "ready_on_ground")
+                # on the ground, PX4's take-off altitude is written and confirmed first
+                if airborne or prm.takeoff_alt_confirmed(now, cfg.takeoff_alt_m):
+                    self._go(now, "ready_in_air" if airborne else "ready_on_ground")
             elif age > cfg.preflight_timeout_s:
                 # Only the autopilot's own pre-arm checks left: it refuses to arm.
                 out = Outcome.ABORTED if problems else Outcome.REFUSED

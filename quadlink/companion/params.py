@@ -1,6 +1,6 @@
 """The parameters a flight depends on, read before anything is armed, and the few writes the
-companion makes (the lockstep rate; with `allow_param_write`, ArduPilot's GUID_OPTIONS bit 3),
-each confirmed by its echo and, for a fix, read back. `changed` keeps what the autopilot had
+companion makes (the lockstep rate; PX4's take-off altitude; with `allow_param_write`,
+ArduPilot's GUID_OPTIONS bit 3), each confirmed by its echo and, for a fix, read back. `changed` keeps what the autopilot had
 before, for quadlink.companion.restore at the end of the flight. Sans-I/O: fed PARAM_VALUE messages and
 `now`, it emits Send and Notice actions through `emit`."""
 from __future__ import annotations
@@ -28,6 +28,9 @@ class Parameters:
         # what this flight changed: name -> (the value before, the value written); restored at the end
         self.changed: dict[str, tuple[float | None, float]] = {}
         self.fix_stage = ""  # "set": waiting for the echo, "verify": for the read-back
+        # PX4's take-off altitude: [name, value wanted, stage] (stage "set": the echo awaited,
+        # "verify": the read-back, "ok", "refused": the autopilot reported another value)
+        self.takeoff: list | None = None
 
     def value(self, name: str) -> float | None:
         p = self.values.get(name)
@@ -57,7 +60,7 @@ class Parameters:
             # says so; either way a second silence is an answer)
             self.pending[name] = Pending(name, msg, now,
                                          attempts=cfg.param_attempts - 1 if name in OPTIONAL_PARAMS
-                                         or name == takeoff_alt or name in att_gains else 1)
+                                         or name in att_gains else 1)
             self._emit(Send(msg))
 
     def on_text(self, text: str) -> None:
@@ -75,6 +78,10 @@ class Parameters:
         if fix is not None and name == fix.name:
             self._on_fix_value(float(msg.param_value), now)
             return
+        tk = self.takeoff
+        if tk is not None and name == tk[0] and tk[2] in ("set", "verify"):
+            self._on_takeoff_value(float(msg.param_value))
+            return
         if self.lockstep_pending and name == LOCKSTEP_RATE:
             # The echo of our PARAM_SET; an unchanged value is a refusal: keep retrying it
             # (a late answer to an earlier read looks the same) until the attempts run out.
@@ -84,6 +91,65 @@ class Parameters:
                 self.pending.pop(name, None)
             return
         self.pending.pop(name, None)
+
+    def _on_takeoff_value(self, value: float) -> None:
+        """The echo of the take-off altitude write, or the answer to its read-back. Another
+        value while writing may be a late answer to the first read or a refusal: the write is
+        resent until the attempts run out; another value read back is the autopilot's."""
+        name, wanted, stage = self.takeoff
+        if abs(value - wanted) <= 1e-3:  # (float32 on the wire)
+            self.takeoff[2] = "ok"
+            self.pending.pop(name, None)
+            how = "its echo" if stage == "set" else "reading it back (its echo was lost)"
+            self._emit(Notice(f"{name} set to {wanted:g} and confirmed by {how}: the take-off climbs there"))
+        elif stage == "verify":
+            self.takeoff[2] = "refused"
+            self.pending.pop(name, None)
+
+    def takeoff_alt_confirmed(self, now: float, alt_m: float) -> bool:
+        """PX4 climbs to MIS_TAKEOFF_ALT on NAV_TAKEOFF (its own default otherwise: 2.5 m), so
+        before arming the autopilot must report `alt_m` there: written, the write resent until
+        its echo comes, and if none comes within the parameter timeout, read back. True once
+        it has reported alt_m (or has nothing to write); the first call starts the write."""
+        name = getattr(self.profile, "takeoff_alt_param", None)
+        if name is None:
+            return True
+        if self.takeoff is None:
+            cur = self.served().get(name)
+            if cur is not None and abs(cur - alt_m) <= 1e-3:
+                self.takeoff = [name, alt_m, "ok"]
+                return True
+            self.takeoff = [name, alt_m, "set"]
+            self.written(name, alt_m)  # put back at the end, confirmed or not
+            self.missing.discard(name)
+            msg = param_set(self.vehicle, name, alt_m)
+            self.pending[name] = Pending(name, msg, now)
+            self._emit(Send(msg))
+            return False
+        return self.takeoff[2] == "ok"
+
+    def takeoff_alt_failed(self, now: float) -> tuple[bool, str] | None:
+        """Why the take-off altitude cannot be confirmed, (whether the autopilot answered,
+        why), or None (confirmed, or still trying: a write never echoed is read back)."""
+        tk = self.takeoff
+        if tk is None or tk[2] == "ok":
+            return None
+        name, wanted, stage = tk
+        if stage != "refused" and name not in self.missing:
+            return None  # its attempts are not used up yet
+        if stage == "set":
+            tk[2] = "verify"
+            self.missing.discard(name)
+            msg = param_request(self.vehicle, name)
+            self.pending[name] = Pending(name, msg, now)
+            self._emit(Send(msg))
+            return None
+        got = self.value(name) if stage == "refused" else None
+        what = f"the autopilot reports {got:g}" if got is not None else "no echo and no answer to reading it back"
+        return (got is not None,
+                f"{name}={wanted:g} could not be confirmed before take-off ({what}): PX4 would climb to its "
+                f"own take-off altitude instead. Set it on the autopilot (param set {name} {wanted:g}) or "
+                f"fly with --takeoff-alt at the value it has, and check the link; not armed")
 
     def _on_fix_value(self, value: float, now: float) -> None:
         """The echo of our PARAM_SET, then the answer to the read-back. An unchanged echo is
@@ -149,8 +215,8 @@ class Parameters:
         return False
 
     def written(self, name: str, value: float) -> None:
-        """A parameter the flight wrote without asking (PX4's MIS_TAKEOFF_ALT): its value before
-        is restored at the end, when the autopilot had served one that differs."""
+        """A parameter the flight writes (PX4's MIS_TAKEOFF_ALT): its value before is restored
+        at the end, when the autopilot had served one that differs."""
         old = self.value(name) if name in self.served() else None
         if old is not None and abs(old - value) > 1e-6 and name not in self.changed:
             self.changed[name] = (old, value)
@@ -185,8 +251,13 @@ class Parameters:
 
     def problems(self) -> list[str]:
         out = []
-        if self.pending:
-            out.append("parameters not read yet: " + ", ".join(sorted(self.pending)))
+        tk = self.takeoff
+        writing = tk[0] if tk is not None and tk[2] in ("set", "verify") else None
+        reads = sorted(n for n in self.pending if n != writing)
+        if reads:
+            out.append("parameters not read yet: " + ", ".join(reads))
+        if writing:
+            out.append(f"take-off altitude {writing}={tk[1]:g} not confirmed yet")
         if self.lockstep_pending:
             out.append(f"lockstep rate {LOCKSTEP_RATE}={self.cfg.rate_hz:g} not confirmed")
         if self.fix is not None:

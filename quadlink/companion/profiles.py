@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.companion.messages import command_long, param_set, reposition
+from quadlink.companion.messages import command_long, reposition
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,7 @@ class PX4Profile:
     name: str = "PX4"
     hover_thrust_param: str = "MPC_THR_HOVER"
     offboard_loss_param: str = "COM_OF_LOSS_T"
+    # NAV_TAKEOFF climbs to it; written and confirmed in preflight (quadlink.companion.params)
     takeoff_alt_param: str = "MIS_TAKEOFF_ALT"
     thrust_semantics: str = "normalized collective thrust T in [0, 1], F = T * F_max"
 
@@ -76,10 +77,6 @@ class PX4Profile:
         if gp is None:
             return reposition(target, None, None, math.nan)
         return reposition(target, gp.lat, gp.lon, gp.alt * 1e-3)
-
-    def takeoff_setup(self, target, alt_m: float) -> list:
-        """Messages to send once before the takeoff command (PX4: the takeoff altitude)."""
-        return [param_set(target, self.takeoff_alt_param, alt_m)]
 
     def takeoff(self, target, alt_m: float):
         nan = math.nan
@@ -173,6 +170,7 @@ class ArduPilotProfile:
 
     name: str = "ArduPilot"
     hover_thrust_param: str = "MOT_THST_HOVER"
+    takeoff_alt_param: str | None = None  # NAV_TAKEOFF's param7 is the altitude
     offboard_loss_param: str = "GUID_TIMEOUT"
     thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
                              "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
@@ -239,9 +237,6 @@ class ArduPilotProfile:
 
     def arm(self, target, arm: bool):
         return command_long(target, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
-
-    def takeoff_setup(self, target, alt_m: float) -> list:
-        return []
 
     def takeoff(self, target, alt_m: float):
         return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_m)
