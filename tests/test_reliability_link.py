@@ -98,15 +98,23 @@ def test_lossy_delayed_link_still_tracks(tmp_path):
 def test_a_short_lossy_delayed_flight_completes_with_latency_compensation(tmp_path):
     """The default run's check of docs/reliability.md's claim "20 % loss + 20 ms +- 10 ms delay
     each way: completed, with latency compensation" (the soak above flies it for 12 s). A 6 s
-    trajectory; low take-off and a faster landing (the vehicle's MIS_TAKEOFF_ALT and
-    MPC_LAND_SPEED) keep it near 15 s of wall time. Measured over eighteen runs (fault seeds 1-5,
-    take-off 0.5-1.5 m, five beside other flights at a load average of ~5): steady RMS (t >= 3 s) 63-98 mm, steady max 82-110 mm,
-    prediction horizon p50 47-58 ms, 21-22 % of each direction dropped. Without the
-    compensation this flight oscillates and flips (1.9 m). Bounds: 1.5x the worst."""
-    conf = sim_config_file(tmp_path, takeoff_alt_m=0.5, land_speed_m_s=1.2)
+    trajectory; a low take-off (0.5 m) and a faster landing (the vehicle's MPC_LAND_SPEED) keep
+    it near 15 s of wall time. Measured over eighteen runs (fault seeds 1-5, take-off 0.5-1.5 m,
+    five beside other flights at a load average of ~5): steady RMS (t >= 3 s) 63-98 mm, steady
+    max 82-110 mm, prediction horizon p50 47-58 ms, 21-22 % of each direction dropped. Without
+    the compensation this flight oscillates and flips (1.9 m). Bounds: 1.5x the worst.
+
+    The take-off altitude is the companion's (MIS_TAKEOFF_ALT written and confirmed before
+    arming), not the vehicle's own 2.5 m: the trajectory starts within 0.2 m of 0.5 m (fault
+    seeds 1-6: 0.41-0.49 m, where the take-off handed over at 0.9 of it and the lossy
+    priming sagged). Before that write was confirmed, fault seeds 2, 4 and 6 lost it and
+    started at 2.42-2.46 m; this test flies seed 2."""
+    conf = sim_config_file(tmp_path, land_speed_m_s=1.2)
     res, cfg, stats = relayed_flight(tmp_path, "short", FaultSpec(loss=0.2, delay_ms=20.0, jitter_ms=10.0),
-                                     duration_s=6.0, config=conf, takeoff_alt_m=0.5)
+                                     duration_s=6.0, config=conf, takeoff_alt_m=0.5, seed=2)
     assert res.outcome is Outcome.COMPLETED, res.reason
+    assert abs(res.log["z"][0] - 0.5) < 0.2, res.log["z"][0]  # (the vehicle's origin is on the ground)
+    assert any(text.startswith("MIS_TAKEOFF_ALT set to 0.5 and confirmed") for _, _, text in res.events)
     for d in (stats.to_vehicle, stats.to_companion):
         assert 0.15 < d.dropped / d.received < 0.25, (d.dropped, d.received)
     m, loop = res.metrics, res.loop
