@@ -26,7 +26,8 @@ from controllers.types import Command, Diagnostics  # noqa: E402
 from quadlink.base import frames  # noqa: E402
 from quadlink.companion.messages import Target  # noqa: E402
 from quadlink.companion.offboard import fly  # noqa: E402
-from quadlink.companion.setpoints import SetpointEncoder, ThrustScale  # noqa: E402
+from quadlink.companion.profiles import ARDUPILOT, PX4  # noqa: E402
+from quadlink.companion.setpoints import SetpointEncoder, ThrustScale, attitude_lead  # noqa: E402
 from sim_bridge import inner  # noqa: E402
 from sim_bridge.server import SimVehicle  # noqa: E402
 from sim_bridge.vehicle_config import load_sim_config  # noqa: E402
@@ -78,6 +79,24 @@ def test_without_a_lead_the_attitude_goes_bare_and_the_rates_are_ignored():
                         euler_rate_d_rad_s=(0.5, 0.5, 0.5))
     assert msg.type_mask == 7
     assert frames.quat_to_euler(tuple(msg.q)) == pytest.approx((0.1, 0.2, -0.3), abs=1e-9)
+
+
+class _Params:
+    def __init__(self, profile, served):
+        self.profile, self.served = profile, served
+
+    def param(self, name):
+        return self.served.get(name)
+
+
+def test_the_lead_comes_from_the_autopilots_gains_or_its_default_and_arducopter_gets_a_warning():
+    said = []
+    say = lambda text, level="info": said.append((level, text))  # noqa: E731
+    assert attitude_lead(_Params(PX4, {"MC_ROLL_P": 5.0, "MC_PITCH_P": 8.0}), say) == (0.2, 0.125)
+    assert attitude_lead(_Params(PX4, {}), say) == (1 / K_PX4, 1 / K_PX4)
+    assert "PX4's default: not served" in said[-1][1]
+    assert attitude_lead(_Params(ARDUPILOT, {}), say) is None
+    assert said[-1][0] == "warn" and "prefer --setpoint rates" in said[-1][1]
 
 
 def _amplitude(t, v, t0, t1):

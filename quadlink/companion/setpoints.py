@@ -279,6 +279,10 @@ def attitude_lead(mission, say) -> tuple[float, float] | None:
     pr = mission.profile
     names = pr.attitude_gain_params
     if not names:
+        say(f"attitude setpoints to {pr.name} go without their rate (type_mask 7): its attitude then "
+            f"lags the law's, and on the bundled vehicle absmc-ext's adaptive gain climbs on that lag into "
+            f"a growing roll oscillation (51 mm nominal against 0.37 mm with rates); prefer --setpoint rates",
+            "warn")
         return None
     gains, srcs = [], []
     for name in names:
