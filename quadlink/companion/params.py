@@ -1,6 +1,7 @@
 """The parameters a flight depends on, read before anything is armed, and the few writes the
 companion makes (the lockstep rate; PX4's take-off altitude; with `allow_param_write`,
-ArduPilot's GUID_OPTIONS bit 3), each confirmed by its echo and, for a fix, read back. `changed` keeps what the autopilot had
+ArduPilot's GUID_OPTIONS bit 3), each confirmed by its echo and, for the take-off altitude and
+a fix, read back. `changed` keeps what the autopilot had
 before, for quadlink.companion.restore at the end of the flight. Sans-I/O: fed PARAM_VALUE messages and
 `now`, it emits Send and Notice actions through `emit`."""
 from __future__ import annotations
@@ -46,7 +47,7 @@ class Parameters:
 
     def request_all(self, now: float) -> None:
         cfg = self.cfg
-        takeoff_alt = getattr(self.profile, "takeoff_alt_param", None)  # written at take-off: restored
+        takeoff_alt = getattr(self.profile, "takeoff_alt_param", None)  # written before arming: restored
         # the attitude loop's gains, which attitude setpoints are led over (with a default)
         att_gains = self.profile.attitude_gain_params if cfg.setpoint == "attitude" else ()
         names = (self.profile.hover_thrust_param, self.profile.offboard_loss_param,

@@ -14,9 +14,10 @@ Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
             desired one by its rate over K, and that lag is an error the law never sees
             coming (absmc-ext's adaptive gain climbs on it until the loop oscillates). So for
             an autopilot with such a loop (`attitude_lead_s`: 1/K per axis, PX4 MC_ROLL_P,
-            MC_PITCH_P) the desired attitude is led by its own body rate, q_d * exp(w_ff / K),
-            and the yaw rate goes as PX4's yaw feed-forward (type_mask 3): the P loop then
-            gives rate_sp = w_ff + K (q_d - q), the law's attitude layer.
+            MC_PITCH_P) the desired attitude is led by its own body rate w_ff, turned by
+            (sqrt(1 - |v|^2 / 4), v / 2) with v = w_ff / K, and the yaw rate goes as PX4's yaw
+            feed-forward (type_mask 3): the P loop then gives rate_sp = w_ff + K (q_d - q), the
+            law's attitude layer (lead_attitude).
   torque    SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] = FRD moments divided by
             (kp l w_max^2, kp l w_max^2, 2 cd w_max^2), controls[3] = T: the paper's full
             attitude laws in the companion. The bundled vehicle as PX4 only (PX4 ignores
@@ -274,8 +275,8 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
 
 def attitude_lead(mission, say) -> tuple[float, float] | None:
     """1/K of the autopilot's roll and pitch attitude P (SetpointEncoder.attitude_lead_s), from
-    its parameters or its documented default; None for an autopilot that takes the rate
-    feed-forward some other way (the profile names no such gains)."""
+    its parameters or its documented default; None, with a warning, for an autopilot whose
+    profile names no such gains (ArduPilot: its setpoints go without their rate)."""
     pr = mission.profile
     names = pr.attitude_gain_params
     if not names:
