@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from quadlink.companion.messages import command_long, param_set, reposition
+from quadlink.companion.messages import command_long, reposition
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,7 @@ class PX4Profile:
     name: str = "PX4"
     hover_thrust_param: str = "MPC_THR_HOVER"
     offboard_loss_param: str = "COM_OF_LOSS_T"
+    # NAV_TAKEOFF climbs to it; written and confirmed in preflight (quadlink.companion.params)
     takeoff_alt_param: str = "MIS_TAKEOFF_ALT"
     thrust_semantics: str = "normalized collective thrust T in [0, 1], F = T * F_max"
 
@@ -77,10 +78,6 @@ class PX4Profile:
             return reposition(target, None, None, math.nan)
         return reposition(target, gp.lat, gp.lon, gp.alt * 1e-3)
 
-    def takeoff_setup(self, target, alt_m: float) -> list:
-        """Messages to send once before the takeoff command (PX4: the takeoff altitude)."""
-        return [param_set(target, self.takeoff_alt_param, alt_m)]
-
     def takeoff(self, target, alt_m: float):
         nan = math.nan
         return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, nan, nan, nan, nan)
@@ -94,6 +91,11 @@ class PX4Profile:
     # instead (it reads none of them: their meaning under offboard rates differs by version).
     rate_limit_params: tuple = ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX")
     config_params: tuple = ()  # read in preflight besides the hover-thrust and loss parameters
+    # The attitude loop's P gains [1/s] (mc_att_control: rate_sp = K e, and SET_ATTITUDE_TARGET's
+    # roll and pitch rates are dropped when it has an attitude): attitude setpoints are led
+    # by their rate over them (quadlink.companion.setpoints). Read with attitude setpoints.
+    attitude_gain_params: tuple = ("MC_ROLL_P", "MC_PITCH_P")
+    attitude_gain_default: float = 6.5  # PX4's MC_ROLL_P and MC_PITCH_P defaults
     # PX4 refuses OFFBOARD without a setpoint stream and leaves it (failsafe) when the stream
     # stops: stream before the request and until Hold is confirmed.
     offboard_needs_stream: bool = True
@@ -168,10 +170,15 @@ class ArduPilotProfile:
 
     name: str = "ArduPilot"
     hover_thrust_param: str = "MOT_THST_HOVER"
+    takeoff_alt_param: str | None = None  # NAV_TAKEOFF's param7 is the altitude
     offboard_loss_param: str = "GUID_TIMEOUT"
     thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
                              "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
     config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
+    # ArduCopter shapes its attitude input itself (ATC_INPUT_TC) and is not led here: its
+    # attitude setpoints go as the desired attitude (type_mask 7).
+    attitude_gain_params: tuple = ()
+    attitude_gain_default: float = math.nan
     # ArduCopter's own rate limits [deg/s, 0: none]; copter.parm leaves them at 0
     rate_limit_params: tuple = ("ATC_RATE_R_MAX", "ATC_RATE_P_MAX", "ATC_RATE_Y_MAX")
     offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT
@@ -230,9 +237,6 @@ class ArduPilotProfile:
 
     def arm(self, target, arm: bool):
         return command_long(target, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
-
-    def takeoff_setup(self, target, alt_m: float) -> list:
-        return []
 
     def takeoff(self, target, alt_m: float):
         return command_long(target, mavlink2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_m)
