@@ -15,7 +15,8 @@ import controllers
 from controllers.types import Reference
 from quadlink.base.trajectories import (Circle, FigureEight, Helix, Hover, SmoothStep, anchored,
                                         make_trajectory)
-from quadlink.offline.engine import noise_stream
+from quadlink.offline import noise_kernel
+from quadlink.offline.engine import noise_setup
 from quadlink.offline.results import LOG_FIELDS
 from quadlink.offline.scenarios import load_scenario
 from quadlink.offline.simulate import simulate
@@ -173,10 +174,11 @@ def test_progress_is_reported_about_once_a_simulated_second():
     assert len(seen) == 5 and seen == sorted(seen) and seen[-1] == res.log["t"][-1]
 
 
-def test_noise_stream_is_measurement_noises_draws():
+def test_compiled_noise_is_measurement_noises_draws():
     spec = NoiseSpec(0.005, 0.02, 0.003, 0.0, seed=7)  # rates unnoised: 9 draws a tick
     noise = MeasurementNoise(spec)
-    sig, z = noise_stream(spec, 9 * 50)
+    sig, st = noise_setup(spec)
+    z = [noise_kernel.gauss(st) for _ in range(9 * 50)]
     x = (0.0,) * 12
     k = 0
     for _ in range(50):

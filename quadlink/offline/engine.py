@@ -15,12 +15,11 @@ The sweep calls `fly` per flight; `simulate` calls it by default.
 from __future__ import annotations
 
 import math
-import random
 import sys
 import time
 
 import numpy as np
-from numba import literally, njit, types
+from numba import njit
 
 import controllers
 from controllers import jit
@@ -32,6 +31,8 @@ from controllers.pid import PID, pid_law
 from sim_bridge import kernel as SK
 from sim_bridge.disturbances import compile_disturbance
 
+from quadlink.offline import metrics_kernel as MK
+from quadlink.offline import noise_kernel as NK
 from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
 from quadlink.offline.results import SimResult, finish
 
@@ -73,26 +74,16 @@ def _law(law, inp, dt, g, mem, out):
 
 
 @njit(cache=True)
-def _gauss_pairs(u, z):
-    """CPython's random.gauss (Box-Muller on two random() draws, the second value kept for
-    the next call) on a stream of uniforms u: z[2j], z[2j + 1] from u[2j], u[2j + 1]."""
-    two_pi = 2.0 * math.pi
-    for j in range(u.shape[0] // 2):
-        x2pi = u[2 * j] * two_pi
-        g2rad = math.sqrt(-2.0 * math.log(1.0 - u[2 * j + 1]))
-        z[2 * j] = math.cos(x2pi) * g2rad
-        z[2 * j + 1] = math.sin(x2pi) * g2rad
-
-
-@njit(cache=True)
 def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, traj, table, sig,
-         z, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, log):
+         nst, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, out, log, clog):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
-    flight's progress is in run, ps, mem and log. Compiled once per law (`law` is taken as a
-    constant): a command compiles only the law it flies."""
-    literally(law)
+    flight's progress is in run, ps, mem, nst (the noise generator) and the log. The log is
+    either `log` (N_LOG fields x control ticks: every field, for simulate) or, when `log` has
+    no columns, `clog` (control ticks x metrics_kernel.N_CLOG: what the metrics need, for
+    the sweep's batches). `out` holds the last command afterwards. The law is an argument,
+    not a constant: one compiled function flies all of them (one cached unit to load)."""
     inp = np.zeros(CK.N_INP)
-    out = np.zeros(CK.NOUT)
+    full = log.shape[1] > 0
     d = np.zeros(SK.N_D)
     xo = np.zeros(SK.N_WORK)
     has_dist = parts.shape[0] > 0
@@ -116,7 +107,7 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
             if noisy:
                 for i in range(12):
                     if sig[i] != 0.0:
-                        inp[i] = inp[i] + (0.0 + z[nz] * sig[i])
+                        inp[i] = inp[i] + (0.0 + NK.gauss(nst) * sig[i])
                         nz += 1
             reference(traj, table, rows, t, inp)
             code = _law(law, inp, dt_ctrl, g, mem, out)
@@ -124,24 +115,35 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
                 run[R_STOP] = STOP_RAISE
                 break
             SK.set_command(ps, P, out[CK.O_U1], out[CK.O_U2], out[CK.O_U3], out[CK.O_U4])
-            n = rows  # the log is column-major: each field a contiguous array
-            log[L_T, n] = t
-            for i in range(12):
-                log[L_X + i, n] = ps[i]
-            for i in range(3):
-                log[L_REF + i, n] = inp[CK.I_REF + i]
-            log[L_YAW, n] = inp[CK.I_REF + 9]
-            for i in range(4):
-                log[L_U + i, n] = out[CK.O_U1 + i]
-            for i in range(3):
-                log[L_ATT + i, n] = out[CK.O_PHID + i]
-                log[L_RATE + i, n] = out[CK.O_P + i]
-            for i in range(6):
-                log[L_C1 + i, n] = out[CK.O_C1 + i]
-                log[L_RHO + i, n] = out[CK.O_RHO + i]
-            log[L_SAT, n] = out[CK.O_SAT]
-            for i in range(6):
-                log[L_BIAS + i, n] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
+            n = rows
+            if full:  # column-major: each field a contiguous array
+                log[L_T, n] = t
+                for i in range(12):
+                    log[L_X + i, n] = ps[i]
+                for i in range(3):
+                    log[L_REF + i, n] = inp[CK.I_REF + i]
+                log[L_YAW, n] = inp[CK.I_REF + 9]
+                for i in range(4):
+                    log[L_U + i, n] = out[CK.O_U1 + i]
+                for i in range(3):
+                    log[L_ATT + i, n] = out[CK.O_PHID + i]
+                    log[L_RATE + i, n] = out[CK.O_P + i]
+                for i in range(6):
+                    log[L_C1 + i, n] = out[CK.O_C1 + i]
+                    log[L_RHO + i, n] = out[CK.O_RHO + i]
+                log[L_SAT, n] = out[CK.O_SAT]
+                for i in range(6):
+                    log[L_BIAS + i, n] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
+            else:  # the error as results.log_from_columns computes it
+                ex = ps[0] - inp[CK.I_REF]
+                ey = ps[1] - inp[CK.I_REF + 1]
+                ez = ps[2] - inp[CK.I_REF + 2]
+                clog[n, MK.C_T] = t
+                clog[n, MK.C_ERR] = math.sqrt(ex * ex + ey * ey + ez * ez)
+                for i in range(3):
+                    clog[n, MK.C_M + i] = out[CK.O_U2 + i]
+                clog[n, MK.C_THR] = out[CK.O_U1]
+                clog[n, MK.C_SAT] = out[CK.O_SAT]
             rows += 1
         if has_dist:
             t = ps[SK.S_T]
@@ -176,20 +178,14 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
     run[R_NOISE] = nz
 
 
-def noise_stream(spec, n_draws: int):
-    """(sigmas[12] or empty, z[n_draws]): the standard normals MeasurementNoise would draw, in
-    order (CPython's Mersenne Twister state carried into numpy's, then Box-Muller compiled)."""
+def noise_setup(spec):
+    """(sigmas[12] or empty, the noise generator's state): the draws of MeasurementNoise(spec),
+    made as the flight goes (quadlink.offline.noise_kernel)."""
     if spec.is_zero:
-        return np.zeros(0), np.zeros(0)
+        return np.zeros(0), np.zeros(NK.N_STATE)
     s = spec
     sig = np.array((s.pos_m,) * 3 + (s.vel_m_s,) * 3 + (s.angle_rad,) * 3 + (s.rate_rad_s,) * 3)
-    st = random.Random(spec.seed).getstate()[1]
-    rs = np.random.RandomState()
-    rs.set_state(("MT19937", np.array(st[:624], dtype=np.uint32), st[624]))
-    n_pairs = (n_draws + 1) // 2
-    z = np.zeros(2 * n_pairs)
-    _gauss_pairs(rs.random_sample(2 * n_pairs), z)
-    return sig, z
+    return sig, NK.initial_state(spec.seed)
 
 
 def control_times(n_steps: int, every: int, dt_s: float, t0_s: float = 0.0) -> list:
@@ -205,21 +201,21 @@ def control_times(n_steps: int, every: int, dt_s: float, t0_s: float = 0.0) -> l
 _ENTRIES: dict = {}
 
 
-def _run(fn, args) -> None:
-    """fn(*args) through the machine code of this law's specialisation. The first flight of a
-    law in a process goes through numba's dispatcher, which loads it from the cache or
-    compiles it (announced: controllers.kernel.announce_compile); later flights call its entry
-    point directly (the dispatcher would type the arguments again, about 0.4 s a call, before
-    finding the constant-law variant)."""
-    law = args[0]
-    entry = _ENTRIES.get(law)
+def call_compiled(fn, args, what: str = "quadlink: the flight engine") -> None:
+    """fn(*args) through its machine code. The first call in a process goes through numba's
+    dispatcher, which loads it from the cache or compiles it (announced:
+    controllers.kernel.announce_compile); later calls go to its entry point directly (the
+    dispatcher types every argument again on each call)."""
+    entry = _ENTRIES.get(fn)
     if entry is not None:
         entry(*args)
         return
-    CK.announce_compile("quadlink: the flight engine", fn, fn, *args)
-    for sig in fn.signatures:
-        if isinstance(sig[0], types.IntegerLiteral) and sig[0].literal_value == law:
-            _ENTRIES[law] = fn.overloads[sig].entry_point
+    CK.announce_compile(what, fn, fn, *args)
+    if len(fn.signatures) == 1:  # (with other argument types: through the dispatcher)
+        _ENTRIES[fn] = fn.overloads[fn.signatures[0]].entry_point
+
+
+_NO_CLOG = np.zeros((0, MK.N_CLOG))
 
 
 class Flight:
@@ -261,16 +257,18 @@ class Flight:
             self.table = sample_table(traj, control_times(self.n_steps, self.every, self.dt))
         else:
             self.table = np.zeros((1, 12))
-        self.sig, self.z = noise_stream(scn.noise, n_ctrl * 12)
+        self.sig, self.nst = noise_setup(scn.noise)
         self.run = np.zeros(4)
         self.ring = np.zeros((self.delay + 1, 12))
+        self.out = np.zeros(CK.NOUT)
         self.log = np.zeros((N_LOG, n_ctrl))
 
     def advance(self, k_end: int) -> None:
-        _run(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
-                    self.terms, *self.wind, self.t0_dist, self.traj, self.table, self.sig, self.z,
-                    self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
-                    min(k_end, self.n_steps), self.run, self.ring, self.log))
+        call_compiled(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
+                             self.terms, *self.wind, self.t0_dist, self.traj, self.table, self.sig,
+                             self.nst, self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
+                             min(k_end, self.n_steps), self.run, self.ring, self.out, self.log,
+                             _NO_CLOG))
 
     @property
     def done(self) -> bool:
