@@ -49,7 +49,7 @@ class ControllerBase:
     _call = None  # the law's compiled Python entry (CALL_SIGNATURE) -> the command as tuples
     _law_mem = 0  # the law's own memory, after the common block
 
-    def __init__(self, model: ModelParams, gains=None):
+    def __init__(self, model: ModelParams, gains=None, *, entry: bool = True):
         if not isinstance(model, ModelParams):
             raise TypeError(f"model must be a controllers.params.ModelParams, not {type(model).__name__}")
         gains = self._gains_cls() if gains is None else gains
@@ -67,7 +67,9 @@ class ControllerBase:
         self._g = self._buf[:self._n_g]
         self._mem = self._buf[self._n_g:n]
         self._last: Command | None = None
-        self._entry = prepare(self._call)  # now, not in the middle of a flight
+        # now, not in the middle of a flight; entry=False: for a compiled caller that flies
+        # the law itself (the offline engine), loaded only if update() is ever called
+        self._entry = prepare(self._call) if entry else None
         self.set_gains(gains)
         self._reset_law()
 
@@ -118,6 +120,8 @@ class ControllerBase:
         """One control step: state and reference at this instant, dt [s] since the last."""
         r = reference
         entry = self._entry
+        if entry is None:
+            entry = self._entry = prepare(self._call)
         try:
             res = entry(state.pos_w_m, state.vel_w_m_s, state.euler_rad, state.euler_rate_rad_s,
                         r.pos_w_m, r.vel_w_m_s, r.acc_w_m_s2, r.yaw_rad, r.yaw_rate_rad_s,

@@ -223,7 +223,7 @@ class Flight:
     overrides simulate() takes (see there)."""
 
     def __init__(self, ctrl, scn, *, duration_s: float, control_rate_hz: float | None = None,
-                 x0=None, trajectory=None, disturbance_t0_s: float = 0.0):
+                 x0=None, trajectory=None, disturbance_t0_s: float = 0.0, keep_log: bool = True):
         tm = scn.timing
         self.dt = 1.0 / tm.physics_rate_hz
         rate = tm.control_rate_hz if control_rate_hz is None else float(control_rate_hz)
@@ -231,6 +231,7 @@ class Flight:
         self.dt_ctrl = self.every * self.dt
         self.delay = round(tm.control_delay_s / self.dt)
         self.n_steps = round(duration_s / self.dt)
+        self.steady_from_s = tm.steady_from_s
         self.law = law_of(ctrl)
         self.g, self.mem = ctrl.arrays
         self.vehicle = scn.true_vehicle
@@ -250,7 +251,7 @@ class Flight:
             raise TypeError("the compiled engine flies sim_bridge.disturbances wind models only; use engine='python'")
         self.t0_dist = float(disturbance_t0_s)
         traj = scn.trajectory if trajectory is None else trajectory
-        n_ctrl = (self.n_steps + self.every - 1) // self.every
+        self.n_ctrl = n_ctrl = (self.n_steps + self.every - 1) // self.every
         self.traj = compile_trajectory(traj)
         if self.traj is None:
             self.traj = table_trajectory()
@@ -261,7 +262,7 @@ class Flight:
         self.run = np.zeros(4)
         self.ring = np.zeros((self.delay + 1, 12))
         self.out = np.zeros(CK.NOUT)
-        self.log = np.zeros((N_LOG, n_ctrl))
+        self.log = np.zeros((N_LOG, n_ctrl if keep_log else 0))  # (no log: a batch's flight)
 
     def advance(self, k_end: int) -> None:
         call_compiled(_fly, (self.law, self.g, self.mem, self.P, self.ps, self.parts, self.idx,
@@ -298,7 +299,8 @@ def fly(controller_name: str, scn, *, duration_s: float | None = None, switch: s
     duration = tm.duration_s if duration_s is None else float(duration_s)
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration must be a positive number of seconds, not {duration_s!r}")
-    ctrl = controller or build_controller(controller_name, scn.model, switch=switch, path=gains_path)
+    ctrl = controller or build_controller(controller_name, scn.model, switch=switch, path=gains_path,
+                                         entry=False)
     f = Flight(ctrl, scn, duration_s=duration, control_rate_hz=control_rate_hz, x0=x0,
                trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
     if progress is None:

@@ -62,7 +62,7 @@ def fly(spec: SweepSpec, flight_id: int, controller: str):
     kw = {}  # only what the flight changes, so that any engine with simulate()'s API flies it
     if flight.x0 is not None:
         kw["x0"] = flight.x0
-    ctrl = controller_for(flight, controller)
+    ctrl = controller_for(flight, controller, entry=False)  # the engine flies its arrays
     if ctrl is not None:
         kw["controller"] = ctrl
     return flight, _simulate(controller, flight.scenario, **kw)
@@ -72,36 +72,46 @@ def _num(v) -> float:
     return math.nan if v is None else float(v)
 
 
+def metrics_of(res):
+    """The FlightMetrics of a flight flown alone (SimResult): what its sweep row takes."""
+    from quadlink.offline.batch import FlightMetrics
+    m, log = res.metrics, res.log
+    sat = log.get("saturated")
+    est = m.get("estimates") or {}
+    return FlightMetrics(
+        _num(m["steady_rms_error_m"]), _num(m["steady_max_error_m"]), _num(m["rms_error_m"]),
+        bool(m["diverged"]), float(sat.mean()) if sat is not None and len(sat) else math.nan,
+        _num(m["chattering"]), _num(m["effort"]), _num(m["thrust_rms_n"]), _num(m["duration_s"]),
+        est.get("c1_hat"), est.get("rho"), m.get("crash"))
+
+
 def row_from(spec: SweepSpec, flight, controller: str, res=None, error: str | None = None) -> dict:
-    """One Parquet row: the flight, its sampled values and the flight's metrics."""
+    """One Parquet row: the flight, its sampled values and the flight's metrics (`res`: a
+    SimResult, or the FlightMetrics of a batch)."""
     row = {"flight_id": flight.flight_id, "controller": controller, "sweep_seed": spec.seed,
            "flight_seed": flight.flight_seed, **flight.values}
     if res is None:  # the flight raised: a row that says so, not a dead sweep
         row.update({name: math.nan for name, _ in storage.METRIC_COLUMNS})
         row.update(diverged=True, crashed=False, crash=None, error=error)
         return row
-    m, log = res.metrics, res.log
-    sat = log.get("saturated")
-    est = m.get("estimates") or {}
+    fm = metrics_of(res) if hasattr(res, "log") else res
     row.update({
-        "steady_rms_error_m": _num(m["steady_rms_error_m"]),
-        "steady_max_error_m": _num(m["steady_max_error_m"]),
-        "rms_error_m": _num(m["rms_error_m"]),
-        "diverged": bool(m["diverged"]), "crashed": m.get("crash") is not None,
-        "crash": m.get("crash"), "error": None,
-        "saturation_fraction": float(sat.mean()) if sat is not None and len(sat) else math.nan,
-        "chattering": _num(m["chattering"]), "effort": _num(m["effort"]),
-        "thrust_rms_n": _num(m["thrust_rms_n"]), "flown_s": _num(m["duration_s"]),
+        "steady_rms_error_m": fm.steady_rms_error_m, "steady_max_error_m": fm.steady_max_error_m,
+        "rms_error_m": fm.rms_error_m, "diverged": fm.diverged, "crashed": fm.crash is not None,
+        "crash": fm.crash, "error": None, "saturation_fraction": fm.saturation_fraction,
+        "chattering": fm.chattering, "effort": fm.effort, "thrust_rms_n": fm.thrust_rms_n,
+        "flown_s": fm.flown_s,
     })
-    for key in ("c1_hat", "rho"):
-        vals = est.get(key) or [math.nan] * 6
+    for key, vals in (("c1_hat", fm.c1_hat), ("rho", fm.rho)):
+        vals = vals or [math.nan] * 6
         row.update({f"{key}_{a}": float(v) for a, v in zip(storage.AXES, vals)})
     return row
 
 
 def fly_one(spec: SweepSpec, flight_id: int, controller: str) -> dict:
-    """The row of one flight by one controller. A flight that raises is a row with `error`
-    set (and diverged), so one bad corner of the space cannot stop a sweep of thousands."""
+    """The row of one flight by one controller, flown alone. A flight that raises is a row
+    with `error` set (and diverged), so one bad corner of the space cannot stop a sweep of
+    thousands."""
     try:
         flight, res = fly(spec, flight_id, controller)
     except Exception as e:  # noqa: BLE001 - recorded in the row, counted in the summary
@@ -112,11 +122,41 @@ def fly_one(spec: SweepSpec, flight_id: int, controller: str) -> dict:
     return row_from(spec, flight, controller, res)
 
 
+def fly_task(spec: SweepSpec, flight_ids) -> list[dict]:
+    """The rows of every controller of the sweep on each flight (flight by flight, controller
+    by controller), flown as one batch: one compiled call for them all. A flight the batch
+    cannot take (the compiled engine does not know its trajectory or disturbance, or building
+    it raised) is flown alone by fly_one, which makes its rows (or its error rows) as always."""
+    from quadlink.base.gains import build_controller
+    from quadlink.offline.batch import fly_batch, vehicle_flight
+    base = _base(spec)
+    batched, vehicles, ctrls = {}, [], []
+    for i in flight_ids:
+        try:
+            flight = make_flight(spec, base, i)
+            row = [controller_for(flight, c, entry=False)
+                   or build_controller(c, flight.scenario.model, entry=False) for c in spec.controllers]
+            vehicles.append(vehicle_flight(flight.scenario, row[0], flight.x0))
+        except Exception:  # noqa: BLE001 - flown alone below, where its error becomes its row
+            continue
+        ctrls.append(row)
+        batched[i] = (len(ctrls) - 1, flight)
+    done = fly_batch(vehicles, ctrls) if vehicles else []
+    rows = []
+    for i in flight_ids:
+        if i not in batched:
+            rows += [fly_one(spec, i, c) for c in spec.controllers]
+            continue
+        v, flight = batched[i]
+        rows += [row_from(spec, flight, c, fm) for c, fm in zip(spec.controllers, done[v])]
+    return rows
+
+
 def run_task(spec: SweepSpec, flight_ids: tuple[int, ...]):
     """Every controller of the sweep on each flight of the task (a worker's unit of work).
     Returns the ids, the rows, and the worker's own hash of the sweep: a worker whose configs
     or engine differ from the driver's would make other rows."""
-    return flight_ids, [fly_one(spec, i, c) for i in flight_ids for c in spec.controllers], _digest(spec)
+    return flight_ids, fly_task(spec, flight_ids), _digest(spec)
 
 
 def flights_per_task(spec: SweepSpec, n_flights: int, workers: int) -> int:

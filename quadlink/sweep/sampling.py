@@ -180,9 +180,10 @@ def make_flight(spec: SweepSpec, base, flight_id: int) -> Flight:
     return Flight(flight_id, seed, v, scn, x0, gains)
 
 
-def controller_for(flight: Flight, name: str):
-    """The controller with this flight's sampled gains, or None for the configured ones."""
+def controller_for(flight: Flight, name: str, *, entry: bool = True):
+    """The controller with this flight's sampled gains, or None for the configured ones
+    (`entry`: see quadlink.base.gains.build_controller)."""
     if name not in flight.gains:
         return None
     cls, _ = controllers.REGISTRY[name]
-    return cls(flight.scenario.model, flight.gains[name])
+    return cls(flight.scenario.model, flight.gains[name], entry=entry)
