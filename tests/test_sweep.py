@@ -139,7 +139,18 @@ def test_a_flight_that_raises_is_a_row_with_its_error(tmp_path, monkeypatch):
         return real(name, scn, **kw)
 
     monkeypatch.setattr(runner, "_simulate", flaky)
-    run_sweep(spec, tmp_path / "out", workers=1)
+    from quadlink.offline import batch
+    real_batch = batch.fly_batch
+
+    def flaky_batch(flights, ctrls):  # a batch that raises: its flights are flown alone
+        if any(f.vehicle.mass_kg == flaky_mass for f in flights):
+            raise FloatingPointError("in the batch")
+        return real_batch(flights, ctrls)
+
+    from quadlink.sweep.sampling import make_flight
+    flaky_mass = make_flight(spec, spec.scenario(), 1).scenario.true_vehicle.mass_kg
+    monkeypatch.setattr(batch, "fly_batch", flaky_batch)
+    run_sweep(spec, tmp_path / "out", workers=1, per_task=3)
     got = rows(tmp_path / "out")
     assert len(got) == 6
     bad = [r for r in got if r["error"]]

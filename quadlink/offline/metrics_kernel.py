@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from controllers import jit
@@ -29,38 +30,75 @@ DIVERGED_ERROR_M = 5.0  # quadlink.base.metrics.DIVERGED_ERROR_M (test pinned)
 
 
 @njit(cache=True)
-def pairwise_sum(a, lo, n):
-    """numpy's sum of a[lo:lo + n] (its pairwise_sum, as add.reduce runs it on a contiguous
-    float64 array)."""
+def _block_sum(a, lo, n):
+    """numpy's pairwise_sum of a[lo:lo + n] for n <= 128 (its leaves)."""
     if n < 8:
         res = -0.0
         for i in range(lo, lo + n):
             res += a[i]
         return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    m = n - (n % 8)
+    while i < m:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def pairwise_sum(a, lo, n):
+    """numpy's sum of a[lo:lo + n] (its pairwise_sum, as add.reduce runs it on a contiguous
+    float64 array): above 128 values, the sum of two halves split at a multiple of 8. Written
+    with an explicit stack: numba's cache does not load a recursive function safely (a
+    process that loaded it crashed)."""
     if n <= 128:
-        r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-        r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-        i = 8
-        m = n - (n % 8)
-        while i < m:
-            j = lo + i
-            r0 += a[j]
-            r1 += a[j + 1]
-            r2 += a[j + 2]
-            r3 += a[j + 3]
-            r4 += a[j + 4]
-            r5 += a[j + 5]
-            r6 += a[j + 6]
-            r7 += a[j + 7]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[lo + i]
-            i += 1
-        return res
-    n2 = n // 2
-    n2 -= n2 % 8
-    return pairwise_sum(a, lo, n2) + pairwise_sum(a, lo + n2, n - n2)
+        return _block_sum(a, lo, n)
+    # frames: start, length, stage (0 new, 1 left half done, 2 both done), left half's sum
+    f_lo = np.zeros(64, dtype=np.int64)
+    f_n = np.zeros(64, dtype=np.int64)
+    f_stage = np.zeros(64, dtype=np.int64)
+    f_left = np.zeros(64)
+    f_right = np.zeros(64)
+    sp = 0
+    f_lo[0], f_n[0], f_stage[0] = lo, n, 0
+    result = 0.0
+    while sp >= 0:
+        m = f_n[sp]
+        if m <= 128 or f_stage[sp] == 2:
+            v = _block_sum(a, f_lo[sp], m) if m <= 128 else f_left[sp] + f_right[sp]
+            sp -= 1
+            if sp < 0:
+                result = v
+            elif f_stage[sp] == 1:
+                f_left[sp] = v
+            else:
+                f_right[sp] = v
+            continue
+        m2 = m // 2
+        m2 -= m2 % 8
+        if f_stage[sp] == 0:  # the left half next
+            f_stage[sp] = 1
+            child_lo, child_n = f_lo[sp], m2
+        else:  # the right half next; its sum makes this frame complete
+            f_stage[sp] = 2
+            child_lo, child_n = f_lo[sp] + m2, m - m2
+        sp += 1
+        f_lo[sp], f_n[sp], f_stage[sp] = child_lo, child_n, 0
+    return result
 
 
 @njit(cache=True)

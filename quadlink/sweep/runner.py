@@ -128,7 +128,7 @@ def fly_task(spec: SweepSpec, flight_ids) -> list[dict]:
     cannot take (the compiled engine does not know its trajectory or disturbance, or building
     it raised) is flown alone by fly_one, which makes its rows (or its error rows) as always."""
     from quadlink.base.gains import build_controller
-    from quadlink.offline.batch import fly_batch, vehicle_flight
+    from quadlink.offline import batch
     base = _base(spec)
     batched, vehicles, ctrls = {}, [], []
     for i in flight_ids:
@@ -136,12 +136,15 @@ def fly_task(spec: SweepSpec, flight_ids) -> list[dict]:
             flight = make_flight(spec, base, i)
             row = [controller_for(flight, c, entry=False)
                    or build_controller(c, flight.scenario.model, entry=False) for c in spec.controllers]
-            vehicles.append(vehicle_flight(flight.scenario, row[0], flight.x0))
+            vehicles.append(batch.vehicle_flight(flight.scenario, row[0], flight.x0))
         except Exception:  # noqa: BLE001 - flown alone below, where its error becomes its row
             continue
         ctrls.append(row)
         batched[i] = (len(ctrls) - 1, flight)
-    done = fly_batch(vehicles, ctrls) if vehicles else []
+    try:
+        done = batch.fly_batch(vehicles, ctrls) if vehicles else []
+    except Exception:  # noqa: BLE001 - each flight alone, where an error becomes its rows
+        batched = {}
     rows = []
     for i in flight_ids:
         if i not in batched:
