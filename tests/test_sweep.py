@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from quadlink.base.config import ConfigError
-from quadlink.sweep import runner, storage
+from quadlink.sweep import flights, runner, storage
 from quadlink.sweep.progress import Progress
 from quadlink.sweep.replay import replay
 from quadlink.sweep.runner import run_sweep
@@ -131,14 +131,14 @@ def test_flights_that_diverge_are_rows_not_a_crash(tmp_path):
 
 def test_a_flight_that_raises_is_a_row_with_its_error(tmp_path, monkeypatch):
     spec = load_spec(write_spec(tmp_path, flights=3))
-    real = runner._simulate
+    real = flights._simulate
 
     def flaky(name, scn, **kw):
         if scn.name.endswith("#1"):
             raise FloatingPointError("overflow in the test's engine")
         return real(name, scn, **kw)
 
-    monkeypatch.setattr(runner, "_simulate", flaky)
+    monkeypatch.setattr(flights, "_simulate", flaky)
     from quadlink.offline import batch
     real_batch = batch.fly_batch
 

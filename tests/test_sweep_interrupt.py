@@ -56,6 +56,12 @@ def children(pid: int) -> list[int]:
         return []
 
 
+def pool_workers(pid: int) -> list[int]:
+    """The sweep's worker processes: children of its pool's fork server, itself a child of the
+    sweep (beside multiprocessing's resource tracker)."""
+    return [w for c in children(pid) for w in children(c)]
+
+
 def alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -74,7 +80,8 @@ def test_sigkill_halfway_then_resume_gives_the_uninterrupted_dataset(tmp_path, s
     out = tmp_path / "killed"
     proc = start(spec_path, out)
     wait_for_parts(out, 2, proc)
-    workers = children(proc.pid)
+    workers = children(proc.pid) + pool_workers(proc.pid)
+    assert len(pool_workers(proc.pid)) == 2
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate()
     before = part_ids(out)
@@ -129,7 +136,7 @@ def test_a_local_worker_that_dies_is_replaced_and_its_task_flown_again(tmp_path,
     out = tmp_path / "worker-killed"
     proc = start(spec_path, out)
     wait_for_parts(out, 1, proc)
-    victims = children(proc.pid)
+    victims = pool_workers(proc.pid)
     assert victims
     os.kill(victims[0], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=120)

@@ -13,7 +13,7 @@ from pathlib import Path
 from quadlink.base.config import ConfigError
 
 from . import storage
-from .runner import fly, row_from
+from .flights import fly, row_from
 
 
 @dataclass
