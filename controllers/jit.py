@@ -18,8 +18,10 @@ Files outside the project keep numba's default locators.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+import sys
 from pathlib import Path
 
 from numba.core import caching
@@ -79,3 +81,21 @@ def install() -> None:
     classes = caching.CacheImpl._locator_classes
     if classes[:len(LOCATORS)] != list(LOCATORS):
         classes[:0] = LOCATORS
+
+
+@contextlib.contextmanager
+def without_scipy_blas():
+    """numba's first compile or cache load in a process imports scipy.linalg (0.13-0.25 s
+    here) only to learn whether np.dot and np.linalg may be compiled; no compiled function
+    of the project uses them. Within this block that import fails at once (numba then leaves
+    linear algebra out, as without scipy); afterwards scipy.linalg imports as usual. Where
+    scipy.linalg is already loaded, nothing changes."""
+    if "scipy.linalg" in sys.modules:
+        yield
+        return
+    sys.modules["scipy.linalg"] = None  # "import scipy.linalg..." raises ImportError
+    try:
+        yield
+    finally:
+        if sys.modules.get("scipy.linalg", 0) is None:
+            del sys.modules["scipy.linalg"]

@@ -100,7 +100,8 @@ def announce_compile(what: str, dispatcher, fn, *args):
     if not _has_cache(dispatcher):
         timer.start()
     try:
-        return fn(*args)
+        with jit.without_scipy_blas():
+            return fn(*args)
     finally:
         timer.cancel()
         took = time.perf_counter() - t0

@@ -16,7 +16,9 @@ EXIT_OK = 0
 EXIT_USAGE = 2
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or only the subcommands `only` (a command imports its own
+    module, not those of the nine others: `fly`'s alone pulls in pymavlink and the mission)."""
     from quadlink import __version__
     p = argparse.ArgumentParser(
         prog="quadlink",
@@ -24,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "bundled MAVLink vehicle, PX4, or ArduPilot.")
     p.add_argument("--version", action="version", version=f"quadlink {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    for name in only or SUBCOMMANDS:
         try:
             mod = importlib.import_module(f"quadlink.cli.{name}")
         except ModuleNotFoundError as e:
@@ -37,7 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from quadlink.base.config import ConfigError
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = argv[0] if argv else None  # (options before the command: the whole parser)
+    parser = build_parser((first,) if first in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
