@@ -229,5 +229,75 @@ def tick_rows(quick: bool) -> list[Row]:
     return rows
 
 
+_FIRST_FLIGHT = (
+    "import os, time\n"
+    "c0, t0 = time.process_time(), time.perf_counter()\n"
+    "from quadlink.offline.scenarios import load_scenario\n"
+    "from quadlink.offline.simulate import simulate\n"
+    "scn = load_scenario('disturbed_unknown_drag')\n"
+    "c1, t1 = time.process_time(), time.perf_counter()\n"
+    "simulate('absmc-ext', scn)\n"
+    "c2, t2 = time.process_time(), time.perf_counter()\n"
+    "simulate('absmc-ext', scn)\n"
+    "t3 = time.perf_counter()\n"
+    "print(t1 - t0, t2 - t1, t3 - t2, c1 - c0, c2 - c1)\n")
+
+
+def _process_s(cmd, env=None) -> tuple[float, float]:
+    """(wall, CPU) seconds of a whole process (CPU: user + system, from its rusage)."""
+    import os
+    import resource
+    import subprocess
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, capture_output=True, env=env or dict(os.environ), timeout=600)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def startup_rows(quick: bool) -> list[Row]:
+    """What one command costs as a whole process, and a flight in a fresh process after its
+    imports, beside the engine's own warm flight measured in the same processes (the second
+    flight of the same process). Wall and CPU seconds: on a shared machine the CPU figure is
+    the one to compare. Run alone: python -m benchmarks --only startup_rows"""
+    import os
+    import statistics
+    import sys
+    reps = 3 if quick else 7
+    env = dict(os.environ, MAVLINK20="1")
+    samples = []
+    for _ in range(reps):
+        import subprocess
+        out = subprocess.run([sys.executable, "-c", _FIRST_FLIGHT], check=True, capture_output=True,
+                             text=True, env=env, timeout=600)
+        samples.append(tuple(map(float, out.stdout.split())))
+    imp, first, warm, imp_cpu, first_cpu = (statistics.median(x) for x in zip(*samples))
+    spread = lambda i: (max(s[i] for s in samples) - min(s[i] for s in samples)) / 2  # noqa: E731
+    load = os.getloadavg()[0]
+    rows = [
+        Row("warm flight: absmc-ext 30 s at 1 kHz, in process (2nd of a process)", "s", warm, spread(2),
+            "", None, "<= 0.012 s", warm <= 0.012, {"load_avg_1min": load}),
+        Row("fresh process: imports (scenarios, simulate)", "s", imp, spread(0),
+            "warm flight", warm, "", None, {"cpu_s": imp_cpu}),
+        Row("fresh process: first flight after imports", "s", first, spread(1),
+            "warm flight", warm, "<= 0.1 s", first <= 0.1, {"cpu_s": first_cpu}),
+    ]
+    quadlink = [sys.executable, "-m", "quadlink"]
+    for label, args, goal, n in (
+            ("quadlink simulate absmc-ext disturbed_unknown_drag",
+             ["simulate", "--controller", "absmc-ext", "--scenario", "disturbed_unknown_drag"], 0.6, reps),
+            ("quadlink compare --scenario all", ["compare", "--scenario", "all"], 1.0, max(1, reps // 2))):
+        runs = [_process_s(quadlink + args, env) for _ in range(n)]
+        wall = statistics.median(r[0] for r in runs)
+        cpu = statistics.median(r[1] for r in runs)
+        rows.append(Row(f"{label}, whole process", "s", wall, (max(r[0] for r in runs) - min(r[0] for r in runs)) / 2,
+                        "warm flight", warm, f"<= {goal} s", wall <= goal,
+                        {"cpu_s": cpu, "load_avg_1min": os.getloadavg()[0]}))
+        rows.append(Row(f"{label}, whole process, CPU (user + system)", "s", cpu, 0.0, "warm flight", warm,
+                        f"<= {goal} s", cpu <= goal))
+    return rows
+
+
 SECTIONS = (controller_rows, rk4_rows, simulate_rows, compare_rows, compile_rows, scaling_rows,
-            tick_rows)
+            tick_rows, startup_rows)

@@ -1,38 +1,29 @@
-"""Sweep throughput: flights per second and aggregate x real time of `quadlink sweep` on every
-usable core, beside N x one flight's rate measured in the same run (so the ratio is the
-parallel efficiency, pool start-up and Parquet writes included).
+"""Sweep figures (issue 25's goals), each beside the batch engine's own rate measured in the
+same run: the core-seconds a flight costs when a task's flights are flown as one batch in
+this process (`fly_task`), the engine's limit for a sweep's mix of flights.
 
-Goal (with the compiled engine): 10 000 flights of 30 s at 1 kHz in <= 3 minutes on a 2-core
-machine, i.e. an aggregate >= 10 000 x 30 / 180 = 1667 x real time.
+Sections, each runnable alone (`python -m benchmarks --only SECTION`):
+    sweep_rows         the bundled study through the CLI: 2000 vehicles x 5 laws (10 000
+                       flights) and 200 vehicles on the local pool, 200 on one worker
+    sweep_dask_rows    200 vehicles on a real 2-worker Dask LocalCluster against the local pool
+    sweep_memory_rows  peak RSS of every process of a 100 000-flight sweep (1 s flights)
+Wall times on a shared machine are inflated by other work; the CPU rows are what to compare,
+and every row records the load average.
 """
 from __future__ import annotations
 
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
 from .core import Row
 
-GOAL_FLIGHTS, GOAL_FLIGHT_S, GOAL_WALL_S = 10_000, 30.0, 180.0
-GOAL_X_RT = GOAL_FLIGHTS * GOAL_FLIGHT_S / GOAL_WALL_S
-
-SPEC = """\
-[sweep]
-name = "bench"
-base_scenario = "disturbed_unknown_drag"
-controllers = ["absmc-ext"]
-flights = {flights}
-seed = 1
-duration_s = {duration}
-steady_from_s = {steady}
-
-[vary]
-mass_scale = {{ dist = "uniform", low = 0.8, high = 1.2 }}
-drag_pos_scale = {{ dist = "loguniform", low = 1.0, high = 500.0 }}
-disturbance_amp_scale = {{ dist = "uniform", low = 0.0, high = 2.0 }}
-"""
+GOAL_10K_S = 60.0
 
 
 def _cores() -> int:
@@ -42,54 +33,150 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
-def sweep_rows(quick: bool) -> list[Row]:
-    from quadlink.sweep.engine import ENGINE
-    from quadlink.sweep.runner import fly_one, run_sweep
+def _load() -> float:
+    return os.getloadavg()[0]
+
+
+def engine_core_s(vehicles: int = 40) -> float:
+    """Core-seconds a flight of the bundled study costs flown as one batch in this process
+    (the engine's own figure; the first call loads the engine and is not counted)."""
+    from quadlink.sweep import flights
     from quadlink.sweep.spec import load_spec
-    flights = 8 if quick else 40
-    duration = 5.0 if quick else 30.0
+    spec = load_spec("robustness", flights=vehicles + 1)
+    flights.fly_task(spec, (vehicles,))
+    c0 = time.process_time()
+    rows = flights.fly_task(spec, tuple(range(vehicles)))
+    return (time.process_time() - c0) / len(rows)
+
+
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            kids = [int(c) for t in os.listdir(f"/proc/{p}/task")
+                    for c in Path(f"/proc/{p}/task/{t}/children").read_text().split()]
+        except OSError:
+            kids = []
+        out += kids
+        todo += kids
+    return out
+
+
+def _hwm_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def cli_sweep(args: list[str], out: Path, watch_memory: bool = False) -> dict:
+    """`python -m quadlink sweep ARGS --out OUT --no-plots` as a process: its wall time, and
+    with watch_memory the peak RSS of it and of every process under it (polled)."""
+    cmd = [sys.executable, "-m", "quadlink", "sweep", *args, "--out", str(out), "--no-plots", "--json"]
+    peaks: dict[int, float] = {}
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, MAVLINK20="1"))
+    stop = threading.Event()
+
+    def poll():
+        while not stop.wait(0.2):
+            for p in [proc.pid, *_descendants(proc.pid)]:
+                peaks[p] = max(peaks.get(p, 0.0), _hwm_mb(p))
+
+    poller = threading.Thread(target=poll, daemon=True)
+    if watch_memory:
+        poller.start()
+    stdout, stderr = proc.communicate(timeout=3600)
+    wall = time.perf_counter() - t0
+    stop.set()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {stderr[-800:]}")
+    import json
+    summary = json.loads(stdout)
+    return {"wall_s": wall, "summary": summary, "peak_rss_mb": peaks}
+
+
+def sweep_rows(quick: bool) -> list[Row]:
+    """The bundled study through the CLI on every usable core: 10 000 flights (2000 vehicles x
+    5 laws) and 1000 (200 vehicles), and 200 vehicles on one worker; the reference is the
+    engine's batch rate in process (core-seconds a flight, shared by the workers)."""
     workers = _cores()
+    core_s = engine_core_s(8 if quick else 40)
+    big, small = (20, 4) if quick else (2000, 200)
+    rows = [Row("sweep engine: core-seconds a flight, batched, in process", "s/flight", core_s, 0.0,
+                "", None, "", None, {"load_avg_1min": _load()})]
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.toml"
-        path.write_text(SPEC.format(flights=flights, duration=duration, steady=duration / 3))
-        spec = load_spec(path)
-        # a one-flight sweep first: imports (pyarrow, and the pandas it loads: ~1.5 s) and the
-        # base scenario out of the timing
-        run_sweep(load_spec(path, flights=1), Path(tmp) / "warm", workers=1)
-        singles = []
-        for i in range(1 if quick else 3):
-            t0 = time.perf_counter()
-            fly_one(spec, i, "absmc-ext")
-            singles.append(time.perf_counter() - t0)
-        one_s = statistics.median(singles)
-        # one worker, in process: what the runner adds to the flights (sampling, rows, Parquet
-        # parts, fsync), with a sweep's fixed costs (spec hash, output directory) spread over few
-        inline_n = 2 if quick else 4
-        t0 = time.perf_counter()
-        run_sweep(load_spec(path, flights=inline_n), Path(tmp) / "inline", workers=1)
-        inline_s = (time.perf_counter() - t0) / inline_n
-        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
-        t0 = time.perf_counter()
-        outcome = run_sweep(spec, Path(tmp) / "out", workers=workers)
-        wall = time.perf_counter() - t0
-    if outcome.flown != flights:
-        raise RuntimeError(f"sweep benchmark flew {outcome.flown} of {flights} flights")
-    rate = flights / wall
-    x_rt = flights * duration / wall
-    extra = {"engine": ENGINE, "workers": workers, "flights": flights, "flight_s": duration,
-             "wall_s": wall, "single_flight_wall_s": one_s,
-             "projected_goal_wall_s": GOAL_FLIGHTS * GOAL_FLIGHT_S / x_rt,
-             "load_avg_1min_before": load}
-    label = f"{flights} x {duration:.0f} s flights, {workers} workers, {ENGINE} engine"
-    return [
-        Row(f"sweep on 1 worker, in process ({duration:.0f} s flights)", "s/flight", inline_s, 0.0,
-            "one flight by fly_one", one_s, "", None, {"flights": inline_n}),
-        Row(f"sweep throughput ({label})", "flights/s", rate, 0.0,
-            f"{workers} x one flight in process", workers / one_s, "", None, extra),
-        Row(f"sweep aggregate speed ({label})", "x RT", x_rt, 0.0,
-            f"{workers} x one flight's x RT", workers * duration / one_s,
-            f">= {GOAL_X_RT:.0f} x RT (10 000 x 30 s in 3 min)", x_rt >= GOAL_X_RT, extra),
-    ]
+        res = {}
+        for label, n, w in (("big", big, workers), ("small", small, workers), ("one", small, 1)):
+            load = _load()
+            r = cli_sweep(["robustness", "--flights", str(n), "--workers", str(w)], Path(tmp) / label)
+            flown = r["summary"]["flights"] * len(r["summary"]["controllers"])
+            res[label] = (r["wall_s"], flown, load)
+    for label, goal in (("big", GOAL_10K_S), ("small", None), ("one", None)):
+        wall, flown, load = res[label]
+        w = 1 if label == "one" else workers
+        ideal = flown * core_s / w  # the engine's rate shared by w workers, nothing else
+        rows.append(Row(f"quadlink sweep robustness: {flown} flights on {w} worker(s), whole process",
+                        "s", wall, 0.0, f"{flown} x engine core-s / {w}", ideal,
+                        f"<= {goal:.0f} s (10 000 flights)" if goal and flown == 10_000 else "",
+                        (wall <= goal) if goal and flown == 10_000 else None,
+                        {"flights": flown, "workers": w, "per_flight_s": wall / flown,
+                         "load_avg_1min_before": load}))
+    per_big = res["big"][0] / res["big"][1]
+    per_small = res["small"][0] / res["small"][1]
+    rows.append(Row(f"  {res['small'][1]}-flight sweep, per flight, against the {res['big'][1]}-flight sweep",
+                    "s/flight", per_small, 0.0, f"{res['big'][1]}-flight sweep's", per_big,
+                    "within 1.2 x", per_small <= 1.2 * per_big))
+    rows.append(Row(f"  scaling 1 -> {workers} local workers ({res['small'][1]} flights)", "x",
+                    res["one"][0] / res["small"][0], 0.0, "workers", float(workers), "", None))
+    return rows
 
 
-SECTIONS = (sweep_rows,)
+def sweep_dask_rows(quick: bool) -> list[Row]:
+    """The same sweep on a real Dask LocalCluster (scheduler and 2 single-threaded worker
+    processes over TCP on 127.0.0.1) against the local pool of 2 workers."""
+    import distributed
+    n = 4 if quick else 200
+    with tempfile.TemporaryDirectory() as tmp:
+        local = cli_sweep(["robustness", "--flights", str(n), "--workers", "2"], Path(tmp) / "local")
+        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                      host="127.0.0.1", protocol="tcp", scheduler_port=0,
+                                      dashboard_address=None) as cluster:
+            load = _load()
+            dask = cli_sweep(["robustness", "--flights", str(n), "--scheduler", cluster.scheduler_address],
+                             Path(tmp) / "dask")
+            again = cli_sweep(["robustness", "--flights", str(n), "--scheduler", cluster.scheduler_address],
+                              Path(tmp) / "dask2")  # workers warm: what a long-lived cluster gives
+    flown = n * 5
+    return [Row(f"sweep on a 2-worker Dask LocalCluster ({flown} flights), first on new workers", "s",
+                dask["wall_s"], 0.0, "local pool, 2 workers", local["wall_s"], "within 1.2 x",
+                dask["wall_s"] <= 1.2 * local["wall_s"], {"load_avg_1min_before": load}),
+            Row(f"  the same again on the same (warm) workers", "s", again["wall_s"], 0.0,
+                "local pool, 2 workers", local["wall_s"], "within 1.2 x",
+                again["wall_s"] <= 1.2 * local["wall_s"])]
+
+
+def sweep_memory_rows(quick: bool) -> list[Row]:
+    """Peak RSS of every process of a 100 000-flight sweep (20 000 vehicles x 5 laws, 1 s
+    flights so that it runs in minutes: a flight's own memory in a batch is its compact
+    record, 56 bytes a control tick, 1.7 MB for 30 s at 1 kHz, freed after the batch)."""
+    vehicles = 200 if quick else 20_000
+    with tempfile.TemporaryDirectory() as tmp:
+        spec = Path(tmp) / "mem.toml"
+        from quadlink.sweep.spec import resolve_spec_path
+        text = resolve_spec_path("robustness").read_text()
+        spec.write_text(text.replace("seed = 2026", "seed = 2026\nduration_s = 1.0\nsteady_from_s = 0.5"))
+        r = cli_sweep([str(spec), "--flights", str(vehicles)], Path(tmp) / "out", watch_memory=True)
+    peaks = sorted(r["peak_rss_mb"].values(), reverse=True)
+    top = peaks[0] if peaks else 0.0
+    return [Row(f"sweep of {vehicles * 5} flights: peak RSS of its largest process", "MB", top, 0.0,
+                "", None, "< 1000 MB", top < 1000.0,
+                {"peak_rss_mb_per_process": peaks, "wall_s": r["wall_s"], "load_avg_1min": _load()})]
+
+
+SECTIONS = (sweep_rows, sweep_dask_rows, sweep_memory_rows)
