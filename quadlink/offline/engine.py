@@ -10,7 +10,8 @@ It flies exactly what quadlink.offline.simulate's Python loop flies (engine="pyt
 the reference): tests/test_engine.py pins the two, and a recording of every scenario's
 metrics, to 1e-9.
 
-The sweep calls `fly` per flight; `simulate` calls it by default.
+`simulate` calls `fly` by default; the sweep flies many flights at a time through the same
+`_fly` (quadlink.offline.batch), and a flight alone (replay) through `fly`.
 """
 from __future__ import annotations
 
