@@ -18,6 +18,22 @@ def add_parser(sub):
     p.set_defaults(func=run)
 
 
+def _fly_all(simulate, pairs):
+    """simulate(c, scn) for each pair, in order; the first alone (it loads the engine), the
+    others on one thread per usable core (the compiled flight releases the GIL)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+    if not pairs:
+        return
+    yield simulate(pairs[0][1], pairs[0][0])
+    try:
+        threads = len(os.sched_getaffinity(0))
+    except AttributeError:
+        threads = os.cpu_count() or 1
+    with ThreadPoolExecutor(max(1, min(threads, len(pairs) - 1))) as pool:
+        yield from pool.map(lambda p: simulate(p[1], p[0]), pairs[1:])
+
+
 def run(args) -> int:
     from quadlink.base.config import ConfigError, check_output_dir, suggest
     from quadlink.base.gains import controller_names
@@ -38,17 +54,16 @@ def run(args) -> int:
     scns = [load_scenario(n) for n in names]  # validate everything before flying anything
     if args.plot_dir:
         check_output_dir(args.plot_dir, "--plot-dir")
-    results = []
     total = len(scns) * len(ctrls)
-    for scn in scns:
-        logs = {}
-        for c in ctrls:
-            print(f"[{len(results) + 1}/{total}] {c} on {scn.name} ...", file=sys.stderr, flush=True)
-            r = simulate(c, scn)
-            results.append(r.metrics)
-            logs[c] = r.log
-        if args.plot_dir:
-            paths = figure_set(logs, Path(args.plot_dir) / scn.name, title=scn.name,
+    pairs = [(scn, c) for scn in scns for c in ctrls]
+    results = []
+    logs: dict = {}
+    for k, (scn, c), r in zip(range(total), pairs, _fly_all(simulate, pairs)):
+        print(f"[{k + 1}/{total}] {c} on {scn.name}", file=sys.stderr, flush=True)
+        results.append(r.metrics)
+        logs.setdefault(scn.name, {})[c] = r.log
+        if args.plot_dir and c == ctrls[-1]:
+            paths = figure_set(logs.pop(scn.name), Path(args.plot_dir) / scn.name, title=scn.name,
                                targets=plot_targets(results[-1]))
             print(f"figures for {scn.name}: {paths[0].parent}/", file=sys.stderr)
     if args.json:

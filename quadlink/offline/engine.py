@@ -74,7 +74,7 @@ def _law(law, inp, dt, g, mem, out):
     return pid_law(inp, dt, g, mem, out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # (flights in threads fly at once: quadlink compare)
 def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, traj, table, sig,
          nst, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, out, log, clog):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
