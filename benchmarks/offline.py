@@ -264,7 +264,7 @@ def startup_rows(quick: bool) -> list[Row]:
     import os
     import statistics
     import sys
-    reps = 3 if quick else 7
+    reps = 2 if quick else 7
     env = dict(os.environ, MAVLINK20="1")
     samples = []
     for _ in range(reps):

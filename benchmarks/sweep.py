@@ -107,17 +107,19 @@ def sweep_rows(quick: bool) -> list[Row]:
     engine's batch rate in process (core-seconds a flight, shared by the workers)."""
     workers = _cores()
     core_s = engine_core_s(8 if quick else 40)
-    big, small = (20, 4) if quick else (2000, 200)
+    big, small = (8, 2) if quick else (2000, 200)
     rows = [Row("sweep engine: core-seconds a flight, batched, in process", "s/flight", core_s, 0.0,
                 "", None, "", None, {"load_avg_1min": _load()})]
     with tempfile.TemporaryDirectory() as tmp:
         res = {}
-        for label, n, w in (("big", big, workers), ("small", small, workers), ("one", small, 1)):
+        for label, n, w in (("big", big, workers), ("small", small, workers), ("one", small, 1))[:2 if quick else 3]:
             load = _load()
             r = cli_sweep(["robustness", "--flights", str(n), "--workers", str(w)], Path(tmp) / label)
             flown = r["summary"]["flights"] * len(r["summary"]["controllers"])
             res[label] = (r["wall_s"], flown, load)
     for label, goal in (("big", GOAL_10K_S), ("small", None), ("one", None)):
+        if label not in res:
+            continue
         wall, flown, load = res[label]
         w = 1 if label == "one" else workers
         ideal = flown * core_s / w  # the engine's rate shared by w workers, nothing else
@@ -132,8 +134,9 @@ def sweep_rows(quick: bool) -> list[Row]:
     rows.append(Row(f"  {res['small'][1]}-flight sweep, per flight, against the {res['big'][1]}-flight sweep",
                     "s/flight", per_small, 0.0, f"{res['big'][1]}-flight sweep's", per_big,
                     "within 1.2 x", per_small <= 1.2 * per_big))
-    rows.append(Row(f"  scaling 1 -> {workers} local workers ({res['small'][1]} flights)", "x",
-                    res["one"][0] / res["small"][0], 0.0, "workers", float(workers), "", None))
+    if "one" in res:
+        rows.append(Row(f"  scaling 1 -> {workers} local workers ({res['small'][1]} flights)", "x",
+                        res["one"][0] / res["small"][0], 0.0, "workers", float(workers), "", None))
     return rows
 
 
@@ -141,7 +144,7 @@ def sweep_dask_rows(quick: bool) -> list[Row]:
     """The same sweep on a real Dask LocalCluster (scheduler and 2 single-threaded worker
     processes over TCP on 127.0.0.1) against the local pool of 2 workers."""
     import distributed
-    n = 4 if quick else 200
+    n = 2 if quick else 200
     with tempfile.TemporaryDirectory() as tmp:
         local = cli_sweep(["robustness", "--flights", str(n), "--workers", "2"], Path(tmp) / "local")
         with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -150,22 +153,24 @@ def sweep_dask_rows(quick: bool) -> list[Row]:
             load = _load()
             dask = cli_sweep(["robustness", "--flights", str(n), "--scheduler", cluster.scheduler_address],
                              Path(tmp) / "dask")
-            again = cli_sweep(["robustness", "--flights", str(n), "--scheduler", cluster.scheduler_address],
-                              Path(tmp) / "dask2")  # workers warm: what a long-lived cluster gives
+            again = None if quick else cli_sweep(  # workers warm: what a long-lived cluster gives
+                ["robustness", "--flights", str(n), "--scheduler", cluster.scheduler_address], Path(tmp) / "dask2")
     flown = n * 5
-    return [Row(f"sweep on a 2-worker Dask LocalCluster ({flown} flights), first on new workers", "s",
+    rows = [Row(f"sweep on a 2-worker Dask LocalCluster ({flown} flights), first on new workers", "s",
                 dask["wall_s"], 0.0, "local pool, 2 workers", local["wall_s"], "within 1.2 x",
-                dask["wall_s"] <= 1.2 * local["wall_s"], {"load_avg_1min_before": load}),
-            Row(f"  the same again on the same (warm) workers", "s", again["wall_s"], 0.0,
-                "local pool, 2 workers", local["wall_s"], "within 1.2 x",
-                again["wall_s"] <= 1.2 * local["wall_s"])]
+                dask["wall_s"] <= 1.2 * local["wall_s"], {"load_avg_1min_before": load})]
+    if again is not None:
+        rows.append(Row("  the same again on the same (warm) workers", "s", again["wall_s"], 0.0,
+                        "local pool, 2 workers", local["wall_s"], "within 1.2 x",
+                        again["wall_s"] <= 1.2 * local["wall_s"]))
+    return rows
 
 
 def sweep_memory_rows(quick: bool) -> list[Row]:
     """Peak RSS of every process of a 100 000-flight sweep (20 000 vehicles x 5 laws, 1 s
     flights so that it runs in minutes: a flight's own memory in a batch is its compact
     record, 56 bytes a control tick, 1.7 MB for 30 s at 1 kHz, freed after the batch)."""
-    vehicles = 200 if quick else 20_000
+    vehicles = 40 if quick else 20_000
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "mem.toml"
         from quadlink.sweep.spec import resolve_spec_path
