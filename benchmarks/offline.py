@@ -96,7 +96,7 @@ def compare_rows(quick: bool) -> list[Row]:
             ref, _, _ = repeat_s(compare, 1)
         finally:
             sim_mod.simulate = fast
-    return [Row("quadlink compare --scenario all (20 flights), warm", "s", med, spread,
+    return [Row("quadlink compare --scenario all (every scenario x controller), warm", "s", med, spread,
                 "" if ref is None else "the same on the Python engine", ref, "<= 3 s", med <= 3.0)]
 
 

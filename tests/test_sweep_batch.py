@@ -62,6 +62,11 @@ def test_a_flight_the_batch_cannot_take_is_flown_alone(tmp_path, monkeypatch):
     assert same_rows(got, [runner.fly_one(spec, i, c) for i in (0, 1, 2) for c in spec.controllers])
 
 
+def test_the_flying_path_names_the_estimate_columns_as_the_dataset_does():
+    from quadlink.sweep import flights
+    assert flights.AXES == storage.AXES
+
+
 @pytest.mark.parametrize("n", [0, 1, 7, 8, 9, 127, 128, 129, 256, 1000, 4097, 30001])
 def test_compiled_sums_are_numpys(n):
     a = np.random.default_rng(n).standard_normal(n) * 10.0 ** np.random.default_rng(n + 1).uniform(-5, 5, n)

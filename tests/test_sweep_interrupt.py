@@ -82,6 +82,12 @@ def test_sigkill_halfway_then_resume_gives_the_uninterrupted_dataset(tmp_path, s
     wait_for_parts(out, 2, proc)
     workers = children(proc.pid) + pool_workers(proc.pid)
     assert len(pool_workers(proc.pid)) == 2
+    # the workers' parent, the fork server, never loaded pyarrow and runs one thread: a fork
+    # from it cannot inherit a lock held by another thread
+    server = [c for c in children(proc.pid) if b"forkserver" in Path(f"/proc/{c}/cmdline").read_bytes()]
+    assert len(server) == 1
+    assert "Threads:\t1\n" in Path(f"/proc/{server[0]}/status").read_text()
+    assert "libarrow" not in Path(f"/proc/{server[0]}/maps").read_text()
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate()
     before = part_ids(out)
