@@ -13,7 +13,6 @@ and every row records the load average.
 from __future__ import annotations
 
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
