@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from quadlink.base.config import ConfigError
-from quadlink.sweep import runner, storage
+from quadlink.sweep import flights, runner, storage
 from quadlink.sweep.progress import Progress
 from quadlink.sweep.replay import replay
 from quadlink.sweep.runner import run_sweep
@@ -131,15 +131,26 @@ def test_flights_that_diverge_are_rows_not_a_crash(tmp_path):
 
 def test_a_flight_that_raises_is_a_row_with_its_error(tmp_path, monkeypatch):
     spec = load_spec(write_spec(tmp_path, flights=3))
-    real = runner._simulate
+    real = flights._simulate
 
     def flaky(name, scn, **kw):
         if scn.name.endswith("#1"):
             raise FloatingPointError("overflow in the test's engine")
         return real(name, scn, **kw)
 
-    monkeypatch.setattr(runner, "_simulate", flaky)
-    run_sweep(spec, tmp_path / "out", workers=1)
+    monkeypatch.setattr(flights, "_simulate", flaky)
+    from quadlink.offline import batch
+    real_batch = batch.fly_batch
+
+    def flaky_batch(flights, ctrls):  # a batch that raises: its flights are flown alone
+        if any(f.vehicle.mass_kg == flaky_mass for f in flights):
+            raise FloatingPointError("in the batch")
+        return real_batch(flights, ctrls)
+
+    from quadlink.sweep.sampling import make_flight
+    flaky_mass = make_flight(spec, spec.scenario(), 1).scenario.true_vehicle.mass_kg
+    monkeypatch.setattr(batch, "fly_batch", flaky_batch)
+    run_sweep(spec, tmp_path / "out", workers=1, per_task=3)
     got = rows(tmp_path / "out")
     assert len(got) == 6
     bad = [r for r in got if r["error"]]

@@ -16,7 +16,9 @@ EXIT_OK = 0
 EXIT_USAGE = 2
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or only the subcommands `only` (a command imports its own
+    module, not those of the nine others: `fly`'s alone pulls in pymavlink and the mission)."""
     from quadlink import __version__
     p = argparse.ArgumentParser(
         prog="quadlink",
@@ -24,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "bundled MAVLink vehicle, PX4, or ArduPilot.")
     p.add_argument("--version", action="version", version=f"quadlink {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    for name in SUBCOMMANDS:
+    for name in only or SUBCOMMANDS:
         try:
             mod = importlib.import_module(f"quadlink.cli.{name}")
         except ModuleNotFoundError as e:
@@ -37,8 +39,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from quadlink.base.config import ConfigError
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = argv[0] if argv else None  # (options before the command: the whole parser)
     try:
-        parser = build_parser()  # imports every command: long enough for a Ctrl-C to land in
+        # imports the command's module (all of them without one): long enough for a Ctrl-C
+        parser = build_parser((first,) if first in SUBCOMMANDS else None)
     except KeyboardInterrupt:
         print("quadlink: interrupted", file=sys.stderr)
         return 130
