@@ -1,4 +1,5 @@
-"""The paper's control laws and a PX4-style baseline, behind one interface.
+"""The paper's control laws and baselines beside them (PX4-style PID, geometric SE(3)), behind one
+interface.
 
     REGISTRY[name] = (ControllerClass, GainsClass)
     make_controller(name, model, gains=None)
@@ -14,6 +15,7 @@ from .absmc_bias import ABSMCBias, AbsmcBiasGains
 from .bsc import BSC, BscGains
 from .params import ModelParams
 from .pid import PID, PidGains
+from .se3 import SE3, Se3Gains
 
 REGISTRY = {
     "bsc": (BSC, BscGains),
@@ -21,6 +23,7 @@ REGISTRY = {
     "absmc-ext": (ABSMCExt, AbsmcExtGains),
     "absmc-bias": (ABSMCBias, AbsmcBiasGains),  # not the paper's: absmc-ext plus bias estimates
     "pid": (PID, PidGains),
+    "se3": (SE3, Se3Gains),  # not the paper's: Lee et al.'s geometric control, a baseline
 }
 NAMES = tuple(REGISTRY)
 
@@ -36,4 +39,4 @@ def make_controller(name: str, model: ModelParams, gains=None):
 
 __all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
            "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "ABSMCBias", "AbsmcBiasGains", "PID",
-           "PidGains"]
+           "PidGains", "SE3", "Se3Gains"]

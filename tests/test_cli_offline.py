@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+import controllers
+
 
 def ql(*args, timeout=120):
     return subprocess.run([sys.executable, "-m", "quadlink", *args], capture_output=True,
@@ -50,10 +52,11 @@ def test_compare_json_and_figures(tmp_path):
     r = ql("compare", "--scenario", "nominal", "--json", "--plot-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)["results"]
-    assert [m["controller"] for m in res] == ["bsc", "absmc", "absmc-ext", "absmc-bias", "pid"]
+    assert [m["controller"] for m in res] == list(controllers.NAMES)
     for name in ("path_3d", "error", "commands", "estimates"):
         assert (tmp_path / "nominal" / f"{name}.png").stat().st_size > 10_000
-    assert "[5/5]" in r.stderr  # progress
+    n = len(controllers.NAMES)
+    assert f"[{n}/{n}]" in r.stderr  # progress
 
 
 def test_compare_unknown_scenario():

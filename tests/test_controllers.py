@@ -145,8 +145,8 @@ def sign_gains(name: str, **kw):
 # registry and configuration
 
 
-def test_registry_lists_the_five_controllers_with_their_gains():
-    assert NAMES == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid")
+def test_registry_lists_the_controllers_with_their_gains():
+    assert NAMES == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid", "se3")
     assert set(REGISTRY) == set(NAMES)
     for name, (cls, gains_cls) in REGISTRY.items():
         ctrl = make_controller(name, MODEL)

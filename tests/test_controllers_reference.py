@@ -400,7 +400,9 @@ def _same(a, b) -> bool:
     return repr(a) == repr(b)  # repr keeps every bit of a float, and the sign of zero
 
 
-VARIANTS = [(n, None) for n in controllers.NAMES] + [
+# the laws beyond the paper's family with no plain twin here (se3 and after) are checked
+# against their equations in their own test files (tests/test_se3.py, ...)
+VARIANTS = [(n, None) for n in controllers.NAMES if n in PLAIN] + [
     ("absmc", controllers.AbsmcGains(switch="sign")),
     ("absmc-ext", controllers.AbsmcExtGains(switch="sign", sign_in_position=True)),
     ("absmc-bias", controllers.AbsmcBiasGains(switch="sign", sign_in_position=True)),
