@@ -15,6 +15,7 @@ from .absmc_bias import ABSMCBias, AbsmcBiasGains
 from .bsc import BSC, BscGains
 from .params import ModelParams
 from .pid import PID, PidGains
+from .l1_se3 import L1SE3, L1Se3Gains
 from .se3 import SE3, Se3Gains
 
 REGISTRY = {
@@ -24,6 +25,7 @@ REGISTRY = {
     "absmc-bias": (ABSMCBias, AbsmcBiasGains),  # not the paper's: absmc-ext plus bias estimates
     "pid": (PID, PidGains),
     "se3": (SE3, Se3Gains),  # not the paper's: Lee et al.'s geometric control, a baseline
+    "l1-se3": (L1SE3, L1Se3Gains),  # not the paper's: L1 adaptive augmentation of se3
 }
 NAMES = tuple(REGISTRY)
 
@@ -39,4 +41,5 @@ def make_controller(name: str, model: ModelParams, gains=None):
 
 __all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
            "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "ABSMCBias", "AbsmcBiasGains", "PID",
-           "PidGains", "SE3", "Se3Gains"]
+           "PidGains", "SE3", "Se3Gains", "L1SE3",
+           "L1Se3Gains"]

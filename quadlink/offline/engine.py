@@ -28,6 +28,7 @@ from controllers.absmc import ABSMC, absmc_law
 from controllers.absmc_bias import ABSMCBias, absmc_bias_law
 from controllers.bsc import BSC, bsc_law
 from controllers.pid import PID, pid_law
+from controllers.l1_se3 import L1SE3, l1_se3_law
 from controllers.se3 import SE3, se3_law
 from sim_bridge import kernel as SK
 from sim_bridge.disturbances import compile_disturbance
@@ -39,7 +40,7 @@ from quadlink.offline.results import SimResult, finish
 
 jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
-LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS, LAW_SE3 = 0, 1, 2, 3, 4
+LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS, LAW_SE3, LAW_L1SE3 = 0, 1, 2, 3, 4, 5
 # log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)
 L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS = (
     0, 1, 13, 16, 17, 18, 22, 25, 28, 34, 40, 41)
@@ -59,6 +60,8 @@ def law_of(ctrl) -> int:
         return LAW_ABSMC
     if isinstance(ctrl, PID):
         return LAW_PID
+    if isinstance(ctrl, L1SE3):  # (an SE3 too: asked first)
+        return LAW_L1SE3
     if isinstance(ctrl, SE3):
         return LAW_SE3
     raise TypeError(f"the compiled engine flies controllers.{', '.join(controllers.NAMES)}, "
@@ -75,6 +78,8 @@ def _law(law, inp, dt, g, mem, out):
         return absmc_bias_law(inp, dt, g, mem, out)
     if law == LAW_SE3:
         return se3_law(inp, dt, g, mem, out)
+    if law == LAW_L1SE3:
+        return l1_se3_law(inp, dt, g, mem, out)
     return pid_law(inp, dt, g, mem, out)
 
 
