@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from .absmc import ABSMC, ABSMCExt, AbsmcExtGains, AbsmcGains
 from .absmc_bias import ABSMCBias, AbsmcBiasGains
+from .absmc_robust import ABSMCRobust, AbsmcRobustGains
 from .bsc import BSC, BscGains
 from .params import ModelParams
 from .pid import PID, PidGains
@@ -26,6 +27,7 @@ REGISTRY = {
     "pid": (PID, PidGains),
     "se3": (SE3, Se3Gains),  # not the paper's: Lee et al.'s geometric control, a baseline
     "l1-se3": (L1SE3, L1Se3Gains),  # not the paper's: L1 adaptive augmentation of se3
+    "absmc-robust": (ABSMCRobust, AbsmcRobustGains),  # absmc-ext, sigma-modified gain law
 }
 NAMES = tuple(REGISTRY)
 
@@ -42,4 +44,4 @@ def make_controller(name: str, model: ModelParams, gains=None):
 __all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
            "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "ABSMCBias", "AbsmcBiasGains", "PID",
            "PidGains", "SE3", "Se3Gains", "L1SE3",
-           "L1Se3Gains"]
+           "L1Se3Gains", "ABSMCRobust", "AbsmcRobustGains"]

@@ -146,7 +146,8 @@ def sign_gains(name: str, **kw):
 
 
 def test_registry_lists_the_controllers_with_their_gains():
-    assert NAMES == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid", "se3", "l1-se3")
+    assert NAMES == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid", "se3", "l1-se3",
+                     "absmc-robust")
     assert set(REGISTRY) == set(NAMES)
     for name, (cls, gains_cls) in REGISTRY.items():
         ctrl = make_controller(name, MODEL)

@@ -24,7 +24,7 @@ from quadlink.companion.offboard import fly
 
 from test_fly_support import fly_config, offline_matched, offline_reference, vehicle_thread
 
-CONTROLLERS = ("bsc", "absmc", "absmc-ext", "pid", "se3", "l1-se3")
+CONTROLLERS = ("bsc", "absmc", "absmc-ext", "pid", "se3", "l1-se3", "absmc-robust")
 SCENARIOS = ("nominal", "disturbed_unknown_drag")
 DURATION_S = 20.0  # steady window 10-20 s
 RESULTS: list[dict] = []

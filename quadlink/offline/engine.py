@@ -26,6 +26,7 @@ from controllers import jit
 from controllers import kernel as CK
 from controllers.absmc import ABSMC, absmc_law
 from controllers.absmc_bias import ABSMCBias, absmc_bias_law
+from controllers.absmc_robust import ABSMCRobust, absmc_robust_law
 from controllers.bsc import BSC, bsc_law
 from controllers.pid import PID, pid_law
 from controllers.l1_se3 import L1SE3, l1_se3_law
@@ -40,7 +41,7 @@ from quadlink.offline.results import SimResult, finish
 
 jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
-LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS, LAW_SE3, LAW_L1SE3 = 0, 1, 2, 3, 4, 5
+LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS, LAW_SE3, LAW_L1SE3, LAW_ROBUST = 0, 1, 2, 3, 4, 5, 6
 # log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)
 L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS = (
     0, 1, 13, 16, 17, 18, 22, 25, 28, 34, 40, 41)
@@ -54,6 +55,8 @@ STOP_RAISE, STOP_CRASH, STOP_DONE = 1, 2, 3
 def law_of(ctrl) -> int:
     if isinstance(ctrl, ABSMCBias):  # (an ABSMC too: asked first)
         return LAW_BIAS
+    if isinstance(ctrl, ABSMCRobust):  # (likewise)
+        return LAW_ROBUST
     if isinstance(ctrl, BSC):
         return LAW_BSC
     if isinstance(ctrl, ABSMC):
@@ -80,6 +83,8 @@ def _law(law, inp, dt, g, mem, out):
         return se3_law(inp, dt, g, mem, out)
     if law == LAW_L1SE3:
         return l1_se3_law(inp, dt, g, mem, out)
+    if law == LAW_ROBUST:
+        return absmc_robust_law(inp, dt, g, mem, out)
     return pid_law(inp, dt, g, mem, out)
 
 
