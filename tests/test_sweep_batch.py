@@ -9,6 +9,8 @@ import math
 import numpy as np
 import pytest
 
+import controllers
+
 from quadlink.offline.metrics_kernel import pairwise_sum
 from quadlink.sweep import runner, storage
 from quadlink.sweep.spec import load_spec
@@ -34,7 +36,7 @@ def short_robustness(tmp_path, flights: int) -> object:
 
 def test_batched_rows_equal_flights_flown_alone_for_every_law(tmp_path):
     spec = short_robustness(tmp_path, VEHICLES)
-    assert set(spec.controllers) == {"bsc", "absmc", "absmc-ext", "absmc-bias", "pid"}
+    assert set(spec.controllers) == set(controllers.NAMES)
     ids = tuple(range(VEHICLES))
     batched = runner.fly_task(spec, ids)
     alone = [runner.fly_one(spec, i, c) for i in ids for c in spec.controllers]

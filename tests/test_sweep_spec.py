@@ -20,7 +20,8 @@ def test_the_bundled_specs_load():
         spec = load_spec(name)
         make_flight(spec, spec.scenario(), 0)
     spec = load_spec("robustness")
-    assert spec.controllers == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid")
+    assert spec.controllers == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid", "se3", "l1-se3",
+                                "absmc-robust")
     assert spec.flights == 1000 and len(spec.columns) >= 15
 
 
