@@ -183,3 +183,82 @@ def test_se3_tracks_the_nominal_helix_like_bsc():
     from quadlink.offline.simulate import simulate
     m = simulate("se3", load_scenario("nominal")).metrics
     assert not m["diverged"] and m["steady_rms_error_m"] <= 5e-3
+
+
+def _oracle(state, ref, model, gains):
+    """Lee et al.'s law written out with numpy matrices, for a first update (the filter at rest
+    on b3d, so b3d_dot = 0 and Wd comes from the heading's rate alone), no limit acting: A,
+    f = A . R e3, Rd by eqs. 16-18, eR, eW, eq. 19's angular acceleration, and the moments
+    that give it on the Euler-rate model (omega_r from a hover's rotors is irrelevant: Jr = 0)."""
+    m, g = model.mass_kg, model.g_m_s2
+    kf = np.array(model.drag_over_mass())
+    x, v = np.array(state.pos_w_m), np.array(state.vel_w_m_s)
+    a = (-gains.kx_n_m * (x - ref.pos_w_m) - gains.kv_n_s_m * (v - ref.vel_w_m_s)) / m \
+        + np.array(ref.acc_w_m_s2) + kf * v + np.array([0.0, 0.0, g])
+    r = np.array(rotation_matrix(state.euler_rad))
+    f = m * a @ r[:, 2]
+
+    def rd_of(psi):
+        b3 = a / np.linalg.norm(a)
+        b2 = np.cross(b3, [math.cos(psi), math.sin(psi), 0.0])
+        b2 /= np.linalg.norm(b2)
+        return np.column_stack([np.cross(b2, b3), b2, b3])
+
+    h = 1e-5
+    rd = rd_of(ref.yaw_rad)
+    vee = lambda s: np.array([s[2, 1], s[0, 2], s[1, 0]])  # noqa: E731
+    # b3d fixed: Wd = psi' k(psi), Wd_dot = psi'' k(psi) + psi'^2 k'(psi), k = vee(Rd^T dRd/dpsi)
+    k = lambda p: vee(rd_of(p).T @ (rd_of(p + h) - rd_of(p - h)) / (2 * h))  # noqa: E731
+    p0, dp, ddp = ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_acc_rad_s2
+    wd = dp * k(p0)
+    wdd = ddp * k(p0) + dp * dp * (k(p0 + 1e-4) - k(p0 - 1e-4)) / 2e-4
+    er = 0.5 * vee(rd.T @ r - r.T @ rd)
+    phi, th, _ = state.euler_rad
+    dphi, dth, dpsi = state.euler_rate_rad_s
+    wmat = np.array([[1, 0, -math.sin(th)], [0, math.cos(phi), math.sin(phi) * math.cos(th)],
+                     [0, -math.sin(phi), math.cos(phi) * math.cos(th)]])
+    w = wmat @ np.array(state.euler_rate_rad_s)
+    ew = w - r.T @ rd @ wd
+    j = np.diag(model.inertia)
+    wdot = np.linalg.solve(j, -gains.kr_nm_rad * er - gains.kw_nm_s_rad * ew) \
+        - (np.cross(w, r.T @ rd @ wd) - r.T @ rd @ wdd)
+    # W(eta)_dot eta_dot by differencing W along the Euler rates
+    wm = lambda e: np.array([[1, 0, -math.sin(e[1])], [0, math.cos(e[0]), math.sin(e[0]) * math.cos(e[1])],  # noqa: E731
+                             [0, -math.sin(e[0]), math.cos(e[0]) * math.cos(e[1])]])
+    eta, deta = np.array(state.euler_rad), np.array(state.euler_rate_rad_s)
+    wdot_eta = (wm(eta + h * deta) - wm(eta - h * deta)) / (2 * h) @ deta
+    eta_dd = np.linalg.solve(wmat, wdot - wdot_eta)
+    ix, iy, iz = model.inertia
+    ka = np.array(model.drag_over_inertia())
+    drift = np.array([(iy - iz) / ix * dth * dpsi, (iz - ix) / iy * dphi * dpsi,
+                      (ix - iy) / iz * dphi * dth]) - ka * deta * np.abs(deta)
+    u = j @ (eta_dd - drift)
+    rate_sp = r.T @ rd @ wd - gains.kr_nm_rad / gains.kw_nm_s_rad * er
+    return f, u, rate_sp
+
+
+def test_the_compiled_law_is_eq_19_on_the_model():
+    """Random states and references near the helix's envelope (errors of centimetres, tilts and
+    rates of tenths; the few where a limit acts are skipped): the compiled law's thrust,
+    moments and rate setpoint against the numpy oracle above, to 1e-6 relative (the oracle
+    differentiates by finite differences)."""
+    model = dataclasses.replace(controllers.ModelParams(), jr_kg_m2=0.0, rotor_limits=False)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(60):
+        s = State(tuple(rng.normal(0, 0.05, 3) + (0, 0, 1)), tuple(rng.normal(0, 0.3, 3)),
+                  tuple(rng.normal(0, 0.2, 3)), tuple(rng.normal(0, 0.5, 3)))
+        ref = Reference(tuple(rng.normal(0, 0.05, 3) + (0, 0, 1)), tuple(rng.normal(0, 0.3, 3)),
+                        tuple(rng.normal(0, 0.5, 3)), yaw_rad=float(rng.normal(0, 0.5)),
+                        yaw_rate_rad_s=float(rng.normal(0, 0.5)),
+                        yaw_acc_rad_s2=float(rng.normal(0, 0.5)))
+        c = controllers.make_controller("se3", model, GAINS)
+        cmd = c.update(s, ref, 1e-3)
+        if cmd.diag.saturated:  # a tilt or thrust limit acted: the oracle has none
+            continue
+        checked += 1
+        f, u, rate = _oracle(s, ref, model, GAINS)
+        assert cmd.thrust_n == pytest.approx(f, rel=1e-9)
+        assert np.allclose(cmd.moment_b_nm, u, rtol=1e-6, atol=1e-8), (cmd.moment_b_nm, u)
+        assert np.allclose(cmd.rate_d_b_rad_s, rate, rtol=1e-6, atol=1e-8)
+    assert checked >= 40

@@ -9,8 +9,8 @@ from pathlib import Path
 def add_parser(sub):
     p = sub.add_parser("compare", help="every controller on one scenario or all, side by side",
                        description="Fly every controller (bsc, absmc, absmc-ext, absmc-bias, "
-                                   "pid) offline on a scenario (or all), print a table and "
-                                   "optionally write figures.")
+                                   "pid, se3, l1-se3, absmc-robust) offline on a scenario (or "
+                                   "all), print a table and optionally write figures.")
     p.add_argument("--scenario", default="all", help="a scenario name, or 'all' (default)")
     p.add_argument("--controllers", default=None, help="comma-separated subset (default: all)")
     p.add_argument("--json", action="store_true", help='print {"results": [...]}')
