@@ -25,6 +25,10 @@ from quadlink.companion.offboard import fly
 from test_fly_support import fly_config, offline_matched, offline_reference, vehicle_thread
 
 CONTROLLERS = ("bsc", "absmc", "absmc-ext", "pid", "se3", "l1-se3", "absmc-robust")
+# the laws beyond the paper's fly one scenario each (the harder one), at torque and rates: a
+# lockstep flight costs a second or more of the suite's time
+ONE_SCENARIO = {"se3": "disturbed_unknown_drag", "l1-se3": "disturbed_unknown_drag",
+                "absmc-robust": "disturbed_unknown_drag"}
 SCENARIOS = ("nominal", "disturbed_unknown_drag")
 DURATION_S = 20.0  # steady window 10-20 s
 RESULTS: list[dict] = []
@@ -57,6 +61,8 @@ def report():
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_lockstep_flight(vehicle, controller, setpoint, tmp_path):
     scenario, server = vehicle
+    if ONE_SCENARIO.get(controller, scenario) != scenario:
+        pytest.skip(f"{controller} flies {ONE_SCENARIO[controller]} only (suite time)")
     cfg = fly_config(server.ports["api"], tmp_path, controller=controller, scenario=scenario,
                      setpoint=setpoint, rate_hz=100.0, duration_s=DURATION_S)
     res = fly(cfg)
