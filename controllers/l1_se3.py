@@ -20,7 +20,7 @@ rest [m/s^2 world x3, rad/s^2 body x3]. Per sample k (Ts the control period):
     low-pass filter   C(s) = omega / (s + omega):  u_ad(k) = e^{-omega Ts} u_ad(k-1)
                                                              + (1 - e^{-omega Ts}) sigma_h(k)
     control           the baseline with u_ad subtracted: A / m - u_ad[0:3] (the force, eq. 15
-                      of Lee et al.) and W_dot* - u_ad[3:6] (the moment, eq. 19, through J)
+                      of Lee et al.) and W_dot* - u_ad[3:6] (the moment, eq. 16, through J)
 
 The predictor is advanced over the period exactly for held inputs (x is sampled):
 xh(k+1) = x(k) + mu xt(k) + Phi (f(k) + sigma_h(k)). With the law above that is

@@ -10,10 +10,10 @@ frame-covariant), and the translational law becomes, with A = T^T A_lee:
 
     A   = -kx ex - kv ev + m g e3 + m x_dd_d + kf v              (the paper's eq. 15 inside)
     f   = A . R e3                                                eq. 15 (here + not -: e3 up)
-    b3d = A / |A|                                                 eq. 16
-    b2d = (b3d x b1d) / |b3d x b1d|,  Rd = [b2d x b3d, b2d, b3d]  eqs. 17-18 (b1d: the heading)
+    b3d = A / |A|                                                 (desired attitude,
+    b2d = (b3d x b1d) / |b3d x b1d|,  Rd = [b2d x b3d, b2d, b3d]  section III; b1d the heading)
     eR  = 1/2 vee(Rd^T R - R^T Rd),   eW = W - R^T Rd Wd          eqs. 10-11
-    M   = -kR eR - kW eW + W x J W - J (W^ R^T Rd Wd - R^T Rd Wd_dot)    eq. 19
+    M   = -kR eR - kW eW + W x J W - J (W^ R^T Rd Wd - R^T Rd Wd_dot)    eq. 16
 
 with ex = x - xd, ev = v - vd in NWU, b1d = (cos psi_d, sin psi_d, 0) from the reference yaw.
 The term kf v cancels the model's known translational drag (the paper's model has none; the
@@ -29,24 +29,24 @@ other laws do with their desired angles (docs/paper.md, section 5.2), b3d passes
 critically damped command filter (x'' = wn^2 (r - x) - 2 wn x', per component, discretised
 exactly for a held input). Its output and two derivatives give b3d, b3d_dot, b3d_ddot after
 normalisation; b1d's derivatives come from the reference's yaw rate and acceleration; Rd_dot and
-Rd_ddot follow from eqs. 17-18 differentiated, and Wd = vee(Rd^T Rd_dot),
+Rd_ddot follow from the desired-attitude construction differentiated, and Wd = vee(Rd^T Rd_dot),
 Wd_dot = vee(Rd^T Rd_ddot) (the W^2 part of Rd^T Rd_ddot is symmetric). Finite differences of
 Rd would amplify the position noise twice; the filter is what every law of the project uses.
 
 The model. The project's vehicle follows eq. 8 of the reproduced paper, in Euler-angle rates
 (I eta_dd = u - f(eta_dot)), not the rigid body J W_dot + W x J W = M. The law therefore asks
-for the body angular acceleration eq. 19 gives the rigid body,
+for the body angular acceleration eq. 16 gives the rigid body,
 
     W_dot* = J^-1 (-kR eR - kW eW) - (W x R^T Rd Wd - R^T Rd Wd_dot)
 
 and sends the moments u = J (eta_dd* - f) that give it on the model, eta_dd* =
 W(eta)^-1 (W_dot* - W(eta)_dot eta_dot), f the model's drift (gyroscopic coupling, rotor
 gyroscopic term, angular drag, as in BSC). On the model the closed attitude loop is then exactly
-eq. 19's, so Proposition 1's exponential stability holds (away from theta = +-90 deg, where the
+eq. 16's, so Proposition 1's exponential stability holds (away from theta = +-90 deg, where the
 Euler-rate model itself is singular). Near hover W(eta) = I and u = M to second order.
 
 Outputs: thrust f, moments u, the desired attitude as the ZYX Euler angles of Rd, and the body
-rate setpoint R^T Rd Wd - (kR / kW) eR: the rate at which eq. 19's feedback part vanishes
+rate setpoint R^T Rd Wd - (kR / kW) eR: the rate at which eq. 16's feedback part vanishes
 (what a rate-setpoint autopilot is asked to follow).
 """
 from __future__ import annotations
@@ -178,7 +178,7 @@ def se3_core(inp, dt, g, mem, out, av0, av1, av2, aw0, aw1, aw2):
     a2 = -kx * (inp[1] - inp[13]) - kv * (vy - inp[16]) + inp[19] + kfy * vy - av1
     a3 = -kx * (inp[2] - inp[14]) - kv * (vz - inp[17]) + inp[20] + kfz * vz - av2
     amag, phr, thr, sat = thrust_and_angles(a1, a2, a3, psid, g)
-    amag = amag / g[G_M]  # |A| / m after the limits, along b3d (eq. 16)
+    amag = amag / g[G_M]  # |A| / m after the limits, along b3d
     cpr, spr, ctr, str_ = cos(phr), sin(phr), cos(thr), sin(thr)
     cps, sps = cos(psid), sin(psid)
     b3r = (cps * str_ * cpr + sps * spr, sps * str_ * cpr - cps * spr, ctr * cpr)
@@ -223,7 +223,7 @@ def se3_core(inp, dt, g, mem, out, av0, av1, av2, aw0, aw1, aw2):
     wr_ = -sf * dth + cf * ct * dpsi
     ew0, ew1, ew2 = wp - wdb[0], wq - wdb[1], wr_ - wdb[2]
 
-    # eq. 19 as an angular acceleration: J^-1 (-kR eR - kW eW) - (W x R^T Rd Wd - R^T Rd Wd_dot)
+    # eq. 16 as an angular acceleration: J^-1 (-kR eR - kW eW) - (W x R^T Rd Wd - R^T Rd Wd_dot)
     kr, kw = g[S_KR], g[S_KW]
     ix, iy, iz = g[G_IX], g[G_IY], g[G_IZ]
     wxw = _cross((wp, wq, wr_), wdb)
@@ -287,7 +287,7 @@ def store_filter(mem, out):
 
 @njit(cache=True)
 def se3_law(inp, dt, g, mem, out):
-    """One se3 step over flat arrays (controllers.kernel): eqs. 10-19."""
+    """One se3 step over flat arrays (controllers.kernel): eqs. 10, 11, 15, 16."""
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     (code, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr,

@@ -2,9 +2,9 @@
 
 The property the paper proves (its Proposition 1): from any attitude with Psi(R, Rd) < 2 and a
 small enough rate error, the attitude errors converge exponentially, Psi(t) <= alpha2
-exp(-beta2 t), with alpha2 and beta2 given by the gains and J. The law maps eq. 19 onto the
+exp(-beta2 t), with alpha2 and beta2 given by the gains and J. The law maps eq. 16 onto the
 project's Euler-rate model exactly (module docstring), so on that model the attitude loop is
-eq. 19's closed loop and the bound must hold. Plus the pieces the law is built from: the
+eq. 16's closed loop and the bound must hold. Plus the pieces the law is built from: the
 derivatives of the desired frame, the z-up frame conversion, and a flight of the helix.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from sim_bridge.dynamics import rk4_step
 from sim_bridge.params import VehicleParams
 
 # the rotor gyroscopic term off on both sides: omega_r is estimated from a mixing that a
-# thrust of zero (upside down) cannot realise; the rigid-body part is what eq. 19 is about
+# thrust of zero (upside down) cannot realise; the rigid-body part is what eq. 16 is about
 MODEL = dataclasses.replace(controllers.ModelParams(), jr_kg_m2=0.0, rotor_limits=False)
 VEHICLE = dataclasses.replace(VehicleParams(), jr_kg_m2=0.0)
 GAINS = controllers.Se3Gains()
@@ -128,7 +128,7 @@ def _finite_diff_check(fn, t0=0.3, h=1e-4):
 
 
 def test_the_desired_frame_derivatives_match_finite_differences():
-    """Wd and Wd_dot from eqs. 16-18 differentiated, against differences of Rd(t) for a smooth
+    """Wd and Wd_dot from the desired-attitude construction differentiated, against differences of Rd(t) for a smooth
     b3d(t) and heading psi_d(t)."""
     def x_of(t):
         return (np.array([0.3 * math.sin(2 * t), -0.2 * math.cos(3 * t), 1.0 + 0.1 * t]),
@@ -188,7 +188,7 @@ def test_se3_tracks_the_nominal_helix_like_bsc():
 def _oracle(state, ref, model, gains):
     """Lee et al.'s law written out with numpy matrices, for a first update (the filter at rest
     on b3d, so b3d_dot = 0 and Wd comes from the heading's rate alone), no limit acting: A,
-    f = A . R e3, Rd by eqs. 16-18, eR, eW, eq. 19's angular acceleration, and the moments
+    f = A . R e3, Rd by the desired-attitude construction, eR, eW, eq. 16's angular acceleration, and the moments
     that give it on the Euler-rate model (omega_r from a hover's rotors is irrelevant: Jr = 0)."""
     m, g = model.mass_kg, model.g_m_s2
     kf = np.array(model.drag_over_mass())
