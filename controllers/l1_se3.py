@@ -59,7 +59,7 @@ class L1Se3Gains(Se3Gains):
     as_pos_1_s: float = 10.0
     as_att_1_s: float = 10.0
     omega_pos_rad_s: float = 4.0
-    omega_att_rad_s: float = 20.0
+    omega_att_rad_s: float = 5.0
 
     def __post_init__(self):
         Se3Gains.__post_init__(self)

@@ -88,10 +88,11 @@ def test_the_filter_bandwidth_bounds_the_adaptive_controls_high_frequencies(nois
     discretised (u_ad(k) = e u_ad(k-1) + (1 - e) sigma_h(k), e = exp(-omega Ts): |C|^2 = (1 -
     e)^2 / (1 - 2 e cos(Omega Ts) + e^2), falling up to the Nyquist frequency, so the band's
     largest gain is at its start; 1 / (1 + k^2) in continuous time), with 10 % for the window's
-    leakage. Measured ratio / bound: translational 0.008 (k = 3), 0.07 (k = 10); rotational
-    (omega 20 rad/s, so 10 omega is 32 Hz, near Nyquist) 0.17-0.18 and 0.78-0.80. And the
-    estimate itself is wide-band: sigma_h has 57-100 % of its power above k omega (asserted
-    40 %): the adaptation does not filter, C does."""
+    leakage. Measured ratio / bound: translational (omega 4 rad/s) 0.008 (k = 3), 0.07 (k = 10);
+    rotational (omega 5 rad/s) 0.012-0.016 and 0.11-0.13 (with omega 20 rad/s, where 10 omega is
+    32 Hz, near Nyquist: 0.18 and 0.80). And the estimate itself is wide-band: sigma_h has
+    98-100 % of its power above k omega (asserted 80 %): the adaptation does not filter, C
+    does."""
     sh, ua = noisy
     g = controllers.L1Se3Gains()
     ts = 0.01
@@ -102,7 +103,7 @@ def test_the_filter_bandwidth_bounds_the_adaptive_controls_high_frequencies(nois
     f_lo = k * omega / (2 * math.pi)
     ps, pa = _band_power(sh[:, axis], ts, f_lo), _band_power(ua[:, axis], ts, f_lo)
     assert pa <= 1.1 * c2 * ps, (pa / ps, c2)
-    assert ps >= 0.4 * _band_power(sh[:, axis], ts, 0.0)
+    assert ps >= 0.8 * _band_power(sh[:, axis], ts, 0.0)
 
 
 def test_a_wider_filter_passes_more_of_the_same_noise():
@@ -122,7 +123,7 @@ def test_a_wider_filter_passes_more_of_the_same_noise():
 @pytest.mark.parametrize("scenario", ["disturbed", "unknown_drag"])
 def test_l1_se3_beats_se3_under_a_constant_unknown_disturbance(scenario):
     """disturbed (its constant part 0.5, -0.4 m/s^2) and unknown_drag (450x the drag the law
-    is told): l1-se3's steady RMS at most 0.3 x se3's (measured 6.83 vs 71.87 mm, 0.095 x; 3.77
+    is told): l1-se3's steady RMS at most 0.3 x se3's (measured 6.87 vs 71.87 mm, 0.096 x; 3.77
     vs 24.97 mm, 0.15 x); on nominal, where nothing is unknown, no worse than se3 by 10 %
     (0.56 vs 0.55 mm)."""
     from quadlink.offline.scenarios import load_scenario
