@@ -1,4 +1,5 @@
-"""The paper's control laws and a PX4-style baseline, behind one interface.
+"""The paper's control laws and baselines beside them (PX4-style PID, geometric SE(3)), behind one
+interface.
 
     REGISTRY[name] = (ControllerClass, GainsClass)
     make_controller(name, model, gains=None)
@@ -11,9 +12,12 @@ from __future__ import annotations
 
 from .absmc import ABSMC, ABSMCExt, AbsmcExtGains, AbsmcGains
 from .absmc_bias import ABSMCBias, AbsmcBiasGains
+from .absmc_robust import ABSMCRobust, AbsmcRobustGains
 from .bsc import BSC, BscGains
 from .params import ModelParams
 from .pid import PID, PidGains
+from .l1_se3 import L1SE3, L1Se3Gains
+from .se3 import SE3, Se3Gains
 
 REGISTRY = {
     "bsc": (BSC, BscGains),
@@ -21,6 +25,9 @@ REGISTRY = {
     "absmc-ext": (ABSMCExt, AbsmcExtGains),
     "absmc-bias": (ABSMCBias, AbsmcBiasGains),  # not the paper's: absmc-ext plus bias estimates
     "pid": (PID, PidGains),
+    "se3": (SE3, Se3Gains),  # not the paper's: Lee et al.'s geometric control, a baseline
+    "l1-se3": (L1SE3, L1Se3Gains),  # not the paper's: L1 adaptive augmentation of se3
+    "absmc-robust": (ABSMCRobust, AbsmcRobustGains),  # absmc-ext, sigma-modified gain law
 }
 NAMES = tuple(REGISTRY)
 
@@ -36,4 +43,5 @@ def make_controller(name: str, model: ModelParams, gains=None):
 
 __all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
            "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "ABSMCBias", "AbsmcBiasGains", "PID",
-           "PidGains"]
+           "PidGains", "SE3", "Se3Gains", "L1SE3",
+           "L1Se3Gains", "ABSMCRobust", "AbsmcRobustGains"]
