@@ -19,9 +19,9 @@ def _est(e: dict | None, key: str, bounds=None):
     return "[" + " ".join(f"{v:.3g}{mk}" for v, mk in zip(e[key][:3], marks)) + "]"
 
 
-HEADER = (f"{'controller':<10} {'scenario':<23} {'switch':<6} {'steady RMS':>10} {'steady max':>10} "
+HEADER = (f"{'controller':<12} {'scenario':<23} {'switch':<6} {'steady RMS':>10} {'steady max':>10} "
           f"{'RMS':>9} {'chatter':>9} {'effort':>8} {'rho_pos est':<25} {'div':<4} {'wall':>6}")
-UNITS = (f"{'':<10} {'':<23} {'':<6} {'[mm]':>10} {'[mm]':>10} {'[mm]':>9} {'[N m/s]':>9} "
+UNITS = (f"{'':<12} {'':<23} {'':<6} {'[mm]':>10} {'[mm]':>10} {'[mm]':>9} {'[N m/s]':>9} "
          f"{'[N m]':>8} {'(truth kf/m)':<25} {'':<4} {'[s]':>6}")
 
 
@@ -30,7 +30,7 @@ def row(m: dict) -> str:
     est = _est(m.get("estimates"), "rho", (m.get("estimate_bounds") or {}).get("rho"))
     if est != "-" and truth:
         est += f" ({truth[0]:.3g})"
-    return (f"{m['controller']:<10} {m['scenario']:<23} {str(m.get('switch') or '-'):<6} "
+    return (f"{m['controller']:<12} {m['scenario']:<23} {str(m.get('switch') or '-'):<6} "
             f"{_mm(m['steady_rms_error_m']):>10} {_mm(m['steady_max_error_m']):>10} "
             f"{_mm(m['rms_error_m']):>9} {_num(m['chattering'], '{:9.3g}'):>9} "
             f"{_num(m['effort'], '{:8.3g}'):>8} {est:<25} {'YES' if m['diverged'] else 'no':<4} "

@@ -164,12 +164,12 @@ def text(summary: dict) -> str:
     th = summary["threshold_m"]
     lines = [f"sweep {summary['sweep']} on {summary['base_scenario']}: {summary['flights']} of "
              f"{summary['flights_planned']} flights, success = steady RMS <= {1000 * th:g} mm and no divergence",
-             f"{'controller':<10} {'success':>8} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8} "
+             f"{'controller':<12} {'success':>8} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8} "
              f"{'diverged':>8} {'crashed':>7}  breaks on (success low -> high quarter)",
-             f"{'':<10} {'[%]':>8} {'[mm]':>8} {'[mm]':>8} {'[mm]':>8} {'[mm]':>8}"]
+             f"{'':<12} {'[%]':>8} {'[mm]':>8} {'[mm]':>8} {'[mm]':>8} {'[mm]':>8}"]
     for c, s in summary["controllers"].items():
         if not s["flights"]:
-            lines.append(f"{c:<10} {'-':>8}")
+            lines.append(f"{c:<12} {'-':>8}")
             continue
         b = s.get("breaks_on")
         why = "-"
@@ -178,12 +178,12 @@ def text(summary: dict) -> str:
             why = (f"{b} ({100 * q['success_low_quarter']:.0f}% -> {100 * q['success_high_quarter']:.0f}%"
                    + ("; noise?)" if s.get("breaks_on_noise") else ")"))
         err = f"  ({s['errors']} raised)" if s["errors"] else ""
-        lines.append(f"{c:<10} {100 * s['success_rate']:8.1f} {_mm(s['p50']):>8} {_mm(s['p90']):>8} "
+        lines.append(f"{c:<12} {100 * s['success_rate']:8.1f} {_mm(s['p50']):>8} {_mm(s['p90']):>8} "
                      f"{_mm(s['p99']):>8} {_mm(s['max']):>8} {s['diverged']:8d} {s['crashed']:7d}  {why}{err}")
     lines += [f"note: {n}" for n in summary.get("notes", ())]
     if summary["worst"]:
         lines.append("worst flights (flight id, controller, steady RMS):")
-        lines += [f"  #{w['flight_id']:<6} {w['controller']:<10} {_mm(w['steady_rms_error_m']):>9} mm"
+        lines += [f"  #{w['flight_id']:<6} {w['controller']:<12} {_mm(w['steady_rms_error_m']):>9} mm"
                   + ("  diverged" if w["diverged"] else "") + (f"  ({w['crash']})" if w["crash"] else "")
                   + (f"  [{w['error']}]" if w["error"] else "")
                   for w in summary["worst"]]
