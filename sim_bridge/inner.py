@@ -8,6 +8,10 @@ Structure and laws follow PX4's multicopter libraries (v1.14):
 - `AttitudeControl`: src/modules/mc_att_control/AttitudeControl/AttitudeControl.cpp.
   Reduced-attitude (thrust axis first) quaternion error, yaw weighted by `yaw_weight`,
   rate setpoint = P * 2 imag(q_e), plus the yaw-rate feed-forward about world z, limited.
+  As ArduCopter (4.5+) an attitude demand may carry its own body rates instead: they are added
+  as a feed-forward, turned into the vehicle's frame, and advance the desired attitude between
+  setpoints (AC_AttitudeControl::input_quaternion and attitude_controller_run_quat; its input
+  shaping, ATC_INPUT_TC, is not imitated).
 - `PositionControl`: src/modules/mc_pos_control/PositionControl/PositionControl.cpp.
   P on position -> velocity setpoint (limited), PID on velocity -> acceleration setpoint,
   acceleration -> thrust vector through the hover thrust, tilt limited, vertical thrust
@@ -129,6 +133,9 @@ class AttitudeDemand:
     yaw_rate_ff_rad_s: float = 0.0    # about world up (NWU), i.e. -(NED yaw rate)
     climb_up_m_s: float = NAN
     angle_boost: bool = False         # divide thrust_norm by cos(target tilt) (ATC_ANGLE_BOOST)
+    # The desired attitude's own body rates (FLU, in its frame), ArduCopter's feed-forward
+    # (AC_AttitudeControl::input_quaternion); PX4 takes none (zero).
+    rate_ff_flu_rad_s: Vec3 = ZERO3
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,8 +243,16 @@ class AttitudeControl:
         self.yaw_weight = yaw_weight if p[2] > 0.0 else 0.0
         self._g[:] = (*p, self.yaw_weight, *rate_limit)
 
-    def update(self, q: Quat, qd: Quat, yawspeed_ff: float) -> Vec3:
-        return IK.attitude_control(_f4(q), _f4(qd), float(yawspeed_ff), self._g)
+    def update(self, q: Quat, qd: Quat, yawspeed_ff: float, rate_ff: Vec3 = ZERO3) -> Vec3:
+        """The body-rate setpoint (FLU). `rate_ff`: the desired attitude's body rates, added
+        as ArduCopter's attitude_controller_run_quat adds its target's: turned from qd's frame
+        into the vehicle's, after the limit on the error's part, each itself limited."""
+        r = IK.attitude_control(_f4(q), _f4(qd), float(yawspeed_ff), self._g)
+        if rate_ff == ZERO3:
+            return r
+        lim = self.rate_limit
+        ff = q_rotate_inverse(_f4(q), q_rotate_inverse(q_conj(_f4(qd)), _f3(rate_ff)))
+        return tuple(r[k] + _clamp(ff[k], -lim[k], lim[k]) for k in range(3))
 
 
 class PositionControl:
@@ -347,6 +362,7 @@ class InnerLoops:
         self._kind = None
         self._yaw_hold = NAN
         self._z_target = NAN
+        self._att_demand, self._q_adv = None, (1.0, 0.0, 0.0, 0.0)
         self._st = np.zeros(IK.N_ST)  # derivative filters (inner_kernel.filter_derivatives)
         self._last_thrust_n = 0.0
         self.status = InnerStatus()
@@ -377,7 +393,7 @@ class InnerLoops:
             self.status = InnerStatus(thrust_norm=demand.thrust_norm, torque_flu_norm=demand.torque_flu_norm)
             return self._out(demand.thrust_norm, demand.torque_flu_norm)
         q = frames.euler_to_quat(euler)
-        att_tracked = True
+        att_tracked, rate_ff = True, ZERO3
         if isinstance(demand, RateDemand):
             rate_sp, thrust, q_sp, att_tracked = _f3(demand.rate_flu_rad_s), demand.thrust_norm, q, False
             if math.isfinite(climb):
@@ -387,6 +403,9 @@ class InnerLoops:
         else:
             if isinstance(demand, AttitudeDemand):
                 q_sp, thrust, yff = demand.q_nwu, demand.thrust_norm, demand.yaw_rate_ff_rad_s
+                rate_ff = demand.rate_ff_flu_rad_s
+                if rate_ff != ZERO3:
+                    q_sp = self._advanced(demand, rate_ff, dt)
                 if math.isfinite(climb):
                     thrust = self._climb_thrust(x, climb, dt)
                 elif demand.angle_boost:
@@ -407,12 +426,24 @@ class InnerLoops:
                 if not math.isfinite(yff):
                     yff = 0.0
                 q_sp = body_z_yaw_to_quat(thr, yaw)
-            rate_sp = self.att.update(q, q_sp, yff)
+            rate_sp = self.att.update(q, q_sp, yff, rate_ff)
         torque = self.rate.update_floats(rate, rate_sp, self._ang_acc, float(dt), bool(landed or saturated))
         self.status = InnerStatus(q_sp_nwu=q_sp, rate_sp_flu_rad_s=rate_sp, thrust_norm=thrust,
                                   torque_flu_norm=torque, attitude_tracked=att_tracked,
                                   rates_tracked=True)
         return self._out(thrust, torque)
+
+    def _advanced(self, demand: AttitudeDemand, rate_ff: Vec3, dt: float) -> Quat:
+        """The desired attitude turned on by its own body rate since the setpoint came, as
+        ArduCopter's input_quaternion advances it every loop until the next one."""
+        if demand is not self._att_demand:
+            self._att_demand, self._q_adv = demand, _f4(demand.q_nwu)
+            return self._q_adv
+        w = math.sqrt(rate_ff[0] ** 2 + rate_ff[1] ** 2 + rate_ff[2] ** 2)
+        s = math.sin(0.5 * w * dt) / w
+        turn = (math.cos(0.5 * w * dt), rate_ff[0] * s, rate_ff[1] * s, rate_ff[2] * s)
+        self._q_adv = q_normalized(q_mul(self._q_adv, turn))
+        return self._q_adv
 
     Z_LEASH_M = 0.5     # the altitude target stays this close to the vehicle (no wind-up)
     CLIMB_ACC_M_S2 = 2.5  # the climb-rate demand is shaped to this acceleration (ArduPilot: PILOT_ACCEL_Z)

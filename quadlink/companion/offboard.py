@@ -434,8 +434,8 @@ class Flight:
         sent = None
         if cmd is not None:
             try:
-                # an attitude setpoint is led by the desired attitude's rate (setpoints.py)
-                rate_d = desired_euler_rates(self.ctrl, ref_law) if enc.attitude_lead_s else None
+                # an attitude setpoint carries the desired attitude's rate (setpoints.py)
+                rate_d = desired_euler_rates(self.ctrl, ref_law) if enc.wants_attitude_rate else None
                 sent = enc.encode(cmd, state_c.euler_rad, rate_d)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1

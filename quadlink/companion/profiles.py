@@ -96,6 +96,9 @@ class PX4Profile:
     # by their rate over them (quadlink.companion.setpoints). Read with attitude setpoints.
     attitude_gain_params: tuple = ("MC_ROLL_P", "MC_PITCH_P")
     attitude_gain_default: float = 6.5  # PX4's MC_ROLL_P and MC_PITCH_P defaults
+    # How an attitude setpoint carries its rate: "lead" (in the attitude, over the gains above;
+    # the yaw rate as the yaw feed-forward) or "body" (the three body rates as a feed-forward)
+    attitude_rates: str = "lead"
     # PX4 refuses OFFBOARD without a setpoint stream and leaves it (failsafe) when the stream
     # stops: stream before the request and until Hold is confirmed.
     offboard_needs_stream: bool = True
@@ -175,8 +178,11 @@ class ArduPilotProfile:
     thrust_semantics: str = ("normalized collective thrust T in [0, 1], F = T * F_max, once "
                              "GUID_OPTIONS bit 3 is set (otherwise ArduCopter reads a climb rate)")
     config_params: tuple = ("GUID_OPTIONS", "ATC_ANGLE_BOOST")
-    # ArduCopter shapes its attitude input itself (ATC_INPUT_TC) and is not led here: its
-    # attitude setpoints go as the desired attitude (type_mask 7).
+    # ArduCopter 4.5+ takes the three FRD body rates [rad/s] beside an attitude as its
+    # feed-forward (GCS_Mavlink.cpp handle_message_set_attitude_target -> ModeGuided::set_angle
+    # -> AC_AttitudeControl::input_quaternion), all three or none (a partial set stops GUIDED):
+    # type_mask 0, nothing led, no gains read. (4.2-4.4 read them in the earth frame: PR 24568.)
+    attitude_rates: str = "body"
     attitude_gain_params: tuple = ()
     attitude_gain_default: float = math.nan
     # ArduCopter's own rate limits [deg/s, 0: none]; copter.parm leaves them at 0

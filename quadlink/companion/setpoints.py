@@ -17,7 +17,10 @@ Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
             MC_PITCH_P) the desired attitude is led by its own body rate w_ff, turned by
             (sqrt(1 - |v|^2 / 4), v / 2) with v = w_ff / K, and the yaw rate goes as PX4's yaw
             feed-forward (type_mask 3): the P loop then gives rate_sp = w_ff + K (q_d - q), the
-            law's attitude layer (lead_attitude).
+            law's attitude layer (lead_attitude). ArduCopter (4.5+) takes the rates itself:
+            an autopilot whose profile says `attitude_rates = "body"` gets all three FRD body
+            rates W(eta_d) eta_dot_d beside the attitude (type_mask 0), limited as rate setpoints
+            are, which its attitude loop feeds forward (AC_AttitudeControl::input_quaternion).
   torque    SET_ACTUATOR_CONTROL_TARGET group 0: controls[0..2] = FRD moments divided by
             (kp l w_max^2, kp l w_max^2, 2 cd w_max^2), controls[3] = T: the paper's full
             attitude laws in the companion. The bundled vehicle as PX4 only (PX4 ignores
@@ -43,6 +46,7 @@ SETPOINT_LEVELS = ("rates", "attitude", "torque")
 TYPEMASK_IGNORE_RATES = 0b0000_0111  # ATTITUDE_TARGET_TYPEMASK_BODY_{ROLL,PITCH,YAW}_RATE_IGNORE
 TYPEMASK_IGNORE_ATTITUDE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 TYPEMASK_IGNORE_ROLL_PITCH_RATES = 0b0000_0011  # the yaw rate is the attitude's feed-forward
+TYPEMASK_ATTITUDE_AND_RATES = 0  # attitude, its three body rates and thrust (ArduCopter)
 
 
 class NonFiniteSetpoint(ValueError):
@@ -86,7 +90,7 @@ class SetpointEncoder:
 
     def __init__(self, level: str, target: Target, thrust: ThrustScale,
                  torque: TorqueScale | None = None, clock_ms=None, cancel_angle_boost: bool = False,
-                 attitude_lead_s: tuple[float, float] | None = None):
+                 attitude_lead_s: tuple[float, float] | None = None, attitude_body_rates: bool = False):
         if level not in SETPOINT_LEVELS:
             raise ValueError(f"unknown setpoint level {level!r}; valid: {', '.join(SETPOINT_LEVELS)}")
         if level == "torque" and torque is None:
@@ -107,6 +111,13 @@ class SetpointEncoder:
         # Attitude setpoints: 1/K of the autopilot's roll and pitch attitude P [s], or None
         # (the desired attitude is sent as it is, no feed-forward).
         self.attitude_lead_s = attitude_lead_s
+        # Attitude setpoints: their body rates sent beside them (ArduCopter), or not.
+        self.attitude_body_rates = attitude_body_rates
+
+    @property
+    def wants_attitude_rate(self) -> bool:
+        """Whether encode needs the desired attitude's rate (`euler_rate_d_rad_s`)."""
+        return self.level == "attitude" and (self.attitude_lead_s is not None or self.attitude_body_rates)
 
     def encode(self, cmd: Command, euler_now_rad=None, euler_rate_d_rad_s=None):
         """Returns (message, values sent) or raises NonFiniteSetpoint. `euler_now_rad`: the
@@ -122,11 +133,7 @@ class SetpointEncoder:
         ts = self.target
         if self.level == "rates":
             _check(cmd.rate_d_b_rad_s, "rates")
-            p, q, r = frames.flu_to_frd(cmd.rate_d_b_rad_s)
-            lim = self.rate_limit_rad_s
-            if abs(p) > lim or abs(q) > lim or abs(r) > lim:
-                self.rate_saturations += 1
-                p, q, r = (max(-lim, min(lim, v)) for v in (p, q, r))
+            p, q, r = self._limited(frames.flu_to_frd(cmd.rate_d_b_rad_s))
             msg = mavlink2.MAVLink_set_attitude_target_message(
                 self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0],
                 p, q, r, T)
@@ -134,15 +141,19 @@ class SetpointEncoder:
         if self.level == "attitude":
             _check(cmd.att_d_euler_rad, "attitude")
             q = frames.euler_to_quat(cmd.att_d_euler_rad)
-            mask, yaw_rate_ned = TYPEMASK_IGNORE_RATES, 0.0
-            if self.attitude_lead_s is not None and euler_rate_d_rad_s is not None:
+            mask, rates_frd = TYPEMASK_IGNORE_RATES, (0.0, 0.0, 0.0)
+            if euler_rate_d_rad_s is not None and self.wants_attitude_rate:
                 _check(euler_rate_d_rad_s, "attitude rate")
-                q = lead_attitude(q, cmd.att_d_euler_rad, euler_rate_d_rad_s, self.attitude_lead_s)
-                mask, yaw_rate_ned = TYPEMASK_IGNORE_ROLL_PITCH_RATES, -euler_rate_d_rad_s[2]
+                if self.attitude_body_rates:
+                    w = frames.euler_rates_to_body_rates(cmd.att_d_euler_rad, euler_rate_d_rad_s)
+                    mask, rates_frd = TYPEMASK_ATTITUDE_AND_RATES, self._limited(frames.flu_to_frd(w))
+                else:
+                    q = lead_attitude(q, cmd.att_d_euler_rad, euler_rate_d_rad_s, self.attitude_lead_s)
+                    mask, rates_frd = TYPEMASK_IGNORE_ROLL_PITCH_RATES, (0.0, 0.0, -euler_rate_d_rad_s[2])
             quat = frames.quat_nwu_to_ned(q)
-            _check(quat, "attitude")
+            _check((*quat, *rates_frd), "attitude")
             msg = mavlink2.MAVLink_set_attitude_target_message(
-                self._ms(), ts.sysid, ts.compid, mask, list(quat), 0.0, 0.0, yaw_rate_ned, T)
+                self._ms(), ts.sysid, ts.compid, mask, list(quat), *rates_frd, T)
             return msg, (*quat, T)
         _check(cmd.moment_b_nm, "torque")
         mx, my, mz = frames.flu_to_frd(cmd.moment_b_nm)
@@ -167,6 +178,14 @@ class SetpointEncoder:
                 self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_RATES, list(quat), 0.0, 0.0, 0.0, T)
         return mavlink2.MAVLink_set_actuator_control_target_message(
             self._ms() * 1000, 0, ts.sysid, ts.compid, [0.0, 0.0, 0.0, T, 0.0, 0.0, 0.0, 0.0])
+
+    def _limited(self, rates_frd):
+        """FRD body rates within the autopilot's limit (counted: rate_saturations)."""
+        lim = self.rate_limit_rad_s
+        if all(abs(v) <= lim for v in rates_frd):
+            return tuple(rates_frd)
+        self.rate_saturations += 1
+        return tuple(max(-lim, min(lim, v)) for v in rates_frd)
 
     def _ms(self) -> int:
         return int(self._clock_ms()) & 0xFFFFFFFF
@@ -254,9 +273,14 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"ATC_ANGLE_BOOST = {'1' if served else 'not served (ArduCopter default 1)'}: "
             f"{pr.name} divides the thrust by cos(tilt); the companion multiplies it by "
             f"cos(tilt) so that the collective is the controller's")
-    lead = attitude_lead(ms, say) if cfg.setpoint == "attitude" else None
+    body_rates = cfg.setpoint == "attitude" and pr.attitude_rates == "body"
+    lead = attitude_lead(ms, say) if cfg.setpoint == "attitude" and not body_rates else None
+    if body_rates:
+        say(f"attitude setpoints carry the desired attitude's body rates (FRD, type_mask 0): {pr.name} "
+            f"feeds them forward in its attitude loop")
     encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, thrust, torque, clock_ms=clock_ms,
-                              cancel_angle_boost=boost, attitude_lead_s=lead)
+                              cancel_angle_boost=boost, attitude_lead_s=lead,
+                              attitude_body_rates=body_rates)
     lim = ms.param("QL_SP_RATE_MAX")
     lim_src = "QL_SP_RATE_MAX"
     if lim is None or not lim > 0:
@@ -264,7 +288,7 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         lim_src = (f"config default {math.degrees(lim):.0f} deg/s; {pr.name}'s own "
                    f"{', '.join(pr.rate_limit_params)} not read")
     encoder.rate_limit_rad_s = lim
-    if cfg.setpoint == "rates":
+    if cfg.setpoint == "rates" or body_rates:
         say(f"body-rate setpoints limited to +-{lim:g} rad/s ({lim_src})")
     # What keeps a lockstep vehicle's clock running while no setpoint may reach the
     # autopilot (ArduPilot: one would end GUIDED's takeoff); PX4: the neutral setpoint.
@@ -275,15 +299,10 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
 
 def attitude_lead(mission, say) -> tuple[float, float] | None:
     """1/K of the autopilot's roll and pitch attitude P (SetpointEncoder.attitude_lead_s), from
-    its parameters or its documented default; None, with a warning, for an autopilot whose
-    profile names no such gains (ArduPilot: its setpoints go without their rate)."""
+    its parameters or its documented default; None for a profile that names no such gains."""
     pr = mission.profile
     names = pr.attitude_gain_params
     if not names:
-        say(f"attitude setpoints to {pr.name} go without their rate (type_mask 7): its attitude then "
-            f"lags the law's, and on the bundled vehicle absmc-ext's adaptive gain climbs on that lag into "
-            f"a growing roll oscillation (51 mm nominal against 0.37 mm with rates); prefer --setpoint rates",
-            "warn")
         return None
     gains, srcs = [], []
     for name in names:

@@ -1,6 +1,9 @@
 """Setpoint acceptance: SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED and
 SET_ACTUATOR_CONTROL_TARGET checked and turned into inner-loop demands (PX4's offboard
-input, ArduCopter's GUIDED input).
+input, ArduCopter's GUIDED input). An attitude's body rates are the personality's
+(`attitude_rates`): PX4 keeps the yaw rate only, as a feed-forward about world z; ArduCopter
+4.5+ (GCS_Mavlink.cpp handle_message_set_attitude_target) takes all three FRD body rates or
+none, and they reach its attitude loop as a feed-forward (sim_bridge.inner, AttitudeDemand).
 
 A setpoint is validated whole: a bad one is rejected (never clamped), counted and said in a
 STATUSTEXT at most once a second, and it does not refresh the stream. Which modes take which
@@ -140,12 +143,22 @@ class Setpoints:
         if abs(n - 1.0) > self.ap.cfg.limits.quat_norm_tol:
             raise SetpointRejected(f"attitude quaternion norm {n:.3f} is not 1")
         q = tuple(c / n for c in q)
-        yaw_ff = 0.0
-        if not rate_bits & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
+        yaw_ff, rate_ff = 0.0, inner.ZERO3
+        if pers.attitude_rates == "body":
+            # ArduCopter: the three body rates go with the attitude as its feed-forward, or none
+            if rate_bits == 0:
+                r = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+                check_vec("body rate", r, lim, "rad/s")
+                rate_ff = frames.frd_to_flu(r)
+            elif rate_bits != 7:
+                raise SetpointRejected(f"type_mask {mask}: {pers.title} takes an attitude's body rates "
+                                       f"all three or none")
+        elif not rate_bits & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
             check_vec("yaw rate", (m.body_yaw_rate,), lim, "rad/s")
             yaw_ff = frames.ned_to_nwu((0.0, 0.0, m.body_yaw_rate))[2]
         thrust, climb = pers.thrust_meaning(t, params)
-        return inner.AttitudeDemand(frames.quat_ned_to_nwu(q), thrust, yaw_ff, climb, self._boost(thrust))
+        return inner.AttitudeDemand(frames.quat_ned_to_nwu(q), thrust, yaw_ff, climb, self._boost(thrust),
+                                    rate_ff)
 
     def _boost(self, thrust: float) -> bool:
         return math.isfinite(thrust) and self.ap.pers.thrust_angle_boost(self.ap.params)

@@ -90,6 +90,7 @@ class ArduPilotPersonality(Personality):
     setpoint_modes = {"SET_ATTITUDE_TARGET": _GUIDED | {Mode.GUIDED_NOGPS},
                       "SET_POSITION_TARGET_LOCAL_NED": _GUIDED,
                       "SET_ACTUATOR_CONTROL_TARGET": frozenset()}  # ArduPilot has no such input
+    attitude_rates = "body"  # GCS_Mavlink.cpp: all three body rates or none, then input_quaternion
     takeoff_alt_relative = True
     takeoff_needs_armed = True
     reposition_mode = Mode.GUIDED

@@ -103,6 +103,9 @@ class Personality:
     mode_refused_result: int
     set_mode_ack_command: int   # COMMAND_ACK.command answering a SET_MODE message
     setpoint_modes: dict        # message type -> modes accepting it (None: every mode)
+    # What an attitude setpoint's body rates are: "yaw" (PX4: only the yaw rate, a feed-forward
+    # about world z) or "body" (ArduCopter 4.5+: all three FRD body rates or none, a feed-forward)
+    attitude_rates: str
     takeoff_alt_relative: bool  # NAV_TAKEOFF param7 above home (ArduPilot) or AMSL (PX4)
     takeoff_needs_armed: bool   # ArduPilot: armed, landed and in GUIDED
     reposition_mode: Mode       # DO_REPOSITION flies there in this mode

@@ -63,6 +63,7 @@ class PX4Personality(Personality):
     mode_refused_result = MAV_RESULT_TEMPORARILY_REJECTED
     set_mode_ack_command = MAV_CMD_DO_SET_MODE  # PX4 answers SET_MODE as if it were DO_SET_MODE
     setpoint_modes = {}  # every setpoint in every mode (tracked in OFFBOARD)
+    attitude_rates = "yaw"  # mavlink_receiver keeps yaw_sp_move_rate only
     takeoff_alt_relative = False
     takeoff_needs_armed = False
     reposition_mode = Mode.HOLD
