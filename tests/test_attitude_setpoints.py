@@ -72,8 +72,8 @@ def test_the_vehicles_attitude_loop_turns_a_led_attitude_into_the_desired_rate(e
 
 
 def test_without_a_lead_the_attitude_goes_bare_and_the_rates_are_ignored():
-    """An autopilot the companion knows no attitude gain of (ArduPilot) gets the desired
-    attitude itself, type_mask 7, as before."""
+    """An encoder given neither a lead nor body rates sends the desired attitude itself,
+    type_mask 7 (ArduPilot's body rates: tests/test_attitude_setpoints_ardupilot.py)."""
     enc = SetpointEncoder("attitude", Target(), SCALE)
     msg, _ = enc.encode(Command(4.0, (0.0, 0.0, 0.0), (0.1, -0.2, 0.3), (0.0, 0.0, 0.0), Diagnostics()),
                         euler_rate_d_rad_s=(0.5, 0.5, 0.5))
@@ -89,14 +89,15 @@ class _Params:
         return self.served.get(name)
 
 
-def test_the_lead_comes_from_the_autopilots_gains_or_its_default_and_arducopter_gets_a_warning():
+def test_the_lead_comes_from_the_autopilots_gains_or_its_default_and_arducopter_has_none():
     said = []
     say = lambda text, level="info": said.append((level, text))  # noqa: E731
     assert attitude_lead(_Params(PX4, {"MC_ROLL_P": 5.0, "MC_PITCH_P": 8.0}), say) == (0.2, 0.125)
     assert attitude_lead(_Params(PX4, {}), say) == (1 / K_PX4, 1 / K_PX4)
     assert "PX4's default: not served" in said[-1][1]
-    assert attitude_lead(_Params(ARDUPILOT, {}), say) is None
-    assert said[-1][0] == "warn" and "prefer --setpoint rates" in said[-1][1]
+    n = len(said)
+    assert attitude_lead(_Params(ARDUPILOT, {}), say) is None  # it takes the body rates instead
+    assert len(said) == n
 
 
 def _amplitude(t, v, t0, t1):
