@@ -192,7 +192,6 @@ def test_an_attitude_setpoint_flight_on_the_bundled_ardupilot_tracks_like_a_rate
         srv.stop()
     assert res.exit_code == 0, res.reason
     assert res.lockstep and stats.setpoints_accepted >= 2000  # (the takeoff's clock messages are refused)
-    assert any("carry the desired attitude's body rates" in text for _, _, text in res.events)
     steady = res.metrics["steady_rms_error_m"]
     log = res.log
     t, e = log["t"], log["phi"] - log["phi_d"]
@@ -201,3 +200,4 @@ def test_an_attitude_setpoint_flight_on_the_bundled_ardupilot_tracks_like_a_rate
           f"roll error amplitude by thirds {', '.join(f'{a:.2g}' for a in amps)} rad")
     assert steady <= 1.2 * 0.381e-3, steady
     assert amps[2] <= amps[1] + 1e-3, amps
+    assert any("carry the desired attitude's body rates" in text for _, _, text in res.events)
