@@ -1,5 +1,11 @@
 """The ArduCopter (4.2 and newer) face: mode.h numbers, AP_Arming's texts, GCS_Mavlink's
-thrust meaning, the parameter table with ArduPilot names, land and pilot-throttle rates."""
+thrust meaning, the parameter table with ArduPilot names, land and pilot-throttle rates.
+
+An attitude setpoint's body rates are taken as ArduCopter 4.5+ takes them
+(GCS_Mavlink.cpp handle_message_set_attitude_target -> ModeGuided::set_angle ->
+AC_AttitudeControl::input_quaternion): FRD body rates, all three or none, fed forward by the
+attitude loop, which advances the desired attitude by them between setpoints
+(`attitude_rates = "body"`; sim_bridge.inner, sim_bridge.autopilot.setpoints)."""
 from __future__ import annotations
 
 import math
