@@ -31,7 +31,7 @@ from quadlink.cli.sim import make_server  # noqa: E402
 from quadlink.companion.messages import Target  # noqa: E402
 from quadlink.companion.offboard import fly  # noqa: E402
 from quadlink.companion.profiles import ARDUPILOT, PX4  # noqa: E402
-from quadlink.companion.setpoints import SetpointEncoder, ThrustScale, setup_loop  # noqa: E402
+from quadlink.companion.setpoints import SetpointEncoder, setup_loop  # noqa: E402
 from sim_bridge import inner  # noqa: E402
 from sim_bridge.server import SimVehicle  # noqa: E402
 from sim_bridge.vehicle_config import load_sim_config  # noqa: E402
