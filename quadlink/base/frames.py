@@ -11,6 +11,10 @@ are a rotation by pi about x, so converting is sign flips only:
 Body rates relate to Euler rates by omega_B = W(eta) eta_dot with
 W = [[1, 0, -s_theta], [0, c_phi, s_phi c_theta], [0, -s_phi, c_phi c_theta]].
 MAVLink quaternions are (w, x, y, z) rotating FRD into NED.
+
+Latitude/longitude <-> local NED around a reference point (home) is PX4's MapProjection
+(azimuthal equidistant, spherical Earth, R = 6 371 000 m): the bundled vehicle encodes its
+positions with it and the companion decodes a ground truth with it, so the two agree exactly.
 """
 from __future__ import annotations
 
@@ -121,3 +125,38 @@ def rotation_matrix(e: Vec3) -> tuple[Vec3, Vec3, Vec3]:
     return ((ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp),
             (ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp),
             (-st, sf * ct, cf * ct))
+
+
+EARTH_RADIUS_M = 6371000.0  # PX4 CONSTANTS_RADIUS_OF_EARTH
+
+
+def local_to_global(north_m: float, east_m: float, lat0_deg: float, lon0_deg: float):
+    """(lat, lon) [deg] of a point north/east of (lat0, lon0): PX4's MapProjection reprojection."""
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    xr, yr = north_m / EARTH_RADIUS_M, east_m / EARTH_RADIUS_M
+    c = math.hypot(xr, yr)
+    if c < 1e-12:
+        return lat0_deg, lon0_deg
+    sc, cc = math.sin(c), math.cos(c)
+    lat = math.asin(cc * math.sin(lat0) + xr * sc * math.cos(lat0) / c)
+    lon = lon0 + math.atan2(yr * sc, c * math.cos(lat0) * cc - xr * math.sin(lat0) * sc)
+    return math.degrees(lat), math.degrees(lon)
+
+
+def global_to_local(lat_deg: float, lon_deg: float, lat0_deg: float, lon0_deg: float):
+    """(north, east) [m] of (lat, lon) from (lat0, lon0): PX4's MapProjection projection."""
+    lat0, lon0 = math.radians(lat0_deg), math.radians(lon0_deg)
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    cdl = math.cos(lon - lon0)
+    arg = max(-1.0, min(1.0, math.sin(lat0) * math.sin(lat) + math.cos(lat0) * math.cos(lat) * cdl))
+    c = math.acos(arg)
+    k = 1.0 if abs(c) < 1e-12 else c / math.sin(c)
+    north = k * (math.cos(lat0) * math.sin(lat) - math.sin(lat0) * math.cos(lat) * cdl) * EARTH_RADIUS_M
+    east = k * math.cos(lat) * math.sin(lon - lon0) * EARTH_RADIUS_M
+    return north, east
+
+
+def global_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: tuple[float, float, float]) -> Vec3:
+    """A WGS84 point (deg, deg, m AMSL) as local NED [m] from `home` = (lat, lon, alt AMSL)."""
+    n, e = global_to_local(lat_deg, lon_deg, home[0], home[1])
+    return (n, e, home[2] - alt_m)

@@ -135,6 +135,10 @@ def add_parser(sub):
                         "them back before arming (ArduPilot: GUID_OPTIONS bit 3, thrust as thrust), "
                         "and put them back after the flight; without it the flight stops naming "
                         "the parameter to set")
+    p.add_argument("--truth", choices=("auto", "off"), default="auto",
+                   help="the simulator's ground truth (HIL_STATE_QUATERNION: PX4 SIH, the bundled "
+                        "vehicle) beside the estimate in flight.csv and the metrics, never in the "
+                        "loop; auto (default): ask for it and use it if it comes; off: neither")
     p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
     p.set_defaults(func=run)
     return p
@@ -225,7 +229,8 @@ def build_config(args, *, notice=None, status=None):
                          notice=notice, status=status,
                          max_error_m=args.max_error, predict=pc,
                          hover_learn=HoverLearnConfig(enabled=args.learn_hover),
-                         velocity_from_position_s=vfp, track_integral_per_s=args.track_integral)
+                         velocity_from_position_s=vfp, track_integral_per_s=args.track_integral,
+                         truth=args.truth)
     except ValueError as e:
         raise ConfigError(str(e)) from None
 
@@ -334,11 +339,11 @@ def report(res, cfg, args, out=None) -> None:
         print(json.dumps(obj, default=_json_default), file=out)
         return
     if res.metrics is not None:
-        from quadlink.offline.report import sent_note
+        from quadlink.offline.report import sent_note, truth_note
         print(table([res.metrics]), file=out)
-        note = sent_note(res.metrics)
-        if note:
-            print(note, file=out)
+        for note in (sent_note(res.metrics), truth_note(res.metrics)):
+            if note:
+                print(note, file=out)
         default = cfg.scenario.timing.steady_from_s if cfg.scenario is not None else DEFAULT_STEADY_FROM_S
         if cfg.steady_from_s != default:
             print(f"steady window: t >= {cfg.steady_from_s:g} s (default {default:g} s: --duration "

@@ -12,6 +12,7 @@ from quadlink.companion.hover import HoverLearnConfig
 from quadlink.companion.outcome import Outcome
 from quadlink.companion.predict import PredictConfig
 from quadlink.companion.setpoints import SETPOINT_LEVELS
+from quadlink.companion.truth import TRUTH_MODES
 from quadlink.mavlink.link import DEFAULT_URL
 
 RATE_MIN_HZ, RATE_MAX_HZ = 10.0, 500.0
@@ -67,10 +68,15 @@ class FlyConfig:
     # Divergence guard: a tracking error above this in offboard aborts to hold and land (exit 7).
     # The default is metrics.DIVERGED_ERROR_M, where a flight counts as diverged; inf: off.
     max_error_m: float = 5.0
+    # The simulator's ground truth (HIL_STATE_QUATERNION) beside the estimate, for the log and
+    # the metrics only (quadlink.companion.truth): "auto" asks and uses it if it comes; "off"
+    truth: str = "auto"
 
     def __post_init__(self):
         if not (self.max_error_m > 0):
             raise ValueError(f"--max-error must be a positive number of metres, not {self.max_error_m!r}")
+        if self.truth not in TRUTH_MODES:
+            raise ValueError(f"--truth must be one of {', '.join(TRUTH_MODES)}, not {self.truth!r}")
         if self.setpoint not in SETPOINT_LEVELS:
             raise ValueError(f"unknown setpoint level {self.setpoint!r}; valid: {', '.join(SETPOINT_LEVELS)}")
         if not (RATE_MIN_HZ <= self.rate_hz <= RATE_MAX_HZ):

@@ -43,11 +43,12 @@ from quadlink.companion.mission import Mission
 from quadlink.companion.monitor import FlightMonitor
 from quadlink.companion.outcome import Outcome
 from quadlink.companion.predict import ClockOffset, RoundTrip, predicted_state
-from quadlink.companion.restore import restore_params
+from quadlink.companion.restore import restore_at_end
 from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, SetpointEncoder, ThrustScale,
                                           TorqueScale, desired_euler_rates, setup_loop)
 from quadlink.companion.state import ReferenceClock, StateBuilder, state_from_telemetry
 from quadlink.companion.trim import TrackIntegral
+from quadlink.companion.truth import GroundTruth
 from quadlink.companion.timing import LoopTiming, Scheduler, SpinTuner, fine_timer_slack, wait_until
 from quadlink.companion.velocity import VelocityBlend
 from quadlink.mavlink.boot import BootWatch
@@ -90,6 +91,7 @@ class Flight:
         self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None, deferred=True)
         self.tlog = TlogWriter(cfg.log_dir / TLOG_NAME, deferred=True) if cfg.log_dir else None
         self.logs_open = False
+        self.truth = GroundTruth(cfg.truth, self.csv, self.say)  # the log's and metrics' only
         self.params_restored: list[dict] = []  # quadlink.companion.restore's report
         self.last_status_wall, self.last_status_bucket = 0.0, None
         self._next_hb = -math.inf
@@ -163,22 +165,11 @@ class Flight:
                 raise
             finally:
                 if self.link is not None:
-                    self._restore_params()
+                    restore_at_end(self)
                     self.link.close()
+                self.truth.close()
                 self.csv.close()
         return self._result()
-
-    def _restore_params(self) -> None:
-        """What the flight changed on the autopilot goes back, once no thrust setpoint follows
-        (a second Ctrl-C or a lost link: one unconfirmed write, no waiting for an answer)."""
-        if self.mission is not None and self.mission.prm.changed:
-            fin = self.finished
-            hurry = fin is not None and fin.outcome in (Outcome.INTERRUPTED_UNCONFIRMED, Outcome.LINK_LOST)
-            try:
-                self.params_restored = restore_params(self, wait=not hurry)
-            except Exception as e:  # never in place of the flight's own outcome or error
-                self.say(f"could not restore {', '.join(self.mission.prm.changed)} ({type(e).__name__}: "
-                         f"{e}): set them back yourself", "error")
 
     def _connect(self) -> None:
         cfg = self.cfg
@@ -225,7 +216,9 @@ class Flight:
             for text, level in self.link.pop_notices():
                 self.say(text, level)
         now = time.monotonic()
-        return [b for m in msgs for b in self.boot.feed(m, now)]
+        believed = [b for m in msgs for b in self.boot.feed(m, now)]
+        self.truth.feed(believed, self.mission.vehicle)
+        return believed
 
     def check_restart(self) -> None:
         """An autopilot restart ends the flight as a telemetry loss: its state now is not
@@ -291,6 +284,7 @@ class Flight:
     def _set_up_loop(self) -> None:
         ms = self.mission
         s = setup_loop(ms, self.cfg, self.say, self._ms)
+        self.truth.request(self.link, ms, self.cfg.rate_hz)
         self.encoder, self.thrust, self.loss_s = s.encoder, s.thrust, s.loss_s
         self._clock_msg, self.stale_s = s.clock_msg, s.stale_s
         if self.cfg.hover_learn.enabled:
@@ -475,14 +469,15 @@ class Flight:
         e = (p[0] - rp[0], p[1] - rp[1], p[2] - rp[2])
         err = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
         d = cmd.diag
-        self.csv.append((tau, *p, *st.vel_w_m_s, *st.euler_rad, *st.euler_rate_rad_s,
-                         *rp, ref.yaw_rad, err, cmd.thrust_n, *cmd.moment_b_nm,
-                         *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
-                         *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0,
-                         *(d.bias or NAN6),
-                         now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
-                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
-                         *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0))))
+        self.truth.log((tau, *p, *st.vel_w_m_s, *st.euler_rad, *st.euler_rate_rad_s,
+                        *rp, ref.yaw_rad, err, cmd.thrust_n, *cmd.moment_b_nm,
+                        *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
+                        *(d.c1_hat or NAN6), *(d.rho or NAN6), 1.0 if d.saturated else 0.0,
+                        *(d.bias or NAN6),
+                        now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
+                        *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
+                        *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0))),
+                       self.mission.tel.position.time_boot_ms / 1000.0, p)
         self.last_err = err
 
     def status(self, now: float) -> None:

@@ -127,6 +127,8 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         from quadlink.base.metrics import true_drag_targets
         truth = true_drag_targets(cfg.scenario)
     dt = 1.0 / cfg.rate_hz
+    from quadlink.companion.truth import truth_metrics
+    truth_report = flight.truth.report()
     return {
         "controller": cfg.controller,
         "scenario": cfg.scenario.name if cfg.scenario is not None else cfg.trajectory_name,
@@ -142,6 +144,9 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         "bias_estimates": list(d.bias) if d and d.bias else None,
         "true_bias": cfg.scenario.bias_targets() if cfg.scenario is not None else None,
         "crash": None,
+        # the simulator's ground truth: the same window measured where the vehicle really was
+        **truth_metrics(log, cfg.steady_from_s, truth_report),
+        "truth": truth_report,
         "wall_s": time.perf_counter() - flight.wall0,
         "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,
                    "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 
+from quadlink.companion.outcome import Outcome
 from quadlink.companion.messages import param_id, param_request, param_set
 
 RETRY_S = 0.5
@@ -80,3 +81,16 @@ def restore_params(flight, timeout_s: float = 3.0, wait: bool = True) -> list[di
             say(f"{name} not restored to {old:g} ({why}): set it back yourself, e.g. param set "
                 f"{name} {old:g}", "warn")
     return report
+
+
+def restore_at_end(flight) -> None:
+    """What the flight changed on the autopilot goes back, once no thrust setpoint follows
+    (a second Ctrl-C or a lost link: one unconfirmed write, no waiting for an answer)."""
+    if flight.mission is not None and flight.mission.prm.changed:
+        fin = flight.finished
+        hurry = fin is not None and fin.outcome in (Outcome.INTERRUPTED_UNCONFIRMED, Outcome.LINK_LOST)
+        try:
+            flight.params_restored = restore_params(flight, wait=not hurry)
+        except Exception as e:  # never in place of the flight's own outcome or error
+            flight.say(f"could not restore {', '.join(flight.mission.prm.changed)} ({type(e).__name__}: "
+                       f"{e}): set them back yourself", "error")

@@ -74,3 +74,19 @@ def sent_note(m: dict) -> str | None:
     return (f"{m['controller']} sent {word} setpoints; over the steady window their {what}, thrust "
             f"T chatter {_num(sent['thrust_chatter_1_s'], '{:.3g}')} 1/s.\nThe chatter and effort "
             f"columns are body moments, which {word} setpoints do not carry{law_text}.")
+
+
+def truth_note(m: dict) -> str | None:
+    """A flight judged against a simulator's ground truth: which figures are which."""
+    tr = m.get("truth")
+    if not tr or not tr.get("source"):
+        return None
+    if m.get("truth_steady_rms_m") is None:
+        return (f"steady RMS and max above: on the autopilot's estimate (no ground truth over the "
+                f"steady window: {tr['samples']} {tr['source']} samples)")
+    off = m.get("truth_origin_offset_m") or [0.0, 0.0, 0.0]
+    return (f"steady RMS and max above: on the autopilot's estimate. On the simulator's ground truth "
+            f"({tr['source']}, {tr['samples']} samples): steady RMS {_mm(m['truth_steady_rms_m']).strip()} mm, "
+            f"max {_mm(m['truth_steady_max_m']).strip()} mm;\nestimate vs truth "
+            f"{_mm(m['estimate_vs_truth_rms_m']).strip()} mm RMS (origin offset ({off[0]:.3f}, "
+            f"{off[1]:.3f}, {off[2]:.3f}) m NWU from {tr['origin_from']}, removed)")
