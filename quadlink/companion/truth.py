@@ -144,10 +144,9 @@ class GroundTruth:
                 if math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) > JUMP_M + SPEED_MAX_M_S * (t - self.t[-1]):
                     why = "jump"
             if why is not None:
-                self._reject(why)
                 self._run += 1
                 if self._run < RESTART_AFTER:
-                    return
+                    return self._reject(why)
                 # a long run of rejections: the held track was the wrong one (a stray first sample)
                 self.restarts += 1
                 self.t.clear()
