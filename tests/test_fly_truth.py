@@ -8,6 +8,8 @@ north, 5.56 cos(lat) = 3.76 mm east at the bundled home, 0.5 mm up), RMS over a 
 vehicle sqrt((11.12^2 + 7.53^2) / 12 + 1 / 12) = 3.88 mm (uniform rounding)."""
 from __future__ import annotations
 
+import argparse
+import io
 import math
 import select
 import socket
@@ -22,6 +24,7 @@ from imperfect_vehicle import imperfect_config
 from test_fly_support import fly_config, vehicle_process
 
 from quadlink.base.frames import EARTH_RADIUS_M
+from quadlink.cli.fly import report
 from quadlink.companion.offboard import fly
 from quadlink.companion.truth import GroundTruth
 from sim_bridge.imperfections import Imperfections, Wander
@@ -125,20 +128,23 @@ def _fly(tmp_path, scenario: str, duration_s: float, relay: bool = False, **impe
         if spoof is not None:
             spoof.start()
         try:
-            res = fly(fly_config(spoof.port if spoof else port, tmp_path / "log", scenario=scenario,
-                                 duration_s=duration_s))
+            fc = fly_config(spoof.port if spoof else port, tmp_path / "log", scenario=scenario,
+                            duration_s=duration_s)
+            res = fly(fc)
         finally:
             if spoof is not None:
                 spoof.close()
     assert res.exit_code == 0, res.reason
-    return res, spoof
+    return res, spoof, fc
 
 
 @pytest.fixture(scope="module")
 def spoofed_flight(tmp_path_factory):
     """disturbed_unknown_drag (a steady error of centimetres, far above the rounding), 12 s,
-    no wander, through the spoofing relay."""
-    return _fly(tmp_path_factory.mktemp("truth"), "disturbed_unknown_drag", 12.0, relay=True)
+    no wander, the estimator's origin 1.5 m above the take-off point (as PX4's EKF origin can
+    be), through the spoofing relay."""
+    return _fly(tmp_path_factory.mktemp("truth"), "disturbed_unknown_drag", 12.0, relay=True,
+                origin_height_m="1.5")
 
 
 def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
@@ -148,7 +154,7 @@ def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
     bound 1.25 x the 3.88 mm of uniform rounding), and the truth's steady RMS the estimate's
     within it (|difference| <= estimate_vs_truth_rms_m by the triangle inequality; measured
     0.2 mm on 30 mm)."""
-    res, _ = spoofed_flight
+    res, _, fc = spoofed_flight
     m, log = res.metrics, res.log
     tr = m["truth"]
     print(f"\nno wander: steady RMS {1e3 * m['steady_rms_error_m']:.3f} mm on the estimate, "
@@ -156,7 +162,8 @@ def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
           f"{1e3 * m['estimate_vs_truth_rms_m']:.3f} mm (rounding RMS {1e3 * ROUNDING_RMS_M:.3f}); "
           f"offset {m['truth_origin_offset_m']} from {tr['origin_from']}; rows {tr['rows_with_truth']}/{tr['rows']}")
     assert tr["origin_from"] == "HOME_POSITION" and tr["rows_with_truth"] == tr["rows"] == len(log["t"])
-    assert m["truth_origin_offset_m"] == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
+    # the truth's origin, the take-off point, sits 1.5 m below the estimator's (NWU z)
+    assert m["truth_origin_offset_m"] == pytest.approx([0.0, 0.0, -1.5], abs=1e-6)
     for axis, half in zip("xyz", HALF_UNIT_M):
         worst = float(np.max(np.abs(log[axis] - log[f"truth_{axis}"])))
         print(f"  {axis}: max |estimate - truth| {1e3 * worst:.3f} mm (half a unit {1e3 * half:.3f})")
@@ -164,6 +171,12 @@ def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
     assert m["estimate_vs_truth_rms_m"] <= 1.25 * ROUNDING_RMS_M
     assert m["steady_rms_error_m"] > 5 * ROUNDING_RMS_M  # the comparison below means something
     assert abs(m["truth_steady_rms_m"] - m["steady_rms_error_m"]) <= m["estimate_vs_truth_rms_m"] + 1e-9
+    out = io.StringIO()  # the printed table says which figure is which
+    report(res, fc, argparse.Namespace(json=False, plot=False), out=out)
+    text = out.getvalue()
+    assert "steady RMS and max above: on the autopilot's estimate" in text
+    assert "On the simulator's ground truth (HIL_STATE_QUATERNION" in text
+    assert f"steady RMS {1e3 * m['truth_steady_rms_m']:.2f} mm" in text
 
 
 def test_spoofed_or_malformed_truth_is_ignored_and_counted(spoofed_flight):
@@ -171,7 +184,7 @@ def test_spoofed_or_malformed_truth_is_ignored_and_counted(spoofed_flight):
     another component, a NaN quaternion, a latitude of 95 deg, an 11 m jump, a stamp 5 ms
     back, one 100 s ahead of the estimate's clock) is counted under its reason exactly once,
     and none reached a row (the test above holds on the same flight)."""
-    res, relay = spoofed_flight
+    res, relay, _ = spoofed_flight
     got, inj = res.metrics["truth"]["rejected"], relay.injected
     print(f"\ninjected {dict(inj)}; rejected {got}; link {res.link}")
     assert all(inj[k] >= 2 for k in SpoofingRelay.KINDS), inj
@@ -191,7 +204,7 @@ def test_with_wander_the_truth_shows_what_the_estimate_hides(tmp_path):
     axes: relative std sqrt(5 tau / 2T) = 0.71 for T = 10 s, so only [0.3, 1.7] x holds for
     nearly every seed; seed 3 measured 0.73 x). The loop follows the estimate: its steady
     RMS on the estimate is millimetres (measured 6.1 mm), on the truth a decimetre (104.8 mm)."""
-    res, _ = _fly(tmp_path, "nominal", 20.0, **{k: str(v) for k, v in WANDER.items()})
+    res, _, _ = _fly(tmp_path, "nominal", 20.0, **{k: str(v) for k, v in WANDER.items()})
     m, log = res.metrics, res.log
     wander = Wander(Imperfections(**WANDER), 0.001)
     offsets = np.array([wander.offset(int(round(1000.0 * t)))[:3] for t in log["t_vehicle_s"]])

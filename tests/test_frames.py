@@ -78,3 +78,14 @@ def test_wrap_pi():
     assert frames.wrap_pi(0.5) == 0.5
     with pytest.raises(ValueError):
         frames.quat_to_euler((0.0, 0.0, 0.0, 0.0))
+
+
+@given(st.floats(-5000.0, 5000.0), st.floats(-5000.0, 5000.0), st.floats(-100.0, 100.0),
+       st.floats(-80.0, 80.0), st.floats(-179.0, 179.0))
+def test_global_position_round_trips_through_local_ned(north, east, down, lat0, lon0):
+    """The map projection (PX4's, the vehicle's encoding and the ground truth's decoding):
+    a point north/east/down of home comes back where it was, to well under a millimetre."""
+    home = (lat0, lon0, 488.0)
+    lat, lon = frames.local_to_global(north, east, lat0, lon0)
+    n, e, d = frames.global_to_ned(lat, lon, home[2] - down, home)
+    assert (n, e, d) == pytest.approx((north, east, down), abs=1e-6)
