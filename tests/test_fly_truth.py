@@ -263,3 +263,46 @@ def test_truth_interpolates_to_the_estimates_instant_and_waits_for_it():
     assert gt.rejected["jump"] == 49 and gt.restarts == 1
     gt.close()
     assert gt.report()["origin_from"] == "HOME_POSITION" and gt.report()["origin_offset_m"] == [0.0, 0.0, 0.0]
+
+
+class _Link:
+    def __init__(self):
+        self.sent = []
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+
+def _mission(profile: str, serves_ql: bool):
+    from types import SimpleNamespace
+    from quadlink.companion.messages import Target
+    return SimpleNamespace(profile=SimpleNamespace(name=profile), vehicle=Target(1, 1),
+                           param=lambda name: 100.0 if serves_ql and name.startswith("QL_") else None)
+
+
+def test_who_is_asked_for_the_truth_and_off_means_off(tmp_path):
+    """PX4 (SIH streams its truth; a real one has none to send) and the bundled vehicle in
+    either personality are asked, by SET_MESSAGE_INTERVAL 115 at the telemetry rate (capped
+    at 250 Hz); a real ArduPilot, which has no such stream, is not; `--truth off` neither
+    asks nor reads (its rows carry NaN) and reaches FlyConfig from the command line."""
+    for profile, ql, asked in (("PX4", False, True), ("ArduPilot", True, True), ("ArduPilot", False, False)):
+        link, said = _Link(), []
+        GroundTruth("auto", _Csv(), lambda text, level="info": said.append(text)).request(
+            link, _mission(profile, ql), 500.0)
+        assert len(link.sent) == int(asked), (profile, ql)
+        if asked:
+            m = link.sent[0]
+            assert (m.command, m.param1, m.param2) == (mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 115, 4000.0)
+        else:
+            assert "ArduPilot sends none" in said[0]
+    csv, link = _Csv(), _Link()
+    off = GroundTruth("off", csv, lambda *a: None)
+    off.request(link, _mission("PX4", True), 100.0)
+    off.feed([_hil(1_000_000, 473_977_420)], _mission("PX4", True).vehicle)
+    off.log(("a",), 1.0, (0.0, 0.0, 0.0))
+    off.close()
+    assert link.sent == [] and off.accepted == 0 and math.isnan(csv[0][1]) and off.report()["source"] is None
+    from test_real_autopilot_model import parse
+    from quadlink.cli.fly import build_config
+    assert build_config(parse("--truth", "off", "--log", str(tmp_path / "l1"))).truth == "off"
+    assert build_config(parse("--log", str(tmp_path / "l2"))).truth == "auto"

@@ -103,11 +103,11 @@ def run(args) -> int:
     else:
         print()
         if rows:
-            from quadlink.offline.report import sent_note
+            from quadlink.offline.report import sent_note, truth_note
             print(table(rows))
-            note = sent_note(rows[0])
-            if note:
-                print(note)
+            for note in (sent_note(rows[0]), truth_note(rows[0])):
+                if note:
+                    print(note)
         print(f"\noutcome: {res.outcome.name.lower()} (exit {res.exit_code}): {res.reason}")
         if res.loop.get("ticks"):
             print(loop_line(res.loop))

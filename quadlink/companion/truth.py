@@ -180,7 +180,7 @@ class GroundTruth:
         self._resolve(final=True)
         if not self.enabled:
             return
-        if self.accepted == 0:
+        if self.accepted == 0 and self.rows and self._ask is not None:
             self.say(f"ground truth: no {TRUTH_MSG} arrived: the flight is judged on the "
                      f"autopilot's estimate alone")
         dropped = {k: v for k, v in self.rejected.items() if v}
@@ -236,7 +236,8 @@ class GroundTruth:
     def report(self) -> dict:
         """For metrics.json: where the truth came from and what was not believed."""
         off = None if self.origin is None else list(frames.ned_to_nwu(self.origin[1]))
-        return {"source": TRUTH_MSG if self.enabled else None, "requested": self.requests > 0,
+        heard = self.requests > 0 or self.accepted > 0
+        return {"source": TRUTH_MSG if self.enabled and heard else None, "requested": self.requests > 0,
                 "samples": self.accepted, "rows": self.rows, "rows_with_truth": self.rows_with_truth,
                 "rejected": dict(self.rejected), "restarts": self.restarts,
                 "origin_from": self.origin_from, "origin_offset_m": off}

@@ -79,8 +79,8 @@ def sent_note(m: dict) -> str | None:
 def truth_note(m: dict) -> str | None:
     """A flight judged against a simulator's ground truth: which figures are which."""
     tr = m.get("truth")
-    if not tr or not tr.get("source"):
-        return None
+    if not tr or not tr.get("source") or not tr.get("samples"):
+        return None  # none came: the console has said so once
     if m.get("truth_steady_rms_m") is None:
         return (f"steady RMS and max above: on the autopilot's estimate (no ground truth over the "
                 f"steady window: {tr['samples']} {tr['source']} samples)")
