@@ -174,8 +174,8 @@ def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
     out = io.StringIO()  # the printed table says which figure is which
     report(res, fc, argparse.Namespace(json=False, plot=False), out=out)
     text = out.getvalue()
-    assert "steady RMS and max above: on the autopilot's estimate" in text
-    assert "On the simulator's ground truth (HIL_STATE_QUATERNION" in text
+    assert "the flight's steady RMS and max are on the autopilot's estimate; on the simulator's " \
+           "ground truth (HIL_STATE_QUATERNION" in text
     assert f"steady RMS {1e3 * m['truth_steady_rms_m']:.2f} mm" in text
 
 

@@ -235,7 +235,7 @@ class GroundTruth:
 
     def report(self) -> dict:
         """For metrics.json: where the truth came from and what was not believed."""
-        off = None if self.origin is None else list(frames.ned_to_nwu(self.origin[1]))
+        off = None if self.origin is None else [v + 0.0 for v in frames.ned_to_nwu(self.origin[1])]  # no -0.0
         heard = self.requests > 0 or self.accepted > 0
         return {"source": TRUTH_MSG if self.enabled and heard else None, "requested": self.requests > 0,
                 "samples": self.accepted, "rows": self.rows, "rows_with_truth": self.rows_with_truth,

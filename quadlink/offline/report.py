@@ -82,11 +82,11 @@ def truth_note(m: dict) -> str | None:
     if not tr or not tr.get("source") or not tr.get("samples"):
         return None  # none came: the console has said so once
     if m.get("truth_steady_rms_m") is None:
-        return (f"steady RMS and max above: on the autopilot's estimate (no ground truth over the "
-                f"steady window: {tr['samples']} {tr['source']} samples)")
-    off = m.get("truth_origin_offset_m") or [0.0, 0.0, 0.0]
-    return (f"steady RMS and max above: on the autopilot's estimate. On the simulator's ground truth "
-            f"({tr['source']}, {tr['samples']} samples): steady RMS {_mm(m['truth_steady_rms_m']).strip()} mm, "
-            f"max {_mm(m['truth_steady_max_m']).strip()} mm;\nestimate vs truth "
-            f"{_mm(m['estimate_vs_truth_rms_m']).strip()} mm RMS (origin offset ({off[0]:.3f}, "
-            f"{off[1]:.3f}, {off[2]:.3f}) m NWU from {tr['origin_from']}, removed)")
+        return (f"the flight's steady RMS and max are on the autopilot's estimate (no ground truth "
+                f"over the steady window: {tr['samples']} {tr['source']} samples)")
+    off = [v + 0.0 for v in (m.get("truth_origin_offset_m") or [0.0, 0.0, 0.0])]  # no "-0.000"
+    return (f"the flight's steady RMS and max are on the autopilot's estimate; on the simulator's "
+            f"ground truth ({tr['source']}, {tr['samples']} samples): steady RMS "
+            f"{_mm(m['truth_steady_rms_m']).strip()} mm, max {_mm(m['truth_steady_max_m']).strip()} mm;\n"
+            f"estimate vs truth {_mm(m['estimate_vs_truth_rms_m']).strip()} mm RMS (origin offset "
+            f"({off[0]:.3f}, {off[1]:.3f}, {off[2]:.3f}) m NWU from {tr['origin_from']}, removed)")
