@@ -149,11 +149,11 @@ def spoofed_flight(tmp_path_factory):
 
 def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
     """The estimate is the truth: every row's truth within the message's rounding of the
-    estimate (measured: at most 5.559 / 3.763 / 0.500 mm against the bounds of half a unit,
-    5.560 / 3.763 / 0.500 mm), estimate_vs_truth_rms_m that rounding's RMS (measured 3.87 mm;
-    bound 1.25 x the 3.88 mm of uniform rounding), and the truth's steady RMS the estimate's
+    estimate (measured: at most 5.558 / 3.762 / 0.500 mm against the bounds of half a unit,
+    5.560 / 3.763 / 0.500 mm), estimate_vs_truth_rms_m that rounding's RMS (measured 3.92 mm;
+    bound 1.25 x the 3.89 mm of uniform rounding), and the truth's steady RMS the estimate's
     within it (|difference| <= estimate_vs_truth_rms_m by the triangle inequality; measured
-    0.2 mm on 30 mm)."""
+    0.08 mm on 37.3 mm). The origin offset is the estimator origin's 1.5 m, exactly."""
     res, _, fc = spoofed_flight
     m, log = res.metrics, res.log
     tr = m["truth"]
