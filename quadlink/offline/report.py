@@ -74,3 +74,19 @@ def sent_note(m: dict) -> str | None:
     return (f"{m['controller']} sent {word} setpoints; over the steady window their {what}, thrust "
             f"T chatter {_num(sent['thrust_chatter_1_s'], '{:.3g}')} 1/s.\nThe chatter and effort "
             f"columns are body moments, which {word} setpoints do not carry{law_text}.")
+
+
+def truth_note(m: dict) -> str | None:
+    """A flight judged against a simulator's ground truth: which figures are which."""
+    tr = m.get("truth")
+    if not tr or not tr.get("source") or not tr.get("samples"):
+        return None  # none came: the console has said so once
+    if m.get("truth_steady_rms_m") is None:
+        return (f"the flight's steady RMS and max are on the autopilot's estimate (no ground truth "
+                f"over the steady window: {tr['samples']} {tr['source']} samples)")
+    off = [v + 0.0 for v in (m.get("truth_origin_offset_m") or [0.0, 0.0, 0.0])]  # no "-0.000"
+    return (f"the flight's steady RMS and max are on the autopilot's estimate; on the simulator's "
+            f"ground truth ({tr['source']}, {tr['samples']} samples): steady RMS "
+            f"{_mm(m['truth_steady_rms_m']).strip()} mm, max {_mm(m['truth_steady_max_m']).strip()} mm;\n"
+            f"estimate vs truth {_mm(m['estimate_vs_truth_rms_m']).strip()} mm RMS (origin offset "
+            f"({off[0]:.3f}, {off[1]:.3f}, {off[2]:.3f}) m NWU from {tr['origin_from']}, removed)")
