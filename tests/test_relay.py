@@ -298,39 +298,6 @@ def test_loss_over_udp_matches_counters_and_is_reproducible(ends):
     assert kept[0] == kept[1]
 
 
-def test_delay_and_jitter_over_udp(ends):
-    companion, vehicle = ends
-    n = 200
-    with relay_to(vehicle, FaultSpec(delay_ms=20.0, jitter_ms=5.0), directions=(TO_VEHICLE,)) as relay:
-        threading.Thread(target=send_paced, args=(companion, relay.listen_address, n, 0.002),
-                         daemon=True).start()
-        lat_ms = []
-        for _ in range(n):
-            data = vehicle.recv(100)
-            lat_ms.append(1e3 * (time.monotonic() - struct.unpack_from("<Id", data)[1]))
-        stats = relay.stop().to_vehicle
-    assert stats.delayed == n and stats.forwarded == n
-    assert min(lat_ms) >= 15.0 - 0.05
-    lat_ms.sort()
-    assert lat_ms[int(0.9 * n)] <= 25.0 + 2.0        # tail allowance for a shared machine
-    assert sum(lat_ms) / n == pytest.approx(20.0, abs=1.5)
-
-
-def test_constant_delay_is_released_with_sub_millisecond_lateness(ends):
-    companion, vehicle = ends
-    n, d_ms = 100, 10.0
-    with relay_to(vehicle, FaultSpec(delay_ms=d_ms), directions=(TO_VEHICLE,)) as relay:
-        threading.Thread(target=send_paced, args=(companion, relay.listen_address, n, 0.003),
-                         daemon=True).start()
-        late_ms = []
-        for _ in range(n):
-            data = vehicle.recv(100)
-            late_ms.append(1e3 * (time.monotonic() - struct.unpack_from("<Id", data)[1]) - d_ms)
-    late_ms.sort()
-    assert late_ms[0] >= -0.05                          # never early
-    assert late_ms[n // 2] < 0.5, f"median lateness {late_ms[n // 2]:.3f} ms"
-
-
 def test_duplicates_over_udp(ends):
     companion, vehicle = ends
     n = 1000

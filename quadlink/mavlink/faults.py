@@ -14,6 +14,13 @@ Faults are set per direction (`FaultSpec`) and drawn from a seeded RNG per direc
 - outages: datagrams *arriving* during any window [t0, t1) seconds after `start()` are
   dropped (datagrams already queued when a window opens still go out).
 
+Each delayed datagram's release lateness (the `now` of the `pop_due` that releases it minus
+its deadline) goes into `release_late_s`, a bounded `Distribution`; the relay calls `pop_due`
+with a fresh clock reading and sends what it returns at once. On a loaded machine most of it
+is the OS running the relay's thread late after its timed wait; given that wait (`wake=(asked,
+woke)`), the part after `max(asked, deadline)` that the OS overslept is taken off and the rest,
+the relay's own share (a wait asked too long, a backlog, slow work), goes into `own_late_s`.
+
 Every datagram consumes the same four random draws whatever happens to it, so the fault
 applied to the k-th datagram of a direction depends only on the seed and k (outages and the
 reorder hold timeout depend on time too, by nature).
@@ -26,6 +33,7 @@ import math
 import random
 
 from quadlink.base.config import ConfigError
+from quadlink.base.stats import Distribution
 
 
 def _check_probability(name: str, value) -> float:
@@ -120,6 +128,8 @@ class FaultPipeline:
         self.duplicated = 0
         self.reordered = 0
         self.delayed = 0
+        self.release_late_s = Distribution()   # now - deadline at release [s]
+        self.own_late_s = Distribution()       # the same less the OS's oversleep [s]
 
     @property
     def in_flight(self) -> int:
@@ -162,15 +172,22 @@ class FaultPipeline:
             self._release(data, dup, delay_s, now, out)
         return out
 
-    def pop_due(self, now: float) -> list[bytes]:
+    def pop_due(self, now: float, wake: tuple[float, float] | None = None) -> list[bytes]:
+        """`wake`: (asked, woke), when the caller's timed wait was due to end and when it did."""
         out: list[bytes] = []
         held = self._held
         if held is not None and held[3] <= now:          # no partner came: send it in order
             self._held = None
             self._release(held[0], held[1], held[2], now, out)
         heap = self._heap
-        while heap and heap[0][0] <= now:
-            out.append(heapq.heappop(heap)[2])
+        if heap and heap[0][0] <= now:
+            late, own = self.release_late_s.add, self.own_late_s.add
+            asked, woke = wake if wake is not None else (now, now)
+            while heap and heap[0][0] <= now:
+                deadline, _, data = heapq.heappop(heap)
+                late(now - deadline)
+                own(now - deadline - max(0.0, woke - max(asked, deadline)))
+                out.append(data)
         return out
 
     def _release(self, data: bytes, dup: bool, delay_s: float, now: float, out: list) -> None:

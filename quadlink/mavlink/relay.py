@@ -38,6 +38,7 @@ import time
 from typing import Callable
 
 from quadlink.base.config import ConfigError
+from quadlink.base.stats import Distribution
 from quadlink.mavlink.binding import MOVE_QUIET_S, DatagramGate
 from quadlink.mavlink.faults import (NO_FAULTS, FaultPipeline, FaultSpec,  # noqa: F401 (re-exported)
                                      parse_outage)
@@ -130,6 +131,28 @@ def parse_hostport(text: str, name: str = "address", *, allow_port_zero: bool = 
 # statistics
 
 @dataclasses.dataclass(frozen=True)
+class Lateness:
+    """How late delayed datagrams were released [us] (quantiles to 2 %); None before any."""
+    n: int = 0
+    min_us: float | None = None      # < 0 would be a datagram released early
+    p50_us: float | None = None
+    p90_us: float | None = None
+    max_us: float | None = None
+
+    @classmethod
+    def of(cls, d: Distribution | None) -> "Lateness":
+        if d is None or not d.n:
+            return cls()
+        return cls(n=d.n, min_us=1e6 * d.min, p50_us=1e6 * d.quantile(0.5),
+                   p90_us=1e6 * d.quantile(0.9), max_us=1e6 * d.max)
+
+    def text(self) -> str:
+        if not self.n:
+            return "-"
+        return f"{self.p50_us:.0f}/{self.p90_us:.0f}/{self.max_us:.0f}"
+
+
+@dataclasses.dataclass(frozen=True)
 class DirectionStats:
     received: int = 0        # datagrams that arrived for this direction
     forwarded: int = 0       # datagrams sent on (duplicates count twice)
@@ -143,6 +166,8 @@ class DirectionStats:
     unroutable: int = 0      # vehicle datagrams before any companion spoke (dropped)
     ignored: int = 0         # from a stranger: not the vehicle (vehicle side), not the
                              # companion (listen side); never forwarded
+    release_late: Lateness = Lateness()      # release time - deadline, delayed datagrams
+    release_late_own: Lateness = Lateness()  # the same less the OS waking the relay late
 
     @property
     def dropped(self) -> int:
@@ -177,6 +202,9 @@ class RelayStats:
         for label, field in rows:
             lines.append(f"  {label:22}{getattr(self.to_vehicle, field):>12}"
                          f"{getattr(self.to_companion, field):>14}")
+        for label, field in (("late p50/p90/max us", "release_late"), ("  of it the relay's", "release_late_own")):
+            lines.append(f"  {label:22}{getattr(self.to_vehicle, field).text():>12}"
+                         f"{getattr(self.to_companion, field).text():>14}")
         return "\n".join(lines)
 
     def as_dict(self) -> dict:
@@ -332,7 +360,9 @@ class Relay:
                 reordered=pipe.reordered if pipe else 0,
                 delayed=pipe.delayed if pipe else 0,
                 in_flight=pipe.in_flight if pipe else 0,
-                send_errors=io.send_errors, unroutable=io.unroutable, ignored=io.ignored)
+                send_errors=io.send_errors, unroutable=io.unroutable, ignored=io.ignored,
+                release_late=Lateness.of(pipe.release_late_s if pipe else None),
+                release_late_own=Lateness.of(pipe.own_late_s if pipe else None))
         return RelayStats(elapsed_s=(end - self._t0) if self._thread else 0.0, seed=self.seed,
                           listen=self.listen_address, companion=self._companion,
                           companion_moves=self._gate.moves,
@@ -382,8 +412,15 @@ class Relay:
         while not self._stopping:
             a, b = up.next_deadline(), down.next_deadline()
             deadline = a if b is None else (b if a is None else min(a, b))
-            timeout = None if deadline is None else max(0.0, deadline - clock())
+            if deadline is None:
+                timeout = wake = None
+            else:
+                t = clock()
+                timeout = max(0.0, deadline - t)
+                wake = (t + timeout, 0.0)          # already past due: the relay's own backlog
             readable = select_(rlist, (), (), timeout)[0]
+            if wake is not None:
+                wake = (wake[0], clock())          # lateness after this is the OS's, not ours
             if self._stopping:
                 break
             if readable:
@@ -437,10 +474,10 @@ class Relay:
             if up_active or down_active:
                 now = clock()
                 if up_active:
-                    due = up.pop_due(now)
+                    due = up.pop_due(now, wake)
                     if due:
                         to_vehicle(due)
                 if down_active:
-                    due = down.pop_due(now)
+                    due = down.pop_due(now, wake)
                     if due:
                         to_companion(due)
