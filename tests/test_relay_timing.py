@@ -4,7 +4,6 @@ late only by what the machine's scheduling adds, not by the relay itself.
 Why the bounds are on the relay's own share and not on what the receiver sees: see
 `check_release_timing` and docs/reliability.md ("Release timing").
 """
-import math
 import random
 import struct
 import threading
@@ -12,7 +11,7 @@ import time
 
 import pytest
 
-from quadlink.mavlink.relay import FaultPipeline, FaultSpec, TO_VEHICLE
+from quadlink.mavlink.relay import FaultSpec, TO_VEHICLE
 from test_relay import pipeline, relay_to, send_paced, udp
 
 
@@ -26,13 +25,14 @@ def ends():
 
 
 def drawn_delays_ms(faults, seed, n, direction=TO_VEHICLE):
-    """The delay the relay drew for each of its first n datagrams (same seed, same draws)."""
-    pipe = FaultPipeline(faults, random.Random(f"quadlink-relay/{seed}/{direction}"), 0.0)
+    """The delay the relay drew for each of its first n datagrams: the same seeded RNG, four
+    draws a datagram, the last one the delay's (faults.py), replayed here without the
+    pipeline so that a wrong deadline in it cannot hide in the expectation."""
+    rng = random.Random(f"quadlink-relay/{seed}/{direction}")
     out = []
     for _ in range(n):
-        pipe.push(b"", 0.0)
-        out.append(1e3 * (pipe.next_deadline() or 0.0))
-        pipe.pop_due(math.inf)
+        u_delay = [rng.random() for _ in range(4)][3]
+        out.append(max(0.0, faults.delay_ms + (2.0 * u_delay - 1.0) * faults.jitter_ms))
     return out
 
 
