@@ -417,10 +417,10 @@ class Relay:
             else:
                 t = clock()
                 timeout = max(0.0, deadline - t)
-                wake = (t + timeout, 0.0)          # already past due: the relay's own backlog
+                wake = (t + timeout, 0.0)          # when select should return; past due: our backlog
             readable = select_(rlist, (), (), timeout)[0]
             if wake is not None:
-                wake = (wake[0], clock())          # lateness after this is the OS's, not ours
+                wake = (wake[0], clock())          # an oversleep past it is the OS's, not the relay's
             if self._stopping:
                 break
             if readable:
