@@ -368,7 +368,7 @@ def test_stats_are_a_frozen_record(ends):
                          ids=["clean", "faulty"])
 def test_a_10k_datagram_per_second_flood_passes(ends, faults):
     companion, vehicle = ends
-    n, rate = 10000, 10000.0
+    n = 10000  # 10 kHz: 10 datagrams a millisecond for 1 s
     with relay_to(vehicle, faults, seed=3) as relay:
         received = []
 
@@ -389,12 +389,13 @@ def test_a_10k_datagram_per_second_flood_passes(ends, faults):
             for k in range(10):
                 companion.sendto(struct.pack("<I", burst * 10 + k), relay.listen_address)
         t.join()
-        elapsed = time.monotonic() - t0
         stats = relay.stop().to_vehicle
     assert stats.received == n and stats.send_errors == 0
     assert len(received) == stats.forwarded == n - stats.dropped
+    # A relay that fell behind would overflow the sockets' buffers (a few hundred datagrams):
+    # losses beyond its own, which the counts above catch. Its speed is benchmarks/relay.py's
+    # (no timed assertion here: a slow machine is not a bug).
     assert stats.dropped == stats.dropped_loss <= 3 * n * faults.loss + 1
-    assert elapsed < 1.0 + 1.5, f"fell behind: {elapsed:.2f} s for 1 s of traffic"
 
 
 # ---------------------------------------------------------------------------------------------
