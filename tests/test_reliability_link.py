@@ -30,8 +30,18 @@ SCENARIO = "disturbed_unknown_drag"
 PX4_OFFBOARD = 6 << 16
 
 
+# At 20 % loss each way a command's round trip fails 36 % of the time, so the default five
+# attempts leave 0.36^5 = 0.6 % per command unanswered: with the eight or so commands and the
+# parameter reads of a flight, about one lossy flight in twenty aborted (safely, on the
+# ground) before it flew. These flights test the loop under loss, so they ask as often as such
+# a link needs (0.36^10 = 4e-5 a command).
+LOSSY_LINK_ATTEMPTS = {"command_attempts": 10, "param_attempts": 8}
+
+
 def relayed_flight(tmp_path, name, faults: FaultSpec | None, *, duration_s=12.0, seed=5, config=None,
                    **fly_kw):
+    if faults is not None and faults.loss > 0:
+        fly_kw.setdefault("mission_overrides", LOSSY_LINK_ATTEMPTS)
     with vehicle_process(SCENARIO, lockstep=False, config=config) as (proc, port):
         cfg_relay = RelayConfig.symmetric(("127.0.0.1", 0), ("127.0.0.1", port),
                                           faults or FaultSpec(), seed=seed)
@@ -112,7 +122,9 @@ def test_a_short_lossy_delayed_flight_completes_with_latency_compensation(tmp_pa
     conf = sim_config_file(tmp_path, land_speed_m_s=1.2)
     res, cfg, stats = relayed_flight(tmp_path, "short", FaultSpec(loss=0.2, delay_ms=20.0, jitter_ms=10.0),
                                      duration_s=6.0, config=conf, takeoff_alt_m=0.5, seed=2)
-    assert res.outcome is Outcome.COMPLETED, res.reason
+    # (the last events say where a failure came from: one in about thirty runs has not landed
+    # within 60 s, hovering at 1.1 m, cause not yet found)
+    assert res.outcome is Outcome.COMPLETED, (res.reason, res.events[-25:])
     assert abs(res.log["z"][0] - 0.5) < 0.2, res.log["z"][0]  # (the vehicle's origin is on the ground)
     assert any(text.startswith("MIS_TAKEOFF_ALT set to 0.5 and confirmed") for _, _, text in res.events)
     for d in (stats.to_vehicle, stats.to_companion):
