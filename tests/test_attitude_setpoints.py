@@ -105,6 +105,14 @@ def _amplitude(t, v, t0, t1):
     return float(np.ptp(v[w]) / 2)
 
 
+def roll_error_by_thirds(log, duration_s: float) -> list[float]:
+    """Half the peak-to-peak roll error (phi - phi_d) [rad] in each third of the flight: a
+    growing oscillation shows as a last third above the middle one."""
+    t, e = log["t"], log["phi"] - log["phi_d"]
+    third = duration_s / 3
+    return [_amplitude(t, e, k * third, (k + 1) * third + 1e-9) for k in range(3)]
+
+
 @pytest.mark.slow
 def test_an_attitude_setpoint_flight_tracks_like_a_rate_flight_without_a_growing_oscillation(tmp_path):
     """absmc-ext, nominal, lockstep, 100 Hz, 20 s (steady window t >= 10 s). Measured: steady
@@ -119,9 +127,7 @@ def test_an_attitude_setpoint_flight_tracks_like_a_rate_flight_without_a_growing
     assert res.lockstep
     assert any("attitude setpoints led by their rate" in text for _, _, text in res.events)
     steady = res.metrics["steady_rms_error_m"]
-    log = res.log
-    t, e = log["t"], log["phi"] - log["phi_d"]
-    amps = [_amplitude(t, e, k * 20.0 / 3, (k + 1) * 20.0 / 3 + 1e-9) for k in range(3)]
+    amps = roll_error_by_thirds(res.log, 20.0)
     print(f"\nattitude setpoints, absmc-ext nominal: steady RMS {1e3 * steady:.3f} mm; roll error "
           f"amplitude by thirds {', '.join(f'{a:.2g}' for a in amps)} rad")
     assert steady <= 1.2 * 0.416e-3, steady

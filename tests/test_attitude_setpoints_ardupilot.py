@@ -18,7 +18,6 @@ import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
-import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -36,6 +35,7 @@ from sim_bridge import inner  # noqa: E402
 from sim_bridge.server import SimVehicle  # noqa: E402
 from sim_bridge.vehicle_config import load_sim_config  # noqa: E402
 
+from test_attitude_setpoints import roll_error_by_thirds  # noqa: E402
 from test_fly_support import fly_config, free_udp_port  # noqa: E402
 
 HOVER = 0.25
@@ -168,11 +168,6 @@ def test_between_setpoints_the_desired_attitude_turns_on_by_its_rate_and_a_parti
     assert VEHICLE.ap.stats.setpoints_rejected == rejected + 1
 
 
-def _amplitude(t, v, t0, t1):
-    w = (t >= t0) & (t < t1)
-    return float(np.ptp(v[w]) / 2)
-
-
 @pytest.mark.slow
 def test_an_attitude_setpoint_flight_on_the_bundled_ardupilot_tracks_like_a_rate_flight(tmp_path):
     """absmc-ext, nominal, lockstep, 100 Hz, 20 s (steady window t >= 10 s) on the bundled
@@ -193,9 +188,7 @@ def test_an_attitude_setpoint_flight_on_the_bundled_ardupilot_tracks_like_a_rate
     assert res.exit_code == 0, res.reason
     assert res.lockstep and stats.setpoints_accepted >= 2000  # (the takeoff's clock messages are refused)
     steady = res.metrics["steady_rms_error_m"]
-    log = res.log
-    t, e = log["t"], log["phi"] - log["phi_d"]
-    amps = [_amplitude(t, e, k * 20.0 / 3, (k + 1) * 20.0 / 3 + 1e-9) for k in range(3)]
+    amps = roll_error_by_thirds(res.log, 20.0)
     print(f"\nattitude setpoints on ArduPilot, absmc-ext nominal: steady RMS {1e3 * steady:.3f} mm; "
           f"roll error amplitude by thirds {', '.join(f'{a:.2g}' for a in amps)} rad")
     assert steady <= 1.2 * 0.381e-3, steady

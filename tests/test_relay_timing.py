@@ -12,16 +12,7 @@ import time
 import pytest
 
 from quadlink.mavlink.relay import FaultSpec, TO_VEHICLE
-from test_relay import pipeline, relay_to, send_paced, udp
-
-
-@pytest.fixture
-def ends():
-    """(companion socket, vehicle socket)."""
-    c, v = udp(), udp()
-    yield c, v
-    c.close()
-    v.close()
+from test_relay import ends, pipeline, relay_to, send_paced  # noqa: F401 (ends: the fixture)
 
 
 def drawn_delays_ms(faults, seed, n, direction=TO_VEHICLE):
