@@ -39,15 +39,27 @@ def _until(cond, timeout_s, what):
     raise AssertionError(f"{what} not within {timeout_s} s")
 
 
+def _mavsdk_listening(drone) -> int:
+    """The port MAVSDK now listens on. A free port found by binding and closing can be taken by
+    another test worker before MAVSDK binds it (seen as BIND_ERROR): MAVSDK binds first, on a
+    fresh port each try, and the vehicle is pointed at whichever it holds."""
+    for _ in range(5):
+        port = _free_udp_port()
+        result = drone.add_any_connection(f"udpin://127.0.0.1:{port}")
+        if result == mavsdk.ConnectionResult.SUCCESS:
+            return port
+        assert result == mavsdk.ConnectionResult.BIND_ERROR, result
+    raise AssertionError("MAVSDK could not bind a free UDP port in 5 tries")
+
+
 def test_mavsdk_connect_telemetry_arm_takeoff_offboard_rates_land():
-    port = _free_udp_port()
+    drone = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+    port = _mavsdk_listening(drone)
     srv = make_server(speed=SPEED, api_bind_port=0, gcs_bind_port=0, api_remote_port=port,
                       gcs_remote_port=_free_udp_port())
     srv.start()
-    drone = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
     texts = []
     try:
-        assert drone.add_any_connection(f"udpin://127.0.0.1:{port}") == mavsdk.ConnectionResult.SUCCESS
         system = drone.first_autopilot(5.0)
         assert system is not None and system.is_connected()
         assert system.autopilot_type() == mavsdk.Autopilot.PX4
