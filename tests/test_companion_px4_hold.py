@@ -155,3 +155,44 @@ def test_no_reposition_while_still_fast():
     p = Pair(mission(hold_s=2.0), v)
     assert p.run().outcome is Outcome.COMPLETED
     assert v.repositions == []
+
+
+class LateRepositionPX4(CreepingPX4):
+    """CreepingPX4 whose link delivers the hold's DO_REPOSITION late, behind NAV_LAND (as a
+    jittery radio reorders them): the vehicle lands, then the late reposition puts it back in
+    Hold (PX4 flies DO_REPOSITION in Loiter, whatever it was doing) at its current height."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.late = None  # the reposition held back by the "link"
+        self.redelivered = False
+
+    def handle(self, msg, now):
+        if (msg.get_type() == "COMMAND_INT" and msg.command == mavlink2.MAV_CMD_DO_REPOSITION
+                and self.late is None):
+            self.late = msg  # acknowledged by nobody yet: it arrives after the landing began
+            return []
+        out = super().handle(msg, now)
+        if (msg.get_type() == "COMMAND_LONG" and msg.command == mavlink2.MAV_CMD_NAV_LAND
+                and self.late is not None and not self.redelivered):
+            self.redelivered = True
+            self.land_t = now
+        return out
+
+    def tick(self, now):
+        out = super().tick(now)
+        if self.redelivered and self.late and now >= self.land_t + 0.3:
+            late, self.late = self.late, False
+            out += super().handle(late, now)
+        return out
+
+
+def test_a_late_reposition_that_puts_px4_back_in_hold_during_the_landing_is_landed_again():
+    v = LateRepositionPX4()
+    p = Pair(mission(hold_s=5.0), v)
+    fin = p.run()
+    assert v.redelivered and v.late is False  # the reposition did arrive late, in the landing
+    assert fin.outcome is Outcome.COMPLETED, p.notices()[-5:]
+    lands = [t for t, c in v.commands if c == mavlink2.MAV_CMD_NAV_LAND]
+    assert len(lands) >= 2 and lands[-1] - v.land_t < 5.0  # landed again within seconds
+    assert any("back in hold during the landing" in n for n in p.notices())

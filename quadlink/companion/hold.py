@@ -47,3 +47,13 @@ class HoldWhereBraked:
             if ok is False:
                 ms._emit(Notice(f"hold: moving the hold target to where the vehicle braked failed "
                                 f"({why}): the autopilot's own hold goes on", "warn"))
+
+    def put_back_in_hold(self, now: float, land_ok_t: float) -> bool:
+        """During the landing: has a DO_REPOSITION of ours, delivered after NAV_LAND (a link that
+        reorders), put the vehicle back in hold? PX4 flies DO_REPOSITION in Hold whatever it was
+        doing. Judged on a heartbeat at least 1.5 s younger than the accepted NAV_LAND (one sent
+        before the landing began may arrive after its acknowledgement), airborne."""
+        t = self.ms.tel
+        return (self.stage is not None and t.heartbeat is not None
+                and t.heartbeat_t >= land_ok_t + 1.5 and self.ms.profile.is_hold(t.heartbeat)
+                and (t.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR or t.alt_m > 0.2))

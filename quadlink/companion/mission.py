@@ -82,6 +82,7 @@ class Mission:
         self._offboard_seen = False  # a heartbeat in TRACKING has said offboard
         self._stale_noted = False
         self._low_since = None
+        self._land_ok_t, self._relands = None, 0  # NAV_LAND accepted at; sent again after a late hold
         self._interrupts = 0
         self._out: list = []
 
@@ -452,6 +453,13 @@ class Mission:
             ok, why = self.cmds.result(mavlink2.MAV_CMD_NAV_LAND)
             if ok is False:
                 self._emit(Notice(f"land command failed ({why}): retrying", "warn"))
+                self.cmds.request(now, mavlink2.MAV_CMD_NAV_LAND, self.profile.land(self.vehicle))
+            elif ok and self._land_ok_t is None:
+                self._land_ok_t = now
+            elif ok and self._relands < cfg.command_attempts and self.hold_here.put_back_in_hold(now, self._land_ok_t):
+                self._relands, self._land_ok_t = self._relands + 1, None
+                self._emit(Notice("the autopilot is back in hold during the landing (our hold target "
+                                  "arrived after NAV_LAND): landing again", "warn"))
                 self.cmds.request(now, mavlink2.MAV_CMD_NAV_LAND, self.profile.land(self.vehicle))
             # Landed: the autopilot says so, or (if it sends no EXTENDED_SYS_STATE) the vehicle
             # has sat within 5 cm of the ground, not moving, for a second.
