@@ -37,26 +37,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from math import cos, isfinite, sin, tanh
+from math import isfinite
 
 from numba import njit
 
 from .common import SWITCHES, ControllerStatus, new_command, new_diagnostics
-from .kernel import (G_CG1, G_CG2, G_CG3, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
-                     HELD_COMMAND, HELD_INPUT, M_LAW, M_WR, O_C1, O_RHO, O_SLIDING,
-                     clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
-                     rotor_shape, split, thrust_and_angles, wrap_pi)
+from .kernel import (G_LAW, HELD_COMMAND, HELD_INPUT, I_ACCD, I_ERATE, I_VEL, I_YAWAD, I_YAWD,
+                     M_LAW, M_WR, O_BIAS, O_C1, O_RHO, O_SLIDING, attitude_errors,
+                     attitude_moments, clamp_dt, command_filter, command_tuple, commit, hold,
+                     inputs_finite, load_inputs, position_errors, rate_setpoint, rotor_shape,
+                     sliding_axis, split, thrust_and_angles)
+from .layout import Layout
 from .wrapper import ControllerBase
-
-
-def c1_hat_dot(r: float, s: float) -> float:
-    """Eq. 27: dc1_hat/dt = r |S|."""
-    return r * abs(s)
-
-
-def rho_dot(gamma: float, s: float, regressor: float) -> float:
-    """Eqs. 33, 38: drho/dt = -gamma S w (w = q_dot for position, q_dot|q_dot| for attitude)."""
-    return -gamma * s * regressor
 
 
 def _check3(name: str, v, allow_zero: bool = False) -> None:
@@ -144,111 +136,110 @@ class AbsmcExtGains(AbsmcGains):
                 raise ValueError(f"need finite {lo} < {hi}, not {a!r}, {b!r}")
 
 
-# gains after the model block: c0[6], 1/eps[6], r[6], c1_max[6], sign_att, sign_pos, extended,
-# -gamma[6], rho bounds (pos lo, pos hi, att lo, att hi)
-A_C0, A_IEPS, A_R, A_CMAX = G_LAW, G_LAW + 6, G_LAW + 12, G_LAW + 18
-A_SIGN_ATT, A_SIGN_POS, A_EXT, A_NGAM, A_RB = G_LAW + 24, G_LAW + 25, G_LAW + 26, G_LAW + 27, G_LAW + 33
-# memory after the common block: c1_hat[6], its derivative[6], rho[6], its derivative[6], adapting
-B_C1, B_C1DOT, B_RHO, B_RHODOT, B_ADAPT = M_LAW, M_LAW + 6, M_LAW + 12, M_LAW + 18, M_LAW + 24
-N_MEM = 25
+# The family's gains after the model block. Options: extended (adapt rho, eqs. 33, 38),
+# bias (adapt b_hat, controllers.absmc_bias), sign_att / sign_pos (the switch per layer), and
+# filter_read_at (where in the period the attitude layer reads the command filter).
+GAINS = Layout("g absmc", (
+    ("c0", 6), ("ieps", 6), ("r", 6), ("c1_max", 6), ("sign_att", 1), ("sign_pos", 1),
+    ("extended", 1), ("neg_gamma", 6), ("rho_bounds", 4), ("bias", 1), ("gamma_b", 6),
+    ("b_max", 6), ("filter_read_at", 1)), start=G_LAW)
+A_C0, A_IEPS, A_R, A_CMAX = GAINS["c0"], GAINS["ieps"], GAINS["r"], GAINS["c1_max"]
+A_SIGN_ATT, A_SIGN_POS, A_EXT = GAINS["sign_att"], GAINS["sign_pos"], GAINS["extended"]
+A_NGAM, A_RB, A_BIAS = GAINS["neg_gamma"], GAINS["rho_bounds"], GAINS["bias"]
+A_GB, A_BMAX, A_FREAD = GAINS["gamma_b"], GAINS["b_max"], GAINS["filter_read_at"]
+A_END = GAINS.end  # a law built on this one (absmc-robust) puts its own gains from here
+# memory after the common block: the estimates and the derivatives left for the next update
+MEMORY = Layout("mem absmc", (
+    ("c1", 6), ("c1_dot", 6), ("rho", 6), ("rho_dot", 6), ("adapt", 1), ("bias", 6),
+    ("bias_dot", 6)), start=M_LAW)
+B_C1, B_C1DOT, B_RHO, B_RHODOT = MEMORY["c1"], MEMORY["c1_dot"], MEMORY["rho"], MEMORY["rho_dot"]
+B_ADAPT, B_BIAS, B_BIASDOT = MEMORY["adapt"], MEMORY["bias"], MEMORY["bias_dot"]
+N_MEM = MEMORY.size
 
 
 @njit(cache=True)
-def _sw(s, ieps, sign):
-    if sign:
-        return 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
-    return tanh(s * ieps)
+def advance_estimates(g, mem, dt, c1, rho, b, ext, bias):
+    """Hook: the estimates over the last interval (forward Euler with the derivatives the
+    previous update left), each projected onto its bounds (departure 7). c1_hat only grows
+    (r |S| >= 0), so only its upper bound can act."""
+    for i in range(6):
+        c = c1[i] + dt * mem[B_C1DOT + i]
+        mx = g[A_CMAX + i]
+        c1[i] = mx if c > mx else c
+        if ext:
+            lo = g[A_RB] if i < 3 else g[A_RB + 2]
+            hi = g[A_RB + 1] if i < 3 else g[A_RB + 3]
+            v = rho[i] + dt * mem[B_RHODOT + i]
+            rho[i] = lo if v < lo else hi if v > hi else v
+        if bias:
+            bm = g[A_BMAX + i]
+            v = b[i] + dt * mem[B_BIASDOT + i]
+            b[i] = -bm if v < -bm else bm if v > bm else v
+
+
+@njit(cache=True)
+def estimate_derivatives(g, mem, s6, reg, ext, bias):
+    """Hook: the adaptive laws' derivatives, applied at the next update. Eq. 27's gain
+    derivative dc1_hat/dt = r |S|; eqs. 33, 38: drho/dt = -gamma S w (g holds -gamma);
+    the bias: db_hat/dt = gamma_b S (controllers.absmc_bias)."""
+    for i in range(6):
+        mem[B_C1DOT + i] = g[A_R + i] * abs(s6[i])
+        if ext:
+            mem[B_RHODOT + i] = g[A_NGAM + i] * s6[i] * reg[i]
+        if bias:
+            mem[B_BIASDOT + i] = g[A_GB + i] * s6[i]
 
 
 @njit(cache=True)
 def absmc_law(inp, dt, g, mem, out):
-    """One ABSMC / extended ABSMC step over flat arrays (controllers.kernel): eqs. 26-38."""
+    """One step of the adaptive family over flat arrays (controllers.kernel): ABSMC, the
+    extended ABSMC and absmc-bias by their options in g (GAINS). Eqs. 26-38."""
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
-    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
-    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
-    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
-    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
     ext = g[A_EXT] != 0.0
-
-    # advance the estimates over the last interval (forward Euler), then project
+    bias = g[A_BIAS] != 0.0
     c1 = out[O_C1:O_C1 + 6]  # (out as scratch: a hold overwrites it whole)
     rho = out[O_RHO:O_RHO + 6]
+    b = out[O_BIAS:O_BIAS + 6]  # (zero without bias estimates: subtracting it changes no bit)
     for i in range(6):
         c1[i] = mem[B_C1 + i]
         rho[i] = mem[B_RHO + i]
+        b[i] = mem[B_BIAS + i] if bias else 0.0
     if mem[B_ADAPT] != 0.0:
-        for i in range(6):  # c1_hat only grows (r |S| >= 0), so only its upper bound can act
-            c = c1[i] + dt * mem[B_C1DOT + i]
-            mx = g[A_CMAX + i]
-            c1[i] = mx if c > mx else c
-        if ext:
-            for i in range(6):
-                lo = g[A_RB] if i < 3 else g[A_RB + 2]
-                hi = g[A_RB + 1] if i < 3 else g[A_RB + 3]
-                v = rho[i] + dt * mem[B_RHODOT + i]
-                rho[i] = lo if v < lo else hi if v > hi else v
-    c1x, c1y, c1z, c1f, c1t, c1s = c1[0], c1[1], c1[2], c1[3], c1[4], c1[5]
-    rx, ry, rz, rf_, rt_, rs_ = rho[0], rho[1], rho[2], rho[3], rho[4], rho[5]
-    c0x, c0y, c0z, c0f, c0t, c0s = (g[A_C0], g[A_C0 + 1], g[A_C0 + 2], g[A_C0 + 3], g[A_C0 + 4],
-                                    g[A_C0 + 5])
-    sign_pos = g[A_SIGN_POS] != 0.0
-    sign_att = g[A_SIGN_ATT] != 0.0
+        advance_estimates(g, mem, dt, c1, rho, b, ext, bias)
+    c0 = g[A_C0:A_C0 + 6]
+    ieps = g[A_IEPS:A_IEPS + 6]
 
-    # position layer: S = c0 e + e', nu = -e - c0 e' + q_dd_d - c1_hat sw(S)   (eqs. 26, 28)
-    ex = x - xd
-    ey = y - yd
-    ez = z - zd
-    dex = vx - vxd
-    dey = vy - vyd
-    dez = vz - vzd
-    sx = c0x * ex + dex
-    sy = c0y * ey + dey
-    sz = c0z * ez + dez
-    wx = _sw(sx, g[A_IEPS], sign_pos)
-    wy = _sw(sy, g[A_IEPS + 1], sign_pos)
-    wz = _sw(sz, g[A_IEPS + 2], sign_pos)
-    v1 = -ex - c0x * dex + axd - c1x * wx + rx * vx
-    v2 = -ey - c0y * dey + ayd - c1y * wy + ry * vy
-    v3 = -ez - c0z * dez + azd - c1z * wz + rz * vz
-    u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, g)
-    phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+    # position layer, eqs. 26, 28, 32: v = nu + rho q_dot - b_hat
+    ex, ey, ez, dex, dey, dez = position_errors(inp)
+    vx, vy, vz = inp[I_VEL], inp[I_VEL + 1], inp[I_VEL + 2]
+    sign = g[A_SIGN_POS] != 0.0
+    sx, nx = sliding_axis(ex, dex, inp[I_ACCD], c0[0], c1[0], ieps[0], sign)
+    sy, ny = sliding_axis(ey, dey, inp[I_ACCD + 1], c0[1], c1[1], ieps[1], sign)
+    sz, nz = sliding_axis(ez, dez, inp[I_ACCD + 2], c0[2], c1[2], ieps[2], sign)
+    psid = inp[I_YAWD]
+    u1, phi_r, th_r, sat = thrust_and_angles(nx + rho[0] * vx - b[0], ny + rho[1] * vy - b[1],
+                                             nz + rho[2] * vz - b[2], psid, g)
+    # the filter's state at the end of the period is stored; the law reads it at filter_read_at
+    phin, dphin, ddphid, thn, dthn, ddthd = command_filter(mem, phi_r, th_r, dt, g)
+    phid, dphid, thd, dthd = phin, dphin, thn, dthn
+    if g[A_FREAD] != 1.0:
+        phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, g[A_FREAD] * dt, g)
 
-    # attitude layer (eqs. 31, 38): u = I (nu - f), the drag part of f from rho
-    ef = phi - phid
-    et = th - thd
-    es = wrap_pi(psi - psid)
-    def_ = dphi - dphid
-    det = dth - dthd
-    des = dpsi - dpsid
-    sf_ = c0f * ef + def_
-    st_ = c0t * et + det
-    ss_ = c0s * es + des
-    wf = _sw(sf_, g[A_IEPS + 3], sign_att)
-    wt = _sw(st_, g[A_IEPS + 4], sign_att)
-    ws = _sw(ss_, g[A_IEPS + 5], sign_att)
+    # attitude layer, eqs. 31, 38: u = I (nu - f^0 + rho w - b_hat), w = q_dot |q_dot|
+    ef, et, es, def_, det, des = attitude_errors(inp, phid, dphid, thd, dthd)
+    sign = g[A_SIGN_ATT] != 0.0
+    sf_, nf = sliding_axis(ef, def_, ddphid, c0[3], c1[3], ieps[3], sign)
+    st_, nt = sliding_axis(et, det, ddthd, c0[4], c1[4], ieps[4], sign)
+    ss_, ns = sliding_axis(es, des, inp[I_YAWAD], c0[5], c1[5], ieps[5], sign)
+    dphi, dth, dpsi = inp[I_ERATE], inp[I_ERATE + 1], inp[I_ERATE + 2]
     gf = dphi * abs(dphi)
     gt = dth * abs(dth)
     gs = dpsi * abs(dpsi)
-    wr = mem[M_WR]
-    u2 = g[G_IX] * (-ef - c0f * def_ + ddphid - c1f * wf - g[G_CG1] * dth * dpsi
-                    + g[G_JR1] * dth * wr + rf_ * gf)
-    u3 = g[G_IY] * (-et - c0t * det + ddthd - c1t * wt - g[G_CG2] * dphi * dpsi
-                    - g[G_JR2] * dphi * wr + rt_ * gt)
-    u4 = g[G_IZ] * (-es - c0s * des + ddpsid - c1s * ws - g[G_CG3] * dphi * dth + rs_ * gs)
-
-    # rate setpoint: eta_dot_d - c0 e (the virtual rate that makes S = 0), through W(eta)
-    pf = dphid - c0f * ef
-    pt = dthd - c0t * et
-    ps = dpsid - c0s * es
-    snf = sin(phi)
-    csf = cos(phi)
-    snt = sin(th)
-    cst = cos(th)
-    p = pf - snt * ps
-    q = csf * pt + snf * cst * ps
-    r = csf * cst * ps - snf * pt
+    u2, u3, u4 = attitude_moments(g, nf, nt, ns, dphi, dth, dpsi, mem[M_WR], rho[3] * gf,
+                                  rho[4] * gt, rho[5] * gs, b[3], b[4], b[5])
+    p, q, r = rate_setpoint(inp, ef, et, es, dphid, dthd, c0[3], c0[4], c0[5])
 
     if not math.isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
         return hold(mem, out, HELD_COMMAND)  # finite but absurd inputs overflowed
@@ -256,18 +247,13 @@ def absmc_law(inp, dt, g, mem, out):
     if not math.isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
         return hold(mem, out, HELD_COMMAND)
 
-    # the adaptive laws' derivatives, applied at the next update (departure 7: frozen
-    # while the vehicle cannot follow the command)
+    # departure 7: adaptation frozen while the vehicle cannot follow the command
     s6 = (sx, sy, sz, sf_, st_, ss_)
-    reg = (vx, vy, vz, gf, gt, gs)
     if sat:
         mem[B_ADAPT] = 0.0
     else:
         mem[B_ADAPT] = 1.0
-        for i in range(6):
-            mem[B_C1DOT + i] = g[A_R + i] * abs(s6[i])
-            if ext:  # -gamma: drho/dt = -gamma S w
-                mem[B_RHODOT + i] = g[A_NGAM + i] * s6[i] * reg[i]
+        estimate_derivatives(g, mem, s6, (vx, vy, vz, gf, gt, gs), ext, bias)
     for i in range(6):
         out[O_SLIDING + i] = s6[i]
         mem[B_C1 + i] = c1[i]
@@ -275,22 +261,20 @@ def absmc_law(inp, dt, g, mem, out):
             mem[B_RHO + i] = rho[i]
         else:
             rho[i] = math.nan
-    return commit(mem, out, u1, u2, u3, u4, phid, dphid, thd, dthd, psid, p, q, r, wr, sat, dt)
+        if bias:
+            mem[B_BIAS + i] = b[i]
+        else:
+            b[i] = math.nan
+    return commit(mem, out, u1, u2, u3, u4, phin, dphin, thn, dthn, psid, p, q, r, wr, sat, dt)
 
 
 @njit(cache=True)
 def absmc_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d, dt,
                buf, n_g, n_mem):
-    """absmc_law from Python (as controllers.bsc.bsc_call), with the sliding surfaces and
-    estimates as three more 6-tuples."""
+    """absmc_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = absmc_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0,
-            (out[11], out[12], out[13], out[14], out[15], out[16]),
-            (out[17], out[18], out[19], out[20], out[21], out[22]),
-            (out[23], out[24], out[25], out[26], out[27], out[28]))
+    return command_tuple(absmc_law(scr, dt, g, mem, out), out)
 
 
 class ABSMC(ControllerBase):
@@ -298,21 +282,28 @@ class ABSMC(ControllerBase):
 
     name = "absmc"
     _gains_cls = AbsmcGains
-    _extended = False
+    _extended = False  # adapt rho (eqs. 33, 38)
+    _bias = False  # adapt b_hat (controllers.absmc_bias)
+    _law = staticmethod(absmc_law)  # the compiled law the offline engine flies
     _call = staticmethod(absmc_call)
     _law_mem = N_MEM
 
     def _law_gains(self, g: AbsmcGains) -> list:
         sign_att = g.switch == "sign"
-        out = [*g.c0_pos_1_s, *g.c0_att_1_s, *(1.0 / e for e in g.eps_pos_m_s + g.eps_att_rad_s),
-               *g.r_pos_1_s2, *g.r_att_1_s2, *g.c1_max_pos_m_s2, *g.c1_max_att_rad_s2,
-               float(sign_att), float(sign_att and g.sign_in_position), float(self._extended)]
+        ext = {}
         if self._extended:
-            out += [-v for v in g.gamma_pos_1_m2 + g.gamma_att_s2_rad4]
-            out += [g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad, g.rho_max_att_1_rad]
-        else:
-            out += [0.0] * 10
-        return out
+            ext = dict(neg_gamma=[-v for v in g.gamma_pos_1_m2 + g.gamma_att_s2_rad4],
+                       rho_bounds=(g.rho_min_pos_1_s, g.rho_max_pos_1_s, g.rho_min_att_1_rad,
+                                   g.rho_max_att_1_rad))
+        if self._bias:
+            ext.update(bias=1.0, gamma_b=g.gamma_b_pos_1_s2 + g.gamma_b_att_1_s2,
+                       b_max=g.bias_max_pos_m_s2 + g.bias_max_att_rad_s2,
+                       filter_read_at=g.filter_read_at)
+        return GAINS.zeros(
+            c0=g.c0_pos_1_s + g.c0_att_1_s, ieps=[1.0 / e for e in g.eps_pos_m_s + g.eps_att_rad_s],
+            r=g.r_pos_1_s2 + g.r_att_1_s2, c1_max=g.c1_max_pos_m_s2 + g.c1_max_att_rad_s2,
+            sign_att=float(sign_att), sign_pos=float(sign_att and g.sign_in_position),
+            extended=float(self._extended), filter_read_at=ext.pop("filter_read_at", 1.0), **ext)
 
     def set_gains(self, gains: AbsmcGains) -> None:
         """Swap gains (PX4 style setter). Estimates are kept, projected onto the new bounds.
@@ -326,6 +317,8 @@ class ABSMC(ControllerBase):
                 if self._extended:
                     lo, hi = (g[A_RB], g[A_RB + 1]) if i < 3 else (g[A_RB + 2], g[A_RB + 3])
                     m[B_RHO + i] = max(lo, min(m[B_RHO + i], hi))
+                if self._bias:
+                    m[B_BIAS + i] = max(-g[A_BMAX + i], min(m[B_BIAS + i], g[A_BMAX + i]))
 
     def _initial_rho(self) -> tuple:
         raw = self.model.drag_over_mass() + self.model.drag_over_inertia()
@@ -343,10 +336,13 @@ class ABSMC(ControllerBase):
         m[B_RHO:B_RHO + 6] = self._initial_rho()
         m[B_RHODOT:B_RHODOT + 6] = 0.0
         m[B_ADAPT] = 0.0
+        m[B_BIAS:B_BIAS + 6] = 0.0
+        m[B_BIASDOT:B_BIASDOT + 6] = 0.0
 
     def _command(self, res):
         return new_command(res[1], res[2], res[3], res[4],
-                           new_diagnostics(res[6], res[7], res[8] if self._extended else None, res[5], False))
+                           new_diagnostics(res[6], res[7], res[8] if self._extended else None, res[5],
+                                           False, res[9] if self._bias else None))
 
     @property
     def c1_hat(self) -> tuple:
@@ -364,10 +360,15 @@ class ABSMC(ControllerBase):
         adapting = m[B_ADAPT] != 0.0
         c1dot = tuple(m[B_C1DOT:B_C1DOT + 6].tolist())
         rhodot = tuple(m[B_RHODOT:B_RHODOT + 6].tolist())
+        bias = bdot = None
+        if self._bias:
+            bias = tuple(m[B_BIAS:B_BIAS + 6].tolist())
+            bdot = tuple(m[B_BIASDOT:B_BIASDOT + 6].tolist()) if adapting else z6
         return ControllerStatus(**self._status_common(), c1_hat=self.c1_hat,
                                 c1_hat_dot=c1dot if adapting else z6,
                                 rho=self.rho if self._extended else None,
-                                rho_dot=(rhodot if adapting else z6) if self._extended else None)
+                                rho_dot=(rhodot if adapting else z6) if self._extended else None,
+                                bias=bias, bias_dot=bdot)
 
 
 class ABSMCExt(ABSMC):

@@ -30,8 +30,8 @@ from math import isfinite
 
 from numba import njit
 
-from .absmc import A_R, ABSMC, B_ADAPT, B_C1, B_C1DOT, AbsmcExtGains, absmc_law
-from .kernel import DT_MAX_S, G_LAW, O_SLIDING, OK, load_inputs, split
+from .absmc import A_END, A_R, ABSMC, B_ADAPT, B_C1, B_C1DOT, AbsmcExtGains, absmc_law
+from .kernel import DT_MAX_S, O_SLIDING, OK, command_tuple, load_inputs, split
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,8 +59,8 @@ class AbsmcRobustGains(AbsmcExtGains):
                                  f"(a control period of up to {DT_MAX_S} s), not {r * s!r}")
 
 
-# gains after absmc's block (G_LAW + 37 values): sigma[6], delta[6], c1_0[6]
-R_SIG = G_LAW + 37
+# gains after the adaptive family's block (controllers.absmc.GAINS): sigma[6], delta[6], c1_0[6]
+R_SIG = A_END
 R_DZ = R_SIG + 6
 R_C10 = R_DZ + 6
 
@@ -86,12 +86,7 @@ def absmc_robust_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, y
     """absmc_robust_law from Python (as controllers.absmc.absmc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = absmc_robust_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0,
-            (out[11], out[12], out[13], out[14], out[15], out[16]),
-            (out[17], out[18], out[19], out[20], out[21], out[22]),
-            (out[23], out[24], out[25], out[26], out[27], out[28]))
+    return command_tuple(absmc_robust_law(scr, dt, g, mem, out), out)
 
 
 class ABSMCRobust(ABSMC):
@@ -100,6 +95,7 @@ class ABSMCRobust(ABSMC):
     name = "absmc-robust"
     _gains_cls = AbsmcRobustGains
     _extended = True
+    _law = staticmethod(absmc_robust_law)  # the compiled law the offline engine flies
     _call = staticmethod(absmc_robust_call)
 
     def _law_gains(self, g: AbsmcRobustGains) -> list:

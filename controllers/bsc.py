@@ -20,15 +20,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from math import cos, isfinite, sin
+from math import isfinite
 
 from numba import njit
 
-from .kernel import (G_CG1, G_CG2, G_CG3, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM, G_LAW,
-                     HELD_COMMAND, HELD_INPUT, M_WR, NOUT, O_SLIDING, clamp_dt, command_filter,
-                     commit, hold, inputs_finite, load_inputs, rotor_shape, split,
-                     thrust_and_angles, wrap_pi)
-from .params import ModelParams
+from .kernel import (G_KAI, G_KFM, G_LAW, HELD_COMMAND, HELD_INPUT, I_ACCD, I_ERATE, I_VEL,
+                     I_YAWAD, I_YAWD, M_WR, NOUT, O_SLIDING, attitude_errors, attitude_moments,
+                     backstep, clamp_dt, command_filter, command_tuple, commit, hold,
+                     inputs_finite, load_inputs, rate_setpoint, rotor_shape, split,
+                     thrust_and_angles, position_errors)
+from .layout import Layout
 from .wrapper import ControllerBase
 
 
@@ -55,61 +56,43 @@ class BscGains:
             raise ValueError(f"filter_wn_rad_s must be > 0, not {self.filter_wn_rad_s!r}")
 
 
+# gains after the model block (Lemma 1's a0, a1 per axis)
+GAINS = Layout("g bsc", (("a0_pos", 3), ("a1_pos", 3), ("a0_att", 3), ("a1_att", 3)), start=G_LAW)
+A0_POS, A1_POS, A0_ATT, A1_ATT = (GAINS[f] for f in GAINS.fields)
+
+
 @njit(cache=True)
 def bsc_law(inp, dt, g, mem, out):
     """One BSC step over flat arrays (controllers.kernel): eqs. 10, 19, 20, 23."""
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
-    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
-    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
-    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
-    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
-    k = G_LAW
-    a0x, a0y, a0z, a1x, a1y, a1z = g[k], g[k + 1], g[k + 2], g[k + 3], g[k + 4], g[k + 5]
-    a0f, a0t, a0s, a1f, a1t, a1s = g[k + 6], g[k + 7], g[k + 8], g[k + 9], g[k + 10], g[k + 11]
-    kfx, kfy, kfz = g[G_KFM], g[G_KFM + 1], g[G_KFM + 2]
-    kax, kay, kaz = g[G_KAI], g[G_KAI + 1], g[G_KAI + 2]
+    a0 = g[A0_POS:A0_POS + 3]
+    a1 = g[A1_POS:A1_POS + 3]
 
     # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
-    ex = x - xd
-    ey = y - yd
-    ez = z - zd
-    dex = vx - vxd
-    dey = vy - vyd
-    dez = vz - vzd
-    v1 = -ex - a0x * dex + axd - a1x * (dex + a0x * ex) + kfx * vx
-    v2 = -ey - a0y * dey + ayd - a1y * (dey + a0y * ey) + kfy * vy
-    v3 = -ez - a0z * dez + azd - a1z * (dez + a0z * ez) + kfz * vz
+    ex, ey, ez, dex, dey, dez = position_errors(inp)
+    ad = inp[I_ACCD:I_ACCD + 3]
+    v1 = backstep(ex, dex, ad[0], a0[0], a1[0] * (dex + a0[0] * ex)) + g[G_KFM] * inp[I_VEL]
+    v2 = backstep(ey, dey, ad[1], a0[1], a1[1] * (dey + a0[1] * ey)) + g[G_KFM + 1] * inp[I_VEL + 1]
+    v3 = backstep(ez, dez, ad[2], a0[2], a1[2] * (dez + a0[2] * ez)) + g[G_KFM + 2] * inp[I_VEL + 2]
+    psid = inp[I_YAWD]
     u1, phi_r, th_r, sat = thrust_and_angles(v1, v2, v3, psid, g)
     phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
 
-    # attitude layer, eq. 23 with departure 5: u = I (nu - f)
-    wr = mem[M_WR]
-    ef = phi - phid
-    et = th - thd
-    es = wrap_pi(psi - psid)
-    def_ = dphi - dphid
-    det = dth - dthd
-    des = dpsi - dpsid
-    u2 = g[G_IX] * (-ef - a0f * def_ + ddphid - a1f * (def_ + a0f * ef)
-                    - g[G_CG1] * dth * dpsi + g[G_JR1] * dth * wr + kax * dphi * abs(dphi))
-    u3 = g[G_IY] * (-et - a0t * det + ddthd - a1t * (det + a0t * et)
-                    - g[G_CG2] * dphi * dpsi - g[G_JR2] * dphi * wr + kay * dth * abs(dth))
-    u4 = g[G_IZ] * (-es - a0s * des + ddpsid - a1s * (des + a0s * es)
-                    - g[G_CG3] * dphi * dth + kaz * dpsi * abs(dpsi))
-
+    # attitude layer, eq. 23 with departure 5: u = I (nu - f), the drag known
+    a0 = g[A0_ATT:A0_ATT + 3]
+    a1 = g[A1_ATT:A1_ATT + 3]
+    ef, et, es, def_, det, des = attitude_errors(inp, phid, dphid, thd, dthd)
+    nf = backstep(ef, def_, ddphid, a0[0], a1[0] * (def_ + a0[0] * ef))
+    nt = backstep(et, det, ddthd, a0[1], a1[1] * (det + a0[1] * et))
+    ns = backstep(es, des, inp[I_YAWAD], a0[2], a1[2] * (des + a0[2] * es))
+    dphi, dth, dpsi = inp[I_ERATE], inp[I_ERATE + 1], inp[I_ERATE + 2]
+    u2, u3, u4 = attitude_moments(g, nf, nt, ns, dphi, dth, dpsi, mem[M_WR],
+                                  g[G_KAI] * dphi * abs(dphi), g[G_KAI + 1] * dth * abs(dth),
+                                  g[G_KAI + 2] * dpsi * abs(dpsi), 0.0, 0.0, 0.0)
     # rate setpoint: the virtual rate eta_dot_d - a0 e, through W(eta)
-    rf = dphid - a0f * ef
-    rt = dthd - a0t * et
-    rs = dpsid - a0s * es
-    sf = sin(phi)
-    cf = cos(phi)
-    st = sin(th)
-    ct = cos(th)
-    p = rf - st * rs
-    q = cf * rt + sf * ct * rs
-    r = cf * ct * rs - sf * rt
+    p, q, r = rate_setpoint(inp, ef, et, es, dphid, dthd, a0[0], a0[1], a0[2])
 
     if not math.isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
         return hold(mem, out, HELD_COMMAND)  # finite but absurd inputs overflowed
@@ -129,9 +112,7 @@ def bsc_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d
     back as (code, u1, moments, angles, rates, saturated)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = bsc_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0)
+    return command_tuple(bsc_law(scr, dt, g, mem, out), out)
 
 
 class BSC(ControllerBase):
@@ -139,7 +120,9 @@ class BSC(ControllerBase):
 
     name = "bsc"
     _gains_cls = BscGains
+    _law = staticmethod(bsc_law)  # the compiled law the offline engine flies
     _call = staticmethod(bsc_call)
 
     def _law_gains(self, gains: BscGains) -> list:
-        return [*gains.a0_pos_1_s, *gains.a1_pos_1_s, *gains.a0_att_1_s, *gains.a1_att_1_s]
+        return GAINS.pack(a0_pos=gains.a0_pos_1_s, a1_pos=gains.a1_pos_1_s,
+                          a0_att=gains.a0_att_1_s, a1_att=gains.a1_att_1_s)

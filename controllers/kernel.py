@@ -29,11 +29,12 @@ import os
 import sys
 import threading
 import time
-from math import atan, cos, exp, sin, sqrt
+from math import atan, cos, exp, sin, sqrt, tanh
 
 from numba import njit
 
 from . import jit
+from .layout import Layout
 from .params import ModelParams
 
 jit.install()  # before any of the project's functions is decorated
@@ -45,25 +46,43 @@ DT_MAX_S = 0.02
 # return codes
 OK, HELD_INPUT, HELD_COMMAND, RAISE_INPUT, RAISE_COMMAND = 0, 1, 2, 3, 4
 
-# inp
-I_STATE, I_REF = 0, 12
-N_INP = 24
+# inp: the state, then the reference
+INP = Layout("inp", (("pos", 3), ("vel", 3), ("euler", 3), ("euler_rate", 3), ("pos_d", 3),
+                     ("vel_d", 3), ("acc_d", 3), ("yaw_d", 1), ("yaw_rate_d", 1),
+                     ("yaw_acc_d", 1)))
+I_STATE, I_REF = INP["pos"], INP["pos_d"]
+I_POS, I_VEL, I_EUL, I_ERATE = INP["pos"], INP["vel"], INP["euler"], INP["euler_rate"]
+I_POSD, I_VELD, I_ACCD = INP["pos_d"], INP["vel_d"], INP["acc_d"]
+I_YAWD, I_YAWRD, I_YAWAD = INP["yaw_d"], INP["yaw_rate_d"], INP["yaw_acc_d"]
+N_INP = INP.size
 
-# out
-O_U1, O_U2, O_U3, O_U4, O_PHID, O_THD, O_PSID, O_P, O_Q, O_R, O_SAT = range(11)
-O_SLIDING, O_C1, O_RHO, O_BIAS = 11, 17, 23, 29  # O_BIAS: laws with bias estimates only
-NOUT = 35
+# out: the command, then the diagnostics (a law without an estimate writes NaN into its block)
+OUT = Layout("out", (("u1", 1), ("u2", 1), ("u3", 1), ("u4", 1), ("phi_d", 1), ("theta_d", 1),
+                     ("psi_d", 1), ("p", 1), ("q", 1), ("r", 1), ("sat", 1), ("sliding", 6),
+                     ("c1", 6), ("rho", 6), ("bias", 6)))
+O_U1, O_U2, O_U3, O_U4 = OUT["u1"], OUT["u2"], OUT["u3"], OUT["u4"]
+O_PHID, O_THD, O_PSID = OUT["phi_d"], OUT["theta_d"], OUT["psi_d"]
+O_P, O_Q, O_R, O_SAT = OUT["p"], OUT["q"], OUT["r"], OUT["sat"]
+O_SLIDING, O_C1, O_RHO, O_BIAS = OUT["sliding"], OUT["c1"], OUT["rho"], OUT["bias"]
+NOUT = OUT.size
 
-# model block of g
+# the model block of g (model_block fills it), then the law's own gains from G_LAW
+MODEL = Layout("g model", (
+    ("m", 1), ("g", 1), ("thrust_max", 1), ("tan_tilt", 1), ("ix", 1), ("iy", 1), ("iz", 1),
+    ("cg1", 1), ("cg2", 1), ("cg3", 1), ("jr1", 1), ("jr2", 1), ("w_min", 1), ("a2_max", 1),
+    ("inv_kp", 1), ("inv_kpl", 1), ("inv_cd", 1), ("w2_top", 1), ("w2_top4", 1),
+    ("wn", 1), ("neg_wn", 1), ("kf_over_m", 3), ("ka_over_i", 3)))
 (G_M, G_G, G_TMAX, G_TTILT, G_IX, G_IY, G_IZ, G_CG1, G_CG2, G_CG3, G_JR1, G_JR2, G_WMIN,
- G_A2MAX, G_IKP, G_IKL, G_ICD, G_TOP, G_TOP4, G_WN, G_NWN) = range(21)
-G_KFM, G_KAI = 21, 24
-G_LAW = 27
+ G_A2MAX, G_IKP, G_IKL, G_ICD, G_TOP, G_TOP4, G_WN, G_NWN, G_KFM, G_KAI) = (
+    MODEL[f] for f in MODEL.fields)
+G_LAW = MODEL.end
 
-# common block of mem
-M_HAS_FS, M_FS, M_WR, M_UPDATES, M_DT, M_HELD, M_SAT, M_HAS_LAST = 0, 1, 5, 6, 7, 8, 9, 10
-M_LAST = 11
-M_LAW = M_LAST + NOUT
+# the common block of mem (commit and hold keep it), then the law's own memory from M_LAW
+COMMON = Layout("mem common", (("has_fs", 1), ("fs", 4), ("wr", 1), ("updates", 1), ("dt", 1),
+                               ("held", 1), ("sat", 1), ("has_last", 1), ("last", NOUT)))
+(M_HAS_FS, M_FS, M_WR, M_UPDATES, M_DT, M_HELD, M_SAT, M_HAS_LAST, M_LAST) = (
+    COMMON[f] for f in COMMON.fields)
+M_LAW = COMMON.end
 
 
 def _compiled(dispatcher) -> int:
@@ -120,11 +139,13 @@ def model_block(model: ModelParams) -> list:
     # no rotor range (the autopilot allocates): rotor_shape reads an infinite top as "no limits"
     w2_max = m.rotor_speed_max_rad_s ** 2 if m.rotor_limits else math.inf
     ix, iy, iz = m.ixx_kg_m2, m.iyy_kg_m2, m.izz_kg_m2
-    return [m.mass_kg, m.g_m_s2, thrust_max, math.tan(m.tilt_max_rad), ix, iy, iz,
-            (iy - iz) / ix, (iz - ix) / iy, (ix - iy) / iz, m.jr_kg_m2 / ix, m.jr_kg_m2 / iy,
-            LIFT_MIN_FRACTION * m.g_m_s2, a_max * a_max,
-            1.0 / m.kp_n_s2, 1.0 / (m.kp_n_s2 * m.arm_m), 1.0 / m.cd_nm_s2, w2_max, 4.0 * w2_max,
-            0.0, 0.0, *m.drag_over_mass(), *m.drag_over_inertia()]
+    return MODEL.pack(
+        m=m.mass_kg, g=m.g_m_s2, thrust_max=thrust_max, tan_tilt=math.tan(m.tilt_max_rad),
+        ix=ix, iy=iy, iz=iz, cg1=(iy - iz) / ix, cg2=(iz - ix) / iy, cg3=(ix - iy) / iz,
+        jr1=m.jr_kg_m2 / ix, jr2=m.jr_kg_m2 / iy, w_min=LIFT_MIN_FRACTION * m.g_m_s2,
+        a2_max=a_max * a_max, inv_kp=1.0 / m.kp_n_s2, inv_kpl=1.0 / (m.kp_n_s2 * m.arm_m),
+        inv_cd=1.0 / m.cd_nm_s2, w2_top=w2_max, w2_top4=4.0 * w2_max, wn=0.0, neg_wn=0.0,
+        kf_over_m=m.drag_over_mass(), ka_over_i=m.drag_over_inertia())
 
 
 @njit(cache=True)
@@ -136,18 +157,101 @@ def split(buf, n_g, n_mem):
 
 @njit(cache=True)
 def load_inputs(inp, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d):
-    """inp[0:24] from a State's and a Reference's fields."""
+    """inp (INP) from a State's and a Reference's fields."""
     for i in range(3):
-        inp[i] = pos[i]
-        inp[3 + i] = vel[i]
-        inp[6 + i] = euler[i]
-        inp[9 + i] = euler_rate[i]
-        inp[12 + i] = pos_d[i]
-        inp[15 + i] = vel_d[i]
-        inp[18 + i] = acc_d[i]
-    inp[21] = yaw_d
-    inp[22] = yaw_rate_d
-    inp[23] = yaw_acc_d
+        inp[I_POS + i] = pos[i]
+        inp[I_VEL + i] = vel[i]
+        inp[I_EUL + i] = euler[i]
+        inp[I_ERATE + i] = euler_rate[i]
+        inp[I_POSD + i] = pos_d[i]
+        inp[I_VELD + i] = vel_d[i]
+        inp[I_ACCD + i] = acc_d[i]
+    inp[I_YAWD] = yaw_d
+    inp[I_YAWRD] = yaw_rate_d
+    inp[I_YAWAD] = yaw_acc_d
+
+
+@njit(cache=True)
+def command_tuple(code, out):
+    """What every law's Python entry returns: (code, u1, moments, angles, rates, saturated,
+    sliding, c1_hat, rho, bias), read from out by the OUT layout (ControllerBase unpacks it)."""
+    s, c, r, b = O_SLIDING, O_C1, O_RHO, O_BIAS
+    return (code, out[O_U1], (out[O_U2], out[O_U3], out[O_U4]),
+            (out[O_PHID], out[O_THD], out[O_PSID]), (out[O_P], out[O_Q], out[O_R]),
+            out[O_SAT] != 0.0,
+            (out[s], out[s + 1], out[s + 2], out[s + 3], out[s + 4], out[s + 5]),
+            (out[c], out[c + 1], out[c + 2], out[c + 3], out[c + 4], out[c + 5]),
+            (out[r], out[r + 1], out[r + 2], out[r + 3], out[r + 4], out[r + 5]),
+            (out[b], out[b + 1], out[b + 2], out[b + 3], out[b + 4], out[b + 5]))
+
+
+@njit(cache=True)
+def position_errors(inp):
+    """(e_x, e_y, e_z, e_dot_x, e_dot_y, e_dot_z): e = q - q_d per position axis."""
+    return (inp[I_POS] - inp[I_POSD], inp[I_POS + 1] - inp[I_POSD + 1],
+            inp[I_POS + 2] - inp[I_POSD + 2], inp[I_VEL] - inp[I_VELD],
+            inp[I_VEL + 1] - inp[I_VELD + 1], inp[I_VEL + 2] - inp[I_VELD + 2])
+
+
+@njit(cache=True)
+def attitude_errors(inp, phid, dphid, thd, dthd):
+    """(e_phi, e_theta, e_psi, and their rates): e = eta - eta_d, the yaw error wrapped to
+    [-pi, pi); psi_d and its rate are the reference's."""
+    return (inp[I_EUL] - phid, inp[I_EUL + 1] - thd, wrap_pi(inp[I_EUL + 2] - inp[I_YAWD]),
+            inp[I_ERATE] - dphid, inp[I_ERATE + 1] - dthd, inp[I_ERATE + 2] - inp[I_YAWRD])
+
+
+@njit(cache=True)
+def backstep(e, de, dd, c0, k):
+    """Lemma 1's virtual control for one axis (eqs. 12, 19, 26): nu = -e - c0 e_dot + q_dd_d - k,
+    with k the law's feedback on the surface S = c0 e + e_dot (BSC: a1 S; ABSMC: c1_hat sw(S))."""
+    return -e - c0 * de + dd - k
+
+
+@njit(cache=True)
+def switch(s, ieps, sign):
+    """sw(S): tanh(S / eps) (Remark 4, departure 6; ieps = 1 / eps) or sign(S)."""
+    if sign:
+        return 1.0 if s > 0.0 else -1.0 if s < 0.0 else 0.0
+    return tanh(s * ieps)
+
+
+@njit(cache=True)
+def sliding_axis(e, de, dd, c0, c1, ieps, sign):
+    """One sliding-mode axis, eqs. 26, 28, 31: (S, nu) with S = c0 e + e_dot and
+    nu = -e - c0 e_dot + q_dd_d - c1_hat sw(S)."""
+    s = c0 * e + de
+    return s, backstep(e, de, dd, c0, c1 * switch(s, ieps, sign))
+
+
+@njit(cache=True)
+def attitude_moments(g, nu_f, nu_t, nu_s, dphi, dth, dpsi, wr, drag_f, drag_t, drag_s,
+                     b_f, b_t, b_s):
+    """The attitude layer of every backstepping law (eqs. 23, 31, 38; departure 5):
+    u_j = I_j (nu_j - f_j^0 + drag_j - b_j), f^0 the gyroscopic coupling and the rotor
+    gyroscopic term (omega_r = wr, from the previous command); drag_j the law's angular-drag
+    compensation (k/I q_dot|q_dot| known, or rho_j times it estimated), b_j a bias estimate
+    (0 for laws without one: subtracting 0.0 changes no bit)."""
+    u2 = g[G_IX] * (nu_f - g[G_CG1] * dth * dpsi + g[G_JR1] * dth * wr + drag_f - b_f)
+    u3 = g[G_IY] * (nu_t - g[G_CG2] * dphi * dpsi - g[G_JR2] * dphi * wr + drag_t - b_t)
+    u4 = g[G_IZ] * (nu_s - g[G_CG3] * dphi * dth + drag_s - b_s)
+    return u2, u3, u4
+
+
+@njit(cache=True)
+def euler_to_body(sf, cf, st, ct, a, b, c):
+    """W(eta): FLU body rates (p, q, r) from ZYX Euler-angle rates (a, b, c) at roll phi and
+    pitch theta (sf = sin phi, cf = cos phi, st = sin theta, ct = cos theta)."""
+    return a - st * c, cf * b + sf * ct * c, cf * ct * c - sf * b
+
+
+@njit(cache=True)
+def rate_setpoint(inp, ef, et, es, dphid, dthd, c0f, c0t, c0s):
+    """The backstepping virtual rate eta_dot_d - c0 e (the rate that puts the attitude on
+    S = 0), through W(eta) at the current attitude: (p, q, r)."""
+    phi, th = inp[I_EUL], inp[I_EUL + 1]
+    return euler_to_body(sin(phi), cos(phi), sin(th), cos(th), dphid - c0f * ef,
+                         dthd - c0t * et, inp[I_YAWRD] - c0s * es)
 
 
 @njit(cache=True)

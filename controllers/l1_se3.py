@@ -44,8 +44,8 @@ from math import cos, exp, isfinite, sin
 
 from numba import njit
 
-from .kernel import (HELD_INPUT, M_LAW, NOUT, O_SLIDING, OK, clamp_dt, commit, hold,
-                     inputs_finite, load_inputs, split)
+from .kernel import (HELD_INPUT, I_ERATE, I_EUL, I_VEL, M_LAW, NOUT, O_SLIDING, OK, clamp_dt,
+                     command_tuple, commit, euler_to_body, hold, inputs_finite, load_inputs, split)
 from .se3 import N_G_SE3, O_ACC, SE3, S_KX, Se3Gains, se3_core, store_filter
 from .se3 import N_MEM as N_MEM_SE3
 
@@ -84,10 +84,10 @@ def l1_se3_law(inp, dt, g, mem, out):
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     ts = clamp_dt(dt)
-    phi, th, dphi, dth, dpsi = inp[6], inp[7], inp[9], inp[10], inp[11]
-    sf, cf, st, ct = sin(phi), cos(phi), sin(th), cos(th)
-    x = (inp[3], inp[4], inp[5], dphi - st * dpsi, cf * dth + sf * ct * dpsi,
-         -sf * dth + cf * ct * dpsi)
+    phi, th = inp[I_EUL], inp[I_EUL + 1]
+    wp, wq, wr_ = euler_to_body(sin(phi), cos(phi), sin(th), cos(th), inp[I_ERATE],
+                                inp[I_ERATE + 1], inp[I_ERATE + 2])
+    x = (inp[I_VEL], inp[I_VEL + 1], inp[I_VEL + 2], wp, wq, wr_)
     sig = out[O_SLIDING:O_SLIDING + 6]  # (out as scratch until the end: a hold rewrites it)
     uad = out[O_SLIDING + 18:O_SLIDING + 24]
     mus = (exp(-g[L_AS] * ts), exp(-g[L_AS + 1] * ts))
@@ -126,9 +126,7 @@ def l1_se3_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rat
     """l1_se3_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = l1_se3_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0)
+    return command_tuple(l1_se3_law(scr, dt, g, mem, out), out)
 
 
 class L1SE3(SE3):
@@ -136,6 +134,7 @@ class L1SE3(SE3):
 
     name = "l1-se3"
     _gains_cls = L1Se3Gains
+    _law = staticmethod(l1_se3_law)  # the compiled law the offline engine flies
     _call = staticmethod(l1_se3_call)
     _law_mem = N_MEM
 

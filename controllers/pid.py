@@ -28,7 +28,8 @@ from numba import njit
 from .common import ControllerStatus
 from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, NOUT,
                      O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
-                     rotor_shape, split, thrust_and_angles, wrap_pi)
+                     rotor_shape, split, thrust_and_angles, wrap_pi, euler_to_body,
+                     command_tuple)
 from .wrapper import ControllerBase
 
 
@@ -105,9 +106,7 @@ def pid_law(inp, dt, g, mem, out):
     # measured body rates omega = W(eta) eta_dot
     sf, cf = sin(phi), cos(phi)
     st, ct = sin(th), cos(th)
-    wp = dphi - st * dpsi
-    wq = cf * dth + sf * ct * dpsi
-    wrr = -sf * dth + cf * ct * dpsi
+    wp, wq, wrr = euler_to_body(sf, cf, st, ct, dphi, dth, dpsi)
     meas = (vx, vy, vz, wp, wq, wrr)
 
     # low-passed measured derivatives for the D terms
@@ -143,13 +142,12 @@ def pid_law(inp, dt, g, mem, out):
     rf = dphid + g[P_ATT] * ef
     rt = dthd + g[P_ATT + 1] * et
     rs = dpsid + g[P_ATT + 2] * es
-    p = _lim(rf - st * rs, g[P_NRMAX], g[P_RMAX])
-    q = _lim(cf * rt + sf * ct * rs, g[P_NRMAX + 1], g[P_RMAX + 1])
-    r = _lim(cf * ct * rs - sf * rt, g[P_NRMAX + 2], g[P_RMAX + 2])
+    p, q, r = euler_to_body(sf, cf, st, ct, rf, rt, rs)
+    p = _lim(p, g[P_NRMAX], g[P_RMAX])
+    q = _lim(q, g[P_NRMAX + 1], g[P_RMAX + 1])
+    r = _lim(r, g[P_NRMAX + 2], g[P_RMAX + 2])
     # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
-    fp = ddphid - st * ddpsid
-    fq = cf * ddthd + sf * ct * ddpsid
-    fr = -sf * ddthd + cf * ct * ddpsid
+    fp, fq, fr = euler_to_body(sf, cf, st, ct, ddphid, ddthd, ddpsid)
 
     # rate PID + feed-forward -> moments
     rip, riq, rir = mem[B_RI], mem[B_RI + 1], mem[B_RI + 2]
@@ -187,9 +185,7 @@ def pid_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d
     """pid_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = pid_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0)
+    return command_tuple(pid_law(scr, dt, g, mem, out), out)
 
 
 class PID(ControllerBase):
@@ -197,6 +193,7 @@ class PID(ControllerBase):
 
     name = "pid"
     _gains_cls = PidGains
+    _law = staticmethod(pid_law)  # the compiled law the offline engine flies
     _call = staticmethod(pid_call)
     _law_mem = N_MEM
 

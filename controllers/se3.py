@@ -59,8 +59,8 @@ from numba import njit
 
 from .kernel import (G_CG1, G_CG2, G_CG3, G_G, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM,
                      G_LAW, G_M, G_WMIN, G_WN, HELD_COMMAND, HELD_INPUT, M_HAS_FS, M_LAW, M_WR, NOUT,
-                     O_C1, O_SLIDING, OK, clamp_dt, commit, hold, inputs_finite, load_inputs,
-                     rotor_shape, split, thrust_and_angles)
+                     O_C1, O_SLIDING, OK, clamp_dt, command_tuple, commit, euler_to_body, hold,
+                     inputs_finite, load_inputs, rotor_shape, split, thrust_and_angles)
 from .wrapper import ControllerBase
 
 
@@ -218,9 +218,7 @@ def se3_core(inp, dt, g, mem, out, av0, av1, av2, aw0, aw1, aw2):
     wddw = _lin(wdd[0], b1, wdd[1], b2, wdd[2], b3)
     wdb = (_dot(r1, wdw), _dot(r2, wdw), _dot(r3, wdw))
     wddb = (_dot(r1, wddw), _dot(r2, wddw), _dot(r3, wddw))
-    wp = dphi - st * dpsi  # W = W(eta) eta_dot, FLU
-    wq = cf * dth + sf * ct * dpsi
-    wr_ = -sf * dth + cf * ct * dpsi
+    wp, wq, wr_ = euler_to_body(sf, cf, st, ct, dphi, dth, dpsi)  # W = W(eta) eta_dot, FLU
     ew0, ew1, ew2 = wp - wdb[0], wq - wdb[1], wr_ - wdb[2]
 
     # eq. 16 as an angular acceleration: J^-1 (-kR eR - kW eW) - (W x R^T Rd Wd - R^T Rd Wd_dot)
@@ -307,9 +305,7 @@ def se3_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d
     """se3_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = se3_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0)
+    return command_tuple(se3_law(scr, dt, g, mem, out), out)
 
 
 class SE3(ControllerBase):
@@ -317,6 +313,7 @@ class SE3(ControllerBase):
 
     name = "se3"
     _gains_cls = Se3Gains
+    _law = staticmethod(se3_law)  # the compiled law the offline engine flies
     _call = staticmethod(se3_call)
     _law_mem = N_MEM
 

@@ -46,6 +46,7 @@ class ControllerBase:
 
     name = "base"
     _gains_cls = None
+    _law = None  # the compiled law (inp, dt, g, mem, out) -> code: what the offline engine flies
     _call = None  # the law's compiled Python entry (CALL_SIGNATURE) -> the command as tuples
     _law_mem = 0  # the law's own memory, after the common block
 
@@ -109,9 +110,10 @@ class ControllerBase:
         if not m[K.M_HAS_LAST]:
             self._last = None
             return
-        o = m[K.M_LAST:K.M_LAST + K.NOUT].tolist()
-        last = self._command((0, o[0], tuple(o[1:4]), tuple(o[4:7]), tuple(o[7:10]), bool(o[10]),
-                              tuple(o[11:17]), tuple(o[17:23]), tuple(o[23:29]), tuple(o[29:35])))
+        o = K.OUT.unpack(m[K.M_LAST:K.M_LAST + K.NOUT])
+        last = self._command((0, o["u1"], (o["u2"], o["u3"], o["u4"]),
+                              (o["phi_d"], o["theta_d"], o["psi_d"]), (o["p"], o["q"], o["r"]),
+                              bool(o["sat"]), o["sliding"], o["c1"], o["rho"], o["bias"]))
         if m[K.M_HELD]:
             last = dataclasses.replace(last, diag=dataclasses.replace(last.diag, held=True))
         self._last = last

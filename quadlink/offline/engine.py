@@ -25,28 +25,31 @@ from numba import njit
 import controllers
 from controllers import jit
 from controllers import kernel as CK
-from controllers.absmc import ABSMC, absmc_law
-from controllers.absmc_bias import ABSMCBias, absmc_bias_law
-from controllers.absmc_robust import ABSMCRobust, absmc_robust_law
-from controllers.bsc import BSC, bsc_law
-from controllers.pid import PID, pid_law
-from controllers.l1_se3 import L1SE3, l1_se3_law
-from controllers.se3 import SE3, se3_law
+from controllers.absmc import absmc_law
+from controllers.absmc_robust import absmc_robust_law
+from controllers.bsc import bsc_law
+from controllers.l1_se3 import l1_se3_law
+from controllers.pid import pid_law
+from controllers.se3 import se3_law
 from sim_bridge import kernel as SK
 from sim_bridge.disturbances import compile_disturbance
 
 from quadlink.offline import metrics_kernel as MK
 from quadlink.offline import noise_kernel as NK
 from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
-from quadlink.offline.results import SimResult, finish
+from quadlink.offline.results import LOG_FIELDS, SimResult, finish
 
 jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
-LAW_BSC, LAW_ABSMC, LAW_PID, LAW_BIAS, LAW_SE3, LAW_L1SE3, LAW_ROBUST = 0, 1, 2, 3, 4, 5, 6
-# log columns, in quadlink.offline.simulate.LOG_FIELDS order (err_m is filled afterwards)
-L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS = (
-    0, 1, 13, 16, 17, 18, 22, 25, 28, 34, 40, 41)
-N_LOG = 47
+# The compiled laws the engine flies, numbered by position: `_law` below calls LAWS[law] for
+# law == its index (numba needs the chain written out; tests/test_law_registry.py pins it to
+# this tuple, and this tuple to the registry: every registered class's `_law` is here).
+LAWS = (bsc_law, absmc_law, pid_law, se3_law, l1_se3_law, absmc_robust_law)
+# log columns: where LOG_FIELDS puts them (err_m is filled afterwards)
+(L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS) = (
+    LOG_FIELDS.index(f) for f in ("t", "x", "x_ref", "yaw_ref", "err_m", "thrust_n", "phi_d",
+                                  "p_d", "c1_x", "rho_x", "saturated", "bias_x"))
+N_LOG = len(LOG_FIELDS)
 # run state: next step, rows written, noise draws used, stop (0 running, 1 the law had nothing
 # to hold, 2 crashed, 3 done)
 R_K, R_ROWS, R_NOISE, R_STOP = 0, 1, 2, 3
@@ -54,39 +57,31 @@ STOP_RAISE, STOP_CRASH, STOP_DONE = 1, 2, 3
 
 
 def law_of(ctrl) -> int:
-    if isinstance(ctrl, ABSMCBias):  # (an ABSMC too: asked first)
-        return LAW_BIAS
-    if isinstance(ctrl, ABSMCRobust):  # (likewise)
-        return LAW_ROBUST
-    if isinstance(ctrl, BSC):
-        return LAW_BSC
-    if isinstance(ctrl, ABSMC):
-        return LAW_ABSMC
-    if isinstance(ctrl, PID):
-        return LAW_PID
-    if isinstance(ctrl, L1SE3):  # (an SE3 too: asked first)
-        return LAW_L1SE3
-    if isinstance(ctrl, SE3):
-        return LAW_SE3
-    raise TypeError(f"the compiled engine flies controllers.{', '.join(controllers.NAMES)}, "
-                    f"not {type(ctrl).__name__}; use engine='python'")
+    """The number `_fly` knows the controller's compiled law by (its class's `_law`)."""
+    law = getattr(type(ctrl), "_law", None)
+    for i, fn in enumerate(LAWS):
+        if fn is law:
+            return i
+    raise TypeError(f"the compiled engine flies the laws of controllers.{', '.join(controllers.NAMES)}, "
+                    f"not {type(ctrl).__name__} (a law it does not know flies engine='python'; to "
+                    f"compile it into the engine, add it to LAWS and _law in {__name__})")
 
 
 @njit(cache=True)
 def _law(law, inp, dt, g, mem, out):
-    if law == LAW_BSC:
+    if law == 0:
         return bsc_law(inp, dt, g, mem, out)
-    if law == LAW_ABSMC:
+    if law == 1:
         return absmc_law(inp, dt, g, mem, out)
-    if law == LAW_BIAS:
-        return absmc_bias_law(inp, dt, g, mem, out)
-    if law == LAW_SE3:
+    if law == 3:
         return se3_law(inp, dt, g, mem, out)
-    if law == LAW_L1SE3:
+    if law == 4:
         return l1_se3_law(inp, dt, g, mem, out)
-    if law == LAW_ROBUST:
+    if law == 5:
         return absmc_robust_law(inp, dt, g, mem, out)
-    return pid_law(inp, dt, g, mem, out)
+    if law == 2:
+        return pid_law(inp, dt, g, mem, out)
+    return CK.RAISE_INPUT  # (no such law: law_of never gives one)
 
 
 @njit(cache=True, nogil=True)  # (flights in threads fly at once: quadlink compare)
@@ -149,7 +144,7 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
                     log[L_RHO + i, n] = out[CK.O_RHO + i]
                 log[L_SAT, n] = out[CK.O_SAT]
                 for i in range(6):
-                    log[L_BIAS + i, n] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
+                    log[L_BIAS + i, n] = out[CK.O_BIAS + i]  # (NaN from a law without them)
             else:  # the error as results.log_from_columns computes it
                 ex = ps[0] - inp[CK.I_REF]
                 ey = ps[1] - inp[CK.I_REF + 1]

@@ -19,6 +19,7 @@ LOG_FIELDS = ("t", "x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi",
               "rho_x", "rho_y", "rho_z", "rho_phi", "rho_theta", "rho_psi", "saturated",
               "bias_x", "bias_y", "bias_z", "bias_phi", "bias_theta", "bias_psi")
 NAN6 = (math.nan,) * 6
+_COL = {f: i for i, f in enumerate(LOG_FIELDS)}
 
 
 @dataclass
@@ -54,9 +55,8 @@ def finish(controller_name: str, scn, ctrl, cols: np.ndarray, dt_ctrl: float, cr
                           log["thrust_n"], steady_from_s=tm.steady_from_s,
                           crashed=crash is not None)
     n = cols.shape[1]
-    c1 = cols[28:34, -1].tolist() if n else None
-    rho = cols[34:40, -1].tolist() if n else None
-    bias = cols[41:47, -1].tolist() if n else None
+    c1, rho, bias = (cols[_COL[f]:_COL[f] + 6, -1].tolist() if n else None
+                     for f in ("c1_x", "rho_x", "bias_x"))
     metrics = {
         "controller": controller_name,
         "scenario": scn.name,
