@@ -46,8 +46,10 @@ from numba import njit
 
 from .kernel import (HELD_INPUT, I_ERATE, I_EUL, I_VEL, M_LAW, NOUT, O_SLIDING, OK, clamp_dt,
                      command_tuple, commit, euler_to_body, hold, inputs_finite, load_inputs, split)
-from .se3 import N_G_SE3, O_ACC, SE3, S_KX, Se3Gains, se3_core, store_filter
-from .se3 import N_MEM as N_MEM_SE3
+from .layout import Layout
+from .se3 import GAINS as SE3_GAINS
+from .se3 import MEMORY as SE3_MEMORY
+from .se3 import O_ACC, SE3, Se3Gains, se3_core, store_filter
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,11 +72,13 @@ class L1Se3Gains(Se3Gains):
 
 
 # gains after se3's: a (pos, att), omega (pos, att)
-L_AS, L_OM = S_KX + N_G_SE3, S_KX + N_G_SE3 + 2
+GAINS = Layout("g l1-se3", (("a_s", 2), ("omega", 2)), start=SE3_GAINS.end)
+L_AS, L_OM = GAINS["a_s"], GAINS["omega"]
 # memory after se3's: predictor xh[6], sigma_h[6], u_ad[6], has a prediction
-P_XH = M_LAW + N_MEM_SE3
-P_SIG, P_UAD, P_HAS = P_XH + 6, P_XH + 12, P_XH + 18
-N_MEM = N_MEM_SE3 + 19
+MEMORY = Layout("mem l1-se3", (("x_hat", 6), ("sigma_hat", 6), ("u_ad", 6), ("has", 1)),
+                start=SE3_MEMORY.end)
+P_XH, P_SIG, P_UAD, P_HAS = (MEMORY[f] for f in MEMORY.fields)
+N_MEM = MEMORY.end - M_LAW
 
 
 @njit(cache=True)
@@ -139,8 +143,8 @@ class L1SE3(SE3):
     _law_mem = N_MEM
 
     def _law_gains(self, g: L1Se3Gains) -> list:
-        return SE3._law_gains(self, g) + [g.as_pos_1_s, g.as_att_1_s, g.omega_pos_rad_s,
-                                          g.omega_att_rad_s]
+        return SE3._law_gains(self, g) + GAINS.pack(a_s=(g.as_pos_1_s, g.as_att_1_s),
+                                                     omega=(g.omega_pos_rad_s, g.omega_att_rad_s))
 
     @property
     def sigma_hat(self) -> tuple:

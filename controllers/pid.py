@@ -30,6 +30,7 @@ from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, N
                      O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
                      rotor_shape, split, thrust_and_angles, wrap_pi, euler_to_body,
                      command_tuple)
+from .layout import Layout
 from .wrapper import ControllerBase
 
 
@@ -74,17 +75,23 @@ class PidGains:
                 raise ValueError(f"{n} must be a positive finite number, not {v!r}")
 
 
-# gains after the model block: position P[3], velocity P[3], velocity D[3], v_z max, -v_z max,
-# v_xy max, its square; attitude P[3], rate max[3], -rate max[3], rate P[3], rate D[3], rate
-# FF[3]; velocity I[3], its limit, -limit; rate I[3], its limit, -limit; -2 pi f_lpf
-P_POS, P_VEL, P_VD, P_VLIM = G_LAW, G_LAW + 3, G_LAW + 6, G_LAW + 9
-P_ATT, P_RMAX, P_NRMAX, P_RP, P_RD, P_RFF = (G_LAW + 13, G_LAW + 16, G_LAW + 19, G_LAW + 22,
-                                             G_LAW + 25, G_LAW + 28)
-P_VI, P_RI, P_LPF = G_LAW + 31, G_LAW + 36, G_LAW + 41
-# memory after the common block: velocity integrators[3], rate integrators[3], has previous,
-# previous (v, omega)[6], low-passed derivatives[6]
-B_VI, B_RI, B_HAS_PREV, B_PREV, B_DV = M_LAW, M_LAW + 3, M_LAW + 6, M_LAW + 7, M_LAW + 13
-N_MEM = 19
+# gains after the model block (limits with their negatives, so the law does not negate)
+GAINS = Layout("g pid", (
+    ("pos_p", 3), ("vel_p", 3), ("vel_d", 3), ("vz_lim", 2), ("vxy_max", 1), ("vxy_max2", 1),
+    ("att_p", 3), ("rate_max", 3), ("neg_rate_max", 3), ("rate_p", 3), ("rate_d", 3),
+    ("rate_ff", 3), ("vel_i", 3), ("vel_i_lim", 2), ("rate_i", 3), ("rate_i_lim", 2),
+    ("neg_lpf_w", 1)), start=G_LAW)
+P_POS, P_VEL, P_VD, P_VLIM = GAINS["pos_p"], GAINS["vel_p"], GAINS["vel_d"], GAINS["vz_lim"]
+P_ATT, P_RMAX, P_NRMAX = GAINS["att_p"], GAINS["rate_max"], GAINS["neg_rate_max"]
+P_RP, P_RD, P_RFF = GAINS["rate_p"], GAINS["rate_d"], GAINS["rate_ff"]
+P_VI, P_RI, P_LPF = GAINS["vel_i"], GAINS["rate_i"], GAINS["neg_lpf_w"]
+P_VXY, P_VXY2, P_VILIM, P_RILIM = (GAINS["vxy_max"], GAINS["vxy_max2"], GAINS["vel_i_lim"],
+                                    GAINS["rate_i_lim"])
+# memory after the common block: integrators, the previous measurement, low-passed derivatives
+MEMORY = Layout("mem pid", (("vel_i", 3), ("rate_i", 3), ("has_prev", 1), ("prev", 6),
+                            ("dv", 6)), start=M_LAW)
+B_VI, B_RI, B_HAS_PREV, B_PREV, B_DV = (MEMORY[f] for f in MEMORY.fields)
+N_MEM = MEMORY.size
 
 
 @njit(cache=True)
@@ -121,8 +128,8 @@ def pid_law(inp, dt, g, mem, out):
     vsy = vyd + g[P_POS + 1] * (yd - y)
     vsz = _lim(vzd + g[P_POS + 2] * (zd - z), g[P_VLIM + 1], g[P_VLIM])
     h2 = vsx * vsx + vsy * vsy
-    if h2 > g[P_VLIM + 3]:
-        k = g[P_VLIM + 2] / sqrt(h2)
+    if h2 > g[P_VXY2]:
+        k = g[P_VXY] / sqrt(h2)
         vsx *= k
         vsy *= k
 
@@ -162,11 +169,11 @@ def pid_law(inp, dt, g, mem, out):
     if not math.isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
         return hold(mem, out, HELD_COMMAND)
     if not sat:  # anti-windup: integrate only on commands the vehicle can follow
-        vlim, nvlim = g[P_VI + 3], g[P_VI + 4]
+        vlim, nvlim = g[P_VILIM], g[P_VILIM + 1]
         mem[B_VI] = _lim(vix + g[P_VI] * evx * dt, nvlim, vlim)
         mem[B_VI + 1] = _lim(viy + g[P_VI + 1] * evy * dt, nvlim, vlim)
         mem[B_VI + 2] = _lim(viz + g[P_VI + 2] * evz * dt, nvlim, vlim)
-        rlim, nrlim = g[P_RI + 3], g[P_RI + 4]
+        rlim, nrlim = g[P_RILIM], g[P_RILIM + 1]
         mem[B_RI] = _lim(rip + g[P_RI] * ep * dt, nrlim, rlim)
         mem[B_RI + 1] = _lim(riq + g[P_RI + 1] * eq * dt, nrlim, rlim)
         mem[B_RI + 2] = _lim(rir + g[P_RI + 2] * er * dt, nrlim, rlim)
@@ -200,10 +207,12 @@ class PID(ControllerBase):
     def _law_gains(self, g: PidGains) -> list:
         zmax, xymax = g.vel_max_z_m_s, g.vel_max_xy_m_s
         vlim, rlim = g.vel_int_max_m_s2, g.rate_int_max_rad_s2
-        return [*g.pos_p_1_s, *g.vel_p_1_s, *g.vel_d, zmax, -zmax, xymax, xymax * xymax,
-                *g.att_p_1_s, *g.rate_max_rad_s, *(-v for v in g.rate_max_rad_s), *g.rate_p_1_s,
-                *g.rate_d, *g.rate_ff, *g.vel_i_1_s2, vlim, -vlim, *g.rate_i_1_s2, rlim, -rlim,
-                -2.0 * pi * g.d_lpf_hz]
+        return GAINS.pack(
+            pos_p=g.pos_p_1_s, vel_p=g.vel_p_1_s, vel_d=g.vel_d, vz_lim=(zmax, -zmax),
+            vxy_max=xymax, vxy_max2=xymax * xymax, att_p=g.att_p_1_s, rate_max=g.rate_max_rad_s,
+            neg_rate_max=[-v for v in g.rate_max_rad_s], rate_p=g.rate_p_1_s, rate_d=g.rate_d,
+            rate_ff=g.rate_ff, vel_i=g.vel_i_1_s2, vel_i_lim=(vlim, -vlim), rate_i=g.rate_i_1_s2,
+            rate_i_lim=(rlim, -rlim), neg_lpf_w=-2.0 * pi * g.d_lpf_hz)
 
     @property
     def status(self) -> ControllerStatus:

@@ -61,6 +61,7 @@ from .kernel import (G_CG1, G_CG2, G_CG3, G_G, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G
                      G_LAW, G_M, G_WMIN, G_WN, HELD_COMMAND, HELD_INPUT, M_HAS_FS, M_LAW, M_WR, NOUT,
                      O_C1, O_SLIDING, OK, clamp_dt, command_tuple, commit, euler_to_body, hold,
                      inputs_finite, load_inputs, rotor_shape, split, thrust_and_angles)
+from .layout import Layout
 from .wrapper import ControllerBase
 
 
@@ -85,12 +86,14 @@ class Se3Gains:
             _positive(n, getattr(self, n))
 
 
-# gains after the model block: kx/m, kv/m, kR, kW, kR/kW
-S_KX, S_KV, S_KR, S_KW, S_KRW = G_LAW, G_LAW + 1, G_LAW + 2, G_LAW + 3, G_LAW + 4
-N_G_SE3 = 5
+# gains after the model block
+GAINS = Layout("g se3", (("kx_m", 1), ("kv_m", 1), ("kr", 1), ("kw", 1), ("kr_kw", 1)), start=G_LAW)
+S_KX, S_KV, S_KR, S_KW, S_KRW = (GAINS[f] for f in GAINS.fields)
+N_G_SE3 = GAINS.size
 # memory after the common block: the b3d filter (value[3], rate[3])
-F_X, F_V = M_LAW, M_LAW + 3
-N_MEM = 6
+MEMORY = Layout("mem se3", (("b3d", 3), ("b3d_rate", 3)), start=M_LAW)
+F_X, F_V = MEMORY["b3d"], MEMORY["b3d_rate"]
+N_MEM = MEMORY.size
 # out used as scratch before the diagnostics are written: the new filter state (6) and the
 # model's accelerations for the command sent (world v_dot[3], body W_dot[3]; l1-se3's predictor)
 O_FNEW, O_ACC = O_SLIDING, O_C1
@@ -319,5 +322,5 @@ class SE3(ControllerBase):
 
     def _law_gains(self, g: Se3Gains) -> list:
         m = self.model.mass_kg
-        return [g.kx_n_m / m, g.kv_n_s_m / m, g.kr_nm_rad, g.kw_nm_s_rad,
-                g.kr_nm_rad / g.kw_nm_s_rad]
+        return GAINS.pack(kx_m=g.kx_n_m / m, kv_m=g.kv_n_s_m / m, kr=g.kr_nm_rad, kw=g.kw_nm_s_rad,
+                          kr_kw=g.kr_nm_rad / g.kw_nm_s_rad)
