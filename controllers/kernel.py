@@ -39,7 +39,12 @@ from .params import ModelParams
 
 jit.install()  # before any of the project's functions is decorated
 
-LIFT_MIN_FRACTION = 0.1  # controllers.common.LIFT_MIN_FRACTION (test pinned)
+# The position layer never asks for less than this fraction of g along world up (SPEC
+# departure 8, "v3 + g is kept positive"): eq. 20 divides by v3 + g.
+LIFT_MIN_FRACTION = 0.1
+# PX4's rate-control glue clamps its loop dt to [0.125 ms, 20 ms]; so do we. A zero, negative
+# or NaN dt becomes DT_MIN_S (the filter and the estimates then barely move), a long gap is cut
+# to DT_MAX_S so one late tick cannot throw an estimate across its bounds.
 DT_MIN_S = 1.25e-4
 DT_MAX_S = 0.02
 
@@ -281,8 +286,8 @@ def inputs_finite(inp):
 
 @njit(cache=True)
 def thrust_and_angles(v1, v2, v3, psid, g):
-    """Paper eqs. 10 and 20 with SPEC departure 8's limits (controllers.common.thrust_and_angles,
-    which documents them). Returns (u1 [N], phi_d, theta_d [rad], saturated)."""
+    """Paper eqs. 10 and 20 with SPEC departure 8's limits (its oracle
+    tests/law_oracles.thrust_and_angles documents them). Returns (u1 [N], phi_d, theta_d [rad], saturated)."""
     m = g[G_M]
     w = v3 + g[G_G]
     h2 = v1 * v1 + v2 * v2
@@ -329,7 +334,7 @@ def thrust_and_angles(v1, v2, v3, psid, g):
 
 @njit(cache=True)
 def command_filter(mem, phi_r, th_r, dt, g):
-    """The critically damped filter on (phi_d, theta_d) (controllers.common.CommandFilter):
+    """The critically damped filter on (phi_d, theta_d) (oracle: tests/law_oracles.CommandFilter):
     returns (phi, phi_dot, phi_ddot, theta, theta_dot, theta_ddot); `commit` stores it."""
     if mem[M_HAS_FS] == 0.0:  # first sample: at rest on its input
         return phi_r, 0.0, 0.0, th_r, 0.0, 0.0
@@ -352,7 +357,7 @@ def command_filter(mem, phi_r, th_r, dt, g):
 
 @njit(cache=True)
 def rotor_shape(u1, u2, u3, u4, g, sat):
-    """Yaw gives way first, then omega_r from the clipped rotor speeds (RotorModel.shape).
+    """Yaw gives way first, then omega_r from the clipped rotor speeds (oracle: tests/law_oracles.RotorModel.shape).
     Returns (u4, omega_r, saturated). An infinite top (ModelParams.rotor_limits False) cuts
     nothing and flags nothing; omega_r still uses speeds clipped at zero."""
     icd = g[G_ICD]

@@ -14,13 +14,13 @@ controllers.kernel): the compiled offline loop flies a controller by handing it 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 from numba import types
 
 from . import kernel as K
-from .common import (DIAG_OK, DIAG_SAT, CommandFilter, ControllerStatus, new_command,
-                     nonfinite_fields)
+from .common import DIAG_OK, DIAG_SAT, ControllerStatus, new_command, nonfinite_fields
 from .params import ModelParams
 from .types import Command, NonFiniteInput, Reference, State
 
@@ -56,7 +56,10 @@ class ControllerBase:
         gains = self._gains_cls() if gains is None else gains
         self._check_gains(gains)
         self.model = model
-        self._wn = CommandFilter(gains.filter_wn_rad_s).wn  # (which checks wn)
+        wn = gains.filter_wn_rad_s
+        if not (isinstance(wn, (int, float)) and wn > 0.0 and math.isfinite(wn)):
+            raise ValueError(f"command filter natural frequency must be > 0, not {wn!r}")
+        self._wn = float(wn)
         self._model_block = K.model_block(model)
         self._model_block[K.G_WN] = self._wn
         self._model_block[K.G_NWN] = -self._wn

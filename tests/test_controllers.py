@@ -16,9 +16,10 @@ import pytest
 
 import controllers
 from controllers import NAMES, REGISTRY, make_controller
-from controllers.common import (DT_MAX_S, DT_MIN_S, CommandFilter, RotorModel, clamp_dt,
-                                new_command, new_diagnostics, new_reference, new_state,
-                                project, switch, thrust_and_angles)
+from controllers.kernel import DT_MAX_S, DT_MIN_S
+from controllers.common import new_command, new_diagnostics, new_reference, new_state
+from law_oracles import (CommandFilter, RotorModel, clamp_dt, project, switch,
+                         thrust_and_angles)
 from controllers.params import ModelParams
 from controllers.types import Command, Diagnostics, NonFiniteInput, Reference, State
 from quadlink.base.config import ConfigError, build_dataclass, load_toml

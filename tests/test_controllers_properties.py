@@ -12,8 +12,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controllers import NAMES, make_controller
-from controllers.common import (CommandFilter, RotorModel, body_rates, switch,
-                                thrust_and_angles, wrap_pi)
+from law_oracles import CommandFilter, RotorModel, body_rates, switch, thrust_and_angles, wrap_pi
 from controllers.params import ModelParams
 from controllers.types import Reference, State
 from quadlink.base.frames import euler_rates_to_body_rates, rotation_matrix

@@ -22,8 +22,8 @@ import pytest
 
 import controllers
 from controllers import make_controller
-from controllers.common import (CommandFilter, RotorModel, body_rates, clamp_dt, project,
-                                switch, thrust_and_angles, wrap_pi)
+from law_oracles import (CommandFilter, RotorModel, body_rates, clamp_dt, project,
+                         switch, thrust_and_angles, wrap_pi)
 from controllers.params import ModelParams
 from controllers.types import Command, Diagnostics, NonFiniteInput, Reference, State
 
