@@ -19,6 +19,7 @@ from controllers.common import SWITCHES
 from controllers.kernel import DT_MAX_S, DT_MIN_S, LIFT_MIN_FRACTION
 from controllers.params import ModelParams
 from controllers.types import Vec3
+from sim_bridge.params import VehicleParams
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -287,3 +288,27 @@ def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float
     sf, cf = sin(phi), cos(phi)
     st, ct = sin(theta), cos(theta)
     return (dphi - st * dpsi, cf * dtheta + sf * ct * dpsi, -sf * dtheta + cf * ct * dpsi)
+
+
+# the vehicle's mixer (sim_bridge.kernel.mix, compiled), in plain Python
+
+
+def rotor_speeds_sq(u1: float, u2: float, u3: float, u4: float, p: VehicleParams):
+    """Inverse mixing: the squared rotor speeds [rad^2/s^2] that give (u1..u4), unclipped."""
+    a = u1 / p.kp_n_s2
+    kl = p.kp_n_s2 * p.arm_m
+    b = u2 / kl
+    c = u3 / kl
+    dd = u4 / p.cd_nm_s2
+    s24 = 0.5 * (a + dd)
+    s13 = 0.5 * (a - dd)
+    return (0.5 * (s13 - c), 0.5 * (s24 - b), 0.5 * (s13 + c), 0.5 * (s24 + b))
+
+
+def forces_from_speeds_sq(w_sq, p: VehicleParams):
+    """Forward mixing: (u1, u2, u3, u4, omega_r) from squared rotor speeds."""
+    w1, w2, w3, w4 = w_sq
+    kp, kl, cd = p.kp_n_s2, p.kp_n_s2 * p.arm_m, p.cd_nm_s2
+    wr = sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4)
+    return (kp * (w1 + w2 + w3 + w4), kl * (w4 - w2), kl * (w3 - w1),
+            cd * (w2 + w4 - w1 - w3), wr)

@@ -12,14 +12,15 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controllers import NAMES, make_controller
-from law_oracles import CommandFilter, RotorModel, body_rates, switch, thrust_and_angles, wrap_pi
+from law_oracles import (CommandFilter, RotorModel, body_rates, rotor_speeds_sq, switch,
+                         thrust_and_angles, wrap_pi)
 from controllers.params import ModelParams
 from controllers.types import Reference, State
 from quadlink.base.frames import euler_rates_to_body_rates, rotation_matrix
 from quadlink.base.trajectories import Hover
 from quadlink.offline.engine import fly
 from quadlink.offline.scenarios import load_scenario
-from sim_bridge.mixer import mix, rotor_speeds_sq
+from sim_bridge.mixer import mix
 from sim_bridge.params import VehicleParams
 
 MODEL = ModelParams()

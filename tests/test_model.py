@@ -9,9 +9,11 @@ from scipy.integrate import solve_ivp
 
 from sim_bridge import disturbances
 from sim_bridge.dynamics import derivative, make_rk4, rk4_step
-from sim_bridge.mixer import forces_from_speeds_sq, mix, rotor_speeds_sq
+from sim_bridge.mixer import mix
 from sim_bridge.params import VehicleParams
 from sim_bridge.physics import Physics
+
+from law_oracles import forces_from_speeds_sq, rotor_speeds_sq
 
 P = VehicleParams()
 W = P.mass_kg * P.g_m_s2
