@@ -56,6 +56,12 @@ R_K, R_ROWS, R_NOISE, R_STOP = 0, 1, 2, 3
 STOP_RAISE, STOP_CRASH, STOP_DONE = 1, 2, 3
 
 
+def compiled_in(cls) -> bool:
+    """Whether the engine has the compiled law of controller class `cls` (its `_law`)."""
+    law = getattr(cls, "_law", None)
+    return any(fn is law for fn in LAWS)
+
+
 def law_of(ctrl) -> int:
     """The number `_fly` knows the controller's compiled law by (its class's `_law`)."""
     law = getattr(type(ctrl), "_law", None)

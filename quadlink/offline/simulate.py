@@ -87,20 +87,22 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     kw = dict(duration_s=duration_s, switch=switch, gains_path=gains_path, progress=progress,
               controller=controller, control_rate_hz=control_rate_hz, x0=x0,
               trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
-    if engine == "compiled" and _compiled_can_fly(controller, scn):
+    if engine == "compiled" and _compiled_can_fly(controller_name, controller, scn):
         from quadlink.offline.engine import fly
         return fly(controller_name, scn, **kw)
     return _simulate_python(controller_name, scn, **kw)
 
 
-def _compiled_can_fly(controller, scn) -> bool:
-    from quadlink.offline.engine import law_of
+def _compiled_can_fly(controller_name, controller, scn) -> bool:
+    """The compiled engine has the law (a registered law not compiled into it flies the Python
+    loop: docs/laws.md), the disturbance and the wind."""
+    import controllers
+    from quadlink.offline.engine import compiled_in
     from sim_bridge.disturbances import compile_disturbance
-    if controller is not None:
-        try:
-            law_of(controller)
-        except TypeError:
-            return False
+    cls = type(controller) if controller is not None else controllers.REGISTRY.get(
+        controller_name, (None,))[0]
+    if cls is not None and not compiled_in(cls):
+        return False
     return (compile_disturbance(scn.disturbance()) is not None
             and compile_disturbance(scn.wind()) is not None)
 
