@@ -1,20 +1,21 @@
-"""The compiled building blocks every control law shares, and the flat-array layout of a law.
+"""The compiled building blocks every control law shares, and the declared layouts of its arrays.
 
-Each law (controllers/bsc.py, absmc.py, pid.py) is written once, as a numba function over flat
-float64 arrays, and called from three places: its thin Python class (`update(state, reference,
-dt) -> Command`, the companion's path), the compiled offline flight loop
-(quadlink.offline.engine) and, through it, the sweep. The plain Python laws of
-tests/test_controllers_reference.py, built from controllers.common's building blocks, pin
-every compiled law bit for bit.
+Each law (controllers/bsc.py, absmc.py, pid.py, se3.py, ...) is written once, as a numba function
+over flat float64 arrays composed of the pieces below, and called from three places: its thin
+Python class (`update(state, reference, dt) -> Command`, the companion's path), the compiled
+offline flight loop (quadlink.offline.engine) and, through it, the sweep. The plain Python laws
+of tests/test_controllers_reference.py, built from tests/law_oracles.py, pin every compiled law
+bit for bit; docs/laws.md says how a law is put together and how to add one.
 
-Arrays of a law:
-    inp[24]  state (pos, vel, euler, euler rates: 12) then reference (pos, vel, acc: 9,
-             yaw, yaw rate, yaw acceleration)
-    g[]      gains: the model block (G_*, from `model_block`) then the law's own gains
-    mem[]    memory: the common block (M_*: command filter, omega_r, last output, counters)
-             then the law's own estimates or integrators
-    out[NOUT] the command (O_*); the bias estimates (O_BIAS) are written by the laws that
-             have them (controllers.absmc_bias) and left alone by the others
+Arrays of a law, each block declared once (controllers.layout; offsets derived from it):
+    inp (INP)  the state (pos, vel, euler, euler rates) then the reference (pos, vel, acc,
+               yaw, yaw rate, yaw acceleration)
+    g          gains: the model block (MODEL, from `model_block`), then from G_LAW the law's
+               own block (e.g. controllers.absmc.GAINS)
+    mem        memory: the common block (COMMON: command filter, omega_r, last output,
+               counters), then from M_LAW the law's own estimates or integrators
+    out (OUT)  the command, then the diagnostics (sliding, c1_hat, rho, bias): a law writes NaN
+               into a block it has no value for
 A law returns OK, or HELD_INPUT / HELD_COMMAND (non-finite input, or a command that overflowed:
 out holds the last safe command, memory unchanged but M_HELD), or RAISE_INPUT / RAISE_COMMAND
 when there is no earlier command to hold (the caller raises NonFiniteInput or ends the flight).
