@@ -178,6 +178,22 @@ def load_inputs(inp, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, ya
 
 
 @njit(cache=True)
+def state_of(inp):
+    """(x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot) from inp."""
+    return (inp[I_POS], inp[I_POS + 1], inp[I_POS + 2], inp[I_VEL], inp[I_VEL + 1],
+            inp[I_VEL + 2], inp[I_EUL], inp[I_EUL + 1], inp[I_EUL + 2], inp[I_ERATE],
+            inp[I_ERATE + 1], inp[I_ERATE + 2])
+
+
+@njit(cache=True)
+def reference_of(inp):
+    """(x_d, y_d, z_d, vx_d, vy_d, vz_d, ax_d, ay_d, az_d, psi_d, psi_d_dot, psi_d_ddot)."""
+    return (inp[I_POSD], inp[I_POSD + 1], inp[I_POSD + 2], inp[I_VELD], inp[I_VELD + 1],
+            inp[I_VELD + 2], inp[I_ACCD], inp[I_ACCD + 1], inp[I_ACCD + 2], inp[I_YAWD],
+            inp[I_YAWRD], inp[I_YAWAD])
+
+
+@njit(cache=True)
 def command_tuple(code, out):
     """What every law's Python entry returns: (code, u1, moments, angles, rates, saturated,
     sliding, c1_hat, rho, bias), read from out by the OUT layout (ControllerBase unpacks it)."""

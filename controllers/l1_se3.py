@@ -44,8 +44,9 @@ from math import cos, exp, isfinite, sin
 
 from numba import njit
 
-from .kernel import (HELD_INPUT, I_ERATE, I_EUL, I_VEL, M_LAW, NOUT, O_SLIDING, OK, clamp_dt,
-                     command_tuple, commit, euler_to_body, hold, inputs_finite, load_inputs, split)
+from .kernel import (HELD_INPUT, I_ERATE, I_EUL, I_VEL, M_LAW, NOUT, O_BIAS, O_SLIDING, OK,
+                     clamp_dt, command_tuple, commit, euler_to_body, hold, inputs_finite,
+                     load_inputs, split)
 from .layout import Layout
 from .se3 import GAINS as SE3_GAINS
 from .se3 import MEMORY as SE3_MEMORY
@@ -93,7 +94,7 @@ def l1_se3_law(inp, dt, g, mem, out):
                                 inp[I_ERATE + 1], inp[I_ERATE + 2])
     x = (inp[I_VEL], inp[I_VEL + 1], inp[I_VEL + 2], wp, wq, wr_)
     sig = out[O_SLIDING:O_SLIDING + 6]  # (out as scratch until the end: a hold rewrites it)
-    uad = out[O_SLIDING + 18:O_SLIDING + 24]
+    uad = out[O_BIAS:O_BIAS + 6]
     mus = (exp(-g[L_AS] * ts), exp(-g[L_AS + 1] * ts))
     phis = ((1.0 - mus[0]) / g[L_AS], (1.0 - mus[1]) / g[L_AS + 1])
     eom = (exp(-g[L_OM] * ts), exp(-g[L_OM + 1] * ts))

@@ -11,8 +11,6 @@ extends another starts its block at the other's `end`.
 """
 from __future__ import annotations
 
-import math
-
 
 class Layout:
     """Named consecutive fields of a flat array: Layout(name, (("field", size), ...), start)."""
@@ -87,7 +85,3 @@ class Layout:
         return (f"Layout({self.name!r}, [{self.start}, {self.end}): "
                 + ", ".join(f"{f}[{s}]@{o}" for f, (o, s) in self._fields.items()) + ")")
 
-
-def nan_or(values):
-    """None for a block a law left NaN (it has no such estimate), else the tuple."""
-    return None if values is None or math.isnan(values[0]) else values

@@ -28,8 +28,8 @@ from numba import njit
 from .common import ControllerStatus
 from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, NOUT,
                      O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
-                     rotor_shape, split, thrust_and_angles, wrap_pi, euler_to_body,
-                     command_tuple)
+                     reference_of, rotor_shape, split, state_of, thrust_and_angles,
+                     wrap_pi, euler_to_body, command_tuple)
 from .layout import Layout
 from .wrapper import ControllerBase
 
@@ -105,10 +105,8 @@ def pid_law(inp, dt, g, mem, out):
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
-    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
-    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
-    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
-    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
+    x, y, z, vx, vy, vz, phi, th, psi, dphi, dth, dpsi = state_of(inp)
+    xd, yd, zd, vxd, vyd, vzd, axd, ayd, azd, psid, dpsid, ddpsid = reference_of(inp)
 
     # measured body rates omega = W(eta) eta_dot
     sf, cf = sin(phi), cos(phi)

@@ -60,7 +60,8 @@ from numba import njit
 from .kernel import (G_CG1, G_CG2, G_CG3, G_G, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM,
                      G_LAW, G_M, G_WMIN, G_WN, HELD_COMMAND, HELD_INPUT, M_HAS_FS, M_LAW, M_WR, NOUT,
                      O_C1, O_SLIDING, OK, clamp_dt, command_tuple, commit, euler_to_body, hold,
-                     inputs_finite, load_inputs, rotor_shape, split, thrust_and_angles)
+                     I_ACCD, I_YAWAD, I_YAWD, I_YAWRD, inputs_finite, load_inputs,
+                     position_errors, rotor_shape, split, state_of, thrust_and_angles)
 from .layout import Layout
 from .wrapper import ControllerBase
 
@@ -170,16 +171,16 @@ def se3_core(inp, dt, g, mem, out, av0, av1, av2, aw0, aw1, aw2):
     sat); leaves the new filter state in out[O_FNEW:+6] and the model's accelerations for the
     command in out[O_ACC:+6]. Memory is not changed (the caller commits)."""
     dt = clamp_dt(dt)
-    vx, vy, vz = inp[3], inp[4], inp[5]
-    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
-    psid, dpsid, ddpsid = inp[21], inp[22], inp[23]
+    _, _, _, vx, vy, vz, phi, th, psi, dphi, dth, dpsi = state_of(inp)
+    psid, dpsid, ddpsid = inp[I_YAWD], inp[I_YAWRD], inp[I_YAWAD]
+    ex, ey, ez, dex, dey, dez = position_errors(inp)
     kx, kv = g[S_KX], g[S_KV]
     kfx, kfy, kfz = g[G_KFM], g[G_KFM + 1], g[G_KFM + 2]
 
     # eq. 15's A / m less g e3 (the virtual acceleration the other laws limit), with the drag
-    a1 = -kx * (inp[0] - inp[12]) - kv * (vx - inp[15]) + inp[18] + kfx * vx - av0
-    a2 = -kx * (inp[1] - inp[13]) - kv * (vy - inp[16]) + inp[19] + kfy * vy - av1
-    a3 = -kx * (inp[2] - inp[14]) - kv * (vz - inp[17]) + inp[20] + kfz * vz - av2
+    a1 = -kx * ex - kv * dex + inp[I_ACCD] + kfx * vx - av0
+    a2 = -kx * ey - kv * dey + inp[I_ACCD + 1] + kfy * vy - av1
+    a3 = -kx * ez - kv * dez + inp[I_ACCD + 2] + kfz * vz - av2
     amag, phr, thr, sat = thrust_and_angles(a1, a2, a3, psid, g)
     amag = amag / g[G_M]  # |A| / m after the limits, along b3d
     cpr, spr, ctr, str_ = cos(phr), sin(phr), cos(thr), sin(thr)
