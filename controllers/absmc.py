@@ -29,9 +29,17 @@ Initial values: c1_hat = the gains' c1_init; rho = what the model says (kf/m, ka
 into the bounds.
 
 Thrust, desired angles, command filter, omega_r and the non-finite policy are as in BSC
-(`controllers.common`). The rate setpoint is eta_dot_d - c0 e (the rate that puts the
+(`controllers.kernel`). The rate setpoint is eta_dot_d - c0 e (the rate that puts the
 attitude on S = 0) through W(eta). With tanh, S never reaches zero, so c1_hat (eq. 27)
 grows for ever and its bound c1_max decides the boundary-layer gain c1_hat / eps in the end.
+
+One compiled law, `absmc_law`, flies the family: ABSMC, the extended ABSMC and absmc-bias
+(controllers/absmc_bias.py: the bias estimate b_hat subtracted in both layers) are its options
+(GAINS: extended, bias, the switch per layer, filter_read_at), chosen by each class's gains.
+The paper's equations appear once, in the kernel's pieces (`sliding_axis`: eqs. 26, 28, 31;
+`attitude_moments`: eqs. 31, 38) and in the two hooks here: `advance_estimates` (the estimates
+moved on and projected) and `estimate_derivatives` (eq. 27's gain derivative, eqs. 33 and 38's
+drag derivatives, the bias derivative).
 """
 from __future__ import annotations
 
