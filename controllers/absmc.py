@@ -165,7 +165,7 @@ B_ADAPT, B_BIAS, B_BIASDOT = MEMORY["adapt"], MEMORY["bias"], MEMORY["bias_dot"]
 N_MEM = MEMORY.size
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def advance_estimates(g, mem, dt, c1, rho, b, ext, bias):
     """Hook: the estimates over the last interval (forward Euler with the derivatives the
     previous update left), each projected onto its bounds (departure 7). c1_hat only grows
@@ -174,27 +174,31 @@ def advance_estimates(g, mem, dt, c1, rho, b, ext, bias):
         c = c1[i] + dt * mem[B_C1DOT + i]
         mx = g[A_CMAX + i]
         c1[i] = mx if c > mx else c
-        if ext:
+    if ext:
+        for i in range(6):
             lo = g[A_RB] if i < 3 else g[A_RB + 2]
             hi = g[A_RB + 1] if i < 3 else g[A_RB + 3]
             v = rho[i] + dt * mem[B_RHODOT + i]
             rho[i] = lo if v < lo else hi if v > hi else v
-        if bias:
+    if bias:
+        for i in range(6):
             bm = g[A_BMAX + i]
             v = b[i] + dt * mem[B_BIASDOT + i]
             b[i] = -bm if v < -bm else bm if v > bm else v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def estimate_derivatives(g, mem, s6, reg, ext, bias):
     """Hook: the adaptive laws' derivatives, applied at the next update. Eq. 27's gain
     derivative dc1_hat/dt = r |S|; eqs. 33, 38: drho/dt = -gamma S w (g holds -gamma);
     the bias: db_hat/dt = gamma_b S (controllers.absmc_bias)."""
     for i in range(6):
         mem[B_C1DOT + i] = g[A_R + i] * abs(s6[i])
-        if ext:
+    if ext:
+        for i in range(6):
             mem[B_RHODOT + i] = g[A_NGAM + i] * s6[i] * reg[i]
-        if bias:
+    if bias:
+        for i in range(6):
             mem[B_BIASDOT + i] = g[A_GB + i] * s6[i]
 
 
@@ -202,52 +206,64 @@ def estimate_derivatives(g, mem, s6, reg, ext, bias):
 def absmc_law(inp, dt, g, mem, out):
     """One step of the adaptive family over flat arrays (controllers.kernel): ABSMC, the
     extended ABSMC and absmc-bias by their options in g (GAINS). Eqs. 26-38."""
+    # the bias option as a constant in each copy of the step: without it the compiler drops
+    # the bias terms altogether (x - 0.0 is x), so absmc and absmc-ext pay nothing for it
+    if g[A_BIAS] != 0.0:
+        return family_step(inp, dt, g, mem, out, True)
+    return family_step(inp, dt, g, mem, out, False)
+
+
+@njit(cache=True, inline="always")
+def family_step(inp, dt, g, mem, out, bias):
+    """absmc_law's step, `bias` a constant (see there)."""
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
     ext = g[A_EXT] != 0.0
-    bias = g[A_BIAS] != 0.0
     c1 = out[O_C1:O_C1 + 6]  # (out as scratch: a hold overwrites it whole)
     rho = out[O_RHO:O_RHO + 6]
-    b = out[O_BIAS:O_BIAS + 6]  # (zero without bias estimates: subtracting it changes no bit)
+    b = out[O_BIAS:O_BIAS + 6]
     for i in range(6):
         c1[i] = mem[B_C1 + i]
         rho[i] = mem[B_RHO + i]
-        b[i] = mem[B_BIAS + i] if bias else 0.0
+    if bias:
+        for i in range(6):
+            b[i] = mem[B_BIAS + i]
     if mem[B_ADAPT] != 0.0:
         advance_estimates(g, mem, dt, c1, rho, b, ext, bias)
-    c0 = g[A_C0:A_C0 + 6]
-    ieps = g[A_IEPS:A_IEPS + 6]
+    # the bias estimates in use: none without the option (subtracting 0.0 changes no bit)
+    b0, b1, b2, b3, b4, b5 = (b[0], b[1], b[2], b[3], b[4], b[5]) if bias else (0.0,) * 6
 
     # position layer, eqs. 26, 28, 32: v = nu + rho q_dot - b_hat
     ex, ey, ez, dex, dey, dez = position_errors(inp)
     vx, vy, vz = inp[I_VEL], inp[I_VEL + 1], inp[I_VEL + 2]
     sign = g[A_SIGN_POS] != 0.0
-    sx, nx = sliding_axis(ex, dex, inp[I_ACCD], c0[0], c1[0], ieps[0], sign)
-    sy, ny = sliding_axis(ey, dey, inp[I_ACCD + 1], c0[1], c1[1], ieps[1], sign)
-    sz, nz = sliding_axis(ez, dez, inp[I_ACCD + 2], c0[2], c1[2], ieps[2], sign)
+    sx, nx = sliding_axis(ex, dex, inp[I_ACCD], g[A_C0], c1[0], g[A_IEPS], sign)
+    sy, ny = sliding_axis(ey, dey, inp[I_ACCD + 1], g[A_C0 + 1], c1[1], g[A_IEPS + 1], sign)
+    sz, nz = sliding_axis(ez, dez, inp[I_ACCD + 2], g[A_C0 + 2], c1[2], g[A_IEPS + 2], sign)
     psid = inp[I_YAWD]
-    u1, phi_r, th_r, sat = thrust_and_angles(nx + rho[0] * vx - b[0], ny + rho[1] * vy - b[1],
-                                             nz + rho[2] * vz - b[2], psid, g)
+    u1, phi_r, th_r, sat = thrust_and_angles(nx + rho[0] * vx - b0, ny + rho[1] * vy - b1,
+                                             nz + rho[2] * vz - b2, psid, g)
     # the filter's state at the end of the period is stored; the law reads it at filter_read_at
+    # (a field of absmc-bias's gains: 1, the end, for the others)
     phin, dphin, ddphid, thn, dthn, ddthd = command_filter(mem, phi_r, th_r, dt, g)
     phid, dphid, thd, dthd = phin, dphin, thn, dthn
-    if g[A_FREAD] != 1.0:
+    if bias and g[A_FREAD] != 1.0:
         phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, g[A_FREAD] * dt, g)
 
     # attitude layer, eqs. 31, 38: u = I (nu - f^0 + rho w - b_hat), w = q_dot |q_dot|
     ef, et, es, def_, det, des = attitude_errors(inp, phid, dphid, thd, dthd)
     sign = g[A_SIGN_ATT] != 0.0
-    sf_, nf = sliding_axis(ef, def_, ddphid, c0[3], c1[3], ieps[3], sign)
-    st_, nt = sliding_axis(et, det, ddthd, c0[4], c1[4], ieps[4], sign)
-    ss_, ns = sliding_axis(es, des, inp[I_YAWAD], c0[5], c1[5], ieps[5], sign)
+    sf_, nf = sliding_axis(ef, def_, ddphid, g[A_C0 + 3], c1[3], g[A_IEPS + 3], sign)
+    st_, nt = sliding_axis(et, det, ddthd, g[A_C0 + 4], c1[4], g[A_IEPS + 4], sign)
+    ss_, ns = sliding_axis(es, des, inp[I_YAWAD], g[A_C0 + 5], c1[5], g[A_IEPS + 5], sign)
     dphi, dth, dpsi = inp[I_ERATE], inp[I_ERATE + 1], inp[I_ERATE + 2]
     gf = dphi * abs(dphi)
     gt = dth * abs(dth)
     gs = dpsi * abs(dpsi)
     u2, u3, u4 = attitude_moments(g, nf, nt, ns, dphi, dth, dpsi, mem[M_WR], rho[3] * gf,
-                                  rho[4] * gt, rho[5] * gs, b[3], b[4], b[5])
-    p, q, r = rate_setpoint(inp, ef, et, es, dphid, dthd, c0[3], c0[4], c0[5])
+                                  rho[4] * gt, rho[5] * gs, b3, b4, b5)
+    p, q, r = rate_setpoint(inp, ef, et, es, dphid, dthd, g[A_C0 + 3], g[A_C0 + 4], g[A_C0 + 5])
 
     if not math.isfinite(u1 + u2 + u3 + u4 + p + q + r + phid + thd):
         return hold(mem, out, HELD_COMMAND)  # finite but absurd inputs overflowed
@@ -265,13 +281,17 @@ def absmc_law(inp, dt, g, mem, out):
     for i in range(6):
         out[O_SLIDING + i] = s6[i]
         mem[B_C1 + i] = c1[i]
-        if ext:
+    if ext:
+        for i in range(6):
             mem[B_RHO + i] = rho[i]
-        else:
+    else:
+        for i in range(6):
             rho[i] = math.nan
-        if bias:
+    if bias:
+        for i in range(6):
             mem[B_BIAS + i] = b[i]
-        else:
+    else:
+        for i in range(6):
             b[i] = math.nan
     return commit(mem, out, u1, u2, u3, u4, phin, dphin, thn, dthn, psid, p, q, r, wr, sat, dt)
 
