@@ -166,25 +166,26 @@ N_MEM = MEMORY.size
 
 
 @njit(cache=True, inline="always")
-def advance_estimates(g, mem, dt, c1, rho, b, ext, bias):
+def advance_estimates(g, mem, dt, out, ext, bias):
     """Hook: the estimates over the last interval (forward Euler with the derivatives the
-    previous update left), each projected onto its bounds (departure 7). c1_hat only grows
-    (r |S| >= 0), so only its upper bound can act."""
+    previous update left), each projected onto its bounds (departure 7), in out's c1, rho and
+    bias blocks (scratch until the command is committed). c1_hat only grows (r |S| >= 0), so
+    only its upper bound can act."""
     for i in range(6):
-        c = c1[i] + dt * mem[B_C1DOT + i]
+        c = out[O_C1 + i] + dt * mem[B_C1DOT + i]
         mx = g[A_CMAX + i]
-        c1[i] = mx if c > mx else c
+        out[O_C1 + i] = mx if c > mx else c
     if ext:
         for i in range(6):
             lo = g[A_RB] if i < 3 else g[A_RB + 2]
             hi = g[A_RB + 1] if i < 3 else g[A_RB + 3]
-            v = rho[i] + dt * mem[B_RHODOT + i]
-            rho[i] = lo if v < lo else hi if v > hi else v
+            v = out[O_RHO + i] + dt * mem[B_RHODOT + i]
+            out[O_RHO + i] = lo if v < lo else hi if v > hi else v
     if bias:
         for i in range(6):
             bm = g[A_BMAX + i]
-            v = b[i] + dt * mem[B_BIASDOT + i]
-            b[i] = -bm if v < -bm else bm if v > bm else v
+            v = out[O_BIAS + i] + dt * mem[B_BIASDOT + i]
+            out[O_BIAS + i] = -bm if v < -bm else bm if v > bm else v
 
 
 @njit(cache=True, inline="always")
@@ -220,19 +221,21 @@ def family_step(inp, dt, g, mem, out, bias):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
     ext = g[A_EXT] != 0.0
-    c1 = out[O_C1:O_C1 + 6]  # (out as scratch: a hold overwrites it whole)
-    rho = out[O_RHO:O_RHO + 6]
-    b = out[O_BIAS:O_BIAS + 6]
+    # the estimates, in out's diagnostics blocks as scratch (a hold overwrites out whole)
     for i in range(6):
-        c1[i] = mem[B_C1 + i]
-        rho[i] = mem[B_RHO + i]
+        out[O_C1 + i] = mem[B_C1 + i]
+        out[O_RHO + i] = mem[B_RHO + i]
     if bias:
         for i in range(6):
-            b[i] = mem[B_BIAS + i]
+            out[O_BIAS + i] = mem[B_BIAS + i]
     if mem[B_ADAPT] != 0.0:
-        advance_estimates(g, mem, dt, c1, rho, b, ext, bias)
+        advance_estimates(g, mem, dt, out, ext, bias)
+    c1 = (out[O_C1], out[O_C1 + 1], out[O_C1 + 2], out[O_C1 + 3], out[O_C1 + 4], out[O_C1 + 5])
+    rho = (out[O_RHO], out[O_RHO + 1], out[O_RHO + 2], out[O_RHO + 3], out[O_RHO + 4],
+           out[O_RHO + 5])
     # the bias estimates in use: none without the option (subtracting 0.0 changes no bit)
-    b0, b1, b2, b3, b4, b5 = (b[0], b[1], b[2], b[3], b[4], b[5]) if bias else (0.0,) * 6
+    b0, b1, b2, b3, b4, b5 = ((out[O_BIAS], out[O_BIAS + 1], out[O_BIAS + 2], out[O_BIAS + 3],
+                               out[O_BIAS + 4], out[O_BIAS + 5]) if bias else (0.0,) * 6)
 
     # position layer, eqs. 26, 28, 32: v = nu + rho q_dot - b_hat
     ex, ey, ez, dex, dey, dez = position_errors(inp)
@@ -280,19 +283,19 @@ def family_step(inp, dt, g, mem, out, bias):
         estimate_derivatives(g, mem, s6, (vx, vy, vz, gf, gt, gs), ext, bias)
     for i in range(6):
         out[O_SLIDING + i] = s6[i]
-        mem[B_C1 + i] = c1[i]
+        mem[B_C1 + i] = out[O_C1 + i]
     if ext:
         for i in range(6):
-            mem[B_RHO + i] = rho[i]
+            mem[B_RHO + i] = out[O_RHO + i]
     else:
         for i in range(6):
-            rho[i] = math.nan
+            out[O_RHO + i] = math.nan  # (the model's drag, not an estimate: not reported)
     if bias:
         for i in range(6):
-            mem[B_BIAS + i] = b[i]
+            mem[B_BIAS + i] = out[O_BIAS + i]
     else:
         for i in range(6):
-            b[i] = math.nan
+            out[O_BIAS + i] = math.nan
     return commit(mem, out, u1, u2, u3, u4, phin, dphin, thn, dthn, psid, p, q, r, wr, sat, dt)
 
 
