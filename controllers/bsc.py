@@ -67,12 +67,12 @@ def bsc_law(inp, dt, g, mem, out):
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
-    a0 = g[A0_POS:A0_POS + 3]
-    a1 = g[A1_POS:A1_POS + 3]
+    a0 = (g[A0_POS], g[A0_POS + 1], g[A0_POS + 2])
+    a1 = (g[A1_POS], g[A1_POS + 1], g[A1_POS + 2])
 
     # position layer, eq. 19: nu = -e - a0 e' + q_dd_d - a1 (e' + a0 e); v = nu + (kf/m) q'
     ex, ey, ez, dex, dey, dez = position_errors(inp)
-    ad = inp[I_ACCD:I_ACCD + 3]
+    ad = (inp[I_ACCD], inp[I_ACCD + 1], inp[I_ACCD + 2])
     v1 = backstep(ex, dex, ad[0], a0[0], a1[0] * (dex + a0[0] * ex)) + g[G_KFM] * inp[I_VEL]
     v2 = backstep(ey, dey, ad[1], a0[1], a1[1] * (dey + a0[1] * ey)) + g[G_KFM + 1] * inp[I_VEL + 1]
     v3 = backstep(ez, dez, ad[2], a0[2], a1[2] * (dez + a0[2] * ez)) + g[G_KFM + 2] * inp[I_VEL + 2]
@@ -81,8 +81,8 @@ def bsc_law(inp, dt, g, mem, out):
     phid, dphid, ddphid, thd, dthd, ddthd = command_filter(mem, phi_r, th_r, dt, g)
 
     # attitude layer, eq. 23 with departure 5: u = I (nu - f), the drag known
-    a0 = g[A0_ATT:A0_ATT + 3]
-    a1 = g[A1_ATT:A1_ATT + 3]
+    a0 = (g[A0_ATT], g[A0_ATT + 1], g[A0_ATT + 2])
+    a1 = (g[A1_ATT], g[A1_ATT + 1], g[A1_ATT + 2])
     ef, et, es, def_, det, des = attitude_errors(inp, phid, dphid, thd, dthd)
     nf = backstep(ef, def_, ddphid, a0[0], a1[0] * (def_ + a0[0] * ef))
     nt = backstep(et, det, ddthd, a0[1], a1[1] * (det + a0[1] * et))

@@ -177,7 +177,7 @@ def load_inputs(inp, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, ya
     inp[I_YAWAD] = yaw_acc_d
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def state_of(inp):
     """(x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot) from inp."""
     return (inp[I_POS], inp[I_POS + 1], inp[I_POS + 2], inp[I_VEL], inp[I_VEL + 1],
@@ -185,7 +185,7 @@ def state_of(inp):
             inp[I_ERATE + 1], inp[I_ERATE + 2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def reference_of(inp):
     """(x_d, y_d, z_d, vx_d, vy_d, vz_d, ax_d, ay_d, az_d, psi_d, psi_d_dot, psi_d_ddot)."""
     return (inp[I_POSD], inp[I_POSD + 1], inp[I_POSD + 2], inp[I_VELD], inp[I_VELD + 1],
@@ -207,7 +207,7 @@ def command_tuple(code, out):
             (out[b], out[b + 1], out[b + 2], out[b + 3], out[b + 4], out[b + 5]))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def position_errors(inp):
     """(e_x, e_y, e_z, e_dot_x, e_dot_y, e_dot_z): e = q - q_d per position axis."""
     return (inp[I_POS] - inp[I_POSD], inp[I_POS + 1] - inp[I_POSD + 1],
@@ -215,7 +215,7 @@ def position_errors(inp):
             inp[I_VEL + 1] - inp[I_VELD + 1], inp[I_VEL + 2] - inp[I_VELD + 2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def attitude_errors(inp, phid, dphid, thd, dthd):
     """(e_phi, e_theta, e_psi, and their rates): e = eta - eta_d, the yaw error wrapped to
     [-pi, pi); psi_d and its rate are the reference's."""
@@ -223,14 +223,14 @@ def attitude_errors(inp, phid, dphid, thd, dthd):
             inp[I_ERATE] - dphid, inp[I_ERATE + 1] - dthd, inp[I_ERATE + 2] - inp[I_YAWRD])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def backstep(e, de, dd, c0, k):
     """Lemma 1's virtual control for one axis (eqs. 12, 19, 26): nu = -e - c0 e_dot + q_dd_d - k,
     with k the law's feedback on the surface S = c0 e + e_dot (BSC: a1 S; ABSMC: c1_hat sw(S))."""
     return -e - c0 * de + dd - k
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def switch(s, ieps, sign):
     """sw(S): tanh(S / eps) (Remark 4, departure 6; ieps = 1 / eps) or sign(S)."""
     if sign:
@@ -238,7 +238,7 @@ def switch(s, ieps, sign):
     return tanh(s * ieps)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def sliding_axis(e, de, dd, c0, c1, ieps, sign):
     """One sliding-mode axis, eqs. 26, 28, 31: (S, nu) with S = c0 e + e_dot and
     nu = -e - c0 e_dot + q_dd_d - c1_hat sw(S)."""
@@ -246,7 +246,7 @@ def sliding_axis(e, de, dd, c0, c1, ieps, sign):
     return s, backstep(e, de, dd, c0, c1 * switch(s, ieps, sign))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def attitude_moments(g, nu_f, nu_t, nu_s, dphi, dth, dpsi, wr, drag_f, drag_t, drag_s,
                      b_f, b_t, b_s):
     """The attitude layer of every backstepping law (eqs. 23, 31, 38; departure 5):
@@ -260,14 +260,14 @@ def attitude_moments(g, nu_f, nu_t, nu_s, dphi, dth, dpsi, wr, drag_f, drag_t, d
     return u2, u3, u4
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def euler_to_body(sf, cf, st, ct, a, b, c):
     """W(eta): FLU body rates (p, q, r) from ZYX Euler-angle rates (a, b, c) at roll phi and
     pitch theta (sf = sin phi, cf = cos phi, st = sin theta, ct = cos theta)."""
     return a - st * c, cf * b + sf * ct * c, cf * ct * c - sf * b
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def rate_setpoint(inp, ef, et, es, dphid, dthd, c0f, c0t, c0s):
     """The backstepping virtual rate eta_dot_d - c0 e (the rate that puts the attitude on
     S = 0), through W(eta) at the current attitude: (p, q, r)."""
