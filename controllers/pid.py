@@ -28,7 +28,9 @@ from numba import njit
 from .common import ControllerStatus
 from .kernel import (G_IX, G_IY, G_IZ, G_LAW, HELD_COMMAND, HELD_INPUT, M_LAW, NOUT,
                      O_SLIDING, clamp_dt, command_filter, commit, hold, inputs_finite, load_inputs,
-                     rotor_shape, split, thrust_and_angles, wrap_pi)
+                     reference_of, rotor_shape, split, state_of, thrust_and_angles,
+                     wrap_pi, euler_to_body, command_tuple)
+from .layout import Layout
 from .wrapper import ControllerBase
 
 
@@ -73,17 +75,23 @@ class PidGains:
                 raise ValueError(f"{n} must be a positive finite number, not {v!r}")
 
 
-# gains after the model block: position P[3], velocity P[3], velocity D[3], v_z max, -v_z max,
-# v_xy max, its square; attitude P[3], rate max[3], -rate max[3], rate P[3], rate D[3], rate
-# FF[3]; velocity I[3], its limit, -limit; rate I[3], its limit, -limit; -2 pi f_lpf
-P_POS, P_VEL, P_VD, P_VLIM = G_LAW, G_LAW + 3, G_LAW + 6, G_LAW + 9
-P_ATT, P_RMAX, P_NRMAX, P_RP, P_RD, P_RFF = (G_LAW + 13, G_LAW + 16, G_LAW + 19, G_LAW + 22,
-                                             G_LAW + 25, G_LAW + 28)
-P_VI, P_RI, P_LPF = G_LAW + 31, G_LAW + 36, G_LAW + 41
-# memory after the common block: velocity integrators[3], rate integrators[3], has previous,
-# previous (v, omega)[6], low-passed derivatives[6]
-B_VI, B_RI, B_HAS_PREV, B_PREV, B_DV = M_LAW, M_LAW + 3, M_LAW + 6, M_LAW + 7, M_LAW + 13
-N_MEM = 19
+# gains after the model block (limits with their negatives, so the law does not negate)
+GAINS = Layout("g pid", (
+    ("pos_p", 3), ("vel_p", 3), ("vel_d", 3), ("vz_lim", 2), ("vxy_max", 1), ("vxy_max2", 1),
+    ("att_p", 3), ("rate_max", 3), ("neg_rate_max", 3), ("rate_p", 3), ("rate_d", 3),
+    ("rate_ff", 3), ("vel_i", 3), ("vel_i_lim", 2), ("rate_i", 3), ("rate_i_lim", 2),
+    ("neg_lpf_w", 1)), start=G_LAW)
+P_POS, P_VEL, P_VD, P_VLIM = GAINS["pos_p"], GAINS["vel_p"], GAINS["vel_d"], GAINS["vz_lim"]
+P_ATT, P_RMAX, P_NRMAX = GAINS["att_p"], GAINS["rate_max"], GAINS["neg_rate_max"]
+P_RP, P_RD, P_RFF = GAINS["rate_p"], GAINS["rate_d"], GAINS["rate_ff"]
+P_VI, P_RI, P_LPF = GAINS["vel_i"], GAINS["rate_i"], GAINS["neg_lpf_w"]
+P_VXY, P_VXY2, P_VILIM, P_RILIM = (GAINS["vxy_max"], GAINS["vxy_max2"], GAINS["vel_i_lim"],
+                                    GAINS["rate_i_lim"])
+# memory after the common block: integrators, the previous measurement, low-passed derivatives
+MEMORY = Layout("mem pid", (("vel_i", 3), ("rate_i", 3), ("has_prev", 1), ("prev", 6),
+                            ("dv", 6)), start=M_LAW)
+B_VI, B_RI, B_HAS_PREV, B_PREV, B_DV = (MEMORY[f] for f in MEMORY.fields)
+N_MEM = MEMORY.size
 
 
 @njit(cache=True)
@@ -97,17 +105,13 @@ def pid_law(inp, dt, g, mem, out):
     if not inputs_finite(inp):
         return hold(mem, out, HELD_INPUT)
     dt = clamp_dt(dt)
-    x, y, z, vx, vy, vz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5]
-    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
-    xd, yd, zd, vxd, vyd, vzd = inp[12], inp[13], inp[14], inp[15], inp[16], inp[17]
-    axd, ayd, azd, psid, dpsid, ddpsid = inp[18], inp[19], inp[20], inp[21], inp[22], inp[23]
+    x, y, z, vx, vy, vz, phi, th, psi, dphi, dth, dpsi = state_of(inp)
+    xd, yd, zd, vxd, vyd, vzd, axd, ayd, azd, psid, dpsid, ddpsid = reference_of(inp)
 
     # measured body rates omega = W(eta) eta_dot
     sf, cf = sin(phi), cos(phi)
     st, ct = sin(th), cos(th)
-    wp = dphi - st * dpsi
-    wq = cf * dth + sf * ct * dpsi
-    wrr = -sf * dth + cf * ct * dpsi
+    wp, wq, wrr = euler_to_body(sf, cf, st, ct, dphi, dth, dpsi)
     meas = (vx, vy, vz, wp, wq, wrr)
 
     # low-passed measured derivatives for the D terms
@@ -122,8 +126,8 @@ def pid_law(inp, dt, g, mem, out):
     vsy = vyd + g[P_POS + 1] * (yd - y)
     vsz = _lim(vzd + g[P_POS + 2] * (zd - z), g[P_VLIM + 1], g[P_VLIM])
     h2 = vsx * vsx + vsy * vsy
-    if h2 > g[P_VLIM + 3]:
-        k = g[P_VLIM + 2] / sqrt(h2)
+    if h2 > g[P_VXY2]:
+        k = g[P_VXY] / sqrt(h2)
         vsx *= k
         vsy *= k
 
@@ -143,13 +147,12 @@ def pid_law(inp, dt, g, mem, out):
     rf = dphid + g[P_ATT] * ef
     rt = dthd + g[P_ATT + 1] * et
     rs = dpsid + g[P_ATT + 2] * es
-    p = _lim(rf - st * rs, g[P_NRMAX], g[P_RMAX])
-    q = _lim(cf * rt + sf * ct * rs, g[P_NRMAX + 1], g[P_RMAX + 1])
-    r = _lim(cf * ct * rs - sf * rt, g[P_NRMAX + 2], g[P_RMAX + 2])
+    p, q, r = euler_to_body(sf, cf, st, ct, rf, rt, rs)
+    p = _lim(p, g[P_NRMAX], g[P_RMAX])
+    q = _lim(q, g[P_NRMAX + 1], g[P_RMAX + 1])
+    r = _lim(r, g[P_NRMAX + 2], g[P_RMAX + 2])
     # angular-acceleration feed-forward W(eta) eta_dd_d (the W_dot eta_dot part is dropped)
-    fp = ddphid - st * ddpsid
-    fq = cf * ddthd + sf * ct * ddpsid
-    fr = -sf * ddthd + cf * ct * ddpsid
+    fp, fq, fr = euler_to_body(sf, cf, st, ct, ddphid, ddthd, ddpsid)
 
     # rate PID + feed-forward -> moments
     rip, riq, rir = mem[B_RI], mem[B_RI + 1], mem[B_RI + 2]
@@ -164,11 +167,11 @@ def pid_law(inp, dt, g, mem, out):
     if not math.isfinite(u4 + wr):  # absurd moments overflowed in the rotor model
         return hold(mem, out, HELD_COMMAND)
     if not sat:  # anti-windup: integrate only on commands the vehicle can follow
-        vlim, nvlim = g[P_VI + 3], g[P_VI + 4]
+        vlim, nvlim = g[P_VILIM], g[P_VILIM + 1]
         mem[B_VI] = _lim(vix + g[P_VI] * evx * dt, nvlim, vlim)
         mem[B_VI + 1] = _lim(viy + g[P_VI + 1] * evy * dt, nvlim, vlim)
         mem[B_VI + 2] = _lim(viz + g[P_VI + 2] * evz * dt, nvlim, vlim)
-        rlim, nrlim = g[P_RI + 3], g[P_RI + 4]
+        rlim, nrlim = g[P_RILIM], g[P_RILIM + 1]
         mem[B_RI] = _lim(rip + g[P_RI] * ep * dt, nrlim, rlim)
         mem[B_RI + 1] = _lim(riq + g[P_RI + 1] * eq * dt, nrlim, rlim)
         mem[B_RI + 2] = _lim(rir + g[P_RI + 2] * er * dt, nrlim, rlim)
@@ -187,9 +190,7 @@ def pid_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d
     """pid_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = pid_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0)
+    return command_tuple(pid_law(scr, dt, g, mem, out), out)
 
 
 class PID(ControllerBase):
@@ -197,16 +198,19 @@ class PID(ControllerBase):
 
     name = "pid"
     _gains_cls = PidGains
+    _law = staticmethod(pid_law)  # the compiled law the offline engine flies
     _call = staticmethod(pid_call)
     _law_mem = N_MEM
 
     def _law_gains(self, g: PidGains) -> list:
         zmax, xymax = g.vel_max_z_m_s, g.vel_max_xy_m_s
         vlim, rlim = g.vel_int_max_m_s2, g.rate_int_max_rad_s2
-        return [*g.pos_p_1_s, *g.vel_p_1_s, *g.vel_d, zmax, -zmax, xymax, xymax * xymax,
-                *g.att_p_1_s, *g.rate_max_rad_s, *(-v for v in g.rate_max_rad_s), *g.rate_p_1_s,
-                *g.rate_d, *g.rate_ff, *g.vel_i_1_s2, vlim, -vlim, *g.rate_i_1_s2, rlim, -rlim,
-                -2.0 * pi * g.d_lpf_hz]
+        return GAINS.pack(
+            pos_p=g.pos_p_1_s, vel_p=g.vel_p_1_s, vel_d=g.vel_d, vz_lim=(zmax, -zmax),
+            vxy_max=xymax, vxy_max2=xymax * xymax, att_p=g.att_p_1_s, rate_max=g.rate_max_rad_s,
+            neg_rate_max=[-v for v in g.rate_max_rad_s], rate_p=g.rate_p_1_s, rate_d=g.rate_d,
+            rate_ff=g.rate_ff, vel_i=g.vel_i_1_s2, vel_i_lim=(vlim, -vlim), rate_i=g.rate_i_1_s2,
+            rate_i_lim=(rlim, -rlim), neg_lpf_w=-2.0 * pi * g.d_lpf_hz)
 
     @property
     def status(self) -> ControllerStatus:

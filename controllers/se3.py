@@ -59,8 +59,10 @@ from numba import njit
 
 from .kernel import (G_CG1, G_CG2, G_CG3, G_G, G_IX, G_IY, G_IZ, G_JR1, G_JR2, G_KAI, G_KFM,
                      G_LAW, G_M, G_WMIN, G_WN, HELD_COMMAND, HELD_INPUT, M_HAS_FS, M_LAW, M_WR, NOUT,
-                     O_C1, O_SLIDING, OK, clamp_dt, commit, hold, inputs_finite, load_inputs,
-                     rotor_shape, split, thrust_and_angles)
+                     O_C1, O_SLIDING, OK, clamp_dt, command_tuple, commit, euler_to_body, hold,
+                     I_ACCD, I_YAWAD, I_YAWD, I_YAWRD, inputs_finite, load_inputs,
+                     position_errors, rotor_shape, split, state_of, thrust_and_angles)
+from .layout import Layout
 from .wrapper import ControllerBase
 
 
@@ -85,12 +87,14 @@ class Se3Gains:
             _positive(n, getattr(self, n))
 
 
-# gains after the model block: kx/m, kv/m, kR, kW, kR/kW
-S_KX, S_KV, S_KR, S_KW, S_KRW = G_LAW, G_LAW + 1, G_LAW + 2, G_LAW + 3, G_LAW + 4
-N_G_SE3 = 5
+# gains after the model block
+GAINS = Layout("g se3", (("kx_m", 1), ("kv_m", 1), ("kr", 1), ("kw", 1), ("kr_kw", 1)), start=G_LAW)
+S_KX, S_KV, S_KR, S_KW, S_KRW = (GAINS[f] for f in GAINS.fields)
+N_G_SE3 = GAINS.size
 # memory after the common block: the b3d filter (value[3], rate[3])
-F_X, F_V = M_LAW, M_LAW + 3
-N_MEM = 6
+MEMORY = Layout("mem se3", (("b3d", 3), ("b3d_rate", 3)), start=M_LAW)
+F_X, F_V = MEMORY["b3d"], MEMORY["b3d_rate"]
+N_MEM = MEMORY.size
 # out used as scratch before the diagnostics are written: the new filter state (6) and the
 # model's accelerations for the command sent (world v_dot[3], body W_dot[3]; l1-se3's predictor)
 O_FNEW, O_ACC = O_SLIDING, O_C1
@@ -167,16 +171,16 @@ def se3_core(inp, dt, g, mem, out, av0, av1, av2, aw0, aw1, aw2):
     sat); leaves the new filter state in out[O_FNEW:+6] and the model's accelerations for the
     command in out[O_ACC:+6]. Memory is not changed (the caller commits)."""
     dt = clamp_dt(dt)
-    vx, vy, vz = inp[3], inp[4], inp[5]
-    phi, th, psi, dphi, dth, dpsi = inp[6], inp[7], inp[8], inp[9], inp[10], inp[11]
-    psid, dpsid, ddpsid = inp[21], inp[22], inp[23]
+    _, _, _, vx, vy, vz, phi, th, psi, dphi, dth, dpsi = state_of(inp)
+    psid, dpsid, ddpsid = inp[I_YAWD], inp[I_YAWRD], inp[I_YAWAD]
+    ex, ey, ez, dex, dey, dez = position_errors(inp)
     kx, kv = g[S_KX], g[S_KV]
     kfx, kfy, kfz = g[G_KFM], g[G_KFM + 1], g[G_KFM + 2]
 
     # eq. 15's A / m less g e3 (the virtual acceleration the other laws limit), with the drag
-    a1 = -kx * (inp[0] - inp[12]) - kv * (vx - inp[15]) + inp[18] + kfx * vx - av0
-    a2 = -kx * (inp[1] - inp[13]) - kv * (vy - inp[16]) + inp[19] + kfy * vy - av1
-    a3 = -kx * (inp[2] - inp[14]) - kv * (vz - inp[17]) + inp[20] + kfz * vz - av2
+    a1 = -kx * ex - kv * dex + inp[I_ACCD] + kfx * vx - av0
+    a2 = -kx * ey - kv * dey + inp[I_ACCD + 1] + kfy * vy - av1
+    a3 = -kx * ez - kv * dez + inp[I_ACCD + 2] + kfz * vz - av2
     amag, phr, thr, sat = thrust_and_angles(a1, a2, a3, psid, g)
     amag = amag / g[G_M]  # |A| / m after the limits, along b3d
     cpr, spr, ctr, str_ = cos(phr), sin(phr), cos(thr), sin(thr)
@@ -218,9 +222,7 @@ def se3_core(inp, dt, g, mem, out, av0, av1, av2, aw0, aw1, aw2):
     wddw = _lin(wdd[0], b1, wdd[1], b2, wdd[2], b3)
     wdb = (_dot(r1, wdw), _dot(r2, wdw), _dot(r3, wdw))
     wddb = (_dot(r1, wddw), _dot(r2, wddw), _dot(r3, wddw))
-    wp = dphi - st * dpsi  # W = W(eta) eta_dot, FLU
-    wq = cf * dth + sf * ct * dpsi
-    wr_ = -sf * dth + cf * ct * dpsi
+    wp, wq, wr_ = euler_to_body(sf, cf, st, ct, dphi, dth, dpsi)  # W = W(eta) eta_dot, FLU
     ew0, ew1, ew2 = wp - wdb[0], wq - wdb[1], wr_ - wdb[2]
 
     # eq. 16 as an angular acceleration: J^-1 (-kR eR - kW eW) - (W x R^T Rd Wd - R^T Rd Wd_dot)
@@ -307,9 +309,7 @@ def se3_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d
     """se3_law from Python (as controllers.bsc.bsc_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
-    code = se3_law(scr, dt, g, mem, out)
-    return (code, out[0], (out[1], out[2], out[3]), (out[4], out[5], out[6]),
-            (out[7], out[8], out[9]), out[10] != 0.0)
+    return command_tuple(se3_law(scr, dt, g, mem, out), out)
 
 
 class SE3(ControllerBase):
@@ -317,10 +317,11 @@ class SE3(ControllerBase):
 
     name = "se3"
     _gains_cls = Se3Gains
+    _law = staticmethod(se3_law)  # the compiled law the offline engine flies
     _call = staticmethod(se3_call)
     _law_mem = N_MEM
 
     def _law_gains(self, g: Se3Gains) -> list:
         m = self.model.mass_kg
-        return [g.kx_n_m / m, g.kv_n_s_m / m, g.kr_nm_rad, g.kw_nm_s_rad,
-                g.kr_nm_rad / g.kw_nm_s_rad]
+        return GAINS.pack(kx_m=g.kx_n_m / m, kv_m=g.kv_n_s_m / m, kr=g.kr_nm_rad, kw=g.kw_nm_s_rad,
+                          kr_kw=g.kr_nm_rad / g.kw_nm_s_rad)
