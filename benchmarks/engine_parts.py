@@ -62,7 +62,8 @@ def engine_parts_rows(quick: bool) -> list[Row]:
         clog = np.zeros((0 if keep_log else f.n_ctrl, MK.N_CLOG))
         E.call_compiled(E._fly, (f.law, f.g, f.mem, f.P, f.ps, f.parts, f.idx, f.terms, *f.wind,
                                  f.t0_dist, f.traj, f.table, f.sig, f.nst, f.every, f.dt, f.dt_ctrl,
-                                 f.delay, f.n_steps, f.n_steps, f.run, f.ring, f.out, f.log, clog))
+                                 f.delay, f.n_steps, f.n_steps, f.run, f.ring, f.out, f.log, clog,
+                                 E.NO_XTAB, E.NO_NTAB))
 
     for fn in (lambda: loop(True, True), lambda: flight(True)):
         fn()  # compiled or loaded outside the timing

@@ -34,11 +34,17 @@ def short_robustness(tmp_path, flights: int) -> object:
     return load_spec(path, flights=flights)
 
 
-def test_batched_rows_equal_flights_flown_alone_for_every_law(tmp_path):
+def test_batched_rows_equal_flights_flown_alone_for_every_law(tmp_path, monkeypatch):
+    from quadlink.sweep import flights
     spec = short_robustness(tmp_path, VEHICLES)
     assert set(spec.controllers) == set(controllers.NAMES)
     ids = tuple(range(VEHICLES))
+    alone_in_task = []  # fly_task falls back to fly_one when the batch raises: not here
+    real_one = flights.fly_one
+    monkeypatch.setattr(flights, "fly_one", lambda *a: alone_in_task.append(a) or real_one(*a))
     batched = runner.fly_task(spec, ids)
+    assert alone_in_task == []
+    monkeypatch.setattr(flights, "fly_one", real_one)
     alone = [runner.fly_one(spec, i, c) for i in ids for c in spec.controllers]
     assert [(r["flight_id"], r["controller"]) for r in batched] == \
         [(r["flight_id"], r["controller"]) for r in alone]

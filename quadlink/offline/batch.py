@@ -27,6 +27,7 @@ from sim_bridge import kernel as SK
 from quadlink.offline import engine as E
 from quadlink.offline import metrics_kernel as MK
 from quadlink.offline import noise_kernel as NK
+from quadlink.offline import refs
 
 jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
@@ -34,6 +35,47 @@ jit.install()  # before this module's functions are decorated (controllers/jit.p
 T_EVERY, T_DT, T_DT_CTRL, T_DELAY, T_STEPS, T_T0, T_STEADY, T_NCTRL = range(8)
 N_T = 8
 N_EST = 12  # c1_hat[6], rho[6] of the last tick
+
+
+@njit(cache=True)
+def exogenous(t_start, traj, parts, idx, terms, wparts, widx, wterms, t0, sig, nst, every, dt,
+              n_steps, xtab, reftab, ntab):
+    """What a vehicle's flight takes from its clock alone, whatever flies it: the disturbance
+    and the wind at the three instants of every step (xtab, engine._fly's layout), the
+    reference at every control tick (reftab, as refs.reference gives it) and the noise added
+    there (ntab, drawn from nst). The clock runs as physics_step runs it (t += dt from
+    t_start, in every branch, crashed or landed), so these are the floats _fly computes."""
+    d = np.zeros(SK.N_D)
+    inp = np.zeros(CK.N_INP)
+    no_table = np.zeros((1, 12))
+    t = t_start
+    SK.disturbance(t + t0, parts, idx, terms, d, 0)
+    SK.disturbance(t + t0, wparts, widx, wterms, d, SK.D_WIND)
+    for i in range(6):
+        xtab[0, i] = d[i]
+    for i in range(3):
+        xtab[0, 6 + i] = d[SK.D_WIND + i]
+    row = 0
+    for k in range(n_steps):
+        if k % every == 0:
+            if ntab.shape[0] > 0:
+                for i in range(12):
+                    if sig[i] != 0.0:
+                        ntab[row, i] = 0.0 + NK.gauss(nst) * sig[i]
+            refs.reference(traj, no_table, row, t, inp)
+            for i in range(12):
+                reftab[row, i] = inp[12 + i]
+            row += 1
+        SK.disturbance(t + 0.5 * dt + t0, parts, idx, terms, d, 0)
+        SK.disturbance(t + 0.5 * dt + t0, wparts, widx, wterms, d, SK.D_WIND)
+        SK.disturbance(t + dt + t0, parts, idx, terms, d, 6)
+        SK.disturbance(t + dt + t0, wparts, widx, wterms, d, SK.D_WIND + 6)
+        for j in range(2):
+            for i in range(6):
+                xtab[2 * k + 1 + j, i] = d[6 * j + i]
+            for i in range(3):
+                xtab[2 * k + 1 + j, 6 + i] = d[SK.D_WIND + 6 * j + i]
+        t += dt
 
 
 @njit(cache=True)
@@ -46,18 +88,45 @@ def _fly_batch(laws, veh, g_all, g_off, mem_all, mem_off, P_all, ps_all, parts_a
     *_all arrays. Into q_out[f] its metrics (metrics_kernel), est_out[f] its last estimates,
     ps_out[f] its final physics state, run_out[f] its run record (engine.R_*)."""
     n_max = 1
+    steps_max = 1
     for v in range(tim.shape[0]):
         n_max = max(n_max, int(tim[v, T_NCTRL]))
+        steps_max = max(steps_max, int(tim[v, T_STEPS]))
     clog = np.zeros((n_max, MK.N_CLOG))
     tmp = np.zeros(3 * n_max)
     no_log = np.zeros((E.N_LOG, 0))
     table = np.zeros((1, 12))
     out = np.zeros(CK.NOUT)
     run = np.zeros(4)
+    # a vehicle flown by several laws: its clock-only inputs computed once (exogenous), the
+    # tables sized once for the longest flight (~10 MB for 30 s at 1 kHz)
+    shared = np.zeros(tim.shape[0], dtype=np.int64)
+    many = False
+    for f in range(laws.shape[0]):
+        shared[veh[f]] += 1
+        many = many or shared[veh[f]] > 1
+    xtab = np.zeros((2 * steps_max + 1 if many else 0, 9))
+    reftab = np.zeros((n_max if xtab.shape[0] else 1, 12))
+    ntab_all = np.zeros((n_max if xtab.shape[0] else 0, 12))
+    tab_traj = np.zeros(refs.P0)  # (refs.table_trajectory(): the reference read from reftab)
+    tab_traj[0] = refs.T_TABLE
+    built = -1
     for f in range(laws.shape[0]):
         v = veh[f]
         ps = ps_all[v].copy()
         nst = nst_all[v].copy()
+        use = shared[v] > 1
+        if use and built != v:
+            ntab = ntab_all if nsig[v] > 0 else ntab_all[:0]
+            exogenous(ps[SK.S_T], traj_all[traj_off[v]:traj_off[v + 1]],
+                      parts_all[parts_off[v]:parts_off[v + 1]], idx_all[idx_off[v]:idx_off[v + 1]],
+                      terms_all[terms_off[v]:terms_off[v + 1]],
+                      wparts_all[wparts_off[v]:wparts_off[v + 1]],
+                      widx_all[widx_off[v]:widx_off[v + 1]],
+                      wterms_all[wterms_off[v]:wterms_off[v + 1]], tim[v, T_T0], sig_all[v, :nsig[v]],
+                      nst.copy(), int(tim[v, T_EVERY]), tim[v, T_DT], int(tim[v, T_STEPS]), xtab,
+                      reftab, ntab)
+            built = v
         delay = int(tim[v, T_DELAY])
         ring = np.zeros((delay + 1, 12))
         for i in range(4):
@@ -68,9 +137,11 @@ def _fly_batch(laws, veh, g_all, g_off, mem_all, mem_off, P_all, ps_all, parts_a
                idx_all[idx_off[v]:idx_off[v + 1]], terms_all[terms_off[v]:terms_off[v + 1]],
                wparts_all[wparts_off[v]:wparts_off[v + 1]], widx_all[widx_off[v]:widx_off[v + 1]],
                wterms_all[wterms_off[v]:wterms_off[v + 1]], tim[v, T_T0],
-               traj_all[traj_off[v]:traj_off[v + 1]], table, sig_all[v, :nsig[v]], nst,
+               tab_traj if use else traj_all[traj_off[v]:traj_off[v + 1]],
+               reftab if use else table, sig_all[v, :nsig[v]], nst,
                int(tim[v, T_EVERY]), tim[v, T_DT], tim[v, T_DT_CTRL], delay, n_steps, n_steps,
-               run, ring, out, no_log, clog)
+               run, ring, out, no_log, clog, xtab if use else xtab[:0],
+               ntab_all if use and nsig[v] > 0 else ntab_all[:0])
         rows = int(run[E.R_ROWS])
         MK.flight_metrics(clog, rows, tim[v, T_STEADY], tim[v, T_DT_CTRL], ps[SK.S_CRASH] != 0.0,
                           tmp, q_out[f])

@@ -91,13 +91,17 @@ def _law(law, inp, dt, g, mem, out):
 
 @njit(cache=True, nogil=True)  # (flights in threads fly at once: quadlink compare)
 def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, traj, table, sig,
-         nst, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, out, log, clog):
+         nst, every, dt, dt_ctrl, delay, n_steps, k_end, run, ring, out, log, clog, xtab, ntab):
     """Steps run[R_K] .. k_end of a flight (see the module docstring); returns nothing, the
     flight's progress is in run, ps, mem, nst (the noise generator) and the log. The log is
     either `log` (N_LOG fields x control ticks: every field, for simulate) or, when `log` has
     no columns, `clog` (control ticks x metrics_kernel.N_CLOG: what the metrics need, for
     the sweep's batches). `out` holds the last command afterwards. The law is an argument,
-    not a constant: one compiled function flies all of them (one cached unit to load)."""
+    not a constant: one compiled function flies all of them (one cached unit to load).
+    What depends only on the clock may come precomputed, the same floats (a batch computes it
+    once for all the laws flying a vehicle: quadlink.offline.batch.exogenous): `xtab` rows 2k,
+    2k + 1, 2k + 2 the disturbance (columns 0-5) and the wind (6-8) at t, t + h/2, t + h of
+    step k, `ntab` row n the noise added at control tick n; empty, they are computed here."""
     inp = np.zeros(CK.N_INP)
     full = log.shape[1] > 0
     d = np.zeros(SK.N_D)
@@ -105,6 +109,8 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
     has_dist = parts.shape[0] > 0
     has_wind = wparts.shape[0] > 0
     noisy = sig.shape[0] > 0
+    x_tab = xtab.shape[0] > 0
+    n_tab = ntab.shape[0] > 0
     k = int(run[R_K])
     rows = int(run[R_ROWS])
     nz = int(run[R_NOISE])
@@ -123,7 +129,7 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
             if noisy:
                 for i in range(12):
                     if sig[i] != 0.0:
-                        inp[i] = inp[i] + (0.0 + NK.gauss(nst) * sig[i])
+                        inp[i] = inp[i] + (ntab[rows, i] if n_tab else (0.0 + NK.gauss(nst) * sig[i]))
                         nz += 1
             reference(traj, table, rows, t, inp)
             code = _law(law, inp, dt_ctrl, g, mem, out)
@@ -161,7 +167,14 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
                 clog[n, MK.C_THR] = out[CK.O_U1]
                 clog[n, MK.C_SAT] = out[CK.O_SAT]
             rows += 1
-        if has_dist:
+        if x_tab:  # (rows 2k .. 2k + 2: d(t + h) of one step is d(t) of the next, as below)
+            r = 2 * k
+            for j in range(3):
+                for i in range(6):
+                    d[6 * j + i] = xtab[r + j, i]
+                for i in range(3):
+                    d[SK.D_WIND + 6 * j + i] = xtab[r + j, 6 + i]
+        elif has_dist:
             t = ps[SK.S_T]
             if reuse:  # d(t + h) of the last step is this step's d(t): t + h is the new clock
                 for i in range(6):
@@ -171,7 +184,7 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
                 reuse = True
             SK.disturbance(t + 0.5 * dt + t0_dist, parts, idx, terms, d, 6)
             SK.disturbance(t + dt + t0_dist, parts, idx, terms, d, 12)
-        if has_wind:  # the same for the wind, into d[D_WIND:]
+        if has_wind and not x_tab:  # the same for the wind, into d[D_WIND:]
             t = ps[SK.S_T]
             w = SK.D_WIND
             if wreuse:
@@ -232,6 +245,8 @@ def call_compiled(fn, args, what: str = "quadlink: the flight engine") -> None:
 
 
 _NO_CLOG = np.zeros((0, MK.N_CLOG))
+NO_XTAB = np.zeros((0, 9))  # (computed as the flight goes: see _fly)
+NO_NTAB = np.zeros((0, 12))
 
 
 class Flight:
@@ -285,7 +300,7 @@ class Flight:
                              self.terms, *self.wind, self.t0_dist, self.traj, self.table, self.sig,
                              self.nst, self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
                              min(k_end, self.n_steps), self.run, self.ring, self.out, self.log,
-                             _NO_CLOG))
+                             _NO_CLOG, NO_XTAB, NO_NTAB))
 
     @property
     def done(self) -> bool:
