@@ -233,7 +233,11 @@ def physics_step(ps, P, d, dt, xo):
                 xo[9 + i] = 0.0
     else:
         ps[S_LANDED] = 0.0
-        if cos(xo[6]) * cos(xo[7]) < P[V_COS_FLIP]:
+        # cos a cos b >= 1 - (a^2 + b^2) / 2 for every a, b (cos x >= 1 - x^2 / 2, and a
+        # negative factor times one <= 1 is no smaller): while that bound, less 1e-9 for
+        # rounding, clears the flip's cosine no flip is possible and the cosines are not taken
+        s2 = xo[6] * xo[6] + xo[7] * xo[7]
+        if 1.0 - 0.5 * s2 < P[V_COS_FLIP] + 1e-9 and cos(xo[6]) * cos(xo[7]) < P[V_COS_FLIP]:
             ps[S_CRASH], ps[S_CRASH_V], ps[S_CRASH_T] = CRASH_FLIP, tilt_rad(xo[6], xo[7]), ps[S_T]
     for i in range(12):
         ps[i] = xo[i]

@@ -212,6 +212,27 @@ def test_tilted_touchdown_is_a_crash():
     assert ph.crash is not None and "tilted" in ph.crash.reason
 
 
+@pytest.mark.parametrize("flip_tilt", [1.4, 0.3, 2.5])
+def test_a_flip_is_caught_whatever_the_angles(flip_tilt):
+    # physics_step skips the flip's cosines below a bound: its verdict must be the plain test's
+    from sim_bridge import kernel as SK
+    p = dataclasses.replace(P, flip_tilt_rad=flip_tilt)
+    blk = SK.vehicle_block(p)
+    rng = np.random.default_rng(7)
+    edge = np.stack([flip_tilt + rng.uniform(-1e-3, 1e-3, 500), np.zeros(500)], axis=1)
+    angles = np.concatenate([rng.uniform(-4.0, 4.0, (1500, 2)), edge, edge[:, ::-1]])
+    flips = 0
+    for a, b in angles:
+        ps = np.zeros(SK.N_STATE)
+        ps[2], ps[6], ps[7] = 5.0, a, b
+        SK.set_command(ps, blk, W, 0.0, 0.0, 0.0)
+        SK.physics_step(ps, blk, np.zeros(SK.N_D), 1e-9, np.zeros(SK.N_WORK))
+        want = math.cos(ps[6]) * math.cos(ps[7]) < math.cos(flip_tilt)
+        assert (ps[SK.S_CRASH] == SK.CRASH_FLIP) == want, (a, b)
+        flips += want
+    assert 100 < flips < len(angles) - 100
+
+
 def test_non_finite_command_is_refused_and_previous_kept():
     ph = Physics(P)
     ph.set_command(W, 0.0, 0.0, 0.0)
