@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import json
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
@@ -238,3 +239,19 @@ def test_a_small_sample_summary_says_what_it_cannot_show(tmp_path, cli_sweep):
     s = real["controllers"]["bsc"]
     assert s["breaks_on"] == "mass_scale" and not s["breaks_on_noise"]
     assert s["quantiles_at_max"] == [] and s["p99"] < s["max"] and real["notes"] == []
+
+
+def test_the_summarys_rank_correlation_is_scipys_to_the_bit():
+    # written out in numpy (no scipy.stats import in a sweep); ties, infinities and sizes
+    from scipy.stats import spearmanr
+    from quadlink.sweep.summary import _spearman
+    rng = np.random.default_rng(0)
+    for n in (3, 4, 5, 17, 64, 1000):
+        for rep in range(4):
+            x = rng.uniform(0.0, 1.0, n)
+            x = np.round(x, 1) if rep % 2 else x  # ties
+            y = rng.standard_normal(n) + rep * x
+            y[::5] = np.inf if rep == 3 else y[::5]
+            want = spearmanr(x, np.where(np.isfinite(y), y, 1e300)).statistic
+            assert _spearman(x, y) == want, (n, rep)
+    assert _spearman(np.ones(8), rng.standard_normal(8)) is None

@@ -48,12 +48,30 @@ def _finite(v):
     return v if math.isfinite(v) else None
 
 
+def _ranks(a: np.ndarray) -> np.ndarray:
+    """1-based ranks, ties given their average rank (scipy.stats.rankdata's default: the
+    same floats, all integers or halves)."""
+    order = np.argsort(a, kind="mergesort")
+    s = a[order]
+    new = np.r_[True, s[1:] != s[:-1]]
+    dense = np.cumsum(new)
+    start = np.r_[np.nonzero(new)[0], len(a)]
+    out = np.empty(len(a))
+    out[order] = 0.5 * (start[dense] + start[dense - 1] + 1)
+    return out
+
+
 def _spearman(x: np.ndarray, y: np.ndarray) -> float | None:
-    if len(x) < 3 or np.all(x == x[0]):
+    """Spearman's rank correlation, as scipy.stats.spearmanr computes it (Pearson's on the
+    ranks, np.corrcoef): written out so that a sweep's summary does not import scipy.stats
+    (~0.5 s of every `quadlink sweep`)."""
+    if len(x) < 3 or np.all(x == x[0]) or np.isnan(x).any():
         return None
-    from scipy.stats import spearmanr
     # ranks only: a flight with no steady window ranks above every finite error
-    return _finite(spearmanr(x, np.where(np.isfinite(y), y, 1e300)).statistic)
+    y = np.where(np.isfinite(y), y, 1e300)
+    if np.all(y == y[0]):
+        return None
+    return _finite(np.corrcoef(np.stack([_ranks(x), _ranks(y)], axis=1), rowvar=False)[1, 0])
 
 
 def sensitivity(cols, sel: np.ndarray, quantities, ok: np.ndarray) -> dict:
