@@ -1,6 +1,8 @@
 """`quadlink sweep --resume` finishes the sweep that was started: the spec and the flight count
 come from the output folder (spec.json), `--flights` only ever extends it and says so, and a
-finished sweep flies nothing. Real sweeps through the CLI, a few 3 s flights each."""
+finished sweep flies nothing. Real sweeps through the CLI's entry, in this process (one
+worker: the flights are flown where the command runs, as in its own process), a few 3 s
+flights each; the Ctrl-C is a real process."""
 from __future__ import annotations
 
 import shlex
@@ -13,7 +15,7 @@ import pytest
 from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
 
-from test_sweep_support import ENV, REPO, quadlink, rows, same_rows, write_spec
+from test_sweep_support import ENV, REPO, quadlink_here, rows, same_rows, write_spec
 
 DRIVER = Path(__file__).resolve().parent / "sweep_signal_driver.py"  # a Ctrl-C at one moment
 
@@ -30,7 +32,7 @@ def reference(tmp_path_factory):
 
 
 def sweep(*args):
-    return quadlink("sweep", *args, "--workers", 1, "--no-plots", timeout=60)
+    return quadlink_here("sweep", *args, "--workers", 1, "--no-plots")
 
 
 def test_resume_on_a_finished_sweep_flies_nothing(tmp_path, reference):

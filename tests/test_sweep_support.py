@@ -48,6 +48,19 @@ def quadlink(*args, timeout: float = 120.0, **kw) -> subprocess.CompletedProcess
                           capture_output=True, text=True, timeout=timeout, **kw)
 
 
+def quadlink_here(*args) -> subprocess.CompletedProcess:
+    """The CLI's own entry (quadlink.cli.main.main) run in this process, its output captured:
+    the command's whole path but the interpreter's start (~2 s of imports and cached machine
+    code a process). For what needs no process of its own: not signals, workers or locks held."""
+    import contextlib
+    import io
+    from quadlink.cli.main import main
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in args])
+    return subprocess.CompletedProcess(args, code, out.getvalue(), err.getvalue())
+
+
 def rows(out: Path) -> list[dict]:
     import pyarrow.parquet as pq
     t = pq.read_table(Path(out) / "flights")
