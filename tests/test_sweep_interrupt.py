@@ -19,7 +19,7 @@ from quadlink.sweep import storage
 from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
 
-from test_sweep_support import ENV, REPO, SMALL, quadlink, rows, same_rows, write_spec
+from test_sweep_support import ENV, REPO, SMALL, quadlink, quadlink_here, rows, same_rows, write_spec
 
 FLIGHTS = 12
 
@@ -162,7 +162,9 @@ def test_a_second_sweep_into_the_same_directory_is_refused(tmp_path):
     proc = start(spec_path, out)
     try:
         wait_for_parts(out, 1, proc)
-        r = quadlink("sweep", spec_path, "--out", out, "--resume", "--no-plots", timeout=60)
+        # the second sweep in this process: a process of its own is not what is tested (the
+        # lock is held by another process either way)
+        r = quadlink_here("sweep", spec_path, "--out", out, "--resume", "--no-plots")
         assert proc.poll() is None, "the first sweep must still be running"
         assert r.returncode == 2, r.stderr
         assert f"--out {out}: another quadlink sweep (pid {proc.pid}) is writing there" in r.stderr
