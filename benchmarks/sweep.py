@@ -3,10 +3,11 @@ same run: the core-seconds a flight costs when a task's flights are flown as one
 this process (`fly_task`), the engine's limit for a sweep's mix of flights.
 
 Sections, each runnable alone (`python -m benchmarks --only SECTION`):
-    sweep_rows         the bundled study through the CLI: 2000 vehicles x 5 laws (10 000
-                       flights) and 200 vehicles on the local pool, 200 on one worker
+    sweep_rows         the bundled study through the CLI: 10 000 flights (1250 vehicles x its
+                       8 laws) and a tenth of that on the local pool, the tenth on one worker
     sweep_dask_rows    200 vehicles on a real 2-worker Dask LocalCluster against the local pool
     sweep_memory_rows  peak RSS of every process of a 100 000-flight sweep (1 s flights)
+A flight is one law on one sampled vehicle: `--flights N` flies N vehicles x the spec's laws.
 Wall times on a shared machine are inflated by other work; the CPU rows are what to compare,
 and every row records the load average.
 """
@@ -23,6 +24,11 @@ from pathlib import Path
 from .core import Row
 
 GOAL_10K_S = 60.0
+
+
+def _laws() -> int:
+    from quadlink.sweep.spec import load_spec
+    return len(load_spec("robustness").controllers)
 
 
 def _cores() -> int:
@@ -101,12 +107,13 @@ def cli_sweep(args: list[str], out: Path, watch_memory: bool = False) -> dict:
 
 
 def sweep_rows(quick: bool) -> list[Row]:
-    """The bundled study through the CLI on every usable core: 10 000 flights (2000 vehicles x
-    5 laws) and 1000 (200 vehicles), and 200 vehicles on one worker; the reference is the
+    """The bundled study through the CLI on every usable core: 10 000 flights (10 000 / its
+    laws vehicles) and a tenth of that, and the tenth on one worker; the reference is the
     engine's batch rate in process (core-seconds a flight, shared by the workers)."""
     workers = _cores()
     core_s = engine_core_s(8 if quick else 40)
-    big, small = (8, 2) if quick else (2000, 200)
+    big = 10_000 // _laws()
+    big, small = (8, 2) if quick else (big, big // 10)
     rows = [Row("sweep engine: core-seconds a flight, batched, in process", "s/flight", core_s, 0.0,
                 "", None, "", None, {"load_avg_1min": _load()})]
     with tempfile.TemporaryDirectory() as tmp:
@@ -154,7 +161,7 @@ def sweep_dask_rows(quick: bool) -> list[Row]:
                              Path(tmp) / "dask")
             again = None if quick else cli_sweep(  # workers warm: what a long-lived cluster gives
                 ["robustness", "--flights", str(n), "--scheduler", cluster.scheduler_address], Path(tmp) / "dask2")
-    flown = n * 5
+    flown = n * _laws()
     rows = [Row(f"sweep on a 2-worker Dask LocalCluster ({flown} flights), first on new workers", "s",
                 dask["wall_s"], 0.0, "local pool, 2 workers", local["wall_s"], "within 1.2 x",
                 dask["wall_s"] <= 1.2 * local["wall_s"], {"load_avg_1min_before": load})]
@@ -166,10 +173,10 @@ def sweep_dask_rows(quick: bool) -> list[Row]:
 
 
 def sweep_memory_rows(quick: bool) -> list[Row]:
-    """Peak RSS of every process of a 100 000-flight sweep (20 000 vehicles x 5 laws, 1 s
+    """Peak RSS of every process of a 100 000-flight sweep (100 000 / its laws vehicles, 1 s
     flights so that it runs in minutes: a flight's own memory in a batch is its compact
     record, 56 bytes a control tick, 1.7 MB for 30 s at 1 kHz, freed after the batch)."""
-    vehicles = 40 if quick else 20_000
+    vehicles = 40 if quick else 100_000 // _laws()
     with tempfile.TemporaryDirectory() as tmp:
         spec = Path(tmp) / "mem.toml"
         from quadlink.sweep.spec import resolve_spec_path
@@ -178,7 +185,7 @@ def sweep_memory_rows(quick: bool) -> list[Row]:
         r = cli_sweep([str(spec), "--flights", str(vehicles)], Path(tmp) / "out", watch_memory=True)
     peaks = sorted(r["peak_rss_mb"].values(), reverse=True)
     top = peaks[0] if peaks else 0.0
-    return [Row(f"sweep of {vehicles * 5} flights: peak RSS of its largest process", "MB", top, 0.0,
+    return [Row(f"sweep of {vehicles * _laws()} flights: peak RSS of its largest process", "MB", top, 0.0,
                 "", None, "< 1000 MB", top < 1000.0,
                 {"peak_rss_mb_per_process": peaks, "wall_s": r["wall_s"], "load_avg_1min": _load()})]
 

@@ -259,3 +259,22 @@ def test_a_first_run_says_it_compiles_and_a_cached_run_says_nothing(tmp_path):
     assert compiling and all(line.endswith(" s") for line in compiling), first
     assert not any("compil" in line for line in second), second
     assert runs[0].stdout == runs[1].stdout  # and the cached code flies the same flight
+
+
+def test_flights_sharing_their_clock_inputs_fly_as_alone():
+    """engine.SharedClock (quadlink compare: a scenario's disturbance, wind, reference and noise
+    computed once for every law) changes no float; a flight whose clock differs computes its own."""
+    from quadlink.offline.engine import SharedClock
+    noisy = load_scenario("sensor_noise").noise
+    scn = dataclasses.replace(load_scenario("wind"), noise=noisy,
+                              disturbance_table=load_scenario("disturbed").disturbance_table,
+                              trajectory=anchored(FigureEight(), (1.0, 1.0, 0.5), -2.0))
+    shared = SharedClock()
+    for name in controllers.NAMES:
+        for kw in ({}, {"disturbance_t0_s": 1.5}):  # the second: not the clock that was shared
+            got = simulate(name, scn, duration_s=2.0, shared=shared, **kw)
+            want = simulate(name, scn, duration_s=2.0, **kw)
+            assert got.metrics == {**want.metrics, "wall_s": got.metrics["wall_s"]}, name
+            for k in LOG_FIELDS:
+                np.testing.assert_array_equal(got.log[k], want.log[k], err_msg=f"{name} {kw}: {k}")
+    assert shared.flights == len(controllers.NAMES) and shared._tables[0].shape[0] == 4001

@@ -58,7 +58,13 @@ def run(args) -> int:
     pairs = [(scn, c) for scn in scns for c in ctrls]
     results = []
     logs: dict = {}
-    for k, (scn, c), r in zip(range(total), pairs, _fly_all(simulate, pairs)):
+    from quadlink.offline.engine import SharedClock
+    shared = {scn.name: SharedClock() for scn in scns}  # a scenario's clock-only inputs, once
+
+    def fly(c, scn):
+        return simulate(c, scn, shared=shared[scn.name])
+
+    for k, (scn, c), r in zip(range(total), pairs, _fly_all(fly, pairs)):
         print(f"[{k + 1}/{total}] {c} on {scn.name}", file=sys.stderr, flush=True)
         results.append(r.metrics)
         logs.setdefault(scn.name, {})[c] = r.log

@@ -38,47 +38,6 @@ N_EST = 12  # c1_hat[6], rho[6] of the last tick
 
 
 @njit(cache=True)
-def exogenous(t_start, traj, parts, idx, terms, wparts, widx, wterms, t0, sig, nst, every, dt,
-              n_steps, xtab, reftab, ntab):
-    """What a vehicle's flight takes from its clock alone, whatever flies it: the disturbance
-    and the wind at the three instants of every step (xtab, engine._fly's layout), the
-    reference at every control tick (reftab, as refs.reference gives it) and the noise added
-    there (ntab, drawn from nst). The clock runs as physics_step runs it (t += dt from
-    t_start, in every branch, crashed or landed), so these are the floats _fly computes."""
-    d = np.zeros(SK.N_D)
-    inp = np.zeros(CK.N_INP)
-    no_table = np.zeros((1, 12))
-    t = t_start
-    SK.disturbance(t + t0, parts, idx, terms, d, 0)
-    SK.disturbance(t + t0, wparts, widx, wterms, d, SK.D_WIND)
-    for i in range(6):
-        xtab[0, i] = d[i]
-    for i in range(3):
-        xtab[0, 6 + i] = d[SK.D_WIND + i]
-    row = 0
-    for k in range(n_steps):
-        if k % every == 0:
-            if ntab.shape[0] > 0:
-                for i in range(12):
-                    if sig[i] != 0.0:
-                        ntab[row, i] = 0.0 + NK.gauss(nst) * sig[i]
-            refs.reference(traj, no_table, row, t, inp)
-            for i in range(12):
-                reftab[row, i] = inp[12 + i]
-            row += 1
-        SK.disturbance(t + 0.5 * dt + t0, parts, idx, terms, d, 0)
-        SK.disturbance(t + 0.5 * dt + t0, wparts, widx, wterms, d, SK.D_WIND)
-        SK.disturbance(t + dt + t0, parts, idx, terms, d, 6)
-        SK.disturbance(t + dt + t0, wparts, widx, wterms, d, SK.D_WIND + 6)
-        for j in range(2):
-            for i in range(6):
-                xtab[2 * k + 1 + j, i] = d[6 * j + i]
-            for i in range(3):
-                xtab[2 * k + 1 + j, 6 + i] = d[SK.D_WIND + 6 * j + i]
-        t += dt
-
-
-@njit(cache=True)
 def _fly_batch(laws, veh, g_all, g_off, mem_all, mem_off, P_all, ps_all, parts_all, parts_off,
                idx_all, idx_off, terms_all, terms_off, wparts_all, wparts_off, widx_all, widx_off,
                wterms_all, wterms_off, traj_all, traj_off, sig_all, nsig, nst_all, tim,
@@ -118,7 +77,7 @@ def _fly_batch(laws, veh, g_all, g_off, mem_all, mem_off, P_all, ps_all, parts_a
         use = shared[v] > 1
         if use and built != v:
             ntab = ntab_all if nsig[v] > 0 else ntab_all[:0]
-            exogenous(ps[SK.S_T], traj_all[traj_off[v]:traj_off[v + 1]],
+            E.exogenous(ps[SK.S_T], traj_all[traj_off[v]:traj_off[v + 1]],
                       parts_all[parts_off[v]:parts_off[v + 1]], idx_all[idx_off[v]:idx_off[v + 1]],
                       terms_all[terms_off[v]:terms_off[v + 1]],
                       wparts_all[wparts_off[v]:wparts_off[v + 1]],

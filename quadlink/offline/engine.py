@@ -37,7 +37,8 @@ from sim_bridge.disturbances import compile_disturbance
 
 from quadlink.offline import metrics_kernel as MK
 from quadlink.offline import noise_kernel as NK
-from quadlink.offline.refs import compile_trajectory, reference, sample_table, table_trajectory
+from quadlink.offline.refs import (T_TABLE, compile_trajectory, reference, sample_table,
+                                   table_trajectory)
 from quadlink.offline.results import SimResult, finish
 
 jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
@@ -98,10 +99,11 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
     no columns, `clog` (control ticks x metrics_kernel.N_CLOG: what the metrics need, for
     the sweep's batches). `out` holds the last command afterwards. The law is an argument,
     not a constant: one compiled function flies all of them (one cached unit to load).
-    What depends only on the clock may come precomputed, the same floats (a batch computes it
-    once for all the laws flying a vehicle: quadlink.offline.batch.exogenous): `xtab` rows 2k,
-    2k + 1, 2k + 2 the disturbance (columns 0-5) and the wind (6-8) at t, t + h/2, t + h of
-    step k, `ntab` row n the noise added at control tick n; empty, they are computed here."""
+    What depends only on the clock may come precomputed (`exogenous`, the same floats: a
+    batch's vehicle or compare's scenario computes it once for all the laws that fly it):
+    `xtab` rows 2k, 2k + 1, 2k + 2 the disturbance (columns 0-5) and the wind (6-8) at t,
+    t + h/2, t + h of step k, `ntab` row n the noise added at control tick n, the reference
+    as a table (traj of kind T_TABLE); empty, they are computed here."""
     inp = np.zeros(CK.N_INP)
     full = log.shape[1] > 0
     d = np.zeros(SK.N_D)
@@ -207,6 +209,53 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
     run[R_NOISE] = nz
 
 
+@njit(cache=True)
+def exogenous(t_start, traj, parts, idx, terms, wparts, widx, wterms, t0, sig, nst, every, dt,
+              n_steps, xtab, reftab, ntab):
+    """What a flight takes from its clock alone, whatever law flies it: the disturbance and
+    the wind at the three instants of every step (xtab in _fly's layout; no rows: left to
+    _fly), the reference at every control tick (reftab, as refs.reference gives it) and the
+    noise added there (ntab, drawn from nst; no rows: no noise). The clock runs as
+    physics_step runs it (t += dt from t_start, in every branch, crashed or landed), so these
+    are the floats _fly computes. traj must not be a table (T_TABLE)."""
+    d = np.zeros(SK.N_D)
+    inp = np.zeros(CK.N_INP)
+    no_table = np.zeros((1, 12))
+    t = t_start
+    x = xtab.shape[0] > 0  # (none: no disturbance and no wind, or left to _fly)
+    if x:
+        SK.disturbance(t + t0, parts, idx, terms, d, 0)
+        SK.disturbance(t + t0, wparts, widx, wterms, d, SK.D_WIND)
+        for i in range(6):
+            xtab[0, i] = d[i]
+        for i in range(3):
+            xtab[0, 6 + i] = d[SK.D_WIND + i]
+    row = 0
+    for k in range(n_steps):
+        if k % every == 0:
+            if ntab.shape[0] > 0:
+                for i in range(12):
+                    if sig[i] != 0.0:
+                        ntab[row, i] = 0.0 + NK.gauss(nst) * sig[i]
+            reference(traj, no_table, row, t, inp)
+            for i in range(12):
+                reftab[row, i] = inp[12 + i]
+            row += 1
+        if not x:
+            t += dt
+            continue
+        SK.disturbance(t + 0.5 * dt + t0, parts, idx, terms, d, 0)
+        SK.disturbance(t + 0.5 * dt + t0, wparts, widx, wterms, d, SK.D_WIND)
+        SK.disturbance(t + dt + t0, parts, idx, terms, d, 6)
+        SK.disturbance(t + dt + t0, wparts, widx, wterms, d, SK.D_WIND + 6)
+        for j in range(2):
+            for i in range(6):
+                xtab[2 * k + 1 + j, i] = d[6 * j + i]
+            for i in range(3):
+                xtab[2 * k + 1 + j, 6 + i] = d[SK.D_WIND + 6 * j + i]
+        t += dt
+
+
 def noise_setup(spec):
     """(sigmas[12] or empty, the noise generator's state): the draws of MeasurementNoise(spec),
     made as the flight goes (quadlink.offline.noise_kernel)."""
@@ -247,6 +296,42 @@ def call_compiled(fn, args, what: str = "quadlink: the flight engine") -> None:
 _NO_CLOG = np.zeros((0, MK.N_CLOG))
 NO_XTAB = np.zeros((0, 9))  # (computed as the flight goes: see _fly)
 NO_NTAB = np.zeros((0, 12))
+
+
+class SharedClock:
+    """The clock-only inputs (`exogenous`) of flights that share them, e.g. one scenario flown
+    by every law (quadlink compare): computed for the first flight that asks, read by every
+    later one whose clock inputs are the same arrays; any other flight computes its own as it
+    goes. Flights in threads may share one."""
+
+    def __init__(self):
+        import threading
+        self._lock = threading.Lock()
+        self._key = None
+        self._tables = None
+        self.flights = 0  # flown with the shared inputs
+
+    def apply(self, f: "Flight") -> None:
+        if f.traj[0] == T_TABLE:  # (a trajectory sampled in Python: exogenous cannot)
+            return
+        key = (f.ps[SK.S_T], f.every, f.dt, f.n_steps, f.t0_dist) + tuple(
+            a.tobytes() for a in (f.traj, f.parts, f.idx, f.terms, *f.wind, f.sig, f.nst))
+        with self._lock:
+            if self._key is None:
+                x_rows = 2 * f.n_steps + 1 if f.parts.shape[0] or f.wind[0].shape[0] else 0
+                xtab = np.zeros((x_rows, 9))
+                reftab = np.zeros((f.n_ctrl, 12))
+                ntab = np.zeros((f.n_ctrl if len(f.sig) else 0, 12))
+                call_compiled(exogenous, (f.ps[SK.S_T], f.traj, f.parts, f.idx, f.terms, *f.wind,
+                                          f.t0_dist, f.sig, f.nst.copy(), f.every, f.dt,
+                                          f.n_steps, xtab, reftab, ntab),
+                              "quadlink: the flight engine")
+                self._key, self._tables = key, (xtab, reftab, ntab)
+            if key != self._key:
+                return
+            self.flights += 1
+        f.xtab, f.table, f.ntab = self._tables
+        f.traj = table_trajectory()
 
 
 class Flight:
@@ -290,6 +375,7 @@ class Flight:
         else:
             self.table = np.zeros((1, 12))
         self.sig, self.nst = noise_setup(scn.noise)
+        self.xtab, self.ntab = NO_XTAB, NO_NTAB  # (SharedClock.apply may give them)
         self.run = np.zeros(4)
         self.ring = np.zeros((self.delay + 1, 12))
         self.out = np.zeros(CK.NOUT)
@@ -300,7 +386,7 @@ class Flight:
                              self.terms, *self.wind, self.t0_dist, self.traj, self.table, self.sig,
                              self.nst, self.every, self.dt, self.dt_ctrl, self.delay, self.n_steps,
                              min(k_end, self.n_steps), self.run, self.ring, self.out, self.log,
-                             _NO_CLOG, NO_XTAB, NO_NTAB))
+                             _NO_CLOG, self.xtab, self.ntab))
 
     @property
     def done(self) -> bool:
@@ -320,10 +406,12 @@ class Flight:
 
 def fly(controller_name: str, scn, *, duration_s: float | None = None, switch: str | None = None,
         gains_path=None, progress=None, controller=None, control_rate_hz: float | None = None,
-        x0=None, trajectory=None, disturbance_t0_s: float = 0.0) -> SimResult:
+        x0=None, trajectory=None, disturbance_t0_s: float = 0.0,
+        shared: SharedClock | None = None) -> SimResult:
     """One flight, compiled whole: the metrics and log of quadlink.offline.simulate.simulate
     (same arguments; see there). A `controller` given is flown in place (its memory moves on
-    as if its update() had been called each tick)."""
+    as if its update() had been called each tick). `shared`: the clock-only inputs shared
+    with other flights (SharedClock), the same floats."""
     from quadlink.base.gains import build_controller
     wall0 = time.perf_counter()
     tm = scn.timing
@@ -334,6 +422,8 @@ def fly(controller_name: str, scn, *, duration_s: float | None = None, switch: s
                                          entry=False)
     f = Flight(ctrl, scn, duration_s=duration, control_rate_hz=control_rate_hz, x0=x0,
                trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
+    if shared is not None:
+        shared.apply(f)
     if progress is None:
         f.advance(f.n_steps)
     else:  # one simulated second at a time

@@ -73,7 +73,7 @@ def build_log(ts, xs, refs, cmds) -> dict:
 def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = None,
              switch: str | None = None, gains_path=None, progress=None, controller=None,
              control_rate_hz: float | None = None, x0=None, trajectory=None,
-             disturbance_t0_s: float = 0.0, engine: str = "compiled") -> SimResult:
+             disturbance_t0_s: float = 0.0, engine: str = "compiled", shared=None) -> SimResult:
     """Run one flight. `progress(t_s)` is called about once per simulated second.
 
     The keyword overrides replay a MAVLink flight offline, like for like: `x0` the vehicle's
@@ -81,7 +81,8 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     the anchored reference it flew, `disturbance_t0_s` where the vehicle's disturbance clock
     stood then, `control_rate_hz` the flight's setpoint rate. `engine`: "compiled" (a
     controller, trajectory or disturbance it does not know falls back to "python") or
-    "python"."""
+    "python". `shared`: an engine.SharedClock for flights of one scenario (compiled engine
+    only; the same results, the clock-only inputs computed once)."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(ENGINES)}")
     kw = dict(duration_s=duration_s, switch=switch, gains_path=gains_path, progress=progress,
@@ -89,7 +90,7 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
               trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
     if engine == "compiled" and _compiled_can_fly(controller, scn):
         from quadlink.offline.engine import fly
-        return fly(controller_name, scn, **kw)
+        return fly(controller_name, scn, shared=shared, **kw)
     return _simulate_python(controller_name, scn, **kw)
 
 
