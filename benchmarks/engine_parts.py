@@ -11,6 +11,7 @@ import time
 import numpy as np
 from numba import njit
 
+from quadlink.offline import engine as E
 from sim_bridge import kernel as SK
 
 from .core import Row
@@ -33,9 +34,66 @@ def _physics(ps, P, n, dt, u1, parts, idx, terms, with_dist, with_rk4):
         ps[SK.S_T] += dt
 
 
+@njit(cache=True)
+def _laws_alone(law, inp0, dt, g, mem, out, n):
+    # the law's own cost a control tick: the engine's dispatch (engine._law) n times on a
+    # slowly moving input near the helix's start (its memory moves on as in a flight)
+    inp = inp0.copy()
+    for k in range(n):
+        inp[0] = inp0[0] + 1e-6 * k
+        E._law(law, inp, dt, g, mem, out)
+
+
+def law_rows(quick: bool) -> list[Row]:
+    """Each law alone, 30 000 control ticks (a 30 s flight at 1 kHz), against the whole
+    compact flight of absmc-ext: what the law's share of a tick is, law by law."""
+    import controllers
+    from quadlink.base.gains import build_controller
+    from quadlink.offline.scenarios import load_scenario
+    scn = load_scenario("disturbed_unknown_drag")
+    reps = 3 if quick else 7
+    inp0 = np.zeros(E.CK.N_INP)
+    inp0[2] = inp0[E.CK.I_REF + 2] = 1.0
+    inp0[E.CK.I_REF] = 1.0  # (the helix starts 1 m out)
+    out = []
+    for name in controllers.NAMES:
+        ctrl = build_controller(name, scn.model, entry=False)
+        law = E.law_of(ctrl)
+        g, mem0 = ctrl.arrays
+        res = np.zeros(E.CK.NOUT)
+        _laws_alone(law, inp0, 1e-3, g, mem0.copy(), res, 10)
+        times = []
+        for _ in range(reps):
+            mem = mem0.copy()
+            t0 = time.perf_counter()
+            _laws_alone(law, inp0, 1e-3, g, mem, res, 30_000)
+            times.append(time.perf_counter() - t0)
+        out.append((name, statistics.median(times)))
+    compact = _compact_flight_s(scn, reps)
+    return [Row(f"engine parts: law {name} alone, 30 000 ticks", "ms", 1e3 * t, 0.0,
+                "whole flight, compact record (absmc-ext)", 1e3 * compact, "", None,
+                {"ns_per_tick": 1e9 * t / 30_000}) for name, t in out]
+
+
+def _compact_flight_s(scn, reps: int) -> float:
+    from quadlink.base.gains import build_controller
+    from quadlink.offline import metrics_kernel as MK
+    times = []
+    for _ in range(reps + 1):
+        f = E.Flight(build_controller("absmc-ext", scn.model, entry=False), scn, duration_s=30.0,
+                     keep_log=False)
+        clog = np.zeros((f.n_ctrl, MK.N_CLOG))
+        t0 = time.perf_counter()
+        E.call_compiled(E._fly, (f.law, f.g, f.mem, f.P, f.ps, f.parts, f.idx, f.terms, *f.wind,
+                                 f.t0_dist, f.traj, f.table, f.sig, f.nst, f.every, f.dt, f.dt_ctrl,
+                                 f.delay, f.n_steps, f.n_steps, f.run, f.ring, f.out, f.log, clog,
+                                 E.NO_XTAB, E.NO_NTAB))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times[1:])  # (the first loads the engine)
+
+
 def engine_parts_rows(quick: bool) -> list[Row]:
     from quadlink.base.gains import build_controller
-    from quadlink.offline import engine as E
     from quadlink.offline import metrics_kernel as MK
     from quadlink.offline.scenarios import load_scenario
     scn = load_scenario("disturbed_unknown_drag")
@@ -85,4 +143,4 @@ def engine_parts_rows(quick: bool) -> list[Row]:
     return rows
 
 
-SECTIONS = (engine_parts_rows,)
+SECTIONS = (engine_parts_rows, law_rows)
