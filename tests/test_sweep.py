@@ -21,11 +21,6 @@ from quadlink.sweep.summary import summarize, text
 from test_sweep_support import quadlink, quadlink_here, rows, same_rows, write_spec
 
 
-# the tests of one CLI sweep (a real process, ~5-9 s) run on one xdist worker, which flies it
-# once (--dist loadgroup, pyproject.toml), not once on each worker
-ONE_SWEEP = pytest.mark.xdist_group("test_sweep.cli_sweep")
-
-
 @pytest.fixture(scope="module")
 def cli_sweep(tmp_path_factory):
     """A 4-flight sweep run by the CLI on two worker processes."""
@@ -37,7 +32,6 @@ def cli_sweep(tmp_path_factory):
     return spec, out, json.loads(r.stdout), r.stderr
 
 
-@ONE_SWEEP
 def test_one_row_per_flight_and_controller_readable_by_pandas_and_polars(cli_sweep):
     spec_path, out, summary, stderr = cli_sweep
     spec = load_spec(spec_path)
@@ -65,7 +59,6 @@ def test_one_row_per_flight_and_controller_readable_by_pandas_and_polars(cli_swe
     assert (out / "cdf.png").stat().st_size > 10_000 and (out / "error_vs_parameters.png").exists()
 
 
-@ONE_SWEEP
 def test_summary_counts_what_the_rows_say(cli_sweep):
     _, out, summary, _ = cli_sweep
     got = rows(out)
@@ -78,7 +71,6 @@ def test_summary_counts_what_the_rows_say(cli_sweep):
     assert (summary["worst"][0]["flight_id"], summary["worst"][0]["controller"]) == (worst["flight_id"], worst["controller"])
 
 
-@ONE_SWEEP
 def test_rows_are_the_same_in_process_and_with_one_flight_per_task(cli_sweep, tmp_path):
     spec_path, out, _, _ = cli_sweep
     spec = load_spec(spec_path)
@@ -88,7 +80,6 @@ def test_rows_are_the_same_in_process_and_with_one_flight_per_task(cli_sweep, tm
     assert len(list((out / "flights").glob("part-*.parquet"))) >= 2  # the CLI run did split
 
 
-@ONE_SWEEP
 def test_replay_flies_the_row_again(cli_sweep):
     _, out, _, _ = cli_sweep
     r = quadlink_here("sweep", "--replay", out, 2, "--json")  # (the command's path, in this process)
@@ -102,7 +93,6 @@ def test_replay_flies_the_row_again(cli_sweep):
     assert same_rows(again, stored)
 
 
-@ONE_SWEEP
 def test_replay_names_a_row_that_does_not_match(cli_sweep, tmp_path, capsys):
     import shutil
     from quadlink.cli.main import main
@@ -230,7 +220,6 @@ def _synthetic(spec, n: int, success_of) -> "pa.Table":
     return pa.Table.from_pylist(out, schema=storage.schema(spec))
 
 
-@ONE_SWEEP
 def test_a_small_sample_summary_says_what_it_cannot_show(tmp_path, cli_sweep):
     _, _, summary, _ = cli_sweep  # a real 4-flight sweep: p90 and p99 are its maximum
     for s in summary["controllers"].values():
