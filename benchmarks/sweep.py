@@ -3,6 +3,8 @@ same run: the core-seconds a flight costs when a task's flights are flown as one
 this process (`fly_task`), the engine's limit for a sweep's mix of flights.
 
 Sections, each runnable alone (`python -m benchmarks --only SECTION`):
+    sweep_share_rows   a batched flight's CPU with its vehicle's clock inputs shared by its
+                       laws, against the same flights each computing its own (in process)
     sweep_rows         the bundled study through the CLI: 10 000 flights (1250 vehicles x its
                        8 laws) and a tenth of that on the local pool, the tenth on one worker
     sweep_dask_rows    200 vehicles on a real 2-worker Dask LocalCluster against the local pool
@@ -52,6 +54,46 @@ def engine_core_s(vehicles: int = 40) -> float:
     c0 = time.process_time()
     rows = flights.fly_task(spec, tuple(range(vehicles)))
     return (time.process_time() - c0) / len(rows)
+
+
+def sweep_share_rows(quick: bool) -> list[Row]:
+    """The same task's flights (vehicles x the spec's laws) batched as a sweep flies them, each
+    vehicle's clock-only inputs computed once for its laws (engine.exogenous), against the
+    same flights with every flight its own vehicle (computed per flight, as before), in turns
+    in this process: CPU a flight, and whether the results are the same."""
+    import statistics
+    from quadlink.base.gains import build_controller
+    from quadlink.offline import batch
+    from quadlink.sweep import flights
+    from quadlink.sweep.sampling import controller_for, make_flight
+    from quadlink.sweep.spec import load_spec
+    n = 3 if quick else 12
+    spec = load_spec("robustness", flights=n)
+    base = flights._base(spec)
+    veh, ctrls = [], []
+    for i in range(n):
+        fl = make_flight(spec, base, i)
+        row = [controller_for(fl, c, entry=False) or build_controller(c, fl.scenario.model, entry=False)
+               for c in spec.controllers]
+        veh.append(batch.vehicle_flight(fl.scenario, row[0], fl.x0))
+        ctrls.append(row)
+    alone_v = [v for v, row in zip(veh, ctrls) for _ in row]
+    alone_c = [[c] for row in ctrls for c in row]
+    nf = len(alone_c)
+    batch.fly_batch(veh[:1], [ctrls[0][:2]])  # (loads the batch engine)
+    shared_s, alone_s = [], []
+    for _ in range(2 if quick else 5):
+        c0 = time.process_time()
+        got = batch.fly_batch(veh, ctrls)
+        shared_s.append((time.process_time() - c0) / nf)
+        c0 = time.process_time()
+        want = batch.fly_batch(alone_v, alone_c)
+        alone_s.append((time.process_time() - c0) / nf)
+    same = [repr(m) for r in got for m in r] == [repr(r[0]) for r in want]
+    return [Row(f"sweep flight, clock inputs shared by the {len(spec.controllers)} laws of its vehicle",
+                "ms CPU", 1e3 * statistics.median(shared_s), 0.0, "each flight its own",
+                1e3 * statistics.median(alone_s), "same results", same,
+                {"flights": nf, "load_avg_1min": _load()})]
 
 
 def _descendants(pid: int) -> list[int]:
@@ -190,4 +232,4 @@ def sweep_memory_rows(quick: bool) -> list[Row]:
                 {"peak_rss_mb_per_process": peaks, "wall_s": r["wall_s"], "load_avg_1min": _load()})]
 
 
-SECTIONS = (sweep_rows, sweep_dask_rows, sweep_memory_rows)
+SECTIONS = (sweep_share_rows, sweep_rows, sweep_dask_rows, sweep_memory_rows)
