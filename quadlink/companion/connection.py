@@ -28,6 +28,11 @@ def mission_for(cfg, ident, endpoint: str, say) -> Mission:
     profile = profile_for(ident.autopilot, ident.vehicle_type)
     say(f"autopilot: {ident.autopilot_name} {ident.type_name} (system {ident.sysid}, "
         f"component {ident.compid}) via {endpoint}; profile {profile.name}")
+    if cfg.profile_autopilot is not None and cfg.profile_autopilot != profile.name:
+        from quadlink.base.config import ConfigError
+        raise ConfigError(f"{cfg.profile_path or 'the profile'}: key 'provenance.autopilot': identified on "
+                          f"{cfg.profile_autopilot}, but the autopilot connected is {profile.name}: "
+                          f"run `quadlink identify` on this autopilot, or fly without --profile")
     if cfg.setpoint == "torque" and not profile.torque_setpoints:
         from quadlink.base.config import ConfigError
         raise ConfigError(f"--setpoint torque: {profile.name} has no SET_ACTUATOR_CONTROL_TARGET "
@@ -36,12 +41,17 @@ def mission_for(cfg, ident, endpoint: str, say) -> Mission:
     if hover_fb is None:
         m = cfg.model
         hover_fb = m.mass_kg * m.g_m_s2 / m.thrust_max_n
+    overrides = dict(cfg.mission_overrides)
+    if cfg.read_rate_limits:
+        from quadlink.companion.missionconfig import OPTIONAL_PARAMS
+        extra = overrides.get("extra_params", OPTIONAL_PARAMS)
+        overrides["extra_params"] = (*extra, "QL_SP_RATE_MAX", *profile.rate_limit_params)
     mc = MissionConfig(takeoff_alt_m=cfg.takeoff_alt_m, duration_s=cfg.duration_s,
                        hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
                        wait_for_loop=True, allow_param_write=cfg.allow_param_write,
                        hover_thrust=hover_fb, offboard_loss_s=cfg.offboard_loss_fallback_s,
                        **{"setpoint": cfg.setpoint, "preflight_timeout_s": cfg.preflight_timeout_s,
-                          **cfg.mission_overrides})
+                          **overrides})
     return Mission(profile, mc, Target(ident.sysid, ident.compid))
 
 

@@ -71,6 +71,17 @@ class FlyConfig:
     # The simulator's ground truth (HIL_STATE_QUATERNION) beside the estimate, for the log and
     # the metrics only (quadlink.companion.truth): "auto" asks and uses it if it comes; "off"
     truth: str = "auto"
+    # From an identified profile (quadlink.ident.profile; `fly --profile`): the hover thrust
+    # believed instead of the autopilot's parameter, the body-rate limit instead of the
+    # fallback, and the autopilot type it was identified on (another one stops the flight).
+    hover_thrust: float | None = None
+    rate_limit_rad_s: float | None = None
+    profile_autopilot: str | None = None
+    profile_path: str | None = None
+    # Identification: also read the autopilot's own rate limits (ATC_RATE_*_MAX, MC_*RATE_MAX),
+    # and a check of each tracked position (`guard(pos, now) -> reason or None`: abort to hold).
+    read_rate_limits: bool = False
+    guard: object | None = None
 
     def __post_init__(self):
         if not (self.max_error_m > 0):
@@ -94,6 +105,10 @@ class FlyConfig:
             raise ValueError(f"--track-integral: {self.track_integral_per_s!r} is not a gain in "
                              f"[0, {TRIM_MAX_PER_S:g}] 1/s (0 turns it off; 0.5 suits the bundled "
                              f"position gains, docs/autopilots.md)")
+        if self.hover_thrust is not None and not (0.05 <= self.hover_thrust <= 0.95):
+            raise ValueError(f"hover_thrust must be a normalised thrust in [0.05, 0.95], not {self.hover_thrust!r}")
+        if self.rate_limit_rad_s is not None and not (0.1 <= self.rate_limit_rad_s <= 50.0):
+            raise ValueError(f"rate_limit_rad_s must be in [0.1, 50] rad/s, not {self.rate_limit_rad_s!r}")
         if not (0.0 < self.connect_timeout_s < math.inf):
             raise ValueError(f"--connect-timeout must be a finite number of seconds > 0, "
                              f"not {self.connect_timeout_s!r}")

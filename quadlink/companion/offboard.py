@@ -416,6 +416,11 @@ class Flight:
             if self.vblend is not None:
                 vel = self.vblend.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, state.vel_w_m_s)
                 state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
+            if self.cfg.guard is not None and not self._diverged:
+                why = self.cfg.guard(state.pos_w_m, now)
+                if why:
+                    self._diverged = True
+                    self.execute(ms.fault(now, why))
             state_c = predicted_state(self, state, now)
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
             ref_law = ref if self.trim is None else self.trim.apply(ref)

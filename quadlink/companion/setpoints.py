@@ -247,6 +247,14 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"{pr.hover_thrust_param} = {hover.value:g} is not a plausible hover thrust: "
             f"using {ms.cfg.hover_thrust:.4f} from config", "warn")
         hover = type(hover)(ms.cfg.hover_thrust, "config")
+    if cfg.profile_autopilot is None and not cfg.read_rate_limits and ms.param("QL_MASS_KG") is None:
+        say(f"no vehicle profile: flying the paper's vehicle model (0.486 kg, its drag and an "
+            f"ideal rate loop) on this {pr.name}; `quadlink identify --connect URL --out FILE.toml` "
+            f"learns this vehicle in one short flight, then `quadlink fly --profile FILE.toml`", "warn")
+    if cfg.hover_thrust is not None:  # identified (fly --profile): believed over the parameter
+        say(f"hover thrust {cfg.hover_thrust:.4f} from the profile ({pr.hover_thrust_param} "
+            f"{hover.value:g} not used)")
+        hover = type(hover)(cfg.hover_thrust, "profile")
     thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover.value, hover.value)
     loss_s = loss.value if loss.value > 0 else cfg.offboard_loss_fallback_s
     say(f"hover thrust {hover.value:.4f} ({pr.hover_thrust_param}, from {hover.source}) "
@@ -283,7 +291,9 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
                               attitude_body_rates=body_rates)
     lim = ms.param("QL_SP_RATE_MAX")
     lim_src = "QL_SP_RATE_MAX"
-    if lim is None or not lim > 0:
+    if cfg.rate_limit_rad_s is not None:
+        lim, lim_src = cfg.rate_limit_rad_s, "the profile"
+    elif lim is None or not lim > 0:
         lim = cfg.rate_limit_fallback_rad_s
         lim_src = (f"config default {math.degrees(lim):.0f} deg/s; {pr.name}'s own "
                    f"{', '.join(pr.rate_limit_params)} not read")
