@@ -17,6 +17,8 @@ from quadlink.base.gains import controller_names
 from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
 
 DEFAULT_STEADY_FROM_S = 10.0  # without a scenario: the paper's steady window, t >= 10 s
+# What only a profile sets (no flag of its own): the rest of its values are flags' defaults.
+PROFILE_ONLY = ("hover_thrust", "rate_limit_rad_s", "profile_autopilot", "profile_path")
 
 EPILOG = """\
 setpoint levels:
@@ -99,6 +101,11 @@ def add_parser(sub):
                         "configs/vehicle.toml whose [vehicle] keys replace those defaults (e.g. only "
                         "the drag: kfx_n_s_m = rho * mass_kg from an absmc-ext flight's rho estimates; "
                         "docs/autopilots.md)")
+    p.add_argument("--profile", default=None, metavar="FILE",
+                   help="fly with everything a vehicle profile from `quadlink identify` holds: the "
+                        "hover thrust, the drag the laws are told, the rate loop's delay and lag for "
+                        "the latency compensation, the estimate's options and the rate limit; a flag "
+                        "given as well overrides its one value (docs/autopilots.md, \"Identify\")")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly in real time even if the vehicle offers lockstep")
     p.add_argument("--rate-loop-delay", type=float, default=None, metavar="S",
@@ -115,7 +122,7 @@ def add_parser(sub):
                    help="learn the hover thrust in flight from the climb the collective gives, "
                         "instead of believing the autopilot's parameter (MPC_THR_HOVER, "
                         "MOT_THST_HOVER) throughout")
-    p.add_argument("--velocity-from-position", type=float, default=0.0, metavar="TAU",
+    p.add_argument("--velocity-from-position", type=float, default=None, metavar="TAU",
                    help="take the velocity's slow part (time constant TAU s) from the autopilot's "
                         "position estimate, where its velocity estimate disagrees with it (PX4 "
                         "SIH: TAU 1; default 0: off; docs/autopilots.md)")
@@ -123,7 +130,7 @@ def add_parser(sub):
                    help="the autopilot allocates (rate or attitude setpoints) and its rotors are not "
                         "the model's: their range neither cuts the laws' yaw moment nor counts as "
                         "saturation (which freezes the adaptation); thrust and tilt limits still do")
-    p.add_argument("--track-integral", type=float, default=0.0, metavar="KI",
+    p.add_argument("--track-integral", type=float, default=None, metavar="KI",
                    help="an integral loop around the law [1/s]: it is given the reference shifted "
                         "until the vehicle sits on it, for a steady push it has no term for (wind; "
                         "0.5 suits the bundled gains; default 0: off; docs/autopilots.md)")
@@ -176,7 +183,17 @@ def build_config(args, *, notice=None, status=None):
         traj, traj_name = make_trajectory(name), name
         model = model_from_vehicle(load_vehicle())
         duration, steady_from = 30.0, DEFAULT_STEADY_FROM_S
-    if args.vehicle:
+    prof = None
+    if getattr(args, "profile", None):
+        from quadlink.ident.profile import load_profile
+        prof = load_profile(args.profile)
+        from quadlink.companion.identify import profile_fly_options
+        popts = profile_fly_options(prof, model, args.setpoint, args.profile)
+        model = popts.pop("model")
+        if args.vehicle:  # an explicit --vehicle is what the laws are told, not the profile's drag
+            model = replace(model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle())),
+                            rotor_limits=model.rotor_limits)
+    elif args.vehicle:
         model = model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle()))
     if args.no_rotor_limits:
         if args.setpoint == "torque":
@@ -200,7 +217,7 @@ def build_config(args, *, notice=None, status=None):
     check_output_dir(log_dir, "--log")  # a bad directory fails here (exit 2), not once connected
     from quadlink.companion.hover import HoverLearnConfig
     from quadlink.companion.predict import PredictConfig
-    pc = PredictConfig()
+    pc = PredictConfig() if prof is None else popts.pop("predict")
     for opt, val, field in (("--rate-loop-delay", args.rate_loop_delay, "extra_s"),
                             ("--rate-loop-tau", args.rate_loop_tau, "rate_tau_s"),
                             ("--position-delay", args.position_delay, "position_extra_s")):
@@ -211,6 +228,11 @@ def build_config(args, *, notice=None, status=None):
                                   f"in seconds (docs/autopilots.md)")
             pc = replace(pc, **{field: val})
     vfp = args.velocity_from_position
+    if vfp is None:
+        vfp = popts.pop("velocity_from_position_s") if prof is not None else 0.0
+    ki = args.track_integral
+    if ki is None:
+        ki = popts.pop("track_integral_per_s") if prof is not None else 0.0
     if not (math.isfinite(vfp) and 0.0 <= vfp <= 60.0):
         raise ConfigError(f"--velocity-from-position: {vfp!r} is not a time constant in [0, 60] s "
                           f"(0 turns it off)")
@@ -229,8 +251,9 @@ def build_config(args, *, notice=None, status=None):
                          notice=notice, status=status,
                          max_error_m=args.max_error, predict=pc,
                          hover_learn=HoverLearnConfig(enabled=args.learn_hover),
-                         velocity_from_position_s=vfp, track_integral_per_s=args.track_integral,
-                         truth=args.truth)
+                         velocity_from_position_s=vfp, track_integral_per_s=ki,
+                         truth=args.truth, **({} if prof is None else
+                                                {k: v for k, v in popts.items() if k in PROFILE_ONLY}))
     except ValueError as e:
         raise ConfigError(str(e)) from None
 

@@ -9,7 +9,7 @@ import sys
 
 os.environ.setdefault("MAVLINK20", "1")  # before any pymavlink import: signing needs MAVLink 2
 
-SUBCOMMANDS = ("demo", "simulate", "compare", "sim", "fly", "plot", "relay", "keygen", "bench",
+SUBCOMMANDS = ("demo", "simulate", "compare", "sim", "fly", "identify", "plot", "relay", "keygen", "bench",
                "sweep")
 
 EXIT_OK = 0

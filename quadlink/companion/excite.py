@@ -65,7 +65,7 @@ class ExciteConfig:
     settle_s: float = 3.0          # hover before and between the parts
     axis_s: float = 5.0            # excitation per axis (roll, pitch, yaw, thrust)
     rate_amp_rad_s: float = 0.6    # roll and pitch pulses: at most 0.6 x 0.25 s = 8.6 deg of tilt
-    yaw_amp_rad_s: float = 0.8
+    yaw_amp_rad_s: float = 0.4    # the yaw moment is weak (rotor drag): larger pulses saturate it
     thrust_amp: float = 0.15       # collective pulses as a fraction of the hover's
     pulse_min_s: float = 0.06
     pulse_max_s: float = 0.25

@@ -195,3 +195,24 @@ def make_profile(fits, limits, ms, res, cfg, plan, guard) -> P.Profile:
         estimate=P.Estimate(est.velocity_lag_s, est.velocity_rms_m_s, est.velocity_slow_m_s, est.wander_rms_m,
                             *est.wander_bands_m, est.source, est.samples),
         loop=loop_choices(fits, bundled, limits))
+
+
+def profile_fly_options(prof: P.Profile, model, setpoint: str = "rates", path=None) -> dict:
+    """The FlyConfig fields a profile sets (`quadlink fly --profile` and the tests): the model
+    the laws are told (the drag as kf = (kf/m) x the model's mass; the rotors' limits off where
+    the autopilot allocates), the latency compensation, the estimate's options, the hover
+    thrust and the rate limit, and the autopilot it was identified on."""
+    from quadlink.companion.predict import PredictConfig
+    d, lp = prof.drag, prof.loop
+    m = replace(model, kfx_n_s_m=d.x_per_s * model.mass_kg, kfy_n_s_m=d.y_per_s * model.mass_kg,
+                kfz_n_s_m=d.z_per_s * model.mass_kg)
+    if not lp.rotor_limits and setpoint != "torque":
+        m = replace(m, rotor_limits=False)
+    pc = PredictConfig()
+    pc = replace(pc, extra_s=lp.rate_loop_delay_s, rate_tau_s=lp.rate_loop_tau_s,
+                 position_extra_s=lp.position_delay_s, max_horizon_s=pc.max_horizon_s)
+    return dict(model=m, predict=pc, velocity_from_position_s=lp.velocity_from_position_s,
+                track_integral_per_s=lp.track_integral_per_s, hover_thrust=lp.hover_thrust,
+                rate_limit_rad_s=lp.rate_limit_rad_s if lp.rate_limit_rad_s > 0 else None,
+                profile_autopilot=prof.provenance.autopilot,
+                profile_path=None if path is None else str(path))

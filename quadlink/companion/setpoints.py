@@ -252,8 +252,6 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
             f"ideal rate loop) on this {pr.name}; `quadlink identify --connect URL --out FILE.toml` "
             f"learns this vehicle in one short flight, then `quadlink fly --profile FILE.toml`", "warn")
     if cfg.hover_thrust is not None:  # identified (fly --profile): believed over the parameter
-        say(f"hover thrust {cfg.hover_thrust:.4f} from the profile ({pr.hover_thrust_param} "
-            f"{hover.value:g} not used)")
         hover = type(hover)(cfg.hover_thrust, "profile")
     thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover.value, hover.value)
     loss_s = loss.value if loss.value > 0 else cfg.offboard_loss_fallback_s

@@ -167,12 +167,11 @@ def load_profile(path: Path | str) -> Profile:
             raise ConfigError(f"{path}: table [{name}] is missing: a profile is written whole by "
                               f"`quadlink identify`; run it again")
         table = raw[name]
-        if isinstance(table, dict):
-            missing = [f.name for f in dataclasses.fields(cls) if f.name not in table]
-            if missing:
-                raise ConfigError(f"{where(path, name)}: key '{name}.{missing[0]}' is missing: run "
-                                  f"`quadlink identify` again or add it")
-        parts[name] = build_dataclass(cls, table, path, name)
+        parts[name] = build_dataclass(cls, table, path, name)  # unknown keys, types, NaN, ranges
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in table]
+        if missing:
+            raise ConfigError(f"{where(path, name)}: key '{name}.{missing[0]}' is missing: run "
+                              f"`quadlink identify` again or add it")
     return Profile(**parts)
 
 
