@@ -1,0 +1,130 @@
+"""The identification fits (quadlink.ident.fits) on synthetic signals whose truth is known, and
+the profile's loader (quadlink.ident.profile): every bad input stops naming file, key and fix."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from quadlink.base.config import ConfigError
+from quadlink.ident import fits as F
+from quadlink.ident import profile as P
+
+
+def _response(t, u, delay, tau, tau2=0.0, gain=1.0, offset=0.0):
+    g, ug = F.held_on_grid(t, u)
+    x = F.lag_filter(ug, np.array([tau]))[0]
+    if tau2:
+        x = F.lag_filter(x, np.array([tau2]))[0]
+    pos = np.rint((t - g[0]) / F.GRID_S).astype(int) - int(round(delay / F.GRID_S))
+    return gain * x[np.clip(pos, 0, None)] + offset
+
+
+def _pulses(seed=1, n=60):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, n * 0.1, 0.01)
+    return t, np.repeat(rng.choice([-0.5, 0.5], n), 10)
+
+
+@pytest.mark.parametrize("delay,tau", [(0.0, 0.04), (0.035, 0.041), (0.08, 0.02)])
+def test_first_order_delay_and_lag_recovered(delay, tau):
+    t, u = _pulses()
+    y = _response(t, u, delay, tau, gain=0.97, offset=0.01)
+    f = F.fit_lag(t, u, y, "roll")
+    assert abs(f.delay_s - delay) <= 0.001 and abs(f.tau_s - tau) <= 0.02 * tau, f
+    assert f.order == 1 and f.quality.r2 > 0.999 and f.quality.samples > 500
+
+
+def test_two_lags_fitted_as_second_order():
+    t, u = _pulses()
+    y = _response(t, u, 0.0, 0.041, tau2=0.03)
+    f = F.fit_lag(t, u, y, "pitch")
+    assert f.order == 2 and abs(f.lag_s - 0.071) <= 0.005 and f.delay_s <= 0.005, f
+
+
+def test_an_axis_that_does_not_answer_is_refused_by_name():
+    t, u = _pulses()
+    with pytest.raises(F.FitRefused, match=r"^yaw: .*does not respond"):
+        F.fit_lag(t, u, 0.05 * _response(t, u, 0.01, 0.04), "yaw")
+    with pytest.raises(F.FitRefused, match="^roll: the command was not excited"):
+        F.fit_lag(t, np.zeros_like(u), _response(t, u, 0.01, 0.04), "roll")
+
+
+def test_drag_from_constant_velocity_legs():
+    rng = np.random.default_rng(3)
+    v = np.concatenate([np.full(200, 0.8), np.full(200, -0.8), np.zeros(200)])
+    a_meas = rng.normal(0, 0.01, len(v))
+    push = 0.37 * v + 0.02 + a_meas + rng.normal(0, 0.005, len(v))
+    d = F.fit_drag(v, push, a_meas, "x")
+    assert abs(d.per_s - 0.37) < 0.01 and abs(d.bias_m_s2 - 0.02) < 0.005
+    with pytest.raises(F.FitRefused, match="^drag y: no constant-velocity leg"):
+        F.fit_drag(np.zeros(200), push[:200], a_meas[:200], "y")
+
+
+def test_band_rms_splits_a_sum_of_sines():
+    t = np.arange(0.0, 100.0, 0.01)
+    x = 0.1 * np.sin(2 * math.pi * 0.05 * t) + 0.02 * np.sin(2 * math.pi * 3.0 * t)
+    low, mid, high = F.band_rms(t, x)
+    assert abs(low - 0.1 / math.sqrt(2)) < 0.01 and mid < 0.005 and abs(high - 0.02 / math.sqrt(2)) < 0.002
+
+
+def _profile() -> P.Profile:
+    ax = P.Axis(0.03, 0.04, 0.0, 1.0, 3.8, "MC_ROLLRATE_MAX", 0.99, 0.05, 500)
+    return P.Profile(P.Provenance(autopilot="PX4", version="1.15.4", date="2026-12-24T18:00:00Z",
+                                  quadlink="0", controller="pid", airborne_s=60.0, max_distance_m=0.9),
+                     P.Hover(0.25, 39.2, 0.03, 0.03, 0.99, 0.05, 700), ax, ax, ax,
+                     P.Drag(0.1, 0.1, 0.1, 0.0, 0.0, 0.0, 0.44, 0.9, 0.9, 0.9, 1950),
+                     P.Estimate(0.0, 0.01, 0.001, 0.05, 0.04, 0.02, 0.01, "truth", 6000),
+                     P.Loop(0.03, 0.04, 0.0, 0.0, 0.0, 0.25, False, 3.8))
+
+
+def test_profile_round_trip(tmp_path):
+    path = tmp_path / "p.toml"
+    P.write_profile(_profile(), path, header="test")
+    assert P.load_profile(path) == _profile()
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda s: s.replace("tau2_s = 0.0", "tau2_s = 0.0\nspeed = 1.0", 1), r"p\.toml:\d+: key 'roll\.speed': unknown key"),
+    (lambda s: s.replace("thrust = 0.25", "thrust = nan"), r"p\.toml:\d+: key 'hover\.thrust': must be finite"),
+    (lambda s: s.replace("delay_s = 0.03", "delay_s = -0.01", 1), r"key 'hover\.delay_s': .*negative.*run `quadlink identify` again"),
+    (lambda s: s.replace("[estimate]", "[estimat]"), r"unknown table \(did you mean 'estimate'\?\)"),
+    (lambda s: s.replace("samples = 700\n", ""), r"key 'hover\.samples' is missing"),
+])
+def test_bad_profiles_name_file_key_and_fix(tmp_path, edit, match):
+    path = tmp_path / "p.toml"
+    P.write_profile(_profile(), path)
+    path.write_text(edit(path.read_text()))
+    with pytest.raises(ConfigError, match=match):
+        P.load_profile(path)
+
+
+def test_a_profile_from_another_autopilot_stops_before_the_mission(tmp_path):
+    """mission_for raises ConfigError (exit 2) naming the profile's key when the heartbeat says
+    ArduPilot and the profile was identified on PX4."""
+    from types import SimpleNamespace
+    from pymavlink.dialects.v20 import common as mavlink2
+    from quadlink.companion.connection import mission_for
+    cfg = SimpleNamespace(profile_autopilot="PX4", profile_path=str(tmp_path / "p.toml"), setpoint="rates")
+    ident = SimpleNamespace(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, vehicle_type=mavlink2.MAV_TYPE_QUADROTOR,
+                            autopilot_name="ArduPilot", type_name="QUADROTOR", sysid=1, compid=1)
+    with pytest.raises(ConfigError, match=r"p\.toml: key 'provenance\.autopilot': identified on PX4, .* ArduPilot"):
+        mission_for(cfg, ident, "test", lambda *a: None)
+
+
+def test_fly_profile_flags_override_one_value(tmp_path):
+    from quadlink.cli.fly import add_parser, build_config
+    import argparse
+    path = tmp_path / "p.toml"
+    P.write_profile(_profile(), path)
+    sub = argparse.ArgumentParser().add_subparsers()
+    add_parser(sub)
+    parser = sub.choices["fly"]
+    cfg = build_config(parser.parse_args(["--profile", str(path), "--log", str(tmp_path / "l")]))
+    assert cfg.hover_thrust == 0.25 and cfg.predict.extra_s == 0.03 and cfg.predict.rate_tau_s == 0.04
+    assert cfg.profile_autopilot == "PX4" and cfg.rate_limit_rad_s == 3.8 and not cfg.model.rotor_limits
+    assert math.isclose(cfg.model.kfx_n_s_m, 0.1 * cfg.model.mass_kg)
+    cfg = build_config(parser.parse_args(["--profile", str(path), "--rate-loop-delay", "0.01", "--log", str(tmp_path / "l")]))
+    assert cfg.predict.extra_s == 0.01 and cfg.predict.rate_tau_s == 0.04
