@@ -15,6 +15,7 @@ from pathlib import Path
 
 from quadlink.base.gains import controller_names
 from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
+from quadlink.companion.missionconfig import TAKEOFF_ALT_M
 
 DEFAULT_STEADY_FROM_S = 10.0  # without a scenario: the paper's steady window, t >= 10 s
 # What only a profile sets (no flag of its own): the rest of its values are flags' defaults.
@@ -72,8 +73,8 @@ def add_parser(sub):
                    help="setpoint rate, 10-500 Hz (default 100; lockstep needs 1000/N)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds of trajectory in offboard (default: the scenario's, else 30)")
-    p.add_argument("--takeoff-alt", type=float, default=2.0, metavar="M",
-                   help="takeoff altitude above home (default 2.0 m)")
+    p.add_argument("--takeoff-alt", type=float, default=TAKEOFF_ALT_M, metavar="M",
+                   help=f"takeoff altitude above home (default {TAKEOFF_ALT_M:g} m)")
     p.add_argument("--hold", type=float, default=2.0, metavar="S",
                    help="seconds in hold after the trajectory, before landing (default 2)")
     p.add_argument("--log", default=None, metavar="DIR",

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from quadlink.companion.mission import EXIT_CONNECT_FAILED
+from quadlink.companion.missionconfig import TAKEOFF_ALT_M
 
 EXIT_REFUSED = 8  # flown and landed, but a fit was not trustworthy: nothing written
 
@@ -36,8 +37,8 @@ def add_parser(sub):
                    help="the hover law's gains (default identify: configs/gains/identify.toml, slow "
                         "enough for a rate loop of up to ~200 ms)")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="setpoint rate (default 100)")
-    p.add_argument("--takeoff-alt", type=float, default=2.0, metavar="M",
-                   help="take-off altitude above home (default 2.0 m)")
+    p.add_argument("--takeoff-alt", type=float, default=TAKEOFF_ALT_M, metavar="M",
+                   help=f"take-off altitude above home (default {TAKEOFF_ALT_M:g} m)")
     p.add_argument("--log", default=None, metavar="DIR", help="log directory (default ./quadlink-logs/identify-<time>)")
     p.add_argument("--signing-key", default=None, metavar="FILE", help="as `quadlink fly --signing-key`")
     p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S")

@@ -9,6 +9,7 @@ from pathlib import Path
 from controllers.params import ModelParams
 
 from quadlink.companion.hover import HoverLearnConfig
+from quadlink.companion.missionconfig import TAKEOFF_ALT_M
 from quadlink.companion.outcome import Outcome
 from quadlink.companion.predict import PredictConfig
 from quadlink.companion.setpoints import SETPOINT_LEVELS
@@ -33,7 +34,7 @@ class FlyConfig:
     rate_hz: float = 100.0
     duration_s: float = 30.0
     steady_from_s: float = 10.0
-    takeoff_alt_m: float = 1.0
+    takeoff_alt_m: float = TAKEOFF_ALT_M
     hold_s: float = 2.0
     log_dir: Path | None = None
     connect_timeout_s: float = 5.0

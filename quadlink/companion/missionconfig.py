@@ -5,6 +5,11 @@ import math
 from dataclasses import dataclass
 
 TELEMETRY_MAX_HZ = 250.0
+# The one take-off altitude default (`fly`, `identify`, FlyConfig, MissionConfig) [m above home]:
+# 2 m, what `quadlink fly` has always climbed to, clear of the ground effect (about a rotor
+# diameter, a few decimetres) with room below a hover that swings by decimetres while it is
+# learnt, and under PX4's own MIS_TAKEOFF_ALT default of 2.5 m.
+TAKEOFF_ALT_M = 2.0
 # Parameters only the bundled vehicle serves (or, for QL_LOCKSTEP, may serve one day): asked
 # for once, without retries, and their absence is not worth a warning.
 OPTIONAL_PARAMS = ("QL_LOCKSTEP", "QL_LOCKSTEP_HZ", "QL_MASS_KG", "QL_ROT_MAX", "QL_KP", "QL_CD",
@@ -13,7 +18,7 @@ OPTIONAL_PARAMS = ("QL_LOCKSTEP", "QL_LOCKSTEP_HZ", "QL_MASS_KG", "QL_ROT_MAX", 
 
 @dataclass(frozen=True)
 class MissionConfig:
-    takeoff_alt_m: float = 1.0
+    takeoff_alt_m: float = TAKEOFF_ALT_M
     duration_s: float = 30.0  # trajectory time flown in offboard
     hold_s: float = 2.0
     # In the hold, slower than this sideways the vehicle has braked: an autopilot whose hold
