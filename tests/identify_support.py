@@ -14,12 +14,13 @@ from imperfect_vehicle import imperfect_config
 from test_fly_support import fly_config, vehicle_process
 
 from quadlink.base.gains import build_controller
-from quadlink.companion.identify import identify_config, profile_fly_options, run_identify
+from quadlink.companion.identify import identify_config, law_for, profile_fly_options, run_identify
 from quadlink.companion.offboard import fly
 from quadlink.companion.predict import PredictConfig
 from quadlink.offline.scenarios import load_vehicle
 
 PAPER = load_vehicle()  # configs/vehicle.toml: what the companion is told by default
+WANDER_TAU_S = 10.0  # the wander's time constant: slow, as a GPS-aided EKF's
 D_TERM_S = 0.003  # sim.toml's roll/pitch rate D (MC_ROLLRATE_D), for the rate loop's own lag
 
 
@@ -43,7 +44,7 @@ class RandomVehicle:
         # the wander's time constant: slow, as a GPS-aided EKF's (and 0 m: none)
         return dict(rate_loop_delay_s=f"{self.delay_s:.3f}", motor_tau_s=f"{self.motor_tau_s:.3f}",
                     wander_m=f"{self.wander_m:.3f}", wander_z_m=f"{0.5 * self.wander_m:.3f}",
-                    wander_tau_s="10.0", wander_seed=str(self.seed))
+                    wander_tau_s=str(WANDER_TAU_S), wander_seed=str(self.seed))
 
     # the truth, from the vehicle's own parameters
     @property
@@ -52,6 +53,18 @@ class RandomVehicle:
 
     def drag_per_s(self, axis: str) -> float:
         return getattr(PAPER, f"kf{axis}_n_s_m") * self.drag_x / self.mass_kg
+
+    def drag_resolution_per_s(self, plan, axis: str) -> float:
+        """The drag a fit from this flight's legs can resolve against this estimate's wander:
+        the wander is a critically damped second-order Gauss-Markov offset (sigma, tau), whose
+        velocity (in the estimate) is driven by white acceleration of intensity
+        q = 4 sigma^2 / tau^3; averaged over the legs' T seconds at speed v it leaves
+        sqrt(q / T) / v of drag. Three of those, and 0.002 1/s for the rest."""
+        sigma = self.wander_m if axis != "z" else 0.5 * self.wander_m
+        T = sum(w.t1_s - w.t0_s for w in plan.windows if w.what == f"leg_{axis}")
+        v = plan.cfg.leg_speed_m_s if axis != "z" else plan.cfg.leg_z_speed_m_s
+        q = 4.0 * sigma ** 2 / WANDER_TAU_S ** 3
+        return 0.002 + 3.0 * math.sqrt(q / T) / v
 
     @property
     def rate_loop_own_tau_s(self) -> float:
@@ -81,33 +94,36 @@ def identify_on(tmp_path: Path, v: RandomVehicle):
     return res, plan
 
 
-def fly_helix(tmp_path: Path, v: RandomVehicle, name: str, controller: str = "pid",
-              duration_s: float = 20.0, gains: str | None = "identify", **options):
-    """A law on the nominal helix on vehicle `v`, with these FlyConfig options. The default is
-    the slow pid of identification: absmc-ext at its default (or px4-sih) gains flips on a
-    vehicle with 60 ms of delay and 30 ms of motor lag in lockstep (where no latency
-    compensation runs), told the truth or not."""
+def fly_helix(tmp_path: Path, v: RandomVehicle, name: str, controller: str = "absmc-ext",
+              duration_s: float = 20.0, gains: str | None = None, **options):
+    """A law on the nominal helix on vehicle `v`, with these FlyConfig options (a ready law in
+    `controller_obj`, else `controller` with `gains`)."""
     cfg_file = imperfect_config(tmp_path, v.vehicle, **v.imperfections)
     with vehicle_process(None, lockstep=True, config=cfg_file) as (_, port):
         base = fly_config(port, tmp_path / name, controller=controller, duration_s=duration_s)
         model = options.pop("model", base.model)
-        fc = replace(base, model=model, controller_obj=build_controller(controller, model, path=gains), **options)
+        law = options.pop("controller_obj", None) or build_controller(controller, model, path=gains)
+        fc = replace(base, model=model, controller_obj=law, **options)
         return fly(fc)
 
 
-def told_the_truth(v: RandomVehicle, model) -> dict:
+def told_the_truth(v: RandomVehicle, model, law_gains=None, controller: str = "absmc-ext") -> dict:
     """The FlyConfig options of a flight told the true vehicle: its drag, its hover thrust
-    and its rate loop (delay + the loop's own lag and the motors')."""
+    and its rate loop (delay + the loop's own lag and the motors'); `law_gains`: the law's
+    gains (the profile's, so that the two flights differ only in what they are told)."""
     m = replace(model, kfx_n_s_m=v.drag_per_s("x") * model.mass_kg, kfy_n_s_m=v.drag_per_s("y") * model.mass_kg,
                 kfz_n_s_m=v.drag_per_s("z") * model.mass_kg)
     pc = replace(PredictConfig(), extra_s=v.delay_s, rate_tau_s=v.rate_loop_own_tau_s + v.motor_tau_s)
-    return dict(model=m, predict=pc, hover_thrust=v.hover_thrust)
+    out = dict(model=m, predict=pc, hover_thrust=v.hover_thrust)
+    if law_gains is not None:
+        out["controller_obj"] = controllers.REGISTRY[controller][0](m, law_gains)
+    return out
 
 
-def with_profile(profile, model) -> dict:
+def with_profile(profile, model, controller: str = "absmc-ext") -> dict:
     opts = profile_fly_options(profile, model)
     opts.pop("profile_path")
-    return opts
+    return dict(opts, controller_obj=law_for(profile, controller, opts["model"]))
 
 
 def truth_track(tlog: Path) -> tuple[float, float]:

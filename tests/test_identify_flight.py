@@ -19,7 +19,6 @@ from quadlink.offline.scenarios import load_scenario
 
 TOL = 0.15
 TOL_S = 0.005
-DRAG_FLOOR_PER_S = 0.002  # the resolution of 0.8 m legs: the paper's own drag is 0.0011 1/s
 RMS_RATIO = 1.25
 
 
@@ -45,7 +44,8 @@ def check_identified(tmp_path, seed: int):
         assert a.delay_s >= v.delay_s - TOL_S, (axis, a.delay_s, v.delay_s)
     for ax in "xyz":
         got, want = f["drag"][ax].per_s, v.drag_per_s(ax)
-        assert abs(got - want) <= max(DRAG_FLOOR_PER_S, TOL * want), (ax, got, want)
+        floor = v.drag_resolution_per_s(plan, ax)
+        assert abs(got - want) <= max(floor, TOL * want), (ax, got, want, floor)
     airborne, furthest = truth_track(tmp_path / "identify" / "flight.tlog")
     assert airborne <= 90.0 and furthest <= 3.0, (airborne, furthest)
     return v, res
@@ -54,7 +54,7 @@ def check_identified(tmp_path, seed: int):
 def compare_flights(tmp_path, v, res):
     model = load_scenario("nominal").model
     mine = fly_helix(tmp_path, v, "profile", **with_profile(res.profile, model))
-    true = fly_helix(tmp_path, v, "truth", **told_the_truth(v, model))
+    true = fly_helix(tmp_path, v, "truth", **told_the_truth(v, model, res.profile.law_gains("absmc-ext")))
     assert mine.exit_code == 0 and true.exit_code == 0, (mine.reason, true.reason)
     a, b = mine.metrics["truth_steady_rms_m"], true.metrics["truth_steady_rms_m"]
     print(f"truth steady RMS: profile {1e3 * a:.2f} mm, told the truth {1e3 * b:.2f} mm ({a / b:.2f} x)")

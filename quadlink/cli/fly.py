@@ -237,6 +237,10 @@ def build_config(args, *, notice=None, status=None):
     if not (math.isfinite(vfp) and 0.0 <= vfp <= 60.0):
         raise ConfigError(f"--velocity-from-position: {vfp!r} is not a time constant in [0, 60] s "
                           f"(0 turns it off)")
+    law = None  # the profile's gains for the law, unless --gains names others
+    if prof is not None and not args.gains:
+        from quadlink.companion.identify import law_for
+        law = law_for(prof, args.controller, model, args.switch)
     # never predict beyond the dead time told plus the link's own (at most the default again)
     pc = replace(pc, max_horizon_s=pc.max_horizon_s + pc.extra_s)
     try:
@@ -253,7 +257,8 @@ def build_config(args, *, notice=None, status=None):
                          max_error_m=args.max_error, predict=pc,
                          hover_learn=HoverLearnConfig(enabled=args.learn_hover),
                          velocity_from_position_s=vfp, track_integral_per_s=ki,
-                         truth=args.truth, **({} if prof is None else
+                         truth=args.truth, controller_obj=law,
+                         **({} if prof is None else
                                                 {k: v for k, v in popts.items() if k in PROFILE_ONLY}))
     except ValueError as e:
         raise ConfigError(str(e)) from None

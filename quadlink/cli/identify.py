@@ -13,7 +13,6 @@ from pathlib import Path
 from quadlink.companion.mission import EXIT_CONNECT_FAILED
 from quadlink.companion.missionconfig import TAKEOFF_ALT_M
 
-EXIT_REFUSED = 8  # flown and landed, but a fit was not trustworthy: nothing written
 
 
 def add_parser(sub):
@@ -24,7 +23,7 @@ def add_parser(sub):
                     "disarm; about a minute in offboard, within 2.5 m of the start), fit the "
                     "vehicle's hover thrust, rate loop, drag and estimate, and write them with the "
                     "loop options that follow as a profile. A fit that is not trustworthy is refused "
-                    "with its reason and nothing is written (exit 8). Ctrl-C hands the vehicle to hold "
+                    "with its reason and nothing is written (exit 9). Ctrl-C hands the vehicle to hold "
                     "and lands it.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--connect", default="udpin:0.0.0.0:14540", metavar="URL",

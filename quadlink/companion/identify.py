@@ -23,7 +23,11 @@ from quadlink.companion.offboard import Flight
 from quadlink.companion.outcome import Outcome
 from quadlink.ident import fits as F
 from quadlink.ident import profile as P
+from quadlink.ident.gains import scaled_gains
 
+# Flown, landed and disarmed, but a fit was not trustworthy: no profile written (fly's 0-8
+# and 130 mean what they mean there).
+EXIT_REFUSED = 9
 FENCE_M = 2.5  # from the start: the plan goes 0.8 m out, the law's error adds the rest
 TRACK_FENCE_M = 1.0  # from the reference
 
@@ -40,7 +44,7 @@ class IdentResult:
     def exit_code(self) -> int:
         if self.flight.outcome is not Outcome.COMPLETED:
             return self.flight.exit_code
-        return 0 if self.profile is not None else 8
+        return 0 if self.profile is not None else EXIT_REFUSED
 
 
 def identify_config(base: FlyConfig, law, excite: ExciteConfig = ExciteConfig()) -> tuple[FlyConfig, IdentPlan, Guard]:
@@ -194,7 +198,13 @@ def make_profile(fits, limits, ms, res, cfg, plan, guard) -> P.Profile:
                     d["y"].quality.r2, d["z"].quality.r2, sum(d[a].quality.samples for a in "xyz")),
         estimate=P.Estimate(est.velocity_lag_s, est.velocity_rms_m_s, est.velocity_slow_m_s, est.wander_rms_m,
                             *est.wander_bands_m, est.source, est.samples),
-        loop=loop_choices(fits, bundled, limits))
+        loop=loop_choices(fits, bundled, limits),
+        gains={law: {k: tuple(v) for k, v in t.items()} for law, t in scaled_gains(rate_mean_delay_s(fits)).items()})
+
+
+def rate_mean_delay_s(fits: dict) -> float:
+    """Roll and pitch's mean delay (dead time + lags): what the gains are scaled by."""
+    return 0.5 * sum(fits[a].delay_s + fits[a].lag_s for a in ("roll", "pitch"))
 
 
 def profile_fly_options(prof: P.Profile, model, setpoint: str = "rates", path=None) -> dict:
@@ -216,3 +226,10 @@ def profile_fly_options(prof: P.Profile, model, setpoint: str = "rates", path=No
                 rate_limit_rad_s=lp.rate_limit_rad_s if lp.rate_limit_rad_s > 0 else None,
                 profile_autopilot=prof.provenance.autopilot,
                 profile_path=None if path is None else str(path))
+
+
+def law_for(prof: P.Profile, name: str, model, switch: str | None = None):
+    """Controller `name` with the profile's gains for it (`fly --profile` without --gains)."""
+    import controllers
+    cls, _ = controllers.REGISTRY[name]
+    return cls(model, prof.law_gains(name, switch))

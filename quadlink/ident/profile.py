@@ -152,6 +152,16 @@ class Profile:
     drag: Drag
     estimate: Estimate
     loop: Loop
+    # [gains.LAW]: the gains of each law that differ from configs/controllers.toml for this
+    # vehicle's rate loop (quadlink.ident.gains), as a gains file holds them; may be empty
+    gains: dict = dataclasses.field(default_factory=dict)
+
+    def law_gains(self, law: str, switch: str | None = None):
+        """The law's gains for this vehicle: configs/controllers.toml's with this profile's
+        [gains.LAW] on top (the shipped ones when it has none)."""
+        from quadlink.base.gains import load_gains
+        base = load_gains(law, switch=switch)
+        return dataclasses.replace(base, **self.gains.get(law, {}))
 
 
 def load_profile(path: Path | str) -> Profile:
@@ -159,7 +169,7 @@ def load_profile(path: Path | str) -> Profile:
     path = Path(path)
     raw = load_toml(path)
     for key in raw:
-        if key not in TABLES:
+        if key not in TABLES and key != "gains":
             raise ConfigError(f"{where(path, key)}: unknown table{suggest(key, TABLES)}")
     parts = {}
     for name, cls in TABLES.items():
@@ -172,7 +182,18 @@ def load_profile(path: Path | str) -> Profile:
         if missing:
             raise ConfigError(f"{where(path, name)}: key '{name}.{missing[0]}' is missing: run "
                               f"`quadlink identify` again or add it")
-    return Profile(**parts)
+    gains = raw.get("gains", {})
+    if not isinstance(gains, dict):
+        raise ConfigError(f"{where(path, 'gains')}: must be a table of [gains.LAW] tables")
+    import controllers
+    from quadlink.base.gains import load_gains
+    checked = {}
+    for law, table in gains.items():
+        if law not in controllers.REGISTRY:
+            raise ConfigError(f"{where(path, f'gains.{law}')}: unknown controller{suggest(law, controllers.REGISTRY)}")
+        build_dataclass(type(load_gains(law)), table, path, f"gains.{law}", base=load_gains(law))
+        checked[law] = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
+    return Profile(**parts, gains=checked)
 
 
 def _value(v) -> str:
@@ -184,6 +205,8 @@ def _value(v) -> str:
         if not math.isfinite(v):
             raise ValueError(f"a profile value is not finite ({v!r})")
         return repr(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
     return '"' + str(v).replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
@@ -193,6 +216,8 @@ def dump_profile(p: Profile, header: str = "") -> str:
         rec = getattr(p, name)
         lines += ["", f"[{name}]"]
         lines += [f"{f.name} = {_value(getattr(rec, f.name))}" for f in dataclasses.fields(rec)]
+    for law, table in p.gains.items():
+        lines += ["", f"[gains.{law}]"] + [f"{k} = {_value(v)}" for k, v in table.items()]
     return "\n".join(lines).lstrip("\n") + "\n"
 
 
