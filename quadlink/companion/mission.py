@@ -44,8 +44,6 @@ __all__ = ["ARDUPILOT", "AIRBORNE_ABORT", "EXIT_CODES", "EXIT_CONNECT_FAILED", "
            "param_request", "param_set", "profile_for", "result_name"]
 
 _TELEMETRY_ONLY = frozenset({"ATTITUDE", "LOCAL_POSITION_NED"})
-# A heartbeat this soon after the accepted switch to offboard may have been composed before it.
-STALE_HEARTBEAT_S = 0.25
 
 
 class Mission:
@@ -413,7 +411,7 @@ class Mission:
             if fresh and self._offboard_now():
                 self._offboard_seen = True
             stale_first = (not self._offboard_seen and self.tel.heartbeat_count == self._phase_hb_count + 1
-                           and t.heartbeat_t - self.phase_t < STALE_HEARTBEAT_S)
+                           and t.heartbeat_t - self.phase_t < self.profile.stale_heartbeat_s)
             if fresh and stale_first and not self._offboard_now() and not self._stale_noted:
                 self._stale_noted = True
                 self._emit(Notice(f"a heartbeat {1e3 * (t.heartbeat_t - self.phase_t):.0f} ms after the "

@@ -12,10 +12,52 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from quadlink.companion.messages import command_long, reposition
+
+
+class AutopilotProfile(Protocol):
+    """What the mission, the loop set-up and identification may ask of an autopilot's profile
+    (as `Personality` is on the vehicle's side): one home for every quirk. PX4Profile and
+    ArduPilotProfile implement it; tests/test_autopilot_profile.py checks that both have every
+    member."""
+
+    name: str
+    hover_thrust_param: str          # the hover thrust parameter (normalised)
+    offboard_loss_param: str         # the offboard-loss timeout parameter [s]
+    takeoff_alt_param: str | None    # written before arming when NAV_TAKEOFF does not carry it
+    thrust_semantics: str
+    config_params: tuple             # read in preflight besides the two above
+    rate_limit_params: tuple         # the rate loop's limits, roll, pitch, yaw [deg/s]
+    attitude_gain_params: tuple
+    attitude_gain_default: float
+    attitude_rates: str              # "lead" or "body": what an attitude setpoint's rates do
+    offboard_needs_stream: bool
+    torque_setpoints: bool
+    hold_by_position_target: bool
+    hold_reposition: bool
+    # A heartbeat this soon after the accepted switch to offboard may have been composed
+    # before it: it does not end the flight, the next one decides [s].
+    stale_heartbeat_s: float
+
+    def mode_name(self, hb) -> str: ...
+    def is_offboard(self, hb) -> bool: ...
+    def is_hold(self, hb) -> bool: ...
+    def is_takeoff(self, hb) -> bool: ...
+    def set_offboard(self, target): ...
+    def set_hold(self, target): ...
+    def arm(self, target, arm: bool): ...
+    def takeoff(self, target, alt_m: float): ...
+    def land(self, target): ...
+    def setpoint_refusal(self, level: str, version) -> str | None: ...
+    def arm_mode(self, target): ...
+    def is_arm_mode(self, hb) -> bool: ...
+    def thrust_fix(self, params: dict): ...
+    def thrust_angle_boost(self, params: dict) -> bool: ...
+    def clock_setpoint(self, target): ...
 
 
 @dataclass(frozen=True)
@@ -113,6 +155,9 @@ class PX4Profile:
     # (0.6-0.8 m in SITL). Once braked, MAV_CMD_DO_REPOSITION moves Hold's target to where the
     # vehicle is (navigator: a reposition in Hold with a latitude/longitude loiters there).
     hold_reposition: bool = True
+    # PX4 can put a heartbeat on the wire just after its accepted OFFBOARD ack that still names
+    # the old mode (measured: LOITER 8 ms after the ack)
+    stale_heartbeat_s: float = 0.25
     TORQUE_REMOVED_IN = (1, 14)  # PX4 v1.14 removed SET_ACTUATOR_CONTROL_TARGET
 
     def setpoint_refusal(self, level: str, version) -> str | None:
@@ -194,6 +239,8 @@ class ArduPilotProfile:
     # vehicle is; BRAKE (pilot input ignored) is the hold asked for when the link is in doubt.
     hold_by_position_target: bool = True
     hold_reposition: bool = False  # the position target is where the vehicle is
+    # Not measured on ArduCopter: the same grace as PX4's, as before it had a home of its own
+    stale_heartbeat_s: float = 0.25
 
     MODE_NAMES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
                   6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
@@ -280,7 +327,7 @@ class ArduPilotProfile:
 ARDUPILOT = ArduPilotProfile()
 
 
-def profile_for(autopilot: int, vehicle_type: int | None = None):
+def profile_for(autopilot: int, vehicle_type: int | None = None) -> AutopilotProfile:
     """The profile for a heartbeat's MAV_AUTOPILOT value (and MAV_TYPE: ArduPilot flies
     copters only here). The bundled vehicle says PX4 or ArduPilot as it was started."""
     if autopilot == mavlink2.MAV_AUTOPILOT_PX4:
