@@ -128,3 +128,14 @@ def test_fly_profile_flags_override_one_value(tmp_path):
     assert math.isclose(cfg.model.kfx_n_s_m, 0.1 * cfg.model.mass_kg)
     cfg = build_config(parser.parse_args(["--profile", str(path), "--rate-loop-delay", "0.01", "--log", str(tmp_path / "l")]))
     assert cfg.predict.extra_s == 0.01 and cfg.predict.rate_tau_s == 0.04
+
+
+def test_identify_cli_bad_input_exits_2_before_connecting(tmp_path, capsys):
+    from quadlink.cli.main import main
+    assert main(["identify", "--out", str(tmp_path / "p.txt")]) == 2
+    assert "a profile is a .toml file" in capsys.readouterr().err
+    assert main(["identify", "--out", str(tmp_path / "p.toml"), "--connect", "bogus:1"]) == 2
+    assert main(["identify", "--out", str(tmp_path / "p.toml"), "--controller", "nope",
+                 "--log", str(tmp_path / "l")]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert not (tmp_path / "p.toml").exists() and not (tmp_path / "l").exists()
