@@ -59,12 +59,14 @@ class RandomVehicle:
         the wander is a critically damped second-order Gauss-Markov offset (sigma, tau), whose
         velocity (in the estimate) is driven by white acceleration of intensity
         q = 4 sigma^2 / tau^3; averaged over the legs' T seconds at speed v it leaves
-        sqrt(q / T) / v of drag. Three of those, and 0.002 1/s for the rest."""
+        sqrt(q / T) / v of drag (one standard error). Four of those (the wander's realisation
+        depends on when the lockstep flight began, which the wall clock decides: at three, one
+        check in a few hundred would fail by chance), and 0.002 1/s for the rest."""
         sigma = self.wander_m if axis != "z" else 0.5 * self.wander_m
         T = sum(w.t1_s - w.t0_s for w in plan.windows if w.what == f"leg_{axis}")
         v = plan.cfg.leg_speed_m_s if axis != "z" else plan.cfg.leg_z_speed_m_s
         q = 4.0 * sigma ** 2 / WANDER_TAU_S ** 3
-        return 0.002 + 3.0 * math.sqrt(q / T) / v
+        return 0.002 + 4.0 * math.sqrt(q / T) / v
 
     @property
     def rate_loop_own_tau_s(self) -> float:
