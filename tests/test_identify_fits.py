@@ -73,7 +73,7 @@ def test_band_rms_splits_a_sum_of_sines():
 def _profile() -> P.Profile:
     ax = P.Axis(0.03, 0.04, 0.0, 1.0, 3.8, "MC_ROLLRATE_MAX", 0.99, 0.05, 500)
     return P.Profile(P.Provenance(autopilot="PX4", version="1.15.4", date="2026-12-24T18:00:00Z",
-                                  quadlink="0", controller="pid", airborne_s=60.0, max_distance_m=0.9),
+                                  quadlink="0", controller="pid", offboard_s=60.0, max_distance_m=0.9),
                      P.Hover(0.25, 39.2, 0.03, 0.03, 0.99, 0.05, 700), ax, ax, ax,
                      P.Drag(0.1, 0.1, 0.1, 0.0, 0.0, 0.0, 0.44, 0.9, 0.9, 0.9, 1950),
                      P.Estimate(0.0, 0.01, 0.001, 0.05, 0.04, 0.02, 0.01, "truth", 6000),

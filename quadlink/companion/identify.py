@@ -188,7 +188,7 @@ def make_profile(fits, limits, ms, res, cfg, plan, guard) -> P.Profile:
     return P.Profile(
         provenance=P.Provenance(autopilot=ms.profile.name, version=ap.get("version") or "", bundled=bundled,
                                 date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), quadlink=__version__,
-                                controller=getattr(cfg, "controller", ""), airborne_s=round(plan.duration_s, 2),
+                                controller=getattr(cfg, "controller", ""), offboard_s=round(plan.duration_s, 2),
                                 max_distance_m=round(guard.max_distance_m, 3)),
         hover=P.Hover(th.hover_thrust, th.accel_gain_m_s2, th.lag.delay_s, th.lag.lag_s, th.lag.quality.r2,
                       th.lag.quality.nrmse, th.lag.quality.samples),

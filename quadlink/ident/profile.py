@@ -35,7 +35,7 @@ class Provenance:
     date: str = ""             # UTC, ISO 8601
     quadlink: str = ""         # the quadlink version that identified it
     controller: str = ""       # the law that held the hover during identification
-    airborne_s: float = 0.0    # offboard time of the mission [s]
+    offboard_s: float = 0.0    # time in offboard (the excitation and the legs) [s]
     max_distance_m: float = 0.0  # furthest from the start the estimate went [m]
 
     def __post_init__(self):
@@ -45,7 +45,7 @@ class Provenance:
         if self.autopilot not in AUTOPILOTS:
             raise ValueError(f"autopilot {self.autopilot!r} is not one the companion flies: "
                              f"{' or '.join(map(repr, AUTOPILOTS))}")
-        _non_negative(self, ("airborne_s", "max_distance_m"), "a duration or distance")
+        _non_negative(self, ("offboard_s", "max_distance_m"), "a duration or distance")
 
 
 @dataclass(frozen=True)
