@@ -2,7 +2,6 @@
 the profile's loader (quadlink.ident.profile): every bad input stops naming file, key and fix."""
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np

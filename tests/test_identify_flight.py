@@ -6,7 +6,6 @@ that does not answer on one axis is refused naming it. Two vehicles in the defau
 issue's twenty under QUADLINK_SOAK=1."""
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest

@@ -33,10 +33,11 @@ QL_SP_RATE_MAX (counted: rate_saturations).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from controllers.params import ModelParams
 from controllers.types import Command
 
 from quadlink.base import frames
@@ -248,9 +249,11 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
             f"using {ms.cfg.hover_thrust:.4f} from config", "warn")
         hover = type(hover)(ms.cfg.hover_thrust, "config")
     if cfg.profile_autopilot is None and not cfg.read_rate_limits and ms.param("QL_MASS_KG") is None:
-        say(f"no vehicle profile: flying the paper's vehicle model (0.486 kg, its drag and an "
-            f"ideal rate loop) on this {pr.name}; `quadlink identify --connect URL --out FILE.toml` "
-            f"learns this vehicle in one short flight, then `quadlink fly --profile FILE.toml`", "warn")
+        told = ("the paper's vehicle model" if replace(m, rotor_limits=True) == ModelParams()
+                else "the vehicle model given")
+        say(f"no vehicle profile: flying {told} ({m.mass_kg:g} kg, its drag, an ideal rate loop) "
+            f"on this {pr.name}; `quadlink identify --connect URL --out FILE.toml` learns this "
+            f"vehicle in one short flight, then `quadlink fly --profile FILE.toml`", "warn")
     if cfg.hover_thrust is not None:  # identified (fly --profile): believed over the parameter
         hover = type(hover)(cfg.hover_thrust, "profile")
     thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover.value, hover.value)
