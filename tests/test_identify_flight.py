@@ -26,16 +26,23 @@ def check_identified(tmp_path, seed: int):
     res, plan = identify_on(tmp_path, v)
     assert res.profile is not None, res.refused
     f = res.fits
-    print(f"\n{v}")
-    th = f["thrust"]
-    assert abs(th.hover_thrust - v.hover_thrust) <= TOL * v.hover_thrust, (th.hover_thrust, v.hover_thrust)
-    # the thrust path: the configured delay and the motors' lag, as one mean delay
-    got, want = th.lag.delay_s + th.lag.lag_s, v.delay_s + v.motor_tau_s
-    assert abs(got - want) <= max(TOL_S, TOL * want), (got, want)
+    th, r = f["thrust"], f["roll"]
     # the rate path: the loop's own lag is not one configured number (PID, inertia and the
     # motors together), so its mean delay is held between the delay plus the loop's own lag
     # and that plus the motors' whole lag
     lo = v.delay_s + v.rate_loop_own_tau_s
+    airborne, furthest = truth_track(tmp_path / "identify" / "flight.tlog")
+    print(f"\nTABLE seed {seed} | mass {v.mass_kg:.3f} kg | drag {v.drag_x:g}x | delay {1e3 * v.delay_s:.0f} ms | "
+          f"motor {1e3 * v.motor_tau_s:.0f} ms | wander {v.wander_m:.3f} m | hover {th.hover_thrust:.4f}/{v.hover_thrust:.4f} | "
+          f"thrust d+lag {1e3 * (th.lag.delay_s + th.lag.lag_s):.1f}/{1e3 * (v.delay_s + v.motor_tau_s):.1f} ms | "
+          f"roll d {1e3 * r.delay_s:.0f} lag {1e3 * r.lag_s:.1f} (order {r.order}) sum in "
+          f"[{1e3 * lo:.0f}, {1e3 * (lo + v.motor_tau_s):.0f}] ms | drag x/y/z "
+          + " ".join(f"{f['drag'][a].per_s:.4g}/{v.drag_per_s(a):.4g}" for a in "xyz")
+          + f" | airborne {airborne:.1f} s | furthest {furthest:.2f} m")
+    assert abs(th.hover_thrust - v.hover_thrust) <= TOL * v.hover_thrust, (th.hover_thrust, v.hover_thrust)
+    # the thrust path: the configured delay and the motors' lag, as one mean delay
+    got, want = th.lag.delay_s + th.lag.lag_s, v.delay_s + v.motor_tau_s
+    assert abs(got - want) <= max(TOL_S, TOL * want), (got, want)
     for axis in ("roll", "pitch"):
         a = f[axis]
         mean = a.delay_s + a.lag_s
@@ -45,7 +52,6 @@ def check_identified(tmp_path, seed: int):
         got, want = f["drag"][ax].per_s, v.drag_per_s(ax)
         floor = v.drag_resolution_per_s(plan, ax)
         assert abs(got - want) <= max(floor, TOL * want), (ax, got, want, floor)
-    airborne, furthest = truth_track(tmp_path / "identify" / "flight.tlog")
     assert airborne <= 90.0 and furthest <= 3.0, (airborne, furthest)
     return v, res
 
