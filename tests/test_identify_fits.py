@@ -138,3 +138,14 @@ def test_identify_cli_bad_input_exits_2_before_connecting(tmp_path, capsys):
                  "--log", str(tmp_path / "l")]) == 2
     assert "nope" in capsys.readouterr().err
     assert not (tmp_path / "p.toml").exists() and not (tmp_path / "l").exists()
+
+
+def test_the_shipped_profile_loads_by_name():
+    """configs/profiles/bundled-px4.toml, written by `quadlink identify` against the bundled
+    ideal vehicle (PX4): its hover thrust and roll lag are that vehicle's (m g / F_max = 0.2496;
+    the roll loop's own (J + D S) / (P S) = 41.5 ms)."""
+    p = P.load_profile("bundled-px4")
+    assert p.provenance.autopilot == "PX4" and p.provenance.bundled
+    assert abs(p.hover.thrust - 0.2496) < 0.002 and abs(p.roll.tau_s - 0.0415) < 0.003 and p.roll.delay_s <= 0.002
+    with pytest.raises(ConfigError, match="unknown profile 'bundled-px5'"):
+        P.load_profile("bundled-px5")

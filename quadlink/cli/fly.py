@@ -102,11 +102,12 @@ def add_parser(sub):
                         "configs/vehicle.toml whose [vehicle] keys replace those defaults (e.g. only "
                         "the drag: kfx_n_s_m = rho * mass_kg from an absmc-ext flight's rho estimates; "
                         "docs/autopilots.md)")
-    p.add_argument("--profile", default=None, metavar="FILE",
+    p.add_argument("--profile", default=None, metavar="NAME|FILE",
                    help="fly with everything a vehicle profile from `quadlink identify` holds: the "
                         "hover thrust, the drag the laws are told, the rate loop's delay and lag for "
                         "the latency compensation, the estimate's options and the rate limit; a flag "
-                        "given as well overrides its one value (docs/autopilots.md, \"Identify\")")
+                        "given as well overrides its one value; NAME: configs/profiles/NAME.toml "
+                        "(docs/autopilots.md, \"Identify\")")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly in real time even if the vehicle offers lockstep")
     p.add_argument("--rate-loop-delay", type=float, default=None, metavar="S",

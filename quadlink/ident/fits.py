@@ -327,7 +327,7 @@ def fit_estimate(t_s, pos, vel, truth=None) -> EstimateFit:
     for lag in lags:
         vs = np.column_stack([np.interp(t_s - lag, t_s, dp[:, i]) for i in range(3)])
         errs.append(float(np.mean((vel[20:-20] - vs[20:-20]) ** 2)))
-    lag = float(lags[int(np.argmin(errs))])
+    lag = round(float(lags[int(np.argmin(errs))]), 4)  # (the grid's own rounding off)
     vs = np.column_stack([np.interp(t_s - lag, t_s, dp[:, i]) for i in range(3)])
     dv = (vel - vs)[20:-20]
     slow = np.column_stack([_low_pass(t_s[20:-20], dv[:, i], 1.0) for i in range(3)])

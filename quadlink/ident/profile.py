@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from quadlink.base.config import ConfigError, build_dataclass, load_toml, suggest, where
+from quadlink.base.config import CONFIG_DIR, ConfigError, build_dataclass, load_toml, named_or_path, suggest, where
 
 FORMAT = 1
 AUTOPILOTS = ("PX4", "ArduPilot")  # quadlink.companion.profiles' names
@@ -164,9 +164,13 @@ class Profile:
         return dataclasses.replace(base, **self.gains.get(law, {}))
 
 
+PROFILE_DIR = CONFIG_DIR / "profiles"  # shipped profiles (--profile NAME), written by `identify`
+
+
 def load_profile(path: Path | str) -> Profile:
-    """The profile in `path`, validated whole; ConfigError naming file, key and fix."""
-    path = Path(path)
+    """The profile in `path` (or NAME for configs/profiles/NAME.toml), validated whole;
+    ConfigError naming file, key and fix."""
+    path = named_or_path(path, PROFILE_DIR, "profile")
     raw = load_toml(path)
     for key in raw:
         if key not in TABLES and key != "gains":
