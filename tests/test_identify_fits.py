@@ -149,3 +149,18 @@ def test_the_shipped_profile_loads_by_name():
     assert abs(p.hover.thrust - 0.2496) < 0.002 and abs(p.roll.tau_s - 0.0415) < 0.003 and p.roll.delay_s <= 0.002
     with pytest.raises(ConfigError, match="unknown profile 'bundled-px5'"):
         P.load_profile("bundled-px5")
+
+
+def test_guard_fences_the_start_and_refuses_an_estimate_jump():
+    from quadlink.companion.excite import Guard, IdentPlan
+    g = Guard(2.5)
+    assert g((0.0, 0.0, 2.0), 0.0) is None and g((1.0, 1.0, 2.0), 0.5) is None
+    assert "geofence" in g((2.0, 1.6, 2.0), 1.0) and g.max_distance_m > 2.5
+    j = Guard(2.5)
+    assert j((0.0, 0.0, 2.0), 0.0) is None
+    assert "jumped 0.40 m" in j((0.4, 0.0, 2.0), 0.01)  # 0.4 m in 10 ms: 0.3 m + 5 m/s x 0.01 s allowed
+    # the plan stays inside the fence, and every pulse pair is zero-mean
+    plan = IdentPlan()
+    assert plan.max_offset_m() + 1.0 < 2.5 and plan.duration_s < 90.0
+    for what, seq in plan.pulses.items():
+        assert seq and abs(sum((b - a) * v for a, b, v in seq)) < 1e-9, what
