@@ -21,6 +21,7 @@ from quadlink.companion.excite import AXES, ExciteConfig, Exciter, Guard, IdentP
 from quadlink.companion.flyconfig import FlightResult, FlyConfig
 from quadlink.companion.offboard import Flight
 from quadlink.companion.outcome import Outcome
+from quadlink.companion.setpoints import bundled_vehicle
 from quadlink.ident import fits as F
 from quadlink.ident import profile as P
 from quadlink.ident.gains import scaled_gains
@@ -175,7 +176,7 @@ def loop_choices(fits: dict, bundled: bool, limits: dict) -> P.Loop:
 
 
 def make_profile(fits, limits, ms, res, cfg, plan, guard) -> P.Profile:
-    bundled = ms.param("QL_MASS_KG") is not None
+    bundled = bundled_vehicle(ms)
     ap = res.autopilot or {}
 
     def axis(name):

@@ -236,6 +236,11 @@ class LoopSetup:
     stale_s: float  # telemetry older than this: repeat the last safe setpoint
 
 
+def bundled_vehicle(mission) -> bool:
+    """The bundled vehicle serves QL_* parameters; PX4 and ArduPilot serve none."""
+    return any(mission.param(n) is not None for n in ("QL_MASS_KG", "QL_SP_RATE_MAX", "QL_LOCKSTEP_HZ"))
+
+
 def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
     """Once the parameters are in: thrust and torque scales, the loss timeout, the rate limit.
     `cfg` is the flight's FlyConfig, `say(text, level)` its notices."""
@@ -248,7 +253,7 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"{pr.hover_thrust_param} = {hover.value:g} is not a plausible hover thrust: "
             f"using {ms.cfg.hover_thrust:.4f} from config", "warn")
         hover = type(hover)(ms.cfg.hover_thrust, "config")
-    if cfg.profile_autopilot is None and not cfg.read_rate_limits and ms.param("QL_MASS_KG") is None:
+    if cfg.profile_autopilot is None and not cfg.read_rate_limits and not bundled_vehicle(ms):
         told = ("the paper's vehicle model" if replace(m, rotor_limits=True) == ModelParams()
                 else "the vehicle model given")
         say(f"no vehicle profile: flying {told} ({m.mass_kg:g} kg, its drag, an ideal rate loop) "
