@@ -33,10 +33,11 @@ QL_SP_RATE_MAX (counted: rate_saturations).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from controllers.params import ModelParams
 from controllers.types import Command
 
 from quadlink.base import frames
@@ -235,6 +236,11 @@ class LoopSetup:
     stale_s: float  # telemetry older than this: repeat the last safe setpoint
 
 
+def bundled_vehicle(mission) -> bool:
+    """The bundled vehicle serves QL_* parameters; PX4 and ArduPilot serve none."""
+    return any(mission.param(n) is not None for n in ("QL_MASS_KG", "QL_SP_RATE_MAX", "QL_LOCKSTEP_HZ"))
+
+
 def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
     """Once the parameters are in: thrust and torque scales, the loss timeout, the rate limit.
     `cfg` is the flight's FlyConfig, `say(text, level)` its notices."""
@@ -247,6 +253,14 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"{pr.hover_thrust_param} = {hover.value:g} is not a plausible hover thrust: "
             f"using {ms.cfg.hover_thrust:.4f} from config", "warn")
         hover = type(hover)(ms.cfg.hover_thrust, "config")
+    if cfg.profile_autopilot is None and not cfg.read_rate_limits and not bundled_vehicle(ms):
+        told = ("the paper's vehicle model" if replace(m, rotor_limits=True) == ModelParams()
+                else "the vehicle model given")
+        say(f"no vehicle profile: flying {told} ({m.mass_kg:g} kg, its drag, an ideal rate loop) "
+            f"on this {pr.name}; `quadlink identify --connect URL --out FILE.toml` learns this "
+            f"vehicle in one short flight, then `quadlink fly --profile FILE.toml`", "warn")
+    if cfg.hover_thrust is not None:  # identified (fly --profile): believed over the parameter
+        hover = type(hover)(cfg.hover_thrust, "profile")
     thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover.value, hover.value)
     loss_s = loss.value if loss.value > 0 else cfg.offboard_loss_fallback_s
     say(f"hover thrust {hover.value:.4f} ({pr.hover_thrust_param}, from {hover.source}) "
@@ -283,7 +297,9 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
                               attitude_body_rates=body_rates)
     lim = ms.param("QL_SP_RATE_MAX")
     lim_src = "QL_SP_RATE_MAX"
-    if lim is None or not lim > 0:
+    if cfg.rate_limit_rad_s is not None:
+        lim, lim_src = cfg.rate_limit_rad_s, "the profile"
+    elif lim is None or not lim > 0:
         lim = cfg.rate_limit_fallback_rad_s
         lim_src = (f"config default {math.degrees(lim):.0f} deg/s; {pr.name}'s own "
                    f"{', '.join(pr.rate_limit_params)} not read")
