@@ -1,27 +1,36 @@
-"""Extended ABSMC with a robust adaptive law for the switching gain (absmc-robust): a controller
-beside the paper's, not a reproduction.
+"""absmc-bias with robust adaptive laws for every estimate (absmc-robust): a controller beside
+the paper's, not a reproduction.
 
-The paper's gain law, eq. 27, dc1_hat/dt = r |S|, only ever grows under tanh (S never reaches
-zero) and under measurement noise (|S| > 0 on average even at perfect tracking): the estimate
-ends at its projection bound c1_max, and the bound, not the law, sets the gain. This law keeps
-the extended ABSMC (eqs. 26-38, controllers/absmc.py) and replaces eq. 27 per axis by
+The adaptive laws of absmc-ext and absmc-bias (eqs. 27, 33, 38 and section 9's bias law) are
+pure integrators of the sliding variable S: whatever S is not explained by the model is
+learnt, without end. Three things break that in the wide study (docs/sweeps.md): under tanh
+and noise |S| never reaches zero, so c1_hat (eq. 27) only grows, to its bound; where the
+attitude loop is slow (heavy angular drag, delay) its lag is read by the position layer as a
+disturbance, and the estimates wind up until they sit on their bounds, raising the loop gain
+until it limit-cycles. This law keeps absmc-bias's structure (the extended ABSMC plus a bias
+per axis, filter read in mid period) and replaces each derivative, per axis, by
 
-    dc1_hat/dt = r ( D(|S|) - sigma (c1_hat - c1_0) ),     D(s) = max(s - delta, 0)
+    D(S) = sign(S) max(|S| - delta, 0)                                (dead zone, width delta)
+    dc1_hat/dt = r ( |D(S)| - sigma (c1_hat - c1_0) )                 (eq. 27, sigma-modified)
+    drho/dt    = -gamma D(S) w - lambda_rho (rho - rho_0)             (eqs. 33, 38, leakage)
+    db_hat/dt  = gamma_b D(S) - lambda_b b_hat                        (section 9, leakage)
 
-the sigma-modification of Ioannou and Kokotovic (leakage on the estimate, towards the nominal
-gain c1_0 = c1_init rather than zero: inside the boundary layer c1_hat / eps is the law's
-second feedback gain, and with it at zero the attitude error would decay at about 1 / c0)
-with a dead zone of
-width delta on |S| (Peterson and Narendra), sized from the measurement noise: |S| below delta
-is indistinguishable from noise and teaches nothing. docs/paper.md, section 10, derives it beside
-the paper's proof: with it V3's derivative is negative outside a residual set whose size grows
-with sigma and delta (uniform ultimate boundedness instead of the asymptotic convergence of
-S), and c1_hat stays in [c1_0, c1_0 + sup D(|S|) / sigma], near c1_0 + mean D(|S|) / sigma,
-instead of drifting to the bound. Every
-estimate stays bounded by the law itself; the projection (departure 7) stays as a last guard
-and no longer acts in flight. rho (eqs. 33, 38) and the rest are absmc-ext's, so are the
-freeze while saturated and the non-finite policy: the compiled absmc law runs unchanged and
-only the derivative it leaves for the next step is replaced.
+the sigma-modification of Ioannou and Kokotovic (leakage towards a nominal value: c1_0 =
+c1_init, rho_0 = the model's drag, b = 0) with a dead zone (Peterson and Narendra) sized from
+the measurement noise: an S that noise alone can make teaches nothing. docs/paper.md, section
+10, derives it beside the paper's proof: V's derivative is negative outside a residual set
+whose size grows with the leakage and delta (uniform ultimate boundedness instead of S -> 0),
+and each estimate stays in a ball around its nominal value whose radius the law itself gives
+(sup |D(S) w| / lambda and so on), inside the projection bounds, which stay as a last guard.
+What it gives up: a constant disturbance is learnt to within lambda_b / (gamma_b c) of its
+value rather than exactly, and c1_hat no longer grows to whatever the disturbance asks.
+
+Its attitude layer is absmc-bias's with a larger switching gain and a wider boundary layer
+(configs/controllers.toml [absmc-robust]: the same gain c1 / eps inside the layer, four times
+the moment outside it), so that under heavy angular drag the attitude loop still has the
+authority the vehicle has. The compiled absmc-bias law runs unchanged and only the derivatives
+it leaves for the next step are replaced; the freeze while saturated and the non-finite policy
+are its own.
 """
 from __future__ import annotations
 
@@ -30,60 +39,90 @@ from math import isfinite
 
 from numba import njit
 
-from .absmc import A_R, ABSMC, B_ADAPT, B_C1, B_C1DOT, AbsmcExtGains, absmc_law
-from .kernel import DT_MAX_S, G_LAW, O_SLIDING, OK, load_inputs, split
+from .absmc import A_NGAM, A_R, ABSMC, B_ADAPT, B_C1, B_C1DOT, B_RHO, B_RHODOT
+from .absmc_bias import (A_GB, A_FREAD, B_BIAS, B_BIASDOT, N_MEM, ABSMCBias, AbsmcBiasGains,
+                         absmc_bias_law)
+from .kernel import DT_MAX_S, O_SLIDING, OK, load_inputs, split
+
+_ROBUST = ("sigma_pos_s", "sigma_att_s", "deadzone_pos_m_s", "deadzone_att_rad_s",
+           "leak_rho_pos_1_s", "leak_rho_att_1_s", "leak_b_pos_1_s", "leak_b_att_1_s")
 
 
 @dataclass(frozen=True, slots=True)
-class AbsmcRobustGains(AbsmcExtGains):
-    """AbsmcExtGains plus the robust gain law, per axis (x, y, z, then phi, theta, psi):
-    sigma_* [s]: the leakage (the units of |S| over those of c1_hat: [m/s] / [m/s^2], likewise
-    attitude); deadzone_*: delta, in the units of S ([m/s], [rad/s]). c1_0 is c1_init."""
+class AbsmcRobustGains(AbsmcBiasGains):
+    """AbsmcBiasGains plus the robust laws, per axis (x, y, z, then phi, theta, psi):
+    sigma_* [s]: the leakage of c1_hat (the units of |S| over those of c1_hat); deadzone_*:
+    delta, in the units of S ([m/s], [rad/s]); leak_rho_*, leak_b_* [1/s]: the rates at which
+    rho returns to the model's value and b_hat to zero when S teaches nothing. c1_0 is c1_init.
+    Defaults: configs/controllers.toml [absmc-robust] (a test checks they agree)."""
 
+    c1_max_pos_m_s2: tuple = (1.5, 1.5, 1.5)
+    c1_init_att_rad_s2: tuple = (120.0, 120.0, 1.0)
+    c1_max_att_rad_s2: tuple = (160.0, 160.0, 3.0)
+    eps_att_rad_s: tuple = (8.0, 8.0, 0.1)
+    gamma_pos_1_m2: tuple = (0.0, 0.0, 0.0)
+    gamma_b_pos_1_s2: tuple = (120.0, 120.0, 20.0)
     sigma_pos_s: tuple = (0.01, 0.01, 0.01)
     sigma_att_s: tuple = (0.2, 0.2, 0.2)
     deadzone_pos_m_s: tuple = (0.02, 0.02, 0.02)
     deadzone_att_rad_s: tuple = (0.2, 0.2, 0.08)
+    leak_rho_pos_1_s: tuple = (0.1, 0.1, 0.1)
+    leak_rho_att_1_s: tuple = (0.1, 0.1, 0.1)
+    leak_b_pos_1_s: tuple = (0.01, 0.01, 0.01)
+    leak_b_att_1_s: tuple = (0.1, 0.1, 0.1)
 
     def __post_init__(self):
-        AbsmcExtGains.__post_init__(self)
-        for n in ("sigma_pos_s", "sigma_att_s", "deadzone_pos_m_s", "deadzone_att_rad_s"):
+        AbsmcBiasGains.__post_init__(self)
+        for n in _ROBUST:
             v = getattr(self, n)
             if not (len(v) == 3 and all(isinstance(x, (int, float)) and isfinite(x) and x >= 0.0
                                         for x in v)):
                 raise ValueError(f"{n} must be three non-negative finite numbers, not {v!r}")
-        # a forward-Euler step of the leakage must not overshoot zero: r sigma dt <= 1
+        # a forward-Euler step of a leakage must not overshoot the nominal value
         for r, s in zip(self.r_pos_1_s2 + self.r_att_1_s2, self.sigma_pos_s + self.sigma_att_s):
             if r * s * DT_MAX_S > 1.0:
                 raise ValueError(f"r x sigma must be at most {1.0 / DT_MAX_S:g} 1/s "
                                  f"(a control period of up to {DT_MAX_S} s), not {r * s!r}")
+        for n in _ROBUST[4:]:
+            if max(getattr(self, n)) * DT_MAX_S > 1.0:
+                raise ValueError(f"{n} must be at most {1.0 / DT_MAX_S:g} 1/s (a control period "
+                                 f"of up to {DT_MAX_S} s), not {getattr(self, n)!r}")
 
 
-# gains after absmc's block (G_LAW + 37 values): sigma[6], delta[6], c1_0[6]
-R_SIG = G_LAW + 37
+# gains after absmc-bias's block (it ends at A_FREAD): sigma[6], delta[6], c1_0[6],
+# leak_rho[6], rho_0[6], leak_b[6]
+R_SIG = A_FREAD + 1
 R_DZ = R_SIG + 6
 R_C10 = R_DZ + 6
+R_LRHO = R_C10 + 6
+R_RHO0 = R_LRHO + 6
+R_LB = R_RHO0 + 6
 
 
 @njit(cache=True)
 def absmc_robust_law(inp, dt, g, mem, out):
-    """One absmc-robust step (controllers.kernel arrays, absmc-ext's layout plus sigma and
-    delta): absmc_law, then the derivative of c1_hat it left for the next step replaced by
-    r (D(|S|) - sigma (c1_hat - c1_0))."""
-    code = absmc_law(inp, dt, g, mem, out)
+    """One absmc-robust step (controllers.kernel arrays, absmc-bias's layout plus the robust
+    gains): absmc_bias_law, then the derivatives it left for the next step replaced by the
+    dead-zoned, leaky ones of the module docstring."""
+    code = absmc_bias_law(inp, dt, g, mem, out)
     if code != OK or mem[B_ADAPT] == 0.0:  # held, or saturated (adaptation frozen)
         return code
     for i in range(6):
-        s = abs(out[O_SLIDING + i]) - g[R_DZ + i]
-        mem[B_C1DOT + i] = g[A_R + i] * ((s if s > 0.0 else 0.0)
-                                         - g[R_SIG + i] * (mem[B_C1 + i] - g[R_C10 + i]))
+        s = out[O_SLIDING + i]
+        a = abs(s) - g[R_DZ + i]
+        d = 0.0 if a <= 0.0 else (a if s > 0.0 else -a)
+        w = inp[3 + i] if i < 3 else inp[6 + i] * abs(inp[6 + i])  # absmc's regressors
+        mem[B_C1DOT + i] = g[A_R + i] * (abs(d) - g[R_SIG + i] * (mem[B_C1 + i] - g[R_C10 + i]))
+        mem[B_RHODOT + i] = (g[A_NGAM + i] * s * w
+                             - g[R_LRHO + i] * (mem[B_RHO + i] - g[R_RHO0 + i]))
+        mem[B_BIASDOT + i] = g[A_GB + i] * s - g[R_LB + i] * mem[B_BIAS + i]
     return code
 
 
 @njit(cache=True)
 def absmc_robust_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d,
                       yaw_acc_d, dt, buf, n_g, n_mem):
-    """absmc_robust_law from Python (as controllers.absmc.absmc_call)."""
+    """absmc_robust_law from Python (as controllers.absmc_bias.absmc_bias_call)."""
     g, mem, scr, out = split(buf, n_g, n_mem)
     load_inputs(scr, pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, yaw_rate_d, yaw_acc_d)
     code = absmc_robust_law(scr, dt, g, mem, out)
@@ -91,18 +130,35 @@ def absmc_robust_call(pos, vel, euler, euler_rate, pos_d, vel_d, acc_d, yaw_d, y
             (out[7], out[8], out[9]), out[10] != 0.0,
             (out[11], out[12], out[13], out[14], out[15], out[16]),
             (out[17], out[18], out[19], out[20], out[21], out[22]),
-            (out[23], out[24], out[25], out[26], out[27], out[28]))
+            (out[23], out[24], out[25], out[26], out[27], out[28]),
+            (out[29], out[30], out[31], out[32], out[33], out[34]))
 
 
 class ABSMCRobust(ABSMC):
-    """Extended ABSMC with the sigma-modified, dead-zoned gain law (module docstring)."""
+    """absmc-bias with dead-zoned, leaky adaptive laws (module docstring). An ABSMC, not an
+    ABSMCBias: the offline engine dispatches on the class, and this law is its own."""
 
     name = "absmc-robust"
     _gains_cls = AbsmcRobustGains
     _extended = True
     _call = staticmethod(absmc_robust_call)
+    _law_mem = N_MEM
+    set_gains = ABSMCBias.set_gains
+    _reset_law = ABSMCBias._reset_law
+    _command = ABSMCBias._command
+    bias = ABSMCBias.bias
+    status = ABSMCBias.status
+
+    def _rho_0(self, g: AbsmcRobustGains) -> list:
+        """What rho leaks towards: the model's drag, inside the bounds (rho's initial value)."""
+        raw = self.model.drag_over_mass() + self.model.drag_over_inertia()
+        lo = (g.rho_min_pos_1_s,) * 3 + (g.rho_min_att_1_rad,) * 3
+        hi = (g.rho_max_pos_1_s,) * 3 + (g.rho_max_att_1_rad,) * 3
+        return [max(a, min(v, b)) for v, a, b in zip(raw, lo, hi)]
 
     def _law_gains(self, g: AbsmcRobustGains) -> list:
-        return (ABSMC._law_gains(self, g) + [*g.sigma_pos_s, *g.sigma_att_s]
+        return (ABSMCBias._law_gains(self, g) + [*g.sigma_pos_s, *g.sigma_att_s]
                 + [*g.deadzone_pos_m_s, *g.deadzone_att_rad_s]
-                + [*g.c1_init_pos_m_s2, *g.c1_init_att_rad_s2])
+                + [*g.c1_init_pos_m_s2, *g.c1_init_att_rad_s2]
+                + [*g.leak_rho_pos_1_s, *g.leak_rho_att_1_s] + self._rho_0(g)
+                + [*g.leak_b_pos_1_s, *g.leak_b_att_1_s])
