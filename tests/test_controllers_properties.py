@@ -179,9 +179,10 @@ start_states = st.tuples(*map(_component, _BOX)).filter(
 # corners (where the worst lies: 1000 uniform draws inside it stay below), bsc 5.02e-6 m,
 # absmc 3.57e-4, absmc-ext 3.07e-4, absmc-bias 2.12e-3, pid 2.02e-2 (medians over the corners
 # 1.8e-6, 1.0e-4, 8.3e-5, 2.5e-4, 1.2e-2); the same way se3 5.08e-6, l1-se3 4.03e-6,
-# absmc-robust 3.07e-4 (medians 2.1e-6, 1.7e-6, 8.3e-5).
+# absmc-robust 1.34e-2 (medians 2.1e-6, 1.7e-6, 2.4e-3: its switching gain is bounded at 1.5
+# m/s^2, not 4, and its bias leaks, so it comes back more slowly).
 HOVER_BOUND_M = {"bsc": 1e-5, "absmc": 7.5e-4, "absmc-ext": 6.5e-4, "absmc-bias": 4.5e-3,
-                 "pid": 0.042, "se3": 1e-5, "l1-se3": 8e-6, "absmc-robust": 6.5e-4}
+                 "pid": 0.042, "se3": 1e-5, "l1-se3": 8e-6, "absmc-robust": 0.027}
 # each law's worst corner, always among the examples: there each law sits at about half its bound
 _WORST_CORNERS = ((0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0),  # bsc
                   (-0.5, -0.5, -0.5, -0.5, -0.5, -0.5, 0.3, -0.3, -0.5, 1.0, -1.0, -1.0),  # absmc
@@ -189,8 +190,8 @@ _WORST_CORNERS = ((0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1
                   (-0.5, 0.5, 0.5, -0.5, 0.5, 0.5, -0.3, -0.3, -0.5, -1.0, -1.0, -1.0),  # absmc-bias
                   (0.5, 0.5, 0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0),  # pid
                   (-0.5, -0.5, 0.5, -0.5, -0.5, 0.5, 0.3, -0.3, 0.5, 1.0, -1.0, 1.0),  # se3
-                  (0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, 0.5, -1.0, 1.0, 1.0))  # l1-se3
-# (absmc-robust's worst corner is absmc's)
+                  (0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, 0.5, -1.0, 1.0, 1.0),  # l1-se3
+                  (-0.5, 0.5, 0.5, 0.5, -0.5, 0.5, 0.3, -0.3, 0.5, 1.0, 1.0, -1.0))  # absmc-robust
 
 
 @settings(max_examples=HOVER_EXAMPLES, deadline=None)
@@ -202,6 +203,7 @@ _WORST_CORNERS = ((0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1
 @example(d=_WORST_CORNERS[4])
 @example(d=_WORST_CORNERS[5])
 @example(d=_WORST_CORNERS[6])
+@example(d=_WORST_CORNERS[7])
 def test_every_controller_returns_to_hover_from_many_start_states(d):
     """Within HOVER_BOUND_M of hover after 5 s, each law against its own measured worst.
     (An earlier 12-corner version found that a 0.5 rad yaw error made pid ask for ~7x the yaw

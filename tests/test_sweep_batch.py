@@ -21,9 +21,9 @@ VEHICLES = 200
 
 
 def short_robustness(tmp_path, flights: int) -> object:
-    """configs/sweeps/robustness.toml (every law, every quantity) with 2 s flights, and a
-    delay that makes one flight in three leave the track or crash."""
-    text = (REPO / "configs" / "sweeps" / "robustness.toml").read_text()
+    """configs/sweeps/robustness_narrow.toml (every law, every quantity) with 2 s flights, and
+    a delay that makes one flight in three leave the track or crash."""
+    text = (REPO / "configs" / "sweeps" / "robustness_narrow.toml").read_text()
     head, vary = text.split("[vary]", 1)
     head = head.replace("seed = 2026", "seed = 2026\nduration_s = 2.0\nsteady_from_s = 1.0")
     old = 'control_delay_s = { dist = "uniform", low = 0.0, high = 0.01 }'

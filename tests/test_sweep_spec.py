@@ -23,7 +23,9 @@ def test_the_bundled_specs_load():
     spec = load_spec("robustness")
     assert spec.controllers == ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid", "se3", "l1-se3",
                                 "absmc-robust")
-    assert spec.flights == 1000 and len(spec.columns) >= 15
+    assert spec.flights == 10000 and spec.seed == 2027 and len(spec.columns) >= 15
+    narrow = load_spec("robustness_narrow")  # the first study, kept reproducible
+    assert narrow.flights == 1000 and narrow.seed == 2026 and narrow.controllers == spec.controllers
 
 
 @pytest.mark.parametrize("edit,key,message", [

@@ -149,7 +149,8 @@ def _fly(law, g, mem, P, ps, parts, idx, terms, wparts, widx, wterms, t0_dist, t
                     log[L_RHO + i, n] = out[CK.O_RHO + i]
                 log[L_SAT, n] = out[CK.O_SAT]
                 for i in range(6):
-                    log[L_BIAS + i, n] = out[CK.O_BIAS + i] if law == LAW_BIAS else math.nan
+                    log[L_BIAS + i, n] = (out[CK.O_BIAS + i] if law == LAW_BIAS or law == LAW_ROBUST
+                                          else math.nan)
             else:  # the error as results.log_from_columns computes it
                 ex = ps[0] - inp[CK.I_REF]
                 ey = ps[1] - inp[CK.I_REF + 1]
