@@ -61,7 +61,7 @@ class AbsmcRobustGains(AbsmcBiasGains):
     c1_max_att_rad_s2: tuple = (160.0, 160.0, 3.0)
     eps_att_rad_s: tuple = (8.0, 8.0, 0.1)
     gamma_pos_1_m2: tuple = (0.0, 0.0, 0.0)
-    gamma_b_pos_1_s2: tuple = (120.0, 120.0, 20.0)
+    gamma_b_pos_1_s2: tuple = (60.0, 60.0, 10.0)
     sigma_pos_s: tuple = (0.01, 0.01, 0.01)
     sigma_att_s: tuple = (0.2, 0.2, 0.2)
     deadzone_pos_m_s: tuple = (0.02, 0.02, 0.02)
