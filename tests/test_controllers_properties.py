@@ -179,10 +179,9 @@ start_states = st.tuples(*map(_component, _BOX)).filter(
 # corners (where the worst lies: 1000 uniform draws inside it stay below), bsc 5.02e-6 m,
 # absmc 3.57e-4, absmc-ext 3.07e-4, absmc-bias 2.12e-3, pid 2.02e-2 (medians over the corners
 # 1.8e-6, 1.0e-4, 8.3e-5, 2.5e-4, 1.2e-2); the same way se3 5.08e-6, l1-se3 4.03e-6,
-# absmc-robust 1.34e-2 (medians 2.1e-6, 1.7e-6, 2.4e-3: its switching gain is bounded at 1.5
-# m/s^2, not 4, and its bias leaks, so it comes back more slowly).
+# absmc-robust 1.79e-3 (medians 2.1e-6, 1.7e-6, 8.8e-4).
 HOVER_BOUND_M = {"bsc": 1e-5, "absmc": 7.5e-4, "absmc-ext": 6.5e-4, "absmc-bias": 4.5e-3,
-                 "pid": 0.042, "se3": 1e-5, "l1-se3": 8e-6, "absmc-robust": 0.027}
+                 "pid": 0.042, "se3": 1e-5, "l1-se3": 8e-6, "absmc-robust": 3.6e-3}
 # each law's worst corner, always among the examples: there each law sits at about half its bound
 _WORST_CORNERS = ((0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0),  # bsc
                   (-0.5, -0.5, -0.5, -0.5, -0.5, -0.5, 0.3, -0.3, -0.5, 1.0, -1.0, -1.0),  # absmc
@@ -191,7 +190,7 @@ _WORST_CORNERS = ((0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1
                   (0.5, 0.5, 0.5, 0.5, 0.5, 0.5, -0.3, 0.3, -0.5, -1.0, 1.0, -1.0),  # pid
                   (-0.5, -0.5, 0.5, -0.5, -0.5, 0.5, 0.3, -0.3, 0.5, 1.0, -1.0, 1.0),  # se3
                   (0.5, 0.5, -0.5, 0.5, 0.5, 0.5, -0.3, 0.3, 0.5, -1.0, 1.0, 1.0),  # l1-se3
-                  (-0.5, 0.5, 0.5, 0.5, -0.5, 0.5, 0.3, -0.3, 0.5, 1.0, 1.0, -1.0))  # absmc-robust
+                  (-0.5, 0.5, 0.5, -0.5, 0.5, 0.5, 0.3, -0.3, -0.5, -1.0, -1.0, -1.0))  # absmc-robust
 
 
 @settings(max_examples=HOVER_EXAMPLES, deadline=None)
