@@ -43,6 +43,7 @@ def compiled_sources_digest() -> bytes:
     return h.digest()
 
 
+@functools.lru_cache(maxsize=None)  # (asked once per decorated function and locator)
 def is_stamped_file(py_file: str) -> bool:
     try:
         rel = Path(py_file).resolve().relative_to(ROOT)
