@@ -20,17 +20,20 @@ c1_init, rho_0 = the model's drag, b = 0) with a dead zone (Peterson and Narendr
 the measurement noise: an S that noise alone can make teaches nothing. docs/paper.md, section
 10, derives it beside the paper's proof: V's derivative is negative outside a residual set
 whose size grows with the leakage and delta (uniform ultimate boundedness instead of S -> 0),
-and each estimate stays in a ball around its nominal value whose radius the law itself gives
-(sup |D(S) w| / lambda and so on), inside the projection bounds, which stay as a last guard.
-What it gives up: a constant disturbance is learnt to within lambda_b / (gamma_b c) of its
-value rather than exactly, and c1_hat no longer grows to whatever the disturbance asks.
+and each estimate's distance from its nominal value is bounded by the leaky integral of its
+forcing (tests/test_absmc_robust.py checks it at every tick); the projection bounds stay, and
+are what acts for b_hat in a steady wind and for the attitude rho above ~14x the assumed drag.
+What it gives up: a constant disturbance b leaves S at lambda_b b / gamma_b rather than zero,
+and c1_hat no longer grows to whatever the disturbance asks.
 
-Its attitude layer is absmc-bias's with a larger switching gain and a wider boundary layer
-(configs/controllers.toml [absmc-robust]: the same gain c1 / eps inside the layer, four times
-the moment outside it), so that under heavy angular drag the attitude loop still has the
-authority the vehicle has. The compiled absmc-bias law runs unchanged and only the derivatives
-it leaves for the next step are replaced; the freeze while saturated and the non-finite policy
-are its own.
+Three gains differ from absmc-bias's (configs/controllers.toml [absmc-robust] says why): the
+attitude layer's switching gain and boundary layer (the same c1 / eps inside the layer, four
+times the moment outside it, so that under heavy angular drag the attitude loop keeps the
+authority the vehicle has), the position switching gain's bound (1.5 m/s^2, not 4) and no
+position drag estimate (gamma_pos = 0: rho q_dot feeds the measured velocity back, which
+undamped the position loop where the attitude lags). The compiled absmc-bias law runs
+unchanged and only the derivatives it leaves for the next step are replaced; the freeze while
+saturated and the non-finite policy are its own.
 """
 from __future__ import annotations
 
