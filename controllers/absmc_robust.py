@@ -31,9 +31,10 @@ attitude layer's switching gain and boundary layer (the same c1 / eps inside the
 times the moment outside it, so that under heavy angular drag the attitude loop keeps the
 authority the vehicle has), the position switching gain's bound (1.5 m/s^2, not 4) and no
 position drag estimate (gamma_pos = 0: rho q_dot feeds the measured velocity back, which
-undamped the position loop where the attitude lags). The family's compiled law (controllers.absmc.absmc_law, bias option on) runs
-unchanged and only the derivatives it leaves for the next step are replaced; the freeze while
-saturated and the non-finite policy are its own.
+undamped the position loop where the attitude lags). The family's compiled law
+(controllers.absmc.absmc_law, bias option on) runs unchanged and only the derivatives it
+leaves for the next step are replaced; the freeze while saturated and the non-finite policy
+are its own.
 """
 from __future__ import annotations
 
