@@ -2,8 +2,8 @@
 identified hover thrust, thrust-path delay and lag, rate-loop delay and lag, and drag against
 the vehicle's truth; the mission's bounds from the vehicle's own truth stream; a flight with
 the identified profile against one told the true values (both scored on the truth); a vehicle
-that does not answer on one axis is refused naming it. Two vehicles in the default run, the
-issue's twenty under QUADLINK_SOAK=1."""
+that does not answer on one axis is refused naming it. One vehicle in the default run (the
+default run is near its time budget), the issue's twenty under QUADLINK_SOAK=1."""
 from __future__ import annotations
 
 
@@ -81,11 +81,6 @@ def test_identify_then_fly_on_a_random_vehicle(tmp_path):
 def _plan(res):
     from quadlink.companion.excite import IdentPlan
     return IdentPlan()
-
-
-@pytest.mark.slow
-def test_identify_on_a_second_random_vehicle(tmp_path):
-    check_identified(tmp_path, 0)
 
 
 @pytest.mark.soak
