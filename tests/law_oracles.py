@@ -205,31 +205,24 @@ class RotorModel:
     def omega_r(self, u1: float, u2: float, u3: float, u4: float):
         """(omega_r [rad/s], rotor_saturated) for command (u1 [N], u2, u3, u4 [N m]), each
         squared speed clipped to [0, w_max^2] as the vehicle's mixer does."""
-        a = u1 * self.inv_kp
-        b = u2 * self.inv_kl
-        c = u3 * self.inv_kl
-        d = u4 * self.inv_cd
+        wr, clipped = self._speeds(u1 * self.inv_kp, u2 * self.inv_kl, u3 * self.inv_kl,
+                                   u4 * self.inv_cd)
+        return wr, clipped and self.limited
+
+    def _speeds(self, a: float, b: float, c: float, d: float):
+        """(omega_r, whether a squared speed was clipped to [0, w_max^2]) for the scaled
+        command a = u1 / kp, b = u2 / kl, c = u3 / kl, d = u4 / cd."""
         s24 = 0.5 * (a + d)
         s13 = 0.5 * (a - d)
         top = self.w2_max
-        w1 = 0.5 * (s13 - c)
-        w2 = 0.5 * (s24 - b)
-        w3 = 0.5 * (s13 + c)
-        w4 = 0.5 * (s24 + b)
-        sat = False
-        if w1 < 0.0 or w1 > top:
-            w1 = 0.0 if w1 < 0.0 else top
-            sat = True
-        if w2 < 0.0 or w2 > top:
-            w2 = 0.0 if w2 < 0.0 else top
-            sat = True
-        if w3 < 0.0 or w3 > top:
-            w3 = 0.0 if w3 < 0.0 else top
-            sat = True
-        if w4 < 0.0 or w4 > top:
-            w4 = 0.0 if w4 < 0.0 else top
-            sat = True
-        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat and self.limited
+        ws = [0.5 * (s13 - c), 0.5 * (s24 - b), 0.5 * (s13 + c), 0.5 * (s24 + b)]
+        clipped = False
+        for i, w in enumerate(ws):
+            if w < 0.0 or w > top:
+                ws[i] = 0.0 if w < 0.0 else top
+                clipped = True
+        w1, w2, w3, w4 = ws
+        return sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), clipped
 
     def shape(self, u1: float, u2: float, u3: float, u4: float):
         """Yaw priority, then omega_r: returns (u4 [N m] limited, omega_r [rad/s], saturated),
@@ -258,27 +251,8 @@ class RotorModel:
             sat = True
             d = (lo if d < lo else hi) if lo <= hi else 0.5 * (lo + hi)
             u4 = d / self.inv_cd
-        # omega_r as in `omega_r`, written out here to save a call
-        s24 = 0.5 * (a + d)
-        s13 = 0.5 * (a - d)
-        top = self.w2_max
-        w1 = 0.5 * (s13 - c)
-        w2 = 0.5 * (s24 - b)
-        w3 = 0.5 * (s13 + c)
-        w4 = 0.5 * (s24 + b)
-        if w1 < 0.0 or w1 > top:
-            w1 = 0.0 if w1 < 0.0 else top
-            sat = sat or limited
-        if w2 < 0.0 or w2 > top:
-            w2 = 0.0 if w2 < 0.0 else top
-            sat = sat or limited
-        if w3 < 0.0 or w3 > top:
-            w3 = 0.0 if w3 < 0.0 else top
-            sat = sat or limited
-        if w4 < 0.0 or w4 > top:
-            w4 = 0.0 if w4 < 0.0 else top
-            sat = sat or limited
-        return u4, sqrt(w1) - sqrt(w2) + sqrt(w3) - sqrt(w4), sat
+        wr, clipped = self._speeds(a, b, c, d)
+        return u4, wr, sat or (clipped and limited)
 
 
 def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> Vec3:
