@@ -69,6 +69,26 @@ def test_band_rms_splits_a_sum_of_sines():
     assert abs(low - 0.1 / math.sqrt(2)) < 0.01 and mid < 0.005 and abs(high - 0.02 / math.sqrt(2)) < 0.002
 
 
+def test_fits_take_a_real_time_loop_repeating_telemetry_rows():
+    """A loop at 100 Hz over 50 Hz telemetry (ArduCopter SITL, or the bundled vehicle without
+    lockstep) logs each message in two rows with the same stamp. The derivatives are taken over
+    the distinct stamps: a zero time step made them NaN, and the thrust fit was refused with
+    "8 usable samples" after a completed mission."""
+    t, du = _pulses(n=80)
+    hover, gain = 0.3, 33.0
+    u = hover + 0.1 * du
+    a = _response(t, u, 0.02, 0.03, gain=gain, offset=-gain * hover)
+    vz = np.concatenate(([0.0], np.cumsum(0.5 * (a[1:] + a[:-1]) * 0.01)))
+    rows = lambda x: np.repeat(x[::2], 2)  # noqa: E731  (each 20 ms message in two rows)
+    tv, thrust, vzr = rows(t), rows(u), rows(vz)
+    th = F.fit_thrust(tv, thrust, np.zeros((len(tv), 3)), vzr, gain * hover)
+    assert abs(th.hover_thrust - hover) < 0.01 and th.lag.quality.r2 > 0.9, th
+    pos = np.column_stack([np.cumsum(vzr) * 0.005] * 3)
+    est = F.fit_estimate(tv, pos, np.column_stack([vzr] * 3))
+    assert np.isfinite([est.velocity_rms_m_s, est.wander_rms_m, *est.wander_bands_m]).all(), est
+    assert est.samples == len(tv) // 2
+
+
 def _profile() -> P.Profile:
     ax = P.Axis(0.03, 0.04, 0.0, 1.0, 3.8, "MC_ROLLRATE_MAX", 0.99, 0.05, 500)
     return P.Profile(P.Provenance(autopilot="PX4", version="1.15.4", date="2026-12-24T18:00:00Z",

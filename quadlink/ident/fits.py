@@ -203,9 +203,22 @@ def _check(fit: LagFit, what: str, min_gain: float, min_r2: float) -> None:
 
 # ----------------------------------------------------------------------------- derived signals
 
+def distinct(t_s) -> np.ndarray:
+    """Indices of each stamp's first sample, in time order. A loop faster than the
+    autopilot's telemetry (any real-time flight) logs one message's sample in several rows
+    with the same stamp: a time base for differences must take each stamp once."""
+    _, first = np.unique(np.asarray(t_s, dtype=float), return_index=True)
+    return first
+
+
 def derivative(t_s: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Central differences on the samples' own clock (one-sided at the ends)."""
-    return np.gradient(np.asarray(x, dtype=float), np.asarray(t_s, dtype=float))
+    """Central differences on the samples' own clock (one-sided at the ends), over the
+    distinct stamps and read back at every sample (a repeated stamp has its first's value)."""
+    t_s, x = np.asarray(t_s, dtype=float), np.asarray(x, dtype=float)
+    i = distinct(t_s)
+    if len(i) < 2:
+        return np.full(len(x), np.nan)
+    return np.interp(t_s, t_s[i], np.gradient(x[i], t_s[i]))
 
 
 def body_rates(euler: np.ndarray, euler_rate: np.ndarray) -> np.ndarray:
@@ -291,6 +304,8 @@ class EstimateFit:
 def band_rms(t_s, x, bands=BANDS_HZ) -> tuple:
     """RMS of x (mean and trend removed) in each frequency band, from its spectrum (Parseval)."""
     t_s, x = np.asarray(t_s, dtype=float), np.asarray(x, dtype=float)
+    i = distinct(t_s)
+    t_s, x = t_s[i], x[i]
     dt = float(np.median(np.diff(t_s)))
     g = np.arange(t_s[0], t_s[-1], dt)
     xi = np.interp(g, t_s, x)
@@ -319,6 +334,9 @@ def fit_estimate(t_s, pos, vel, truth=None) -> EstimateFit:
     velocity, which only sees what the two disagree on)."""
     t_s = np.asarray(t_s, dtype=float)
     pos, vel = np.asarray(pos, dtype=float), np.asarray(vel, dtype=float)
+    i = distinct(t_s)  # one sample per telemetry message
+    t_s, pos, vel = t_s[i], pos[i], vel[i]
+    truth = None if truth is None else np.asarray(truth, dtype=float)[i]
     if len(t_s) < 200:
         raise FitRefused(f"estimate: {len(t_s)} samples (200 needed)")
     dp = np.column_stack([derivative(t_s, pos[:, i]) for i in range(3)])
