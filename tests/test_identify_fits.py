@@ -43,6 +43,37 @@ def test_two_lags_fitted_as_second_order():
     assert f.order == 2 and abs(f.lag_s - 0.071) <= 0.005 and f.delay_s <= 0.005, f
 
 
+def test_an_autopilots_input_shaping_is_fitted_as_a_slew_before_the_loop():
+    """ArduCopter slews a rate setpoint at ATC_ACCEL_*_MAX before its rate loop: the answer to
+    a pulse pair is then a ramp. Told the slew, the fit finds the loop's own delay and lag;
+    as a plain delayed lag it reads the slewing as extra delay (yaw on ArduCopter SITL: refused)."""
+    t, u = _pulses(n=80)
+    accel = 4.71  # rad/s^2: ArduCopter's default ATC_ACCEL_Y_MAX, 27000 centi-deg/s^2
+    g, ug = F.held_on_grid(t, u)
+    x = F.lag_filter(F.slewed(ug, accel), np.array([0.03]))[0]  # on the 1 ms grid, 10 ms late
+    y = x[np.clip(np.rint((t - g[0]) / F.GRID_S).astype(int) - 10, 0, None)]
+    f = F.fit_lag(t, u, y, "yaw", accel_max=accel)
+    assert abs(f.delay_s - 0.01) <= 0.002 and abs(f.tau_s - 0.03) <= 0.003 and f.quality.r2 > 0.99, f
+    with pytest.raises(F.FitRefused, match=r"^yaw: the delay-and-lag model explains R\^2"):
+        F.fit_lag(t, u, y, "yaw")
+
+
+def test_the_shaping_limits_are_read_from_the_autopilot():
+    from types import SimpleNamespace
+    from quadlink.companion.identify import rate_accel_limits
+    from quadlink.companion.profiles import ARDUPILOT, PX4
+
+    def ms(profile, **served):
+        return SimpleNamespace(profile=profile, param=served.get)
+    ac = dict(ATC_ACCEL_R_MAX=110000.0, ATC_ACCEL_P_MAX=110000.0, ATC_ACCEL_Y_MAX=27000.0)
+    got = rate_accel_limits(ms(ARDUPILOT, ATC_RATE_FF_ENAB=1.0, **ac))
+    assert got == pytest.approx({"roll": math.radians(1100.0), "pitch": math.radians(1100.0),
+                                 "yaw": math.radians(270.0)})
+    assert rate_accel_limits(ms(ARDUPILOT, ATC_RATE_FF_ENAB=0.0, **ac)) == {}  # no shaping
+    assert rate_accel_limits(ms(ARDUPILOT, ATC_ACCEL_Y_MAX=0.0)) == {}  # 0: off; unserved: none
+    assert rate_accel_limits(ms(PX4, MC_ROLLRATE_MAX=220.0)) == {}
+
+
 def test_an_axis_that_does_not_answer_is_refused_by_name():
     t, u = _pulses()
     with pytest.raises(F.FitRefused, match=r"^yaw: .*does not respond"):

@@ -45,7 +45,9 @@ def mission_for(cfg, ident, endpoint: str, say) -> Mission:
     if cfg.read_rate_limits:
         from quadlink.companion.missionconfig import OPTIONAL_PARAMS
         extra = overrides.get("extra_params", OPTIONAL_PARAMS)
-        overrides["extra_params"] = (*extra, "QL_SP_RATE_MAX", *profile.rate_limit_params)
+        shaping = (profile.rate_shaping_switch,) if profile.rate_shaping_switch else ()
+        overrides["extra_params"] = (*extra, "QL_SP_RATE_MAX", *profile.rate_limit_params,
+                                     *profile.rate_accel_params, *shaping)
     mc = MissionConfig(takeoff_alt_m=cfg.takeoff_alt_m, duration_s=cfg.duration_s,
                        hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
                        wait_for_loop=True, allow_param_write=cfg.allow_param_write,

@@ -70,7 +70,7 @@ def run_identify(cfg: FlyConfig, plan: IdentPlan, guard: Guard) -> IdentResult:
         return out
     ms = flight.mission
     try:
-        out.fits = fit_all(res.log, plan, cfg.model.g_m_s2, res.loop)
+        out.fits = fit_all(res.log, plan, cfg.model.g_m_s2, res.loop, rate_accel_limits(ms))
     except F.FitRefused as e:
         out.refused.append(str(e))
         return out
@@ -82,9 +82,10 @@ def run_identify(cfg: FlyConfig, plan: IdentPlan, guard: Guard) -> IdentResult:
     return out
 
 
-def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict) -> dict:
+def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict, accel: dict | None = None) -> dict:
     """Every fit from the flight's log; refusals collected under "refused" (each names its
-    quantity) so that one bad axis does not hide another."""
+    quantity) so that one bad axis does not hide another. `accel`: axis -> the autopilot's
+    input-shaping acceleration limit [rad/s^2] (rate_accel_limits; absent or 0: none)."""
     t = np.asarray(log["t"], dtype=float)
     tv = np.asarray(log["t_vehicle_s"], dtype=float)
     col = lambda *names: np.column_stack([np.asarray(log[n], dtype=float) for n in names])  # noqa: E731
@@ -95,7 +96,8 @@ def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict) -> dict:
     out: dict = {"refused": []}
     for i, axis in enumerate(AXES):
         try:
-            out[axis] = F.fit_lag(tv, sp[:, i], w[:, i], axis, eval_mask=plan.mask(t, axis))
+            out[axis] = F.fit_lag(tv, sp[:, i], w[:, i], axis, eval_mask=plan.mask(t, axis),
+                                  accel_max=(accel or {}).get(axis, 0.0))
         except F.FitRefused as e:
             out["refused"].append(str(e))
     thrust = np.asarray(log["sp_thrust"], dtype=float)
@@ -154,6 +156,24 @@ def rate_limits(ms) -> dict:
             out[axis] = (0.0, f"{name} 0 (no limit)")
         else:
             out[axis] = (0.0, f"{name} not served")
+    return out
+
+
+def rate_accel_limits(ms) -> dict:
+    """axis -> the acceleration [rad/s^2] at which the autopilot slews a rate setpoint before
+    its rate loop (ArduCopter's ATC_ACCEL_R/P/Y_MAX, centi-deg/s^2, when ATC_RATE_FF_ENAB is
+    on); an axis without one is absent. Against ArduCopter 4.7 SITL a pulse pair's flip of
+    1.2 rad/s takes 62 ms of roll slewing (0.8 rad/s of yaw: 170 ms): fitted as a plain delayed
+    lag it read as 27 + 31 ms of roll loop and refused yaw (R^2 0.83)."""
+    pr = ms.profile
+    switch = ms.param(pr.rate_shaping_switch) if pr.rate_shaping_switch else None
+    if switch is not None and switch < 0.5:
+        return {}
+    out = {}
+    for axis, name in zip(AXES, pr.rate_accel_params):
+        v = ms.param(name)
+        if v is not None and math.isfinite(v) and v > 0:
+            out[axis] = math.radians(v / 100.0)
     return out
 
 

@@ -32,6 +32,11 @@ class AutopilotProfile(Protocol):
     thrust_semantics: str
     config_params: tuple             # read in preflight besides the two above
     rate_limit_params: tuple         # the rate loop's limits, roll, pitch, yaw [deg/s]
+    # the input shaping's acceleration limits, roll, pitch, yaw [centi-deg/s^2, 0: off] that
+    # slew a rate setpoint before the rate loop (identification models them), and the switch
+    # that turns that shaping on (None: always on, or no shaping)
+    rate_accel_params: tuple
+    rate_shaping_switch: str | None
     attitude_gain_params: tuple
     attitude_gain_default: float
     attitude_rates: str              # "lead" or "body": what an attitude setpoint's rates do
@@ -132,6 +137,8 @@ class PX4Profile:
     # The autopilot's own body-rate limits, named when the companion uses its fallback
     # instead (it reads none of them: their meaning under offboard rates differs by version).
     rate_limit_params: tuple = ("MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX")
+    rate_accel_params: tuple = ()  # PX4's rate controller takes the setpoint as it comes
+    rate_shaping_switch: str | None = None
     config_params: tuple = ()  # read in preflight besides the hover-thrust and loss parameters
     # The attitude loop's P gains [1/s] (mc_att_control: rate_sp = K e, and SET_ATTITUDE_TARGET's
     # roll and pitch rates are dropped when it has an attitude): attitude setpoints are led
@@ -232,6 +239,11 @@ class ArduPilotProfile:
     attitude_gain_default: float = math.nan
     # ArduCopter's own rate limits [deg/s, 0: none]; copter.parm leaves them at 0
     rate_limit_params: tuple = ("ATC_RATE_R_MAX", "ATC_RATE_P_MAX", "ATC_RATE_Y_MAX")
+    # GUIDED's body rates go through input_shaping_ang_vel (AC_AttitudeControl.cpp
+    # input_rate_bf_roll_pitch_yaw_rads) when ATC_RATE_FF_ENAB is set: slewed at these
+    # accelerations (defaults 110000, 110000, 27000 centi-deg/s^2) before the rate PIDs
+    rate_accel_params: tuple = ("ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX")
+    rate_shaping_switch: str | None = "ATC_RATE_FF_ENAB"
     offboard_needs_stream: bool = False  # GUIDED keeps the last setpoint for GUID_TIMEOUT
     torque_setpoints: bool = False
     # LOITER and ALT_HOLD read the pilot's throttle: with no pilot (RC throttle at minimum) they

@@ -127,11 +127,25 @@ def _scan_at(X, pos, y, delays):
     return best
 
 
+def slewed(u: np.ndarray, rate_per_s: float) -> np.ndarray:
+    """u (on the grid) slewed at most `rate_per_s` per second: an autopilot's own input
+    shaping of a rate setpoint (ArduCopter's ATC_ACCEL_*_MAX), which makes the answer to a
+    large step a ramp that no delayed lag explains (ArduCopter SITL's yaw: R^2 0.83)."""
+    step = rate_per_s * GRID_S
+    out = np.empty(len(u))
+    x = float(u[0])
+    for k, v in enumerate(u.tolist()):
+        x += min(max(v - x, -step), step)
+        out[k] = x
+    return out
+
+
 def fit_lag(t_s, u, y, what: str, *, max_delay_s: float = 0.2, eval_mask=None,
-            min_gain: float = MIN_GAIN, min_r2: float = MIN_R2) -> LagFit:
+            min_gain: float = MIN_GAIN, min_r2: float = MIN_R2, accel_max: float = 0.0) -> LagFit:
     """Delay and lag from input u (held from each t_s) to output y measured at t_s.
     `eval_mask`: the samples the residual is taken over (the excitation's); `what` names the
-    quantity in a refusal."""
+    quantity in a refusal; `accel_max` > 0: the autopilot slews the input at most this fast
+    [unit/s] before its loop (`slewed`), and the delay and lag are the loop's after it."""
     t_s, u, y = (np.asarray(a, dtype=float) for a in (t_s, u, y))
     ok = np.isfinite(t_s) & np.isfinite(u) & np.isfinite(y)
     if eval_mask is None:
@@ -151,6 +165,8 @@ def fit_lag(t_s, u, y, what: str, *, max_delay_s: float = 0.2, eval_mask=None,
     if float(np.std(u[eval_mask])) < 1e-6:
         raise FitRefused(f"{what}: the command was not excited (no variation to fit)")
     g, ug = held_on_grid(t_s, u)
+    if accel_max > 0:
+        ug = slewed(ug, accel_max)
     pos = np.rint((t_s - g[0]) / GRID_S).astype(int)
     dmax = int(round(max_delay_s / GRID_S))
     use = eval_mask & (pos - dmax >= 0)
