@@ -120,6 +120,20 @@ def test_fits_take_a_real_time_loop_repeating_telemetry_rows():
     assert est.samples == len(tv) // 2
 
 
+def test_a_steady_velocity_disagreement_is_not_counted_as_wander():
+    """Without a truth the wander is the position against the integrated velocity; a velocity
+    off by a steady 24 mm/s (ArduCopter SITL) integrates to a ramp that is the velocity's bias
+    (velocity_slow), not the position's wander."""
+    t = np.arange(0.0, 64.0, 0.02)
+    wiggle = 0.005 * np.sin(2 * math.pi * 0.5 * t)
+    vel = np.column_stack([0.3 * np.cos(0.2 * t), np.zeros_like(t), np.zeros_like(t)])
+    pos = np.column_stack([1.5 * np.sin(0.2 * t), np.zeros_like(t), np.zeros_like(t)])
+    pos = pos + np.column_stack([0.024 * t + wiggle] * 3)
+    est = F.fit_estimate(t, pos, vel)
+    assert est.source == "velocity" and est.velocity_slow_m_s > 0.03
+    assert abs(est.wander_rms_m - math.sqrt(3) * 0.005 / math.sqrt(2)) < 0.002, est
+
+
 def _profile() -> P.Profile:
     ax = P.Axis(0.03, 0.04, 0.0, 1.0, 3.8, "MC_ROLLRATE_MAX", 0.99, 0.05, 500)
     return P.Profile(P.Provenance(autopilot="PX4", version="1.15.4", date="2026-12-24T18:00:00Z",

@@ -370,6 +370,10 @@ def fit_estimate(t_s, pos, vel, truth=None) -> EstimateFit:
     else:
         integ = np.cumsum(np.vstack([np.zeros(3), 0.5 * (vel[1:] + vel[:-1]) * np.diff(t_s)[:, None]]), axis=0)
         off, source = pos - pos[0] - integ, "velocity"
+        # a steady disagreement integrates to a ramp: the velocity's bias (velocity_slow), not
+        # the position's wander (ArduCopter SITL's 24 mm/s read as 430 mm of "wander" over 64 s)
+        tt = t_s - t_s[0]
+        off = off - np.outer(tt, np.polyfit(tt, off, 1)[0])
     off = off - off.mean(axis=0)
     bands = np.array([band_rms(t_s, off[:, i]) for i in range(3)])  # (3 axes, bands)
     return EstimateFit(lag, float(np.sqrt(np.mean(np.sum(dv ** 2, axis=1)))),
