@@ -134,6 +134,21 @@ def test_a_steady_velocity_disagreement_is_not_counted_as_wander():
     assert abs(est.wander_rms_m - math.sqrt(3) * 0.005 / math.sqrt(2)) < 0.002, est
 
 
+@pytest.mark.parametrize("slow,blend", [(0.024, 1.0), (0.012, 1.0), (0.005, 0.0), (0.0001, 0.0)])
+def test_a_slow_velocity_disagreement_chooses_the_velocity_blend(slow, blend):
+    """ArduCopter 4.7 SITL's velocity is off its position by a steady 24 mm/s: absmc-ext
+    settled 12 mm off (20.6 mm steady RMS), 8.0 mm with the blend. The bundled vehicle's
+    velocity is its position's exact derivative (0.1 mm/s): no blend."""
+    from quadlink.companion.identify import loop_choices
+    q = F.Quality(0.99, 0.05, 500)
+    lag = F.LagFit(0.015, 0.022, 0.0, 1.0, 0.0, q)
+    drag = {a: F.DragFit(0.27, 0.01, 0.4, q) for a in "xyz"}
+    est = F.EstimateFit(0.004, 0.027, slow, 0.01, (0.008, 0.008, 0.001), "velocity", 3000)
+    fits = dict(roll=lag, pitch=lag, estimate=est, drag=drag, link_s=0.012,
+                thrust=F.ThrustFit(0.366, 27.0, lag))
+    assert loop_choices(fits, False, {}).velocity_from_position_s == blend
+
+
 def _profile() -> P.Profile:
     ax = P.Axis(0.03, 0.04, 0.0, 1.0, 3.8, "MC_ROLLRATE_MAX", 0.99, 0.05, 500)
     return P.Profile(P.Provenance(autopilot="PX4", version="1.15.4", date="2026-12-24T18:00:00Z",

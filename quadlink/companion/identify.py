@@ -31,6 +31,11 @@ from quadlink.ident.gains import scaled_gains
 EXIT_REFUSED = 9
 FENCE_M = 2.5  # from the start: the plan goes 0.8 m out, the law's error adds the rest
 TRACK_FENCE_M = 1.0  # from the reference
+# A law damping on a velocity off by a steady dv settles dv / c0 from where its position says
+# (c0 ~ 2 1/s at the shipped gains): above 10 mm/s, 5 mm or more, the velocity's slow part is
+# taken from the position. ArduCopter 4.7 SITL's 24 mm/s (under the old 50 mm/s threshold)
+# cost absmc-ext 20.6 mm of steady RMS against 8.0 mm with the blend.
+VELOCITY_BLEND_M_S = 0.01
 
 
 @dataclass
@@ -188,7 +193,7 @@ def loop_choices(fits: dict, bundled: bool, limits: dict) -> P.Loop:
     return P.Loop(rate_loop_delay_s=round(delay, 4), rate_loop_tau_s=round(0.5 * (r.lag_s + p.lag_s), 4),
                   position_delay_s=round(max(0.0, -est.velocity_lag_s), 4),
                   # a velocity that disagrees slowly with its position: take the slow part from it
-                  velocity_from_position_s=1.0 if est.velocity_slow_m_s > 0.05 else 0.0,
+                  velocity_from_position_s=1.0 if est.velocity_slow_m_s > VELOCITY_BLEND_M_S else 0.0,
                   # a steady push the laws have no term for: an integral loop around them
                   track_integral_per_s=0.5 if steady_push > 0.05 else 0.0,
                   hover_thrust=round(fits["thrust"].hover_thrust, 5),
