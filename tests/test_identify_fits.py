@@ -231,6 +231,20 @@ def test_the_shipped_profile_loads_by_name():
         P.load_profile("bundled-px5")
 
 
+def test_the_shipped_arducopter_profile_is_identify_s_and_flies_its_findings():
+    """configs/profiles/arducopter-sitl.toml, written by `quadlink identify` against ArduCopter
+    4.7 SITL (docs/autopilots.md): its hover thrust is the one measured by hand (0.365, the
+    parameter says 0.39), its drag ~230x the paper vehicle's (0.0011 1/s), and it chooses the
+    velocity blend that round two found by hand (a steady 24 mm/s disagreement)."""
+    p = P.load_profile("arducopter-sitl")
+    assert p.provenance.autopilot == "ArduPilot" and not p.provenance.bundled
+    assert p.provenance.version.startswith("4.7")
+    assert abs(p.hover.thrust - 0.365) < 0.005 and p.loop.hover_thrust == pytest.approx(p.hover.thrust, abs=1e-4)
+    assert 0.2 < p.drag.x_per_s < 0.35 and 0.2 < p.drag.y_per_s < 0.35
+    assert p.loop.velocity_from_position_s == 1.0 and not p.loop.rotor_limits
+    assert p.roll.limit_source.startswith("ATC_RATE_R_MAX") and p.roll.r2 >= 0.9 and p.yaw.r2 >= 0.9
+
+
 def test_guard_fences_the_start_and_refuses_an_estimate_jump():
     from quadlink.companion.excite import Guard, IdentPlan
     g = Guard(2.5)

@@ -10,7 +10,8 @@ companion connects to:
 
 QUADLINK_SITL_CONTROLLERS (comma-separated, default absmc-ext) names the controllers flown,
 one whole mission each from a cold boot, with what the companion is told about each
-autopilot's loop as measured in docs/autopilots.md (the options in SITLS).
+autopilot's loop (the options in SITLS: ArduCopter's identified profile; PX4's options as
+measured in docs/autopilots.md).
 
 Without the variable the test is skipped and says so. What is asserted, from the autopilot's
 own telemetry: exit 0 (completed, the autopilot's own disarm), the hold within 0.3 m of
@@ -32,16 +33,15 @@ from test_fly_support import ENV, REPO
 
 SITLS = {
     "arducopter": ("QUADLINK_ARDUCOPTER_SITL", "QUADLINK_ARDUCOPTER_URL", "tcp:127.0.0.1:5760",
-                   ["--allow-param-write", "--learn-hover", "--velocity-from-position", "1",
-                    "--vehicle", "arducopter-sitl", "--gains", "autopilot", "--track-integral", "0.5"]),
+                   ["--allow-param-write", "--profile", "arducopter-sitl"]),
     "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
             ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
              "--velocity-from-position", "0.5", "--vehicle", "px4-sih", "--gains", "px4-sih",
              "--no-rotor-limits", "--track-integral", "1"]),
 }
-# Measured on ArduCopter 4.7 SITL: telling the predictor the rate loop (30 ms + 15 ms) ends
-# bsc's roll limit cycle but costs absmc-ext and pid (docs/autopilots.md)
-PER_CONTROLLER = {("arducopter", "bsc"): ["--rate-loop-delay", "0.03", "--rate-loop-tau", "0.015"]}
+# ArduCopter flies the profile `quadlink identify` wrote (configs/profiles/arducopter-sitl.toml:
+# the rate loop, hover thrust, drag and velocity blend), for every law alike
+PER_CONTROLLER: dict = {}
 CONTROLLERS = [c.strip() for c in os.environ.get("QUADLINK_SITL_CONTROLLERS", "absmc-ext").split(",") if c.strip()]
 HOLD_ALT_M, HOLD_POS_M, TOUCHDOWN_M_S = 0.3, 0.5, 1.0
 FLIGHT_TIMEOUT_S = 400.0
