@@ -30,6 +30,11 @@ REGISTRY = {
     "absmc-robust": (ABSMCRobust, AbsmcRobustGains),  # absmc-ext, sigma-modified gain law
 }
 NAMES = tuple(REGISTRY)
+# The compiled laws of the registry, each once, in registry order: the offline engine knows a
+# law by its position here (quadlink/offline/engine.py builds its dispatch from this tuple).
+# Taken once, at import, so that a later change to REGISTRY cannot renumber them under code
+# already compiled; the compiled-code cache is stamped with this file (controllers/jit.py).
+LAWS = tuple(dict.fromkeys(cls._law for cls, _ in REGISTRY.values()))
 
 
 def make_controller(name: str, model: ModelParams, gains=None):
@@ -41,7 +46,7 @@ def make_controller(name: str, model: ModelParams, gains=None):
     return cls(model, gains_cls() if gains is None else gains)
 
 
-__all__ = ["REGISTRY", "NAMES", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
+__all__ = ["REGISTRY", "NAMES", "LAWS", "make_controller", "ModelParams", "BSC", "BscGains", "ABSMC",
            "AbsmcGains", "ABSMCExt", "AbsmcExtGains", "ABSMCBias", "AbsmcBiasGains", "PID",
            "PidGains", "SE3", "Se3Gains", "L1SE3",
            "L1Se3Gains", "ABSMCRobust", "AbsmcRobustGains"]

@@ -6,7 +6,8 @@ in controllers/absmc.py inlines the blocks of controllers/kernel.py, and the off
 or an upgrade that touches kernel.py alone, numba would load the old machine code for absmc.py
 and the flight loop and fly the old law without a word. Here every compiled function of the
 project is stamped with one digest of every compiled source file of the project (every .py file
-under controllers/, sim_bridge/ and quadlink/ that uses njit), so any change recompiles them all.
+under controllers/, sim_bridge/ and quadlink/ that uses njit, and the law registry
+controllers/__init__.py, which numbers the engine's laws), so any change recompiles them all.
 The vehicle's kernels (sim_bridge/) call nothing compiled outside their own file, so they keep
 numba's own per-file stamp: that way the vehicle's processes, which may never import the
 controllers, stamp them the same way as every other process (no recompiling back and forth).
@@ -29,6 +30,9 @@ from numba.core import caching
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("controllers", "sim_bridge", "quadlink")  # whose compiled sources make the digest
 STAMPED = ("controllers", "quadlink")  # whose compiled functions carry it
+# the registry numbers the laws the offline engine's dispatch is compiled from (controllers.LAWS):
+# a law added or reordered there must recompile the engine even if no compiled source changed
+REGISTRY_FILE = ROOT / "controllers" / "__init__.py"
 
 
 @functools.lru_cache(maxsize=1)
@@ -38,7 +42,7 @@ def compiled_sources_digest() -> bytes:
     for pkg in PACKAGES:
         for path in sorted((ROOT / pkg).rglob("*.py")):
             text = path.read_bytes()
-            if b"njit" in text:
+            if b"njit" in text or path == REGISTRY_FILE:
                 h.update(path.relative_to(ROOT).as_posix().encode() + b"\0" + text + b"\0")
     return h.digest()
 

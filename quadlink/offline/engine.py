@@ -25,12 +25,6 @@ from numba import njit
 import controllers
 from controllers import jit
 from controllers import kernel as CK
-from controllers.absmc import absmc_law
-from controllers.absmc_robust import absmc_robust_law
-from controllers.bsc import bsc_law
-from controllers.l1_se3 import l1_se3_law
-from controllers.pid import pid_law
-from controllers.se3 import se3_law
 from sim_bridge import kernel as SK
 from sim_bridge.disturbances import compile_disturbance
 
@@ -42,10 +36,10 @@ from quadlink.offline.results import LOG_FIELDS, SimResult, finish
 
 jit.install()  # before this module's functions are decorated (controllers/jit.py says why)
 
-# The compiled laws the engine flies, numbered by position: `_law` below calls LAWS[law] for
-# law == its index (numba needs the chain written out; tests/test_law_registry.py pins it to
-# this tuple, and this tuple to the registry: every registered class's `_law` is here).
-LAWS = (bsc_law, absmc_law, pid_law, se3_law, l1_se3_law, absmc_robust_law)
+# The compiled laws the engine flies, numbered by their position in controllers.LAWS (the
+# registry's, in order): a law registered in controllers/__init__.py is flown here with no
+# line of this file (docs/laws.md). `_law` is built from that tuple below.
+LAWS = controllers.LAWS
 # log columns: where LOG_FIELDS puts them (err_m is filled afterwards)
 (L_T, L_X, L_REF, L_YAW, L_ERR, L_U, L_ATT, L_RATE, L_C1, L_RHO, L_SAT, L_BIAS) = (
     LOG_FIELDS.index(f) for f in ("t", "x", "x_ref", "yaw_ref", "err_m", "thrust_n", "phi_d",
@@ -69,26 +63,40 @@ def law_of(ctrl) -> int:
     for i, fn in enumerate(LAWS):
         if fn is law:
             return i
-    raise TypeError(f"the compiled engine flies the laws of controllers.{', '.join(controllers.NAMES)}, "
-                    f"not {type(ctrl).__name__} (a law it does not know flies engine='python'; to "
-                    f"compile it into the engine, add it to LAWS and _law in {__name__})")
+    raise TypeError(f"the compiled engine flies the laws registered in controllers/__init__.py "
+                    f"({', '.join(controllers.NAMES)}), not {type(ctrl).__name__}: a law added to "
+                    f"controllers.REGISTRY at run time flies engine='python' (to compile it into "
+                    f"the engine, register it in controllers/__init__.py)")
 
 
-@njit(cache=True)
-def _law(law, inp, dt, g, mem, out):
-    if law == 0:
-        return bsc_law(inp, dt, g, mem, out)
-    if law == 1:
-        return absmc_law(inp, dt, g, mem, out)
-    if law == 3:
-        return se3_law(inp, dt, g, mem, out)
-    if law == 4:
-        return l1_se3_law(inp, dt, g, mem, out)
-    if law == 5:
-        return absmc_robust_law(inp, dt, g, mem, out)
-    if law == 2:
-        return pid_law(inp, dt, g, mem, out)
+@njit
+def _no_law(law, inp, dt, g, mem, out):
     return CK.RAISE_INPUT  # (no such law: law_of never gives one)
+
+
+def _link(number, fn, rest):
+    """One link of the dispatch chain: law `number` is `fn`, any other is `rest`'s. Not cached
+    on its own (numba keys a closure's cache by its captured functions, which differ in every
+    process): it is compiled into the cached flight loop that calls it."""
+    @njit
+    def dispatch(law, inp, dt, g, mem, out):
+        if law == number:
+            return fn(inp, dt, g, mem, out)
+        return rest(law, inp, dt, g, mem, out)
+    return dispatch
+
+
+def _dispatch(laws):
+    """_law(law, inp, dt, g, mem, out) -> code: laws[law](inp, dt, g, mem, out), as a chain of
+    comparisons numba compiles into the flight loop (a law passed in as a value would compile
+    the loop once per law, and could not be cached)."""
+    chain = _no_law
+    for number in range(len(laws) - 1, -1, -1):
+        chain = _link(number, laws[number], chain)
+    return chain
+
+
+_law = _dispatch(LAWS)
 
 
 @njit(cache=True, nogil=True)  # (flights in threads fly at once: quadlink compare)
