@@ -29,8 +29,8 @@ and c1_hat no longer grows to whatever the disturbance asks.
 Three gains differ from absmc-bias's (configs/controllers.toml [absmc-robust] says why): the
 attitude layer's switching gain and boundary layer (the same c1 / eps inside the layer, four
 times the moment outside it, so that under heavy angular drag the attitude loop keeps the
-authority the vehicle has), the position switching gain's bound (1.5 m/s^2, not 4) and no
-position drag estimate (gamma_pos = 0: rho q_dot feeds the measured velocity back, which
+authority the vehicle has), the position switching gain's resting value and bound (c1_0 0.9
+and 1.8 m/s^2, not 0.6 and 4) and no position drag estimate (gamma_pos = 0: rho q_dot feeds the measured velocity back, which
 undamped the position loop where the attitude lags). The family's compiled law
 (controllers.absmc.absmc_law, bias option on) runs unchanged and only the derivatives it
 leaves for the next step are replaced; the freeze while saturated and the non-finite policy
@@ -61,7 +61,8 @@ class AbsmcRobustGains(AbsmcBiasGains):
     rho returns to the model's value and b_hat to zero when S teaches nothing. c1_0 is c1_init.
     Defaults: configs/controllers.toml [absmc-robust] (a test checks they agree)."""
 
-    c1_max_pos_m_s2: tuple = (1.5, 1.5, 1.5)
+    c1_init_pos_m_s2: tuple = (0.9, 0.9, 0.9)
+    c1_max_pos_m_s2: tuple = (1.8, 1.8, 1.8)
     c1_init_att_rad_s2: tuple = (120.0, 120.0, 1.0)
     c1_max_att_rad_s2: tuple = (160.0, 160.0, 3.0)
     eps_att_rad_s: tuple = (8.0, 8.0, 0.1)

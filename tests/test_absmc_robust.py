@@ -127,9 +127,9 @@ def long_noisy():
 def test_under_noise_absmcs_gain_runs_to_its_bound_and_the_robust_gain_settles(long_noisy):
     """300 s of sensor_noise. absmc: c1_hat ends at its bound on x, y, z, roll and pitch (eq. 27
     only grows). absmc-robust: on roll and pitch its largest c1_hat stays below 0.8 of the bound
-    (measured 0.76: 121.3 of 160 rad/s^2), it never falls below c1_0, and it wanders instead of
+    (measured 0.76: 121.7 of 160 rad/s^2), it never falls below c1_0, and it wanders instead of
     drifting: on every axis its mean over the last 100 s is within 5 % of the mean over 100-200 s
-    (measured at most 4.1 %, y; on position it peaks at 0.76-0.99 of its 1.5 m/s^2 bound)."""
+    (measured at most 3.4 %, y; on position it peaks at 0.79-0.95 of its 1.8 m/s^2 bound)."""
     bound = np.array(G.c1_max_pos_m_s2 + G.c1_max_att_rad_s2)
     _, c1a = long_noisy["absmc"]
     _, c1r = long_noisy["absmc-robust"]
@@ -145,7 +145,7 @@ def test_under_noise_absmcs_gain_runs_to_its_bound_and_the_robust_gain_settles(l
 
 def test_the_robust_law_tracks_like_absmc_bias_on_the_scenarios():
     """Steady RMS at most 1.5 x absmc-bias's on disturbed_unknown_drag, wind and sensor_noise
-    (measured 7.16 vs 5.84, 3.60 vs 2.63, 8.90 vs 7.96 mm: 1.23, 1.37, 1.12 x), at most 1 mm on
+    (measured 6.63 vs 5.84, 3.00 vs 2.63, 8.51 vs 7.96 mm: 1.14, 1.14, 1.07 x), at most 1 mm on
     nominal (0.02) and within 2 mm of absmc-ext on unknown_drag (1.02 vs 0.36: no position drag
     estimate, the bias carries the drag)."""
     rms = {}
@@ -161,15 +161,16 @@ def test_the_robust_law_tracks_like_absmc_bias_on_the_scenarios():
 
 
 def test_the_laws_are_the_dead_zoned_leaky_ones():
-    """By hand on x: at rest 0.1 m north of the reference and 1 m up, S_x = c0 e = 0.2 m/s.
+    """By hand on x: at rest 0.05 m north of the reference and 1 m up, S_x = c0 e = 0.1 m/s
+    (from 0.1 m, the third step's jump to 0.005 m saturated the rotors, which freezes adaptation).
     After one step the derivatives are r |D(S)| (c1_hat at c1_0), gamma_b S (b_hat at 0); after
     a second they include the leakage of the advanced estimates. A |S| inside the dead zone
     leaves c1_hat pure leakage, and the bias still learns (no dead zone on it)."""
     c = controllers.make_controller("absmc-robust", controllers.ModelParams(), G)
-    s = State((0.1, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3)
+    s = State((0.05, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3)
     ref = Reference((0.0, 0.0, 1.0))
     c.update(s, ref, 1e-3)
-    sx = G.c0_pos_1_s[0] * 0.1
+    sx = G.c0_pos_1_s[0] * 0.05
     want = G.r_pos_1_s2[0] * (sx - G.deadzone_pos_m_s[0])
     st = c.status
     assert st.c1_hat_dot[0] == pytest.approx(want, rel=1e-12)
@@ -182,7 +183,8 @@ def test_the_laws_are_the_dead_zoned_leaky_ones():
     want2 = G.r_pos_1_s2[0] * (sx - G.deadzone_pos_m_s[0] - G.sigma_pos_s[0] * (c1 - G.c1_init_pos_m_s2[0]))
     assert st.c1_hat_dot[0] == pytest.approx(want2, rel=1e-12)
     assert st.bias_dot[0] == pytest.approx(G.gamma_b_pos_1_s2[0] * sx - G.leak_b_pos_1_s[0] * b, rel=1e-12)
-    c.update(State((0.005, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3), ref, 1e-3)  # |S| 0.01
+    cmd = c.update(State((0.005, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3), ref, 1e-3)  # |S| 0.01
+    assert not cmd.diag.saturated  # (adaptation would be frozen)
     c1, b = c.c1_hat[0], c.bias[0]
     st = c.status
     assert st.c1_hat_dot[0] == pytest.approx(-G.r_pos_1_s2[0] * G.sigma_pos_s[0] * (c1 - G.c1_init_pos_m_s2[0]), rel=1e-9)
