@@ -162,6 +162,11 @@ def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
           f"{1e3 * m['estimate_vs_truth_rms_m']:.3f} mm (rounding RMS {1e3 * ROUNDING_RMS_M:.3f}); "
           f"offset {m['truth_origin_offset_m']} from {tr['origin_from']}; rows {tr['rows_with_truth']}/{tr['rows']}")
     assert tr["origin_from"] == "HOME_POSITION" and tr["rows_with_truth"] == tr["rows"] == len(log["t"])
+    # each row keeps its position estimate's boot-clock stamp (what `quadlink score` aligns by):
+    # lockstep, so it advances with the trajectory's time, millisecond for millisecond
+    tp = log["t_position_s"]
+    assert np.all(np.isfinite(tp)) and np.all(np.diff(tp) >= 0)
+    assert np.ptp(tp - log["t"]) <= 0.0011
     # the truth's origin, the take-off point, sits 1.5 m below the estimator's (NWU z)
     assert m["truth_origin_offset_m"] == pytest.approx([0.0, 0.0, -1.5], abs=1e-6)
     for axis, half in zip("xyz", HALF_UNIT_M):

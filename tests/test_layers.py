@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = [
     ("controllers",),
     ("quadlink.base",),
-    ("quadlink.mavlink", "quadlink.ident"),
+    ("quadlink.mavlink", "quadlink.ident", "quadlink.truth"),
     ("sim_bridge",),
     ("quadlink.offline", "quadlink.companion"),
     ("quadlink.sweep",),

@@ -10,7 +10,7 @@ import sys
 os.environ.setdefault("MAVLINK20", "1")  # before any pymavlink import: signing needs MAVLink 2
 
 SUBCOMMANDS = ("demo", "simulate", "compare", "sim", "fly", "identify", "plot", "relay", "keygen", "bench",
-               "sweep")
+               "sweep", "score")
 
 EXIT_OK = 0
 EXIT_USAGE = 2

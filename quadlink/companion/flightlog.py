@@ -3,8 +3,10 @@
 - `flight.csv`: one row per control tick while the trajectory is flown. The first columns are
   exactly quadlink.offline.simulate.LOG_FIELDS (so `quadlink plot` and quadlink.offline.plots draw a MAVLink
   flight and an offline run the same way); the extra columns are what only a MAVLink flight
-  has: the setpoint as sent, the telemetry age and loop lateness, stale/held flags, and last
-  the simulator's ground truth at the estimate's instant (truth_x/y/z, NWU in the estimate's
+  has: the setpoint as sent, the telemetry age and loop lateness, stale/held flags, the
+  autopilot's boot-clock stamps of the row's attitude (`t_vehicle_s`) and position estimate
+  (`t_position_s`: what `quadlink score` aligns a truth log by), and last the simulator's
+  ground truth at the estimate's instant (truth_x/y/z, NWU in the estimate's
   frame; NaN without one: quadlink.companion.truth).
   Time `t` is trajectory time: 0 when offboard control began (the anchor instant).
 - `flight.tlog`: every MAVLink frame in both directions, each preceded by its arrival or
@@ -43,7 +45,7 @@ EXTRA_FIELDS = ("t_companion_s", "t_vehicle_s", "vx_ref", "vy_ref", "vz_ref",
                 "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",
                 "sp_0", "sp_1", "sp_2", "sp_3", "sp_thrust",
                 "telemetry_age_s", "late_s", "stale", "held",
-                "trim_x", "trim_y", "trim_z",
+                "trim_x", "trim_y", "trim_z", "t_position_s",
                 "truth_x", "truth_y", "truth_z")
 FIELDS = SIM_FIELDS + EXTRA_FIELDS
 

@@ -474,6 +474,7 @@ class Flight:
         e = (p[0] - rp[0], p[1] - rp[1], p[2] - rp[2])
         err = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
         d = cmd.diag
+        t_pos = self.mission.tel.position.time_boot_ms / 1000.0
         self.truth.log((tau, *p, *st.vel_w_m_s, *st.euler_rad, *st.euler_rate_rad_s,
                         *rp, ref.yaw_rad, err, cmd.thrust_n, *cmd.moment_b_nm,
                         *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
@@ -481,8 +482,9 @@ class Flight:
                         *(d.bias or NAN6),
                         now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
-                        *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0))),
-                       self.mission.tel.position.time_boot_ms / 1000.0, p)
+                        *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0)),
+                        t_pos),
+                       t_pos, p)
         self.last_err = err
 
     def status(self, now: float) -> None:

@@ -244,24 +244,16 @@ class GroundTruth:
 
 
 def truth_metrics(log: dict, steady_from_s: float, report: dict) -> dict:
-    """Over the steady window, on the rows with truth: the tracking error measured on the
-    truth (`truth_steady_rms_m`, and its max) and the estimate's error (estimate minus truth:
-    `estimate_vs_truth_rms_m`, its mean per axis NWU). All None without truth there."""
+    """The truth-scored figures of a flight log with truth columns (quadlink.truth.metrics,
+    the formula `quadlink score` uses too) and the origin offset the live truth removed."""
     import numpy as np
+
+    from quadlink.truth.metrics import truth_figures
     out = {"truth_steady_rms_m": None, "truth_steady_max_m": None, "estimate_vs_truth_rms_m": None,
            "estimate_vs_truth_mean_m": None, "truth_origin_offset_m": report.get("origin_offset_m")}
     if "truth_x" not in log:
         return out
-    tru = np.column_stack([log["truth_x"], log["truth_y"], log["truth_z"]])
-    est = np.column_stack([log["x"], log["y"], log["z"]])
-    ref = np.column_stack([log["x_ref"], log["y_ref"], log["z_ref"]])
-    w = (log["t"] >= steady_from_s) & np.all(np.isfinite(tru), axis=1)
-    if w.sum() < 2:
-        return out
-    err = np.linalg.norm(tru[w] - ref[w], axis=1)
-    diff = est[w] - tru[w]
-    out.update(truth_steady_rms_m=float(np.sqrt(np.mean(err ** 2))), truth_steady_max_m=float(err.max()),
-               estimate_vs_truth_rms_m=float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1)))),
-               estimate_vs_truth_mean_m=[float(v) for v in diff.mean(axis=0)],
-               truth_steady_rows=int(w.sum()))
+    col = lambda *k: np.column_stack([log[c] for c in k])  # noqa: E731
+    out.update(truth_figures(log["t"], col("x", "y", "z"), col("x_ref", "y_ref", "z_ref"),
+                             col("truth_x", "truth_y", "truth_z"), steady_from_s))
     return out
