@@ -104,7 +104,7 @@ def test_px4_hold_is_moved_to_where_the_vehicle_braked_and_stays_within_half_a_m
     # one reposition, in Hold, to the latitude where it had braked, asking for the mode change
     assert len(v.repositions) == 1
     r = v.repositions[0]
-    assert r.frame == mavlink2.MAV_FRAME_GLOBAL and r.param2 == mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    assert r.frame == mavlink2.MAV_FRAME_GLOBAL_INT and r.param2 == mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
     assert (r.x - LAT0_E7) / E7_PER_M == pytest.approx(x0, abs=0.05) and r.y == LON0_E7
     assert r.z == pytest.approx(ALT0_M + 2.0, abs=0.1)  # AMSL, the hold's height
     sent_t = next(t for t, kind in p.sent if kind == "COMMAND_INT")

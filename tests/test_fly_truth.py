@@ -194,7 +194,8 @@ def test_spoofed_or_malformed_truth_is_ignored_and_counted(spoofed_flight):
     print(f"\ninjected {dict(inj)}; rejected {got}; link {res.link}")
     assert all(inj[k] >= 2 for k in SpoofingRelay.KINDS), inj
     assert got == {"foreign": inj["other_component"], "malformed": inj["nan_quaternion"] + inj["bad_latitude"],
-                   "clock": inj["other_clock"], "backwards": inj["backwards"], "jump": inj["jump"]}
+                   "unstamped": 0, "clock": inj["other_clock"], "backwards": inj["backwards"],
+                   "jump": inj["jump"]}
     assert res.link["dropped_system"] == inj["other_system"]
     assert res.metrics["truth"]["restarts"] == 0
     assert any("not believed" in text for _, _, text in res.events)
@@ -268,6 +269,24 @@ def test_truth_interpolates_to_the_estimates_instant_and_waits_for_it():
     assert gt.rejected["jump"] == 49 and gt.restarts == 1
     gt.close()
     assert gt.report()["origin_from"] == "HOME_POSITION" and gt.report()["origin_offset_m"] == [0.0, 0.0, 0.0]
+
+
+def test_unstamped_truth_is_counted_as_such_and_points_to_the_log():
+    """PX4 main (1.18 dev) streams HIL_STATE_QUATERNION with time_usec 0: no sample can be
+    matched to an estimate, each is counted as `unstamped` (not `malformed`), no row gets a
+    truth, and the closing notice names `quadlink score` on the autopilot's log."""
+    from quadlink.companion.messages import Target
+    csv, said = _Csv(), []
+    gt = GroundTruth("auto", csv, lambda text, level="info": said.append(text))
+    gt._ask = (_Link(), Target(1, 1), 100.0)  # as if requested (request() needs a mission)
+    v = Target(1, 1)
+    for k in range(5):
+        gt.feed([_hil(0, 473_977_420 + k)], v)
+        gt.log(("r",), 1.0 + 0.01 * k, (0.0, 0.0, 0.0))
+    gt.close()
+    assert gt.rejected["unstamped"] == 5 and gt.rejected["malformed"] == 0 and gt.accepted == 0
+    assert len(csv) == 5 and all(math.isnan(x) for row in csv for x in row[1:])
+    assert any("time_usec 0" in t and "quadlink score" in t for t in said), said
 
 
 class _Link:

@@ -76,6 +76,14 @@ def test_identify_then_fly_on_a_random_vehicle(tmp_path):
     log["psi_dot"] = np.zeros_like(np.asarray(log["psi_dot"]))  # (roll rate = phi_dot - sin(theta) psi_dot)
     refused = fit_all(log, _plan(res), 9.81, res.flight.loop)["refused"]
     assert len(refused) >= 1 and refused[0].startswith("roll:") and "does not respond" in refused[0], refused
+    # a real-time loop logs a row again when it ticked before new telemetry (PX4 SIH: 12 % of
+    # rows): the same flight with every 8th row repeated fits as it did
+    log = {k: np.asarray(v) for k, v in res.flight.log.items()}
+    idx = np.sort(np.concatenate((np.arange(len(log["t"])), np.arange(0, len(log["t"]), 8))))
+    again = fit_all({k: v[idx] for k, v in log.items()}, _plan(res), 9.81, res.flight.loop)
+    assert again["refused"] == [], again["refused"]
+    assert again["thrust"].hover_thrust == pytest.approx(res.fits["thrust"].hover_thrust, rel=1e-6)
+    assert again["roll"].delay_s == pytest.approx(res.fits["roll"].delay_s, abs=1e-9)
 
 
 def _plan(res):

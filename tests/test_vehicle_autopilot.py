@@ -461,9 +461,15 @@ def test_reposition_goes_to_a_global_point_in_hold():
     b.send(cmd(400, 1))
     b.state = VehicleState(0.0, (0.0, 0.0, 3.0) + (0.0,) * 9, landed=False)
     lat, lon = local_to_global(10.0, 5.0, b.cfg.home.lat_deg, b.cfg.home.lon_deg)
+    # as PX4 main (1.18 dev): COMMAND_INT in MAV_FRAME_GLOBAL_INT only, any other frame answered
+    # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME (9)
+    for frame, alt in ((mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 4.0), (mavlink.MAV_FRAME_GLOBAL, b.cfg.home.alt_m + 4.0)):
+        out = b.send(wire(mavlink.MAVLink_command_int_message(
+            1, 1, frame, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 90.0, round(lat * 1e7), round(lon * 1e7), alt)))
+        assert acks(out)[0].result == 9, frame
     out = b.send(wire(mavlink.MAVLink_command_int_message(
-        1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
-        -1, 0, 0, 90.0, round(lat * 1e7), round(lon * 1e7), 4.0)))
+        1, 1, mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+        -1, 0, 0, 90.0, round(lat * 1e7), round(lon * 1e7), b.cfg.home.alt_m + 4.0)))
     assert acks(out)[0].result == mavlink.MAV_RESULT_ACCEPTED
     assert b.ap.mode is Mode.HOLD
     assert b.ap._target == pytest.approx((10.0, -5.0, 4.0), abs=0.02)  # NWU: east is -y

@@ -27,6 +27,8 @@ setpoint levels:
   attitude  SET_ATTITUDE_TARGET quaternion + normalized thrust
   torque    SET_ACTUATOR_CONTROL_TARGET moments + thrust: the paper's full attitude laws run in
             the companion. The bundled vehicle as PX4 only (quadlink sim / quadlink demo).
+  position  SET_POSITION_TARGET_LOCAL_NED: the reference's position, velocity and acceleration
+            for the autopilot's own position controller (the law is not sent): the baseline.
 
 ArduPilot (ArduCopter 4.2+): GUIDED is the offboard mode. ArduCopter reads SET_ATTITUDE_TARGET's
 thrust as a climb rate unless GUID_OPTIONS has bit 3 (8): the flight stops before arming and
@@ -67,8 +69,9 @@ def add_parser(sub):
     src.add_argument("--scenario", default=None,
                      help="a scenario of configs/scenarios (its trajectory, duration and steady window; "
                           "start the bundled vehicle with the same --scenario for its truth)")
-    p.add_argument("--setpoint", choices=("rates", "attitude", "torque"), default="rates",
-                   help="setpoint level (default rates; torque: bundled vehicle only)")
+    p.add_argument("--setpoint", choices=("rates", "attitude", "torque", "position"), default="rates",
+                   help="setpoint level (default rates; torque: bundled vehicle only; position: the "
+                        "autopilot's own position controller flies the reference, the baseline)")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="setpoint rate, 10-500 Hz (default 100; lockstep needs 1000/N)")
     p.add_argument("--duration", type=float, default=None, metavar="S",

@@ -30,7 +30,11 @@ from quadlink.ident.gains import scaled_gains
 # and 130 mean what they mean there).
 EXIT_REFUSED = 9
 FENCE_M = 2.5  # from the start: the plan goes 0.8 m out, the law's error adds the rest
-TRACK_FENCE_M = 1.0  # from the reference
+# from the reference: PX4 SIH's velocity estimate runs 0.2-0.3 m/s off its own position's rate
+# for seconds at a time, which the hover law's velocity loop turns into 0.3-0.5 m of offset in
+# the hover and up to 1 m on the legs (the first identification there stopped at 1.0 m, 60 s
+# in); the plan's 0.8 m plus this stays inside FENCE_M, which bounds the mission.
+TRACK_FENCE_M = 1.5
 
 
 @dataclass
@@ -85,6 +89,13 @@ def run_identify(cfg: FlyConfig, plan: IdentPlan, guard: Guard) -> IdentResult:
 def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict) -> dict:
     """Every fit from the flight's log; refusals collected under "refused" (each names its
     quantity) so that one bad axis does not hide another."""
+    # A real-time loop that ticks before new telemetry has come logs the same sample again (the
+    # same attitude stamp; 12 % of the rows against PX4 SIH at 100 Hz): it carries no new
+    # measurement, and its zero time step made every derivative after it NaN. The first of each.
+    stamps = np.asarray(log["t_vehicle_s"], dtype=float)
+    new = np.concatenate(([True], np.diff(stamps) > 0))
+    if not new.all():
+        log = {k: np.asarray(v)[new] for k, v in log.items()}
     t = np.asarray(log["t"], dtype=float)
     tv = np.asarray(log["t_vehicle_s"], dtype=float)
     col = lambda *names: np.column_stack([np.asarray(log[n], dtype=float) for n in names])  # noqa: E731

@@ -23,10 +23,12 @@ def command_long(target: Target, command: int, p1=0.0, p2=0.0, p3=0.0, p4=0.0, p
 def reposition(target: Target, lat_e7: int | None, lon_e7: int | None, alt_amsl_m: float):
     """MAV_CMD_DO_REPOSITION as COMMAND_INT (a float parameter would round a latitude to
     decimetres): hold at this point, or with None / NaN where the vehicle is now. param2 = 1
-    (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE): PX4 refuses the command without it."""
+    (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE): PX4 refuses the command without it. Frame
+    MAV_FRAME_GLOBAL_INT: the same frame as MAV_FRAME_GLOBAL (the spec's newer name for it in
+    COMMAND_INT), but PX4 main (1.18 dev) answers any other UNSUPPORTED_MAV_FRAME."""
     unset = 0x7FFFFFFF  # INT32_MAX: "no latitude/longitude" (COMMAND_INT)
     return mavlink2.MAVLink_command_int_message(
-        target.sysid, target.compid, mavlink2.MAV_FRAME_GLOBAL, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0,
+        target.sysid, target.compid, mavlink2.MAV_FRAME_GLOBAL_INT, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0,
         -1.0, float(mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), 0.0, math.nan,
         unset if lat_e7 is None else int(lat_e7), unset if lon_e7 is None else int(lon_e7), float(alt_amsl_m))
 
@@ -49,7 +51,13 @@ def command_name(cmd: int) -> str:
     return e.name if e else str(cmd)
 
 
+# MAV_RESULT values newer than pymavlink's common.xml (which calls 9 its ENUM_END)
+NEWER_RESULTS = {6: "CANCELLED", 9: "COMMAND_UNSUPPORTED_MAV_FRAME"}
+
+
 def result_name(result: int) -> str:
+    if result in NEWER_RESULTS:
+        return NEWER_RESULTS[result]
     e = mavlink2.enums["MAV_RESULT"].get(result)
     return e.name.replace("MAV_RESULT_", "") if e else str(result)
 

@@ -114,8 +114,9 @@ class Flight:
         self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
         vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
         self.vblend = VelocityBlend(vt) if vt > 0 else None
-        ki = cfg.track_integral_per_s  # an integral loop around the law (0: off)
-        self.trim = TrackIntegral(ki) if ki > 0 else None
+        ki = cfg.track_integral_per_s  # an integral loop around the law (0: off; and with
+        # position setpoints, where the autopilot's own controller is given the reference itself)
+        self.trim = TrackIntegral(ki) if ki > 0 and cfg.setpoint != "position" else None
 
     # -------------------------------------------------------------- clocks
 
@@ -435,14 +436,14 @@ class Flight:
             try:
                 # an attitude setpoint carries the desired attitude's rate (setpoints.py)
                 rate_d = desired_euler_rates(self.ctrl, ref_law) if enc.wants_attitude_rate else None
-                sent = enc.encode(cmd, state_c.euler_rad, rate_d)
+                sent = enc.encode(cmd, state_c.euler_rad, rate_d, ref)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1
                 if self.nonfinite_run == 0:
                     self.say(f"{e}: holding the last safe setpoint", "warn")
                 self.nonfinite_run += 1
                 held = True
-        if sent is not None and self.hover is not None:
+        if sent is not None and self.hover is not None and enc.level != "position":
             learn_hover(self.hover, self.encoder, self.cfg.model, now, cmd, state)
         if sent is not None and self.trim is not None and not self.ref.frozen:
             self.trim.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, ref, cmd.diag.saturated)

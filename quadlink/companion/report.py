@@ -165,6 +165,8 @@ def sent_metrics(level: str, log: dict, steady_from_s: float) -> dict:
     from quadlink.base import frames
     from quadlink.base.metrics import chatter_and_effort
     t = log["t"]
+    if level == "position":  # the autopilot's own controller flew: nothing of ours to measure
+        return {"setpoint": level}
     if level == "rates":
         sp = np.column_stack([log["sp_0"], log["sp_1"], log["sp_2"]])
         names = ("rate_chatter_rad_s2", "rate_effort_rad_s")

@@ -25,6 +25,9 @@ Setpoint levels (ARCHITECTURE.md "Conventions on the wire"):
             (kp l w_max^2, kp l w_max^2, 2 cd w_max^2), controls[3] = T: the paper's full
             attitude laws in the companion. The bundled vehicle as PX4 only (PX4 ignores
             group-0 actuator controls in offboard since v1.13; ArduPilot has no such input).
+  position  SET_POSITION_TARGET_LOCAL_NED: the reference's position, velocity, acceleration
+            and yaw (NED), for the autopilot's own position controller to fly: the baseline
+            the laws are measured against. The law still runs (and is logged) but is not sent.
 
 Every float is checked: a non-finite one never leaves the process (NonFiniteSetpoint; the loop
 sends the last safe setpoint instead). Body rates are limited to the autopilot's
@@ -43,7 +46,14 @@ from controllers.types import Command
 from quadlink.base import frames
 from quadlink.companion.messages import Target
 
-SETPOINT_LEVELS = ("rates", "attitude", "torque")
+SETPOINT_LEVELS = ("rates", "attitude", "torque", "position")
+# SET_POSITION_TARGET_LOCAL_NED: position, velocity, acceleration and yaw (yaw rate ignored)
+TYPEMASK_PVA_YAW = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+# ... velocity and yaw only: the neutral setpoint of the position level (hover where it is)
+TYPEMASK_VELOCITY_YAW = (mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                         | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                         | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                         | mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 TYPEMASK_IGNORE_RATES = 0b0000_0111  # ATTITUDE_TARGET_TYPEMASK_BODY_{ROLL,PITCH,YAW}_RATE_IGNORE
 TYPEMASK_IGNORE_ATTITUDE = 0b1000_0000  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 TYPEMASK_IGNORE_ROLL_PITCH_RATES = 0b0000_0011  # the yaw rate is the attitude's feed-forward
@@ -120,11 +130,14 @@ class SetpointEncoder:
         """Whether encode needs the desired attitude's rate (`euler_rate_d_rad_s`)."""
         return self.level == "attitude" and (self.attitude_lead_s is not None or self.attitude_body_rates)
 
-    def encode(self, cmd: Command, euler_now_rad=None, euler_rate_d_rad_s=None):
+    def encode(self, cmd: Command, euler_now_rad=None, euler_rate_d_rad_s=None, reference=None):
         """Returns (message, values sent) or raises NonFiniteSetpoint. `euler_now_rad`: the
         vehicle's attitude (NWU), the tilt an autopilot's angle boost sees under rate setpoints.
         `euler_rate_d_rad_s`: the rate of the desired attitude (NWU Euler rates: the law's
-        command filter and the reference's yaw rate), led by under attitude setpoints."""
+        command filter and the reference's yaw rate), led by under attitude setpoints.
+        `reference` (controllers.types.Reference): what the position level sends."""
+        if self.level == "position":
+            return self._position(reference)
         T = cmd.thrust_n / self.thrust.thrust_max_n
         _check((cmd.thrust_n, T), self.level + " thrust")
         if self.cancel_angle_boost:
@@ -165,10 +178,27 @@ class SetpointEncoder:
             self._ms() * 1000, 0, ts.sysid, ts.compid, [c[0], c[1], c[2], T, 0.0, 0.0, 0.0, 0.0])
         return msg, (c[0], c[1], c[2], 0.0, T)
 
+    def _position(self, ref):
+        if ref is None:
+            raise ValueError("position setpoints need the reference (encode(..., reference=ref))")
+        p, v, a = (frames.nwu_to_ned(x) for x in (ref.pos_w_m, ref.vel_w_m_s, ref.acc_w_m_s2))
+        yaw = frames.wrap_pi(-ref.yaw_rad)
+        _check((*p, *v, *a, yaw), "position")
+        ts = self.target
+        msg = mavlink2.MAVLink_set_position_target_local_ned_message(
+            self._ms(), ts.sysid, ts.compid, mavlink2.MAV_FRAME_LOCAL_NED, TYPEMASK_PVA_YAW,
+            *p, *v, *a, yaw, 0.0)
+        return msg, (*p, yaw, math.nan)
+
     def neutral(self, yaw_nwu_rad: float = 0.0):
-        """Level, zero rates and moments, hover thrust: what is streamed before offboard."""
+        """Level, zero rates and moments, hover thrust: what is streamed before offboard
+        (position level: zero velocity, the vehicle hovers where it is)."""
         T = self.thrust.hover_thrust
         ts = self.target
+        if self.level == "position":
+            return mavlink2.MAVLink_set_position_target_local_ned_message(
+                self._ms(), ts.sysid, ts.compid, mavlink2.MAV_FRAME_LOCAL_NED, TYPEMASK_VELOCITY_YAW,
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, frames.wrap_pi(-yaw_nwu_rad), 0.0)
         if self.level == "rates":
             return mavlink2.MAVLink_set_attitude_target_message(
                 self._ms(), ts.sysid, ts.compid, TYPEMASK_IGNORE_ATTITUDE, [1.0, 0.0, 0.0, 0.0],

@@ -43,7 +43,7 @@ RESTART_AFTER = 50       # this many rejections in a row and the track starts ag
 KEEP = 1024              # samples kept (a few seconds at 250 Hz)
 HOME_LOCAL_MAX_M = 1000.0
 NAN3 = (math.nan, math.nan, math.nan)
-REASONS = ("foreign", "malformed", "clock", "backwards", "jump")
+REASONS = ("foreign", "malformed", "unstamped", "clock", "backwards", "jump")
 
 
 def _finite(*v) -> bool:
@@ -129,8 +129,10 @@ class GroundTruth:
             return self._reject("foreign")
         if not (_finite(*m.attitude_quaternion, m.rollspeed, m.pitchspeed, m.yawspeed)
                 and abs(m.lat) <= 900_000_000 and abs(m.lon) <= 1_800_000_000
-                and abs(m.alt) < 100_000_000 and m.time_usec > 0):
+                and abs(m.alt) < 100_000_000 and m.time_usec >= 0):
             return self._reject("malformed")
+        if m.time_usec == 0:  # PX4 main (1.18 dev) streams it so: no instant to match it to
+            return self._reject("unstamped")
         t = m.time_usec * 1e-6
         if self.est_t is not None and abs(t - self.est_t) > CLOCK_MAX_S:
             return self._reject("clock")
@@ -181,8 +183,14 @@ class GroundTruth:
         if not self.enabled:
             return
         if self.accepted == 0 and self.rows and self._ask is not None:
-            self.say(f"ground truth: no {TRUTH_MSG} arrived: the flight is judged on the "
-                     f"autopilot's estimate alone")
+            if self.rejected["unstamped"]:
+                self.say(f"ground truth: the autopilot's {TRUTH_MSG} carry no time stamp (time_usec 0), "
+                         f"so none can be matched to the estimate: the flight is judged on the estimate "
+                         f"here; score it on the truth from the autopilot's own log: quadlink score "
+                         f"LOG_DIR --truth LOG.ulg", "warn")
+            else:
+                self.say(f"ground truth: no {TRUTH_MSG} arrived: the flight is judged on the "
+                         f"autopilot's estimate alone")
         dropped = {k: v for k, v in self.rejected.items() if v}
         if dropped:
             self.say(f"ground truth: {sum(dropped.values())} {TRUTH_MSG} not believed ("

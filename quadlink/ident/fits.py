@@ -232,12 +232,19 @@ class ThrustFit:
     lag: LagFit             # thrust command -> vertical acceleration
 
 
+THRUST_FILTER_S = 0.05
+
+
 def fit_thrust(t_s, thrust, euler, vz, g_m_s2: float, eval_mask=None) -> ThrustFit:
     """The vertical part of the thrust sent (T cos phi cos theta) against the vertical
     acceleration it gave (the velocity's derivative): a = K L(T_v)(t - d) - g'; hover = g'/K."""
     t_s = np.asarray(t_s, dtype=float)
     tv = np.asarray(thrust, dtype=float) * np.cos(euler[:, 0]) * np.cos(euler[:, 1])
     az = derivative(t_s, vz)
+    # The derivative of an estimated velocity is mostly noise at 100 Hz (PX4 SIH: R^2 0.48 raw,
+    # 0.80 so filtered): the same first-order filter on the command and on the answer leaves the
+    # delay, lag and gain between them as they were (the model is linear), and keeps the noise out.
+    tv, az = _low_pass(t_s, tv, THRUST_FILTER_S), _low_pass(t_s, az, THRUST_FILTER_S)
     lag = fit_lag(t_s, tv, az, "thrust", eval_mask=eval_mask, min_gain=1.0, min_r2=0.7)
     hover = -lag.offset / lag.gain
     if not (0.02 <= hover <= 0.98) or abs(-lag.offset - g_m_s2) > 0.3 * g_m_s2:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from quadlink.base import frames
 
 from .. import inner
-from .common import ACCEPTED, DENIED, NAN, SEV_INFO, SEV_WARNING, TEMP_REJECTED, mavlink
+from .common import ACCEPTED, DENIED, NAN, SEV_INFO, SEV_WARNING, TEMP_REJECTED, UNSUPPORTED_FRAME, mavlink
 from .geodesy import global_to_local
 from ..personality import Event, Mode
 
@@ -196,6 +196,11 @@ class Navigator:
         cmd = mavlink.MAV_CMD_DO_REPOSITION
         if not cmdr.armed or ap.state.landed:
             ap.out.ack(msg, link, cmd, TEMP_REJECTED, "Reposition denied: not flying")
+            return
+        allowed = ap.pers.reposition_int_frames
+        if frame is not None and allowed is not None and frame not in allowed:
+            ap.out.ack(msg, link, cmd, UNSUPPORTED_FRAME,
+                       f"Reposition denied: frame {frame} unsupported")
             return
         lat, lon, alt = p[4], p[5], p[6]
         if frame is not None:  # COMMAND_INT: degE7 in x, y

@@ -109,6 +109,9 @@ class Personality:
     takeoff_alt_relative: bool  # NAV_TAKEOFF param7 above home (ArduPilot) or AMSL (PX4)
     takeoff_needs_armed: bool   # ArduPilot: armed, landed and in GUIDED
     reposition_mode: Mode       # DO_REPOSITION flies there in this mode
+    # COMMAND_INT frames DO_REPOSITION is taken in (None: any); others are answered
+    # MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME
+    reposition_int_frames: tuple | None = None
     landing_modes: frozenset
     arm_texts: dict
     mode_names: dict            # Mode -> (name, custom_mode)

@@ -8,7 +8,7 @@ from .base import (MAV_AUTOPILOT_PX4, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_AUTO_EN
                    MAV_MODE_FLAG_STABILIZE_ENABLED, MAV_RESULT_DENIED, MAV_RESULT_TEMPORARILY_REJECTED,
                    REQUEST_EVENT, _CAP_COMMAND_INT, _CAP_MAVLINK2, _CAP_PARAM_FLOAT,
                    _CAP_SET_ATTITUDE_TARGET, _CAP_SET_POSITION_TARGET_LOCAL_NED, Event, Mode,
-                   ModeRefusal, Personality, _as_int)
+                   ModeRefusal, Personality, _as_int, _mav)
 
 
 def _px4_transitions() -> dict:
@@ -67,6 +67,8 @@ class PX4Personality(Personality):
     takeoff_alt_relative = False
     takeoff_needs_armed = False
     reposition_mode = Mode.HOLD
+    # PX4 (main, 1.18 dev: mavlink_receiver.cpp) takes a COMMAND_INT in MAV_FRAME_GLOBAL_INT only
+    reposition_int_frames = (_mav.MAV_FRAME_GLOBAL_INT,)
     landing_modes = frozenset({Mode.LAND})
     arm_texts = _PX4_ARM_TEXTS
 
