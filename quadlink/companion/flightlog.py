@@ -4,6 +4,8 @@
   exactly quadlink.offline.simulate.LOG_FIELDS (so `quadlink plot` and quadlink.offline.plots draw a MAVLink
   flight and an offline run the same way); the extra columns are what only a MAVLink flight
   has: the setpoint as sent, the telemetry age and loop lateness, stale/held flags, the
+  autopilot's own velocity estimate (`vx_est`...: `vx` is what the law was given, which
+  `--velocity-from-position` blends), the
   autopilot's boot-clock stamps of the row's attitude (`t_vehicle_s`) and position estimate
   (`t_position_s`: what `quadlink score` aligns a truth log by), and last the simulator's
   ground truth at the estimate's instant (truth_x/y/z, NWU in the estimate's
@@ -45,7 +47,7 @@ EXTRA_FIELDS = ("t_companion_s", "t_vehicle_s", "vx_ref", "vy_ref", "vz_ref",
                 "s_x", "s_y", "s_z", "s_phi", "s_theta", "s_psi",
                 "sp_0", "sp_1", "sp_2", "sp_3", "sp_thrust",
                 "telemetry_age_s", "late_s", "stale", "held",
-                "trim_x", "trim_y", "trim_z", "t_position_s",
+                "trim_x", "trim_y", "trim_z", "vx_est", "vy_est", "vz_est", "t_position_s",
                 "truth_x", "truth_y", "truth_z")
 FIELDS = SIM_FIELDS + EXTRA_FIELDS
 

@@ -35,6 +35,11 @@ FENCE_M = 2.5  # from the start: the plan goes 0.8 m out, the law's error adds t
 # the hover and up to 1 m on the legs (the first identification there stopped at 1.0 m, 60 s
 # in); the plan's 0.8 m plus this stays inside FENCE_M, which bounds the mission.
 TRACK_FENCE_M = 1.5
+# The hover law is given the velocity's slow part from the position (quadlink.companion.velocity,
+# 1 s): PX4 SIH's velocity estimate ran 0.35 m/s off its own position's rate for 10 s, and a
+# velocity loop on it drifted the hover 1.2 m (the fence). The fits read the autopilot's own
+# velocity (flight.csv vx_est...), not the blend.
+IDENT_BLEND_S = 1.0
 
 
 @dataclass
@@ -61,7 +66,7 @@ def identify_config(base: FlyConfig, law, excite: ExciteConfig = ExciteConfig())
                   duration_s=plan.duration_s, steady_from_s=0.5 * plan.duration_s,
                   controller_obj=Exciter(law, plan, m.mass_kg * m.g_m_s2),
                   max_error_m=TRACK_FENCE_M, guard=guard, read_rate_limits=True,
-                  velocity_from_position_s=0.0, track_integral_per_s=0.0)
+                  velocity_from_position_s=IDENT_BLEND_S, track_integral_per_s=0.0)
     return cfg, plan, guard
 
 
@@ -100,7 +105,9 @@ def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict) -> dict:
     tv = np.asarray(log["t_vehicle_s"], dtype=float)
     col = lambda *names: np.column_stack([np.asarray(log[n], dtype=float) for n in names])  # noqa: E731
     euler, erate = col("phi", "theta", "psi"), col("phi_dot", "theta_dot", "psi_dot")
-    pos, vel = col("x", "y", "z"), col("vx", "vy", "vz")
+    pos = col("x", "y", "z")
+    # the autopilot's own velocity (vx is the blend the hover law was given)
+    vel = col("vx_est", "vy_est", "vz_est") if "vx_est" in log else col("vx", "vy", "vz")
     w = F.body_rates(euler, erate)
     sp = col("sp_0", "sp_1", "sp_2") * np.array((1.0, -1.0, -1.0))  # FRD -> FLU
     out: dict = {"refused": []}

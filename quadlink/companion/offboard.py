@@ -114,6 +114,7 @@ class Flight:
         self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
         vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
         self.vblend = VelocityBlend(vt) if vt > 0 else None
+        self._vel_est = (math.nan,) * 3
         ki = cfg.track_integral_per_s  # an integral loop around the law (0: off; and with
         # position setpoints, where the autopilot's own controller is given the reference itself)
         self.trim = TrackIntegral(ki) if ki > 0 and cfg.setpoint != "position" else None
@@ -414,6 +415,7 @@ class Flight:
             self.stale_ticks += 1
         else:
             state = self.state_builder.build(tel.attitude, tel.position)
+            self._vel_est = state.vel_w_m_s  # the autopilot's own, logged beside the blend's
             if self.vblend is not None:
                 vel = self.vblend.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, state.vel_w_m_s)
                 state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
@@ -484,7 +486,7 @@ class Flight:
                         now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
                         *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0)),
-                        t_pos),
+                        *self._vel_est, t_pos),
                        t_pos, p)
         self.last_err = err
 

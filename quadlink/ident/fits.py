@@ -233,6 +233,11 @@ class ThrustFit:
 
 
 THRUST_FILTER_S = 0.05
+# What a thrust fit must explain. PX4 SIH's vertical velocity estimate answers the pulses with
+# R^2 0.64-0.79 over four missions (not a clean delayed lag: the EKF's own fusion is in it,
+# and no filter on both sides raised it), while the hover thrust came out 0.487-0.494 in all
+# four (MPC_THR_HOVER 0.5): 0.6, below that, still refuses a vehicle that does not answer.
+THRUST_MIN_R2 = 0.6
 
 
 def fit_thrust(t_s, thrust, euler, vz, g_m_s2: float, eval_mask=None) -> ThrustFit:
@@ -245,7 +250,7 @@ def fit_thrust(t_s, thrust, euler, vz, g_m_s2: float, eval_mask=None) -> ThrustF
     # 0.80 so filtered): the same first-order filter on the command and on the answer leaves the
     # delay, lag and gain between them as they were (the model is linear), and keeps the noise out.
     tv, az = _low_pass(t_s, tv, THRUST_FILTER_S), _low_pass(t_s, az, THRUST_FILTER_S)
-    lag = fit_lag(t_s, tv, az, "thrust", eval_mask=eval_mask, min_gain=1.0, min_r2=0.7)
+    lag = fit_lag(t_s, tv, az, "thrust", eval_mask=eval_mask, min_gain=1.0, min_r2=THRUST_MIN_R2)
     hover = -lag.offset / lag.gain
     if not (0.02 <= hover <= 0.98) or abs(-lag.offset - g_m_s2) > 0.3 * g_m_s2:
         raise FitRefused(f"thrust: the fit puts the hover thrust at {hover:.3g} and gravity at "
