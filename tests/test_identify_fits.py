@@ -151,6 +151,22 @@ def test_the_shipped_profile_loads_by_name():
         P.load_profile("bundled-px5")
 
 
+def test_the_shipped_px4_sih_profile_loads_and_is_sihs():
+    """configs/profiles/px4-sih.toml, written by `quadlink identify` against PX4 SIH (main of
+    March 2026, 1.18 dev, airframe 10040): identified on PX4, not the bundled vehicle; its hover
+    thrust within 3 % of SIH's MPC_THR_HOVER 0.5, its roll and pitch rate loops a 35-45 ms dead
+    time and a 55-75 ms lag (what it measured), the options it chose for SIH's estimate (the
+    velocity blend, the integral loop) and the allocation (no rotor limits)."""
+    p = P.load_profile("px4-sih")
+    assert p.provenance.autopilot == "PX4" and not p.provenance.bundled
+    assert p.provenance.version.startswith("1.18")
+    assert abs(p.hover.thrust - 0.5) < 0.015
+    for a in (p.roll, p.pitch):
+        assert 0.035 <= a.delay_s <= 0.045 and 0.055 <= a.tau_s <= 0.075, a
+    assert p.loop.velocity_from_position_s == 1.0 and p.loop.track_integral_per_s == 0.5
+    assert not p.loop.rotor_limits
+
+
 def test_guard_fences_the_start_and_refuses_an_estimate_jump():
     from quadlink.companion.excite import Guard, IdentPlan
     g = Guard(2.5)
@@ -161,6 +177,7 @@ def test_guard_fences_the_start_and_refuses_an_estimate_jump():
     assert "jumped 0.40 m" in j((0.4, 0.0, 2.0), 0.01)  # 0.4 m in 10 ms: 0.3 m + 5 m/s x 0.01 s allowed
     # the plan stays inside the fence, and every pulse pair is zero-mean
     plan = IdentPlan()
-    assert plan.max_offset_m() + 1.0 < 2.5 and plan.duration_s < 90.0
+    from quadlink.companion.identify import FENCE_M, TRACK_FENCE_M
+    assert plan.max_offset_m() + TRACK_FENCE_M < FENCE_M and FENCE_M < 3.0 and plan.duration_s < 90.0
     for what, seq in plan.pulses.items():
         assert seq and abs(sum((b - a) * v for a, b, v in seq)) < 1e-9, what

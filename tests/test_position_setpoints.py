@@ -56,3 +56,5 @@ def test_the_bundled_vehicle_flies_the_helix_on_its_own_position_controller(tmp_
     ok = np.all(np.isfinite(sent), axis=1)
     assert ok.mean() > 0.95 and np.allclose(sent[ok], ref_ned[ok], atol=1e-9)
     assert m["steady_rms_error_m"] < 0.10
+    from quadlink.offline.report import sent_note
+    assert "own position controller" in sent_note(m)

@@ -3,8 +3,8 @@ synthetic (tests/ulog_writer.py, tests/dataflash_writer.py) and read by the real
 (pyulog, pymavlink's DFReader), with a known truth, origin offset and clock shift:
 
 - the vehicle flies a circle of radius 1 m at 1 m/s around (0, 0, 2) in the estimate's frame;
-  the truth is the reference plus a known error (10 mm along x, steady), the estimate the truth
-  plus a known error (a 20 mm y bias plus a 5 mm x sine);
+  the truth is the reference plus a known error (10 mm along x and 4 mm in z, steady), the
+  estimate the truth plus a known error (a 20 mm y bias, a 5 mm x sine, a -30 mm z bias);
 - the flight starts T0_BOOT_S into the autopilot's boot clock, its rows stamped in whole
   milliseconds as LOCAL_POSITION_NED's time_boot_ms is;
 - the truth's origin sits OFFSET_NWU_M from the estimate's (both in the log as lat/lon/alt)."""
@@ -31,9 +31,11 @@ EST_ORIGIN = (47.397742, 8.545594, 488.0)
 RATE_HZ = 100.0                # flight rows
 DURATION_S = 20.0
 STEADY_S = 10.0
-TRUTH_ERR_X_M = 0.010          # truth - reference, along x, everywhere
+TRUTH_ERR_X_M = 0.010          # truth - reference, everywhere: along x ...
+TRUTH_ERR_Z_M = 0.004          # ... and z
 EST_BIAS_Y_M = 0.020           # estimate - truth
 EST_SINE_X_M = 0.005
+EST_BIAS_Z_M = -0.030
 
 
 def reference(t):
@@ -43,12 +45,13 @@ def reference(t):
 
 def truth_nwu(t):
     """The truth in the estimate's frame (NWU) at trajectory time t."""
-    return reference(t) + np.array([TRUTH_ERR_X_M, 0.0, 0.0])
+    return reference(t) + np.array([TRUTH_ERR_X_M, 0.0, TRUTH_ERR_Z_M])
 
 
 def estimate_error(t):
     t = np.asarray(t, dtype=float)
-    return np.column_stack([EST_SINE_X_M * np.sin(3.0 * t), np.full_like(t, EST_BIAS_Y_M), np.zeros_like(t)])
+    return np.column_stack([EST_SINE_X_M * np.sin(3.0 * t), np.full_like(t, EST_BIAS_Y_M),
+                            np.full_like(t, EST_BIAS_Z_M)])
 
 
 def truth_origin():
@@ -90,10 +93,12 @@ def write_flight(d, *, shift_s=0.0, exact=False, with_live=False, drop_position_
     return d
 
 
-def expected(t_from=STEADY_S):
+def expected(t_from=STEADY_S, axes=3):
+    """The truth's steady RMS and the estimate's RMS against it, 3-D or (axes=2) horizontal."""
     t = np.arange(t_from, DURATION_S, 0.001)
-    ee = estimate_error(t)
-    return TRUTH_ERR_X_M, float(np.sqrt(np.mean(np.sum(ee ** 2, axis=1))))
+    ee = estimate_error(t)[:, :axes]
+    truth_err = np.array([TRUTH_ERR_X_M, 0.0, TRUTH_ERR_Z_M])[:axes]
+    return float(np.linalg.norm(truth_err)), float(np.sqrt(np.mean(np.sum(ee ** 2, axis=1))))
 
 
 ULOG_TOPICS = {
@@ -193,6 +198,10 @@ def test_score_recovers_the_known_truth_offset_and_clock(kind, ulg, binlog, tmp_
     assert out["truth_steady_rms_m"] == pytest.approx(truth_rms, abs=tol + interp)
     assert out["estimate_vs_truth_rms_m"] == pytest.approx(est_rms, abs=tol + interp)
     assert out["estimate_vs_truth_mean_m"][1] == pytest.approx(EST_BIAS_Y_M, abs=tol + interp)
+    # horizontal alone: without the truth's 4 mm and the estimate's 30 mm in z
+    truth_xy, est_xy = expected(axes=2)
+    assert out["truth_steady_rms_xy_m"] == pytest.approx(truth_xy, abs=tol + interp)
+    assert out["estimate_vs_truth_rms_xy_m"] == pytest.approx(est_xy, abs=tol + interp)
     assert tl["log_vs_stream_rms_m"] < tol + interp
     assert out["steady_rms_error_m"] is not None and out["controller"] == "absmc-ext"
     assert tl["autopilot"].startswith("PX4" if kind == "ulg" else "ArduCopter")

@@ -92,6 +92,8 @@ def run(args) -> int:
     print(f"steady window t >= {out['steady_from_s']:g} s: on the estimate {_mm(out.get('steady_rms_error_m'))}, "
           f"on the truth {_mm(out['truth_steady_rms_m'])} (max {_mm(out['truth_steady_max_m'])}), "
           f"estimate vs truth {_mm(out['estimate_vs_truth_rms_m'])}")
+    print(f"  horizontal alone: on the truth {_mm(out['truth_steady_rms_xy_m'])}, estimate vs truth "
+          f"{_mm(out['estimate_vs_truth_rms_xy_m'])}")
     if "log_vs_stream_rms_m" in tl:
         print(f"the log's truth against the live stream's: {_mm(tl['log_vs_stream_rms_m'])} RMS")
     for n in tl["notes"]:

@@ -62,6 +62,10 @@ def sent_note(m: dict) -> str | None:
         return None
     g = "{:.3g}".format
     level = sent["setpoint"]
+    if level == "position":
+        return (f"position setpoints: the autopilot's own position controller flew the reference "
+                f"({m['controller']} ran beside it, not sent); the chatter and effort columns are "
+                f"that law's, never sent.")
     if level == "rates":
         what = (f"body rates: chatter {_num(sent['rate_chatter_rad_s2'], '{:.3g}')} rad/s^2, "
                 f"RMS {_num(sent['rate_effort_rad_s'], '{:.3g}')} rad/s")
