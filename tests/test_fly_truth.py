@@ -162,6 +162,11 @@ def test_without_wander_the_truth_is_the_estimate(spoofed_flight):
           f"{1e3 * m['estimate_vs_truth_rms_m']:.3f} mm (rounding RMS {1e3 * ROUNDING_RMS_M:.3f}); "
           f"offset {m['truth_origin_offset_m']} from {tr['origin_from']}; rows {tr['rows_with_truth']}/{tr['rows']}")
     assert tr["origin_from"] == "HOME_POSITION" and tr["rows_with_truth"] == tr["rows"] == len(log["t"])
+    # each row keeps its position estimate's boot-clock stamp (what `quadlink score` aligns by):
+    # lockstep, so it advances with the trajectory's time, millisecond for millisecond
+    tp = log["t_position_s"]
+    assert np.all(np.isfinite(tp)) and np.all(np.diff(tp) >= 0)
+    assert np.ptp(tp - log["t"]) <= 0.0011
     # the truth's origin, the take-off point, sits 1.5 m below the estimator's (NWU z)
     assert m["truth_origin_offset_m"] == pytest.approx([0.0, 0.0, -1.5], abs=1e-6)
     for axis, half in zip("xyz", HALF_UNIT_M):
@@ -189,7 +194,8 @@ def test_spoofed_or_malformed_truth_is_ignored_and_counted(spoofed_flight):
     print(f"\ninjected {dict(inj)}; rejected {got}; link {res.link}")
     assert all(inj[k] >= 2 for k in SpoofingRelay.KINDS), inj
     assert got == {"foreign": inj["other_component"], "malformed": inj["nan_quaternion"] + inj["bad_latitude"],
-                   "clock": inj["other_clock"], "backwards": inj["backwards"], "jump": inj["jump"]}
+                   "unstamped": 0, "clock": inj["other_clock"], "backwards": inj["backwards"],
+                   "jump": inj["jump"]}
     assert res.link["dropped_system"] == inj["other_system"]
     assert res.metrics["truth"]["restarts"] == 0
     assert any("not believed" in text for _, _, text in res.events)
@@ -263,6 +269,24 @@ def test_truth_interpolates_to_the_estimates_instant_and_waits_for_it():
     assert gt.rejected["jump"] == 49 and gt.restarts == 1
     gt.close()
     assert gt.report()["origin_from"] == "HOME_POSITION" and gt.report()["origin_offset_m"] == [0.0, 0.0, 0.0]
+
+
+def test_unstamped_truth_is_counted_as_such_and_points_to_the_log():
+    """PX4 main (1.18 dev) streams HIL_STATE_QUATERNION with time_usec 0: no sample can be
+    matched to an estimate, each is counted as `unstamped` (not `malformed`), no row gets a
+    truth, and the closing notice names `quadlink score` on the autopilot's log."""
+    from quadlink.companion.messages import Target
+    csv, said = _Csv(), []
+    gt = GroundTruth("auto", csv, lambda text, level="info": said.append(text))
+    gt._ask = (_Link(), Target(1, 1), 100.0)  # as if requested (request() needs a mission)
+    v = Target(1, 1)
+    for k in range(5):
+        gt.feed([_hil(0, 473_977_420 + k)], v)
+        gt.log(("r",), 1.0 + 0.01 * k, (0.0, 0.0, 0.0))
+    gt.close()
+    assert gt.rejected["unstamped"] == 5 and gt.rejected["malformed"] == 0 and gt.accepted == 0
+    assert len(csv) == 5 and all(math.isnan(x) for row in csv for x in row[1:])
+    assert any("time_usec 0" in t and "quadlink score" in t for t in said), said
 
 
 class _Link:

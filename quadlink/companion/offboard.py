@@ -114,8 +114,10 @@ class Flight:
         self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
         vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
         self.vblend = VelocityBlend(vt) if vt > 0 else None
-        ki = cfg.track_integral_per_s  # an integral loop around the law (0: off)
-        self.trim = TrackIntegral(ki) if ki > 0 else None
+        self._vel_est = (math.nan,) * 3
+        ki = cfg.track_integral_per_s  # an integral loop around the law (0: off; and with
+        # position setpoints, where the autopilot's own controller is given the reference itself)
+        self.trim = TrackIntegral(ki) if ki > 0 and cfg.setpoint != "position" else None
 
     # -------------------------------------------------------------- clocks
 
@@ -413,6 +415,7 @@ class Flight:
             self.stale_ticks += 1
         else:
             state = self.state_builder.build(tel.attitude, tel.position)
+            self._vel_est = state.vel_w_m_s  # the autopilot's own, logged beside the blend's
             if self.vblend is not None:
                 vel = self.vblend.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, state.vel_w_m_s)
                 state = State(state.pos_w_m, vel, state.euler_rad, state.euler_rate_rad_s)
@@ -435,14 +438,14 @@ class Flight:
             try:
                 # an attitude setpoint carries the desired attitude's rate (setpoints.py)
                 rate_d = desired_euler_rates(self.ctrl, ref_law) if enc.wants_attitude_rate else None
-                sent = enc.encode(cmd, state_c.euler_rad, rate_d)
+                sent = enc.encode(cmd, state_c.euler_rad, rate_d, ref)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1
                 if self.nonfinite_run == 0:
                     self.say(f"{e}: holding the last safe setpoint", "warn")
                 self.nonfinite_run += 1
                 held = True
-        if sent is not None and self.hover is not None:
+        if sent is not None and self.hover is not None and enc.level != "position":
             learn_hover(self.hover, self.encoder, self.cfg.model, now, cmd, state)
         if sent is not None and self.trim is not None and not self.ref.frozen:
             self.trim.update(tel.position.time_boot_ms / 1000.0, state.pos_w_m, ref, cmd.diag.saturated)
@@ -474,6 +477,7 @@ class Flight:
         e = (p[0] - rp[0], p[1] - rp[1], p[2] - rp[2])
         err = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
         d = cmd.diag
+        t_pos = self.mission.tel.position.time_boot_ms / 1000.0
         self.truth.log((tau, *p, *st.vel_w_m_s, *st.euler_rad, *st.euler_rate_rad_s,
                         *rp, ref.yaw_rad, err, cmd.thrust_n, *cmd.moment_b_nm,
                         *cmd.att_d_euler_rad, *cmd.rate_d_b_rad_s,
@@ -481,8 +485,9 @@ class Flight:
                         *(d.bias or NAN6),
                         now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
-                        *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0))),
-                       self.mission.tel.position.time_boot_ms / 1000.0, p)
+                        *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0)),
+                        *self._vel_est, t_pos),
+                       t_pos, p)
         self.last_err = err
 
     def status(self, now: float) -> None:
