@@ -43,7 +43,7 @@ RESTART_AFTER = 50       # this many rejections in a row and the track starts ag
 KEEP = 1024              # samples kept (a few seconds at 250 Hz)
 HOME_LOCAL_MAX_M = 1000.0
 NAN3 = (math.nan, math.nan, math.nan)
-REASONS = ("foreign", "malformed", "clock", "backwards", "jump")
+REASONS = ("foreign", "malformed", "unstamped", "clock", "backwards", "jump")
 
 
 def _finite(*v) -> bool:
@@ -129,8 +129,10 @@ class GroundTruth:
             return self._reject("foreign")
         if not (_finite(*m.attitude_quaternion, m.rollspeed, m.pitchspeed, m.yawspeed)
                 and abs(m.lat) <= 900_000_000 and abs(m.lon) <= 1_800_000_000
-                and abs(m.alt) < 100_000_000 and m.time_usec > 0):
+                and abs(m.alt) < 100_000_000 and m.time_usec >= 0):
             return self._reject("malformed")
+        if m.time_usec == 0:  # PX4 main (1.18 dev) streams it so: no instant to match it to
+            return self._reject("unstamped")
         t = m.time_usec * 1e-6
         if self.est_t is not None and abs(t - self.est_t) > CLOCK_MAX_S:
             return self._reject("clock")
@@ -181,8 +183,14 @@ class GroundTruth:
         if not self.enabled:
             return
         if self.accepted == 0 and self.rows and self._ask is not None:
-            self.say(f"ground truth: no {TRUTH_MSG} arrived: the flight is judged on the "
-                     f"autopilot's estimate alone")
+            if self.rejected["unstamped"]:
+                self.say(f"ground truth: the autopilot's {TRUTH_MSG} carry no time stamp (time_usec 0), "
+                         f"so none can be matched to the estimate: the flight is judged on the estimate "
+                         f"here; score it on the truth from the autopilot's own log: quadlink score "
+                         f"LOG_DIR --truth LOG.ulg", "warn")
+            else:
+                self.say(f"ground truth: no {TRUTH_MSG} arrived: the flight is judged on the "
+                         f"autopilot's estimate alone")
         dropped = {k: v for k, v in self.rejected.items() if v}
         if dropped:
             self.say(f"ground truth: {sum(dropped.values())} {TRUTH_MSG} not believed ("
@@ -244,24 +252,16 @@ class GroundTruth:
 
 
 def truth_metrics(log: dict, steady_from_s: float, report: dict) -> dict:
-    """Over the steady window, on the rows with truth: the tracking error measured on the
-    truth (`truth_steady_rms_m`, and its max) and the estimate's error (estimate minus truth:
-    `estimate_vs_truth_rms_m`, its mean per axis NWU). All None without truth there."""
+    """The truth-scored figures of a flight log with truth columns (quadlink.truth.metrics,
+    the formula `quadlink score` uses too) and the origin offset the live truth removed."""
     import numpy as np
+
+    from quadlink.truth.metrics import truth_figures
     out = {"truth_steady_rms_m": None, "truth_steady_max_m": None, "estimate_vs_truth_rms_m": None,
            "estimate_vs_truth_mean_m": None, "truth_origin_offset_m": report.get("origin_offset_m")}
     if "truth_x" not in log:
         return out
-    tru = np.column_stack([log["truth_x"], log["truth_y"], log["truth_z"]])
-    est = np.column_stack([log["x"], log["y"], log["z"]])
-    ref = np.column_stack([log["x_ref"], log["y_ref"], log["z_ref"]])
-    w = (log["t"] >= steady_from_s) & np.all(np.isfinite(tru), axis=1)
-    if w.sum() < 2:
-        return out
-    err = np.linalg.norm(tru[w] - ref[w], axis=1)
-    diff = est[w] - tru[w]
-    out.update(truth_steady_rms_m=float(np.sqrt(np.mean(err ** 2))), truth_steady_max_m=float(err.max()),
-               estimate_vs_truth_rms_m=float(np.sqrt(np.mean(np.sum(diff ** 2, axis=1)))),
-               estimate_vs_truth_mean_m=[float(v) for v in diff.mean(axis=0)],
-               truth_steady_rows=int(w.sum()))
+    col = lambda *k: np.column_stack([log[c] for c in k])  # noqa: E731
+    out.update(truth_figures(log["t"], col("x", "y", "z"), col("x_ref", "y_ref", "z_ref"),
+                             col("truth_x", "truth_y", "truth_z"), steady_from_s))
     return out
