@@ -43,6 +43,37 @@ def test_two_lags_fitted_as_second_order():
     assert f.order == 2 and abs(f.lag_s - 0.071) <= 0.005 and f.delay_s <= 0.005, f
 
 
+def test_an_autopilots_input_shaping_is_fitted_as_a_slew_before_the_loop():
+    """ArduCopter slews a rate setpoint at ATC_ACCEL_*_MAX before its rate loop: the answer to
+    a pulse pair is then a ramp. Told the slew, the fit finds the loop's own delay and lag;
+    as a plain delayed lag it reads the slewing as extra delay (yaw on ArduCopter SITL: refused)."""
+    t, u = _pulses(n=80)
+    accel = 4.71  # rad/s^2: ArduCopter's default ATC_ACCEL_Y_MAX, 27000 centi-deg/s^2
+    g, ug = F.held_on_grid(t, u)
+    x = F.lag_filter(F.slewed(ug, accel), np.array([0.03]))[0]  # on the 1 ms grid, 10 ms late
+    y = x[np.clip(np.rint((t - g[0]) / F.GRID_S).astype(int) - 10, 0, None)]
+    f = F.fit_lag(t, u, y, "yaw", accel_max=accel)
+    assert abs(f.delay_s - 0.01) <= 0.002 and abs(f.tau_s - 0.03) <= 0.003 and f.quality.r2 > 0.99, f
+    with pytest.raises(F.FitRefused, match=r"^yaw: the delay-and-lag model explains R\^2"):
+        F.fit_lag(t, u, y, "yaw")
+
+
+def test_the_shaping_limits_are_read_from_the_autopilot():
+    from types import SimpleNamespace
+    from quadlink.companion.identify import rate_accel_limits
+    from quadlink.companion.profiles import ARDUPILOT, PX4
+
+    def ms(profile, **served):
+        return SimpleNamespace(profile=profile, param=served.get)
+    ac = dict(ATC_ACCEL_R_MAX=110000.0, ATC_ACCEL_P_MAX=110000.0, ATC_ACCEL_Y_MAX=27000.0)
+    got = rate_accel_limits(ms(ARDUPILOT, ATC_RATE_FF_ENAB=1.0, **ac))
+    assert got == pytest.approx({"roll": math.radians(1100.0), "pitch": math.radians(1100.0),
+                                 "yaw": math.radians(270.0)})
+    assert rate_accel_limits(ms(ARDUPILOT, ATC_RATE_FF_ENAB=0.0, **ac)) == {}  # no shaping
+    assert rate_accel_limits(ms(ARDUPILOT, ATC_ACCEL_Y_MAX=0.0)) == {}  # 0: off; unserved: none
+    assert rate_accel_limits(ms(PX4, MC_ROLLRATE_MAX=220.0)) == {}
+
+
 def test_an_axis_that_does_not_answer_is_refused_by_name():
     t, u = _pulses()
     with pytest.raises(F.FitRefused, match=r"^yaw: .*does not respond"):
@@ -67,6 +98,55 @@ def test_band_rms_splits_a_sum_of_sines():
     x = 0.1 * np.sin(2 * math.pi * 0.05 * t) + 0.02 * np.sin(2 * math.pi * 3.0 * t)
     low, mid, high = F.band_rms(t, x)
     assert abs(low - 0.1 / math.sqrt(2)) < 0.01 and mid < 0.005 and abs(high - 0.02 / math.sqrt(2)) < 0.002
+
+
+def test_fits_take_a_real_time_loop_repeating_telemetry_rows():
+    """A loop at 100 Hz over 50 Hz telemetry (ArduCopter SITL, or the bundled vehicle without
+    lockstep) logs each message in two rows with the same stamp. The derivatives are taken over
+    the distinct stamps: a zero time step made them NaN, and the thrust fit was refused with
+    "8 usable samples" after a completed mission."""
+    t, du = _pulses(n=80)
+    hover, gain = 0.3, 33.0
+    u = hover + 0.1 * du
+    a = _response(t, u, 0.02, 0.03, gain=gain, offset=-gain * hover)
+    vz = np.concatenate(([0.0], np.cumsum(0.5 * (a[1:] + a[:-1]) * 0.01)))
+    rows = lambda x: np.repeat(x[::2], 2)  # noqa: E731  (each 20 ms message in two rows)
+    tv, thrust, vzr = rows(t), rows(u), rows(vz)
+    th = F.fit_thrust(tv, thrust, np.zeros((len(tv), 3)), vzr, gain * hover)
+    assert abs(th.hover_thrust - hover) < 0.01 and th.lag.quality.r2 > 0.9, th
+    pos = np.column_stack([np.cumsum(vzr) * 0.005] * 3)
+    est = F.fit_estimate(tv, pos, np.column_stack([vzr] * 3))
+    assert np.isfinite([est.velocity_rms_m_s, est.wander_rms_m, *est.wander_bands_m]).all(), est
+    assert est.samples == len(tv) // 2
+
+
+def test_a_steady_velocity_disagreement_is_not_counted_as_wander():
+    """Without a truth the wander is the position against the integrated velocity; a velocity
+    off by a steady 24 mm/s (ArduCopter SITL) integrates to a ramp that is the velocity's bias
+    (velocity_slow), not the position's wander."""
+    t = np.arange(0.0, 64.0, 0.02)
+    wiggle = 0.005 * np.sin(2 * math.pi * 0.5 * t)
+    vel = np.column_stack([0.3 * np.cos(0.2 * t), np.zeros_like(t), np.zeros_like(t)])
+    pos = np.column_stack([1.5 * np.sin(0.2 * t), np.zeros_like(t), np.zeros_like(t)])
+    pos = pos + np.column_stack([0.024 * t + wiggle] * 3)
+    est = F.fit_estimate(t, pos, vel)
+    assert est.source == "velocity" and est.velocity_slow_m_s > 0.03
+    assert abs(est.wander_rms_m - math.sqrt(3) * 0.005 / math.sqrt(2)) < 0.002, est
+
+
+@pytest.mark.parametrize("slow,blend", [(0.024, 1.0), (0.012, 1.0), (0.005, 0.0), (0.0001, 0.0)])
+def test_a_slow_velocity_disagreement_chooses_the_velocity_blend(slow, blend):
+    """ArduCopter 4.7 SITL's velocity is off its position by a steady 24 mm/s: absmc-ext
+    settled 12 mm off (20.6 mm steady RMS), 8.0 mm with the blend. The bundled vehicle's
+    velocity is its position's exact derivative (0.1 mm/s): no blend."""
+    from quadlink.companion.identify import loop_choices
+    q = F.Quality(0.99, 0.05, 500)
+    lag = F.LagFit(0.015, 0.022, 0.0, 1.0, 0.0, q)
+    drag = {a: F.DragFit(0.27, 0.01, 0.4, q) for a in "xyz"}
+    est = F.EstimateFit(0.004, 0.027, slow, 0.01, (0.008, 0.008, 0.001), "velocity", 3000)
+    fits = dict(roll=lag, pitch=lag, estimate=est, drag=drag, link_s=0.012,
+                thrust=F.ThrustFit(0.366, 27.0, lag))
+    assert loop_choices(fits, False, {}).velocity_from_position_s == blend
 
 
 def _profile() -> P.Profile:
@@ -149,6 +229,20 @@ def test_the_shipped_profile_loads_by_name():
     assert abs(p.hover.thrust - 0.2496) < 0.002 and abs(p.roll.tau_s - 0.0415) < 0.003 and p.roll.delay_s <= 0.002
     with pytest.raises(ConfigError, match="unknown profile 'bundled-px5'"):
         P.load_profile("bundled-px5")
+
+
+def test_the_shipped_arducopter_profile_is_identify_s_and_flies_its_findings():
+    """configs/profiles/arducopter-sitl.toml, written by `quadlink identify` against ArduCopter
+    4.7 SITL (docs/autopilots.md): its hover thrust is the one measured by hand (0.365, the
+    parameter says 0.39), its drag ~230x the paper vehicle's (0.0011 1/s), and it chooses the
+    velocity blend that round two found by hand (a steady 24 mm/s disagreement)."""
+    p = P.load_profile("arducopter-sitl")
+    assert p.provenance.autopilot == "ArduPilot" and not p.provenance.bundled
+    assert p.provenance.version.startswith("4.7")
+    assert abs(p.hover.thrust - 0.365) < 0.005 and p.loop.hover_thrust == pytest.approx(p.hover.thrust, abs=1e-4)
+    assert 0.2 < p.drag.x_per_s < 0.35 and 0.2 < p.drag.y_per_s < 0.35
+    assert p.loop.velocity_from_position_s == 1.0 and not p.loop.rotor_limits
+    assert p.roll.limit_source.startswith("ATC_RATE_R_MAX") and p.roll.r2 >= 0.9 and p.yaw.r2 >= 0.9
 
 
 def test_the_shipped_px4_sih_profile_loads_and_is_sihs():

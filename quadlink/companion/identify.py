@@ -40,6 +40,11 @@ TRACK_FENCE_M = 1.5
 # velocity loop on it drifted the hover 1.2 m (the fence). The fits read the autopilot's own
 # velocity (flight.csv vx_est...), not the blend.
 IDENT_BLEND_S = 1.0
+# A law damping on a velocity off by a steady dv settles dv / c0 from where its position says
+# (c0 ~ 2 1/s at the shipped gains): above 10 mm/s, 5 mm or more, the velocity's slow part is
+# taken from the position. ArduCopter 4.7 SITL's 24 mm/s (under the old 50 mm/s threshold)
+# cost absmc-ext 20.6 mm of steady RMS against 8.0 mm with the blend.
+VELOCITY_BLEND_M_S = 0.01
 
 
 @dataclass
@@ -79,7 +84,7 @@ def run_identify(cfg: FlyConfig, plan: IdentPlan, guard: Guard) -> IdentResult:
         return out
     ms = flight.mission
     try:
-        out.fits = fit_all(res.log, plan, cfg.model.g_m_s2, res.loop)
+        out.fits = fit_all(res.log, plan, cfg.model.g_m_s2, res.loop, rate_accel_limits(ms))
     except F.FitRefused as e:
         out.refused.append(str(e))
         return out
@@ -91,9 +96,10 @@ def run_identify(cfg: FlyConfig, plan: IdentPlan, guard: Guard) -> IdentResult:
     return out
 
 
-def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict) -> dict:
+def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict, accel: dict | None = None) -> dict:
     """Every fit from the flight's log; refusals collected under "refused" (each names its
-    quantity) so that one bad axis does not hide another."""
+    quantity) so that one bad axis does not hide another. `accel`: axis -> the autopilot's
+    input-shaping acceleration limit [rad/s^2] (rate_accel_limits; absent or 0: none)."""
     # A real-time loop that ticks before new telemetry has come logs the same sample again (the
     # same attitude stamp; 12 % of the rows against PX4 SIH at 100 Hz): it carries no new
     # measurement, and its zero time step made every derivative after it NaN. The first of each.
@@ -113,7 +119,8 @@ def fit_all(log: dict, plan: IdentPlan, g: float, loop: dict) -> dict:
     out: dict = {"refused": []}
     for i, axis in enumerate(AXES):
         try:
-            out[axis] = F.fit_lag(tv, sp[:, i], w[:, i], axis, eval_mask=plan.mask(t, axis))
+            out[axis] = F.fit_lag(tv, sp[:, i], w[:, i], axis, eval_mask=plan.mask(t, axis),
+                                  accel_max=(accel or {}).get(axis, 0.0))
         except F.FitRefused as e:
             out["refused"].append(str(e))
     thrust = np.asarray(log["sp_thrust"], dtype=float)
@@ -175,6 +182,24 @@ def rate_limits(ms) -> dict:
     return out
 
 
+def rate_accel_limits(ms) -> dict:
+    """axis -> the acceleration [rad/s^2] at which the autopilot slews a rate setpoint before
+    its rate loop (ArduCopter's ATC_ACCEL_R/P/Y_MAX, centi-deg/s^2, when ATC_RATE_FF_ENAB is
+    on); an axis without one is absent. Against ArduCopter 4.7 SITL a pulse pair's flip of
+    1.2 rad/s takes 62 ms of roll slewing (0.8 rad/s of yaw: 170 ms): fitted as a plain delayed
+    lag it read as 27 + 31 ms of roll loop and refused yaw (R^2 0.83)."""
+    pr = ms.profile
+    switch = ms.param(pr.rate_shaping_switch) if pr.rate_shaping_switch else None
+    if switch is not None and switch < 0.5:
+        return {}
+    out = {}
+    for axis, name in zip(AXES, pr.rate_accel_params):
+        v = ms.param(name)
+        if v is not None and math.isfinite(v) and v > 0:
+            out[axis] = math.radians(v / 100.0)
+    return out
+
+
 def loop_choices(fits: dict, bundled: bool, limits: dict) -> P.Loop:
     """The `fly` options that follow from the fits (docs/autopilots.md, "Identify")."""
     r, p = fits["roll"], fits["pitch"]
@@ -186,7 +211,7 @@ def loop_choices(fits: dict, bundled: bool, limits: dict) -> P.Loop:
     return P.Loop(rate_loop_delay_s=round(delay, 4), rate_loop_tau_s=round(0.5 * (r.lag_s + p.lag_s), 4),
                   position_delay_s=round(max(0.0, -est.velocity_lag_s), 4),
                   # a velocity that disagrees slowly with its position: take the slow part from it
-                  velocity_from_position_s=1.0 if est.velocity_slow_m_s > 0.05 else 0.0,
+                  velocity_from_position_s=1.0 if est.velocity_slow_m_s > VELOCITY_BLEND_M_S else 0.0,
                   # a steady push the laws have no term for: an integral loop around them
                   track_integral_per_s=0.5 if steady_push > 0.05 else 0.0,
                   hover_thrust=round(fits["thrust"].hover_thrust, 5),

@@ -127,11 +127,25 @@ def _scan_at(X, pos, y, delays):
     return best
 
 
+def slewed(u: np.ndarray, rate_per_s: float) -> np.ndarray:
+    """u (on the grid) slewed at most `rate_per_s` per second: an autopilot's own input
+    shaping of a rate setpoint (ArduCopter's ATC_ACCEL_*_MAX), which makes the answer to a
+    large step a ramp that no delayed lag explains (ArduCopter SITL's yaw: R^2 0.83)."""
+    step = rate_per_s * GRID_S
+    out = np.empty(len(u))
+    x = float(u[0])
+    for k, v in enumerate(u.tolist()):
+        x += min(max(v - x, -step), step)
+        out[k] = x
+    return out
+
+
 def fit_lag(t_s, u, y, what: str, *, max_delay_s: float = 0.2, eval_mask=None,
-            min_gain: float = MIN_GAIN, min_r2: float = MIN_R2) -> LagFit:
+            min_gain: float = MIN_GAIN, min_r2: float = MIN_R2, accel_max: float = 0.0) -> LagFit:
     """Delay and lag from input u (held from each t_s) to output y measured at t_s.
     `eval_mask`: the samples the residual is taken over (the excitation's); `what` names the
-    quantity in a refusal."""
+    quantity in a refusal; `accel_max` > 0: the autopilot slews the input at most this fast
+    [unit/s] before its loop (`slewed`), and the delay and lag are the loop's after it."""
     t_s, u, y = (np.asarray(a, dtype=float) for a in (t_s, u, y))
     ok = np.isfinite(t_s) & np.isfinite(u) & np.isfinite(y)
     if eval_mask is None:
@@ -151,6 +165,8 @@ def fit_lag(t_s, u, y, what: str, *, max_delay_s: float = 0.2, eval_mask=None,
     if float(np.std(u[eval_mask])) < 1e-6:
         raise FitRefused(f"{what}: the command was not excited (no variation to fit)")
     g, ug = held_on_grid(t_s, u)
+    if accel_max > 0:
+        ug = slewed(ug, accel_max)
     pos = np.rint((t_s - g[0]) / GRID_S).astype(int)
     dmax = int(round(max_delay_s / GRID_S))
     use = eval_mask & (pos - dmax >= 0)
@@ -203,9 +219,22 @@ def _check(fit: LagFit, what: str, min_gain: float, min_r2: float) -> None:
 
 # ----------------------------------------------------------------------------- derived signals
 
+def distinct(t_s) -> np.ndarray:
+    """Indices of each stamp's first sample, in time order. A loop faster than the
+    autopilot's telemetry (any real-time flight) logs one message's sample in several rows
+    with the same stamp: a time base for differences must take each stamp once."""
+    _, first = np.unique(np.asarray(t_s, dtype=float), return_index=True)
+    return first
+
+
 def derivative(t_s: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Central differences on the samples' own clock (one-sided at the ends)."""
-    return np.gradient(np.asarray(x, dtype=float), np.asarray(t_s, dtype=float))
+    """Central differences on the samples' own clock (one-sided at the ends), over the
+    distinct stamps and read back at every sample (a repeated stamp has its first's value)."""
+    t_s, x = np.asarray(t_s, dtype=float), np.asarray(x, dtype=float)
+    i = distinct(t_s)
+    if len(i) < 2:
+        return np.full(len(x), np.nan)
+    return np.interp(t_s, t_s[i], np.gradient(x[i], t_s[i]))
 
 
 def body_rates(euler: np.ndarray, euler_rate: np.ndarray) -> np.ndarray:
@@ -303,6 +332,8 @@ class EstimateFit:
 def band_rms(t_s, x, bands=BANDS_HZ) -> tuple:
     """RMS of x (mean and trend removed) in each frequency band, from its spectrum (Parseval)."""
     t_s, x = np.asarray(t_s, dtype=float), np.asarray(x, dtype=float)
+    i = distinct(t_s)
+    t_s, x = t_s[i], x[i]
     dt = float(np.median(np.diff(t_s)))
     g = np.arange(t_s[0], t_s[-1], dt)
     xi = np.interp(g, t_s, x)
@@ -331,6 +362,9 @@ def fit_estimate(t_s, pos, vel, truth=None) -> EstimateFit:
     velocity, which only sees what the two disagree on)."""
     t_s = np.asarray(t_s, dtype=float)
     pos, vel = np.asarray(pos, dtype=float), np.asarray(vel, dtype=float)
+    i = distinct(t_s)  # one sample per telemetry message
+    t_s, pos, vel = t_s[i], pos[i], vel[i]
+    truth = None if truth is None else np.asarray(truth, dtype=float)[i]
     if len(t_s) < 200:
         raise FitRefused(f"estimate: {len(t_s)} samples (200 needed)")
     dp = np.column_stack([derivative(t_s, pos[:, i]) for i in range(3)])
@@ -348,6 +382,10 @@ def fit_estimate(t_s, pos, vel, truth=None) -> EstimateFit:
     else:
         integ = np.cumsum(np.vstack([np.zeros(3), 0.5 * (vel[1:] + vel[:-1]) * np.diff(t_s)[:, None]]), axis=0)
         off, source = pos - pos[0] - integ, "velocity"
+        # a steady disagreement integrates to a ramp: the velocity's bias (velocity_slow), not
+        # the position's wander (ArduCopter SITL's 24 mm/s read as 430 mm of "wander" over 64 s)
+        tt = t_s - t_s[0]
+        off = off - np.outer(tt, np.polyfit(tt, off, 1)[0])
     off = off - off.mean(axis=0)
     bands = np.array([band_rms(t_s, off[:, i]) for i in range(3)])  # (3 axes, bands)
     return EstimateFit(lag, float(np.sqrt(np.mean(np.sum(dv ** 2, axis=1)))),
