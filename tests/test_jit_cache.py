@@ -19,7 +19,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _dispatchers(module):
-    return [v for v in vars(module).values() if hasattr(v, "py_func") and hasattr(v, "_cache")]
+    """The module's cached compiled functions (an uncached one, as the engine's law dispatch
+    chain, is compiled into the cached functions that call it and carries no stamp itself)."""
+    return [v for v in vars(module).values()
+            if hasattr(v, "py_func") and hasattr(getattr(v, "_cache", None), "_impl")]
 
 
 def test_project_functions_carry_the_project_stamp_and_the_vehicle_keeps_its_own():
@@ -30,7 +33,8 @@ def test_project_functions_carry_the_project_stamp_and_the_vehicle_keeps_its_own
     import sim_bridge.kernel
     stamped = [d for m in (controllers.bsc, controllers.absmc, controllers.kernel,
                            quadlink.offline.engine, quadlink.offline.refs) for d in _dispatchers(m)]
-    assert stamped
+    assert stamped and quadlink.offline.engine._fly in stamped
+    assert quadlink.offline.engine._law not in stamped  # (built from the registry, uncached)
     for d in stamped:
         locator = d._cache._impl.locator
         assert isinstance(locator, jit.LOCATORS), (d.py_func.__qualname__, type(locator))
@@ -46,6 +50,15 @@ def test_the_digest_covers_every_compiled_source_and_nothing_else(tmp_path):
     assert not jit.is_stamped_file(str(ROOT / "sim_bridge" / "kernel.py"))
     assert jit.is_stamped_file(str(ROOT / "controllers" / "bsc.py"))
     assert not jit.is_stamped_file(str(tmp_path / "elsewhere.py"))
+    # the registry numbers the engine's laws: it is in the digest though it compiles nothing
+    assert b"njit" not in jit.REGISTRY_FILE.read_bytes()
+    h = jit.hashlib.sha256()
+    for pkg in jit.PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            rel = path.relative_to(ROOT).as_posix()
+            if rel in compiled or path == jit.REGISTRY_FILE:
+                h.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    assert h.digest() == jit.compiled_sources_digest()
 
 
 PROBE = """
