@@ -110,7 +110,7 @@ def add_parser(sub):
                         "hover thrust, the drag the laws are told, the rate loop's delay and lag for "
                         "the latency compensation, the estimate's options and the rate limit; a flag "
                         "given as well overrides its one value; NAME: configs/profiles/NAME.toml "
-                        "(docs/autopilots.md, \"Identify\")")
+                        "(docs/identify.md)")
     p.add_argument("--no-lockstep", action="store_true",
                    help="fly in real time even if the vehicle offers lockstep")
     p.add_argument("--rate-loop-delay", type=float, default=None, metavar="S",

@@ -1,5 +1,5 @@
 """`quadlink identify`: learn the vehicle in one short flight and write its profile, which
-`quadlink fly --profile FILE` then flies with (docs/autopilots.md, "Identify").
+`quadlink fly --profile FILE` then flies with (docs/identify.md).
 
 The mission and the fits are in quadlink.companion.identify; this module turns arguments into
 the flight's configuration and the result into lines, a profile file and an exit status.

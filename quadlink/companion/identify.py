@@ -201,7 +201,7 @@ def rate_accel_limits(ms) -> dict:
 
 
 def loop_choices(fits: dict, bundled: bool, limits: dict) -> P.Loop:
-    """The `fly` options that follow from the fits (docs/autopilots.md, "Identify")."""
+    """The `fly` options that follow from the fits (docs/identify.md)."""
     r, p = fits["roll"], fits["pitch"]
     est: F.EstimateFit = fits["estimate"]
     drag = fits["drag"]

@@ -1,4 +1,4 @@
-"""Gains that follow from an identified rate loop (pure; docs/autopilots.md, "Identify").
+"""Gains that follow from an identified rate loop (pure; docs/identify.md).
 
 The shipped gains (configs/controllers.toml) are tuned on the bundled ideal vehicle, whose rate
 loop answers a setpoint with a mean delay (dead time + lag) of about `TUNED_MEAN_DELAY_S`. A

@@ -1,5 +1,5 @@
 """A vehicle profile: what `quadlink identify` learnt, in one TOML file that `quadlink fly
---profile` flies with (docs/autopilots.md, "Identify").
+--profile` flies with (docs/identify.md).
 
 Loaded by the project's validated loader (quadlink.base.config): an unknown or missing key, a
 value of the wrong type, a NaN or a negative delay stops with the file, the key's line and
