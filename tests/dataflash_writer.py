@@ -28,13 +28,15 @@ class DataflashWriter:
             self.f.write(HEAD + bytes([FMT_ID]) + struct.pack(
                 "<BB4s16s64s", mid, 3 + st.size, name.encode(), fmt.encode(), cols.encode()))
 
-    def write(self, name: str, **values) -> None:
+    def write(self, name: str, truncate: bool = False, **values) -> None:
+        """truncate: scaled fields cut toward zero, as ArduPilot's integer cast does for values
+        it holds as doubles (SITL's SIM lat/lon); otherwise rounded (values held as integers)."""
         mid, fmt, cols, st = self.kinds[name]
         packed = []
         for c, col in zip(fmt, cols):
             v = values[col]
             if c in _SCALE:
-                v = int(round(v * _SCALE[c]))
+                v = int(v * _SCALE[c]) if truncate else int(round(v * _SCALE[c]))
             elif c in ("Z", "N", "n"):
                 v = str(v).encode()
             packed.append(v)

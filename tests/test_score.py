@@ -157,7 +157,7 @@ def write_bin(path, *, truth=True):
     for us, (n, e, d) in zip(stamps.tolist() if truth else [], pos.tolist()):
         w.write("SIM2", TimeUS=us, PN=n, PE=e, PD=d, VN=0.0, VE=0.0, VD=0.0, As=0.0, ASpdU=1.0, UFC=0)
         lat, lon = frames.local_to_global(n, e, home[0], home[1])
-        w.write("SIM", TimeUS=us, Roll=0.0, Pitch=0.0, Yaw=0.0, Alt=home[2] - d, Lat=lat, Lng=lon,
+        w.write("SIM", truncate=True, TimeUS=us, Roll=0.0, Pitch=0.0, Yaw=0.0, Alt=home[2] - d, Lat=lat, Lng=lon,
                 Q1=1.0, Q2=0.0, Q3=0.0, Q4=0.0)
     w.close()
     return path
@@ -177,7 +177,7 @@ def binlog(tmp_path_factory):
 def test_score_recovers_the_known_truth_offset_and_clock(kind, ulg, binlog, tmp_path, request):
     """The truth's steady RMS is the known 10 mm, estimate-vs-truth the known error's RMS, the
     offset the known one (ULog: to 1e-5 m, float32 positions; dataflash: 2 mm, SIM's lat/lon
-    in 1e-7 deg) and the trajectory's t = 0 the known boot instant (within 0.5 ms)."""
+    in 1e-7 deg cut toward zero, as ArduPilot logs them: uncorrected, the home is 4-6 mm off) and the trajectory's t = 0 the known boot instant (within 0.5 ms)."""
     log_path = ulg if kind == "ulg" else binlog
     flight = write_flight(tmp_path, with_live=True)
     assert main(["score", str(flight), "--truth", str(log_path)]) == 0

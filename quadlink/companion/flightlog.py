@@ -7,7 +7,9 @@
   autopilot's own velocity estimate (`vx_est`...: `vx` is what the law was given, which
   `--velocity-from-position` blends), the
   autopilot's boot-clock stamps of the row's attitude (`t_vehicle_s`) and position estimate
-  (`t_position_s`: what `quadlink score` aligns a truth log by), and last the simulator's
+  (`t_position_s`: what `quadlink score` aligns a truth log by), how long before the tick
+  the estimate was taken (`ref_age_s`: `x_ref`... are the reference at `t - ref_age_s`, the
+  estimate's instant, so that a row's error is the estimate's), and last the simulator's
   ground truth at the estimate's instant (truth_x/y/z, NWU in the estimate's
   frame; NaN without one: quadlink.companion.truth).
   Time `t` is trajectory time: 0 when offboard control began (the anchor instant).
@@ -48,7 +50,7 @@ EXTRA_FIELDS = ("t_companion_s", "t_vehicle_s", "vx_ref", "vy_ref", "vz_ref",
                 "sp_0", "sp_1", "sp_2", "sp_3", "sp_thrust",
                 "telemetry_age_s", "late_s", "stale", "held",
                 "trim_x", "trim_y", "trim_z", "vx_est", "vy_est", "vz_est", "t_position_s",
-                "truth_x", "truth_y", "truth_z")
+                "ref_age_s", "truth_x", "truth_y", "truth_z")
 FIELDS = SIM_FIELDS + EXTRA_FIELDS
 
 

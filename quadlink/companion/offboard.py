@@ -42,7 +42,7 @@ from quadlink.companion.lockstep import probe_lockstep, run_lockstep, switch_off
 from quadlink.companion.mission import Mission
 from quadlink.companion.monitor import FlightMonitor
 from quadlink.companion.outcome import Outcome
-from quadlink.companion.predict import ClockOffset, RoundTrip, predicted_state
+from quadlink.companion.predict import ClockOffset, RoundTrip, estimate_age, predicted_state
 from quadlink.companion.restore import restore_at_end
 from quadlink.companion.setpoints import (SETPOINT_LEVELS, NonFiniteSetpoint, SetpointEncoder, ThrustScale,
                                           TorqueScale, desired_euler_rates, setup_loop)
@@ -409,7 +409,11 @@ class Flight:
         stale = age > self.stale_s
         held = False
         cmd = None
-        ref = self.ref.sample(now)
+        # the reference at the estimate's instant: what a logged row (and the trim) compares
+        ref_now = self.ref.sample(now)
+        age_est = max(0.0, min(estimate_age(self, now), now - self.ref.t0))
+        ref = self.ref.sample(now - age_est) if age_est > 0.0 else ref_now
+        self._ref_age = age_est
         state = None
         if stale:
             self.stale_ticks += 1
@@ -424,9 +428,10 @@ class Flight:
                 if why:
                     self._diverged = True
                     self.execute(ms.fault(now, why))
-            state_c = predicted_state(self, state, now)
+            state_c, lead = predicted_state(self, state, now)
+            ref_law = self.ref.sample(now + lead) if lead > 0.0 else ref_now
             dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
-            ref_law = ref if self.trim is None else self.trim.apply(ref)
+            ref_law = ref_law if self.trim is None else self.trim.apply(ref_law)
             try:
                 cmd = self.ctrl.update(state_c, ref_law, dt)
                 self.last_update_t = now
@@ -438,7 +443,7 @@ class Flight:
             try:
                 # an attitude setpoint carries the desired attitude's rate (setpoints.py)
                 rate_d = desired_euler_rates(self.ctrl, ref_law) if enc.wants_attitude_rate else None
-                sent = enc.encode(cmd, state_c.euler_rad, rate_d, ref)
+                sent = enc.encode(cmd, state_c.euler_rad, rate_d, ref_now)
             except NonFiniteSetpoint as e:
                 self.nonfinite_total += 1
                 if self.nonfinite_run == 0:
@@ -486,7 +491,7 @@ class Flight:
                         now, self.mission.tel.attitude.time_boot_ms / 1000.0, *ref.vel_w_m_s, *e, *(d.sliding or NAN6),
                         *values, age, late, 1.0 if stale else 0.0, 1.0 if held else 0.0,
                         *(self.trim.delta if self.trim is not None else (0.0, 0.0, 0.0)),
-                        *self._vel_est, t_pos),
+                        *self._vel_est, t_pos, self._ref_age),
                        t_pos, p)
         self.last_err = err
 

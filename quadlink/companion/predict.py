@@ -158,18 +158,21 @@ def predict_state(state: State, body_rate_flu, cmd_rate_flu, thrust_n: float, ho
     return State((x, y, z), (vx, vy, vz), (phi, th, psi), tuple(er))
 
 
-def predicted_state(flight, state: State, now: float) -> State:
+def predicted_state(flight, state: State, now: float) -> tuple[State, float]:
     """The state when this tick's setpoint acts, for the flight's loop
-    (quadlink.companion.offboard); real time only, and the state as measured until the
-    clock offset is known. The horizon used is added to `flight.horizons`."""
+    (quadlink.companion.offboard), and how far after `now` that instant is [s]: the law's
+    reference is taken there, or the vehicle would run that far behind it. Real time only;
+    the state as measured (and 0) until the clock offset is known. The horizon used is added
+    to `flight.horizons`."""
     pc = flight.cfg.predict
     cmd = flight.last_cmd
     if not pc.enabled or flight.lockstep or cmd is None or not flight.clock_offset.ready:
-        return state
+        return state, 0.0
     tel, co = flight.mission.tel, flight.clock_offset
     trip = co.uplink_excess_s + flight.round_trip.fastest_s + pc.extra_s
+    age_pos = co.age(tel.position.time_boot_ms / 1000.0, now)
     h_att = min(co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip, pc.max_horizon_s)
-    h_pos = min(co.age(tel.position.time_boot_ms / 1000.0, now) + trip, pc.max_horizon_s) + pc.position_extra_s
+    h_pos = min(age_pos + trip, pc.max_horizon_s) + pc.position_extra_s
     flight.horizons.add(h_att)
     a = tel.attitude
     rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
@@ -180,4 +183,16 @@ def predicted_state(flight, state: State, now: float) -> State:
     m = flight.cfg.model
     att = predict_state(state, rate, rate_c, cmd.thrust_n, h_att, m, pc.rate_tau_s, pc.step_s)
     pos = predict_state(state, rate, rate_c, cmd.thrust_n, h_pos, m, pc.rate_tau_s, pc.step_s)
-    return State(pos.pos_w_m, pos.vel_w_m_s, att.euler_rad, att.euler_rate_rad_s)
+    # the predicted position describes the estimate's instant (now - age_pos, less its own
+    # delay, which h_pos adds back) plus h_pos
+    lead = max(0.0, min(age_pos + trip, pc.max_horizon_s) - age_pos)
+    return State(pos.pos_w_m, pos.vel_w_m_s, att.euler_rad, att.euler_rate_rad_s), lead
+
+
+def estimate_age(flight, now: float) -> float:
+    """How long before `now` the position estimate in hand was taken [s] (beyond the fastest
+    one-way trip): the instant a logged row compares with the reference. 0 in lockstep (the
+    step waited for it) and until the clock offset is known."""
+    if flight.lockstep or not flight.clock_offset.ready:
+        return 0.0
+    return flight.clock_offset.age(flight.mission.tel.position.time_boot_ms / 1000.0, now)

@@ -6,6 +6,7 @@ time_boot_ms). The simulator's home in lat/lon/alt follows from SIM (the true po
 lat/lon/alt, logged beside it); the estimate's origin is ORGN type 0 (the EKF's origin)."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from quadlink.truth.track import TruthLogError, TruthTrack
 MAGIC = b"\xa3\x95"
 TRUTH_MSG = "SIM2"
 EKF_ORIGIN = 0  # ORGN Type: 0 the EKF's origin, 1 the AHRS home
+LATLON_STEP_DEG = 1e-7  # dataflash 'L' fields: lat/lon as whole 1e-7 deg
 
 
 def is_dataflash(head: bytes) -> bool:
@@ -65,12 +67,15 @@ def read_dataflash(path: Path | str) -> TruthTrack:
 
 def _sim_home(t_s, pos, sim):
     """The simulator's home (lat, lon, alt) from SIM's true lat/lon/alt and SIM2's position
-    from home at the same instants: the median over the samples (SIM's lat/lon carry 1e-7 deg,
-    about a centimetre, each)."""
+    from home at the same instants: the median over the samples. SIM's lat/lon are whole
+    1e-7 deg (about a centimetre), cut toward zero from the simulator's own doubles, so each is
+    half a step short on average: added back, or the home sits 4-6 mm off in each axis (seen
+    in every ArduCopter 4.7 SITL log: the median home 0.5e-7 deg nearer zero than --home)."""
     if not sim:
         return None
     homes = []
     for ts, lat, lon, alt in sim:
+        lat, lon = lat + math.copysign(0.5 * LATLON_STEP_DEG, lat), lon + math.copysign(0.5 * LATLON_STEP_DEG, lon)
         i = int(np.searchsorted(t_s, ts))
         if i < len(t_s) and abs(t_s[i] - ts) < 1e-3:
             n, e, d = pos[i]
