@@ -100,15 +100,18 @@ def vehicle(*, lockstep: bool, speed: float = 1.0, scenario: str | None = "nomin
 def _fly_config(port: int, *, rate_hz: float, duration_s: float, lockstep: bool, controller="absmc-ext",
                 scenario="nominal", **kw):
     import controllers
+    from quadlink.companion.flyconfig import LawConfig, LinkConfig, LogConfig
+    from quadlink.companion.missionconfig import MissionConfig
     from quadlink.companion.offboard import FlyConfig
     from quadlink.offline.scenarios import load_scenario
     scn = load_scenario(scenario)
     base = dict(trajectory=scn.trajectory, trajectory_name=scn.name, model=scn.model, scenario=scn,
-                url=f"udpout:127.0.0.1:{port}", controller=controller, setpoint="rates",
-                rate_hz=rate_hz, duration_s=duration_s,
-                steady_from_s=min(scn.timing.steady_from_s, duration_s / 2), takeoff_alt_m=1.5,
-                hold_s=0.5, log_dir=None, connect_timeout_s=10.0, handle_signals=False,
-                use_lockstep=lockstep, controller_obj=controllers.make_controller(controller, scn.model))
+                link=LinkConfig(url=f"udpout:127.0.0.1:{port}", connect_timeout_s=10.0),
+                law=LawConfig(controller=controller),
+                mission=MissionConfig(setpoint="rates", rate_hz=rate_hz, duration_s=duration_s, takeoff_alt_m=1.5,
+                                      hold_s=0.5, want_lockstep=lockstep),
+                steady_from_s=min(scn.timing.steady_from_s, duration_s / 2), log=LogConfig(dir=None),
+                handle_signals=False, controller_obj=controllers.make_controller(controller, scn.model))
     base.update(kw)
     return FlyConfig(**base)
 

@@ -14,7 +14,8 @@ from imperfect_vehicle import imperfect_config
 from test_fly_support import fly_config, vehicle_process
 
 from quadlink.base.gains import build_controller
-from quadlink.companion.identify import identify_config, law_for, profile_fly_options, run_identify
+from quadlink.companion.flyconfig import overlay, profile_model, profile_overlay
+from quadlink.companion.identify import identify_config, law_for, run_identify
 from quadlink.companion.offboard import fly
 from quadlink.companion.predict import PredictConfig
 from quadlink.offline.scenarios import load_vehicle
@@ -99,13 +100,14 @@ def identify_on(tmp_path: Path, v: RandomVehicle):
 def fly_helix(tmp_path: Path, v: RandomVehicle, name: str, controller: str = "absmc-ext",
               duration_s: float = 20.0, gains: str | None = None, **options):
     """A law on the nominal helix on vehicle `v`, with these FlyConfig options (a ready law in
-    `controller_obj`, else `controller` with `gains`)."""
+    `controller_obj`, else `controller` with `gains`; a section as a dict replaces what it names)."""
     cfg_file = imperfect_config(tmp_path, v.vehicle, **v.imperfections)
     with vehicle_process(None, lockstep=True, config=cfg_file) as (_, port):
         base = fly_config(port, tmp_path / name, controller=controller, duration_s=duration_s)
         model = options.pop("model", base.model)
         law = options.pop("controller_obj", None) or build_controller(controller, model, path=gains)
-        fc = replace(base, model=model, controller_obj=law, **options)
+        sections = {k: options.pop(k) for k in list(options) if isinstance(options[k], dict)}
+        fc = overlay(replace(base, model=model, controller_obj=law, **options), sections)
         return fly(fc)
 
 
@@ -116,16 +118,19 @@ def told_the_truth(v: RandomVehicle, model, law_gains=None, controller: str = "a
     m = replace(model, kfx_n_s_m=v.drag_per_s("x") * model.mass_kg, kfy_n_s_m=v.drag_per_s("y") * model.mass_kg,
                 kfz_n_s_m=v.drag_per_s("z") * model.mass_kg)
     pc = replace(PredictConfig(), extra_s=v.delay_s, rate_tau_s=v.rate_loop_own_tau_s + v.motor_tau_s)
-    out = dict(model=m, predict=pc, hover_thrust=v.hover_thrust)
+    out = dict(model=m, predict=pc, compensation=dict(hover_thrust=v.hover_thrust))
     if law_gains is not None:
         out["controller_obj"] = controllers.REGISTRY[controller][0](m, law_gains)
     return out
 
 
 def with_profile(profile, model, controller: str = "absmc-ext") -> dict:
-    opts = profile_fly_options(profile, model)
-    opts.pop("profile_path")
-    return dict(opts, controller_obj=law_for(profile, controller, opts["model"]))
+    """The FlyConfig options of `fly --profile`: its overlay, the model with its drag (and its
+    rotor limits) and the law with its gains."""
+    m = profile_model(profile, model)
+    m = replace(m, rotor_limits=m.rotor_limits and profile.loop.rotor_limits)
+    return dict(profile_overlay(profile), model=m, profile_autopilot=profile.provenance.autopilot,
+                controller_obj=law_for(profile, controller, m))
 
 
 def truth_track(tlog: Path) -> tuple[float, float]:

@@ -53,7 +53,7 @@ class _Mission:
         self.served = SERVED[profile.name]
         self.params = {k: SimpleNamespace(value=v, source="autopilot") for k, v in self.served.items()}
         self.vehicle = Target()
-        self.cfg = SimpleNamespace(hover_thrust=HOVER)
+        self.cfg = SimpleNamespace(hover_thrust_fallback=HOVER)
 
     def param(self, name):
         return self.served.get(name)
@@ -181,7 +181,7 @@ def test_an_attitude_setpoint_flight_on_the_bundled_ardupilot_tracks_like_a_rate
     srv.start()
     try:
         res = fly(fly_config(srv.ports["gcs"], tmp_path, controller="absmc-ext", scenario="nominal",
-                             setpoint="attitude", rate_hz=100.0, duration_s=20.0, allow_param_write=True))
+                             setpoint="attitude", rate_hz=100.0, duration_s=20.0, mission=dict(allow_param_write=True)))
         stats = srv.vehicle.ap.stats
     finally:
         srv.stop()

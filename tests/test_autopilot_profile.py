@@ -23,7 +23,7 @@ def test_profile_has_every_member_of_the_protocol(profile):
 
 def _setup(params: dict, **cfg_kw) -> list[str]:
     from quadlink.base.trajectories import Hover
-    from quadlink.companion.flyconfig import FlyConfig
+    from quadlink.companion.flyconfig import CompensationConfig, FlyConfig
     from quadlink.companion.mission import Mission, MissionConfig, ParamValue
     from quadlink.companion.setpoints import setup_loop
     from quadlink.offline.scenarios import load_vehicle, model_from_vehicle
@@ -31,7 +31,9 @@ def _setup(params: dict, **cfg_kw) -> list[str]:
     for k, v in params.items():
         ms.params[k] = ParamValue(v, "autopilot")
     said = []
-    cfg = FlyConfig(trajectory=Hover(), trajectory_name="hover", model=model_from_vehicle(load_vehicle()), **cfg_kw)
+    comp = CompensationConfig(**cfg_kw.pop("compensation", {}))
+    cfg = FlyConfig(trajectory=Hover(), trajectory_name="hover", model=model_from_vehicle(load_vehicle()),
+                    compensation=comp, **cfg_kw)
     setup_loop(ms, cfg, lambda text, level="info": said.append(text), lambda: 0)
     return said
 
@@ -42,8 +44,8 @@ def test_a_real_autopilot_without_a_profile_is_told_once_how_to_identify():
     real = {"MPC_THR_HOVER": 0.3, "COM_OF_LOSS_T": 1.0}
     hint = [t for t in _setup(real) if "quadlink identify" in t]
     assert len(hint) == 1 and "paper's vehicle model" in hint[0], hint
-    assert not [t for t in _setup(real, profile_autopilot="PX4", hover_thrust=0.3) if "quadlink identify" in t]
+    assert not [t for t in _setup(real, profile_autopilot="PX4", compensation=dict(hover_thrust=0.3)) if "quadlink identify" in t]
     assert not [t for t in _setup({**real, "QL_MASS_KG": 0.486}) if "quadlink identify" in t]
     # and the profile's hover thrust is the one believed
     assert any("hover thrust 0.2800 (MPC_THR_HOVER, from profile)" in t
-               for t in _setup(real, profile_autopilot="PX4", hover_thrust=0.28))
+               for t in _setup(real, profile_autopilot="PX4", compensation=dict(hover_thrust=0.28)))

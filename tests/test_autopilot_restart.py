@@ -134,8 +134,8 @@ def test_bundled_vehicle_brownout_mid_flight_is_a_telemetry_loss_naming_the_rest
                     server.brownout()
                 threading.Thread(target=later, daemon=True).start()
 
-        cfg = fly_config(server.ports["api"], tmp_path / "log", duration_s=8.0, use_lockstep=False,
-                         notice=notice)
+        cfg = fly_config(server.ports["api"], tmp_path / "log", duration_s=8.0,
+                         notice=notice, mission=dict(want_lockstep=False))
         t0 = time.monotonic()
         res = fly(cfg)
         took = time.monotonic() - t0

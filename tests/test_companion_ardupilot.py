@@ -244,7 +244,7 @@ def test_the_rate_limit_fallback_names_the_connected_autopilots_own_parameters(p
               profile.offboard_loss_param: ParamValue(1.0, "autopilot")}
     ms = SimpleNamespace(profile=profile, params=params, vehicle=Target(1, 1),
                          param=lambda name: params[name].value if name in params else None,
-                         cfg=SimpleNamespace(hover_thrust=0.4))
+                         cfg=SimpleNamespace(hover_thrust_fallback=0.4))
     said = []
     cfg = FlyConfig(trajectory=scn.trajectory, trajectory_name="helix", model=scn.model)
     s = setup_loop(ms, cfg, lambda text, level="info": said.append(text), lambda: 0)

@@ -21,7 +21,9 @@ from controllers.types import Command, Diagnostics, Reference
 from quadlink.base import frames
 from quadlink.companion.flightlog import FIELDS, SIM_FIELDS, TLOG_NAME, CSV_NAME, read_csv
 from quadlink.mavlink.link import BadUrl, ConnectError, connect, parse_url
+from quadlink.companion.flyconfig import LawConfig, LinkConfig, LogConfig
 from quadlink.companion.mission import Outcome, Target
+from quadlink.companion.missionconfig import MissionConfig
 from quadlink.companion.offboard import (FlyConfig, NonFiniteSetpoint, Scheduler, SetpointEncoder,
                                StateBuilder, ThrustScale, TorqueScale, fly, wait_until)
 from quadlink.base.trajectories import Helix
@@ -330,11 +332,13 @@ class ConstantController:
                        (0.0, 0.0, 0.01), Diagnostics())
 
 
-def fake_cfg(port, tmp_path, **kw):
+def fake_cfg(port, tmp_path, duration_s=1.0, **kw):
     base = dict(trajectory=Helix(), trajectory_name="helix", model=MODEL,
-                url=f"udpout:127.0.0.1:{port}", controller="stand-in", setpoint="rates",
-                rate_hz=100.0, duration_s=1.0, steady_from_s=0.5, takeoff_alt_m=1.0, hold_s=0.2,
-                log_dir=tmp_path / "log", connect_timeout_s=3.0, controller_obj=ConstantController(),
+                link=LinkConfig(url=f"udpout:127.0.0.1:{port}", connect_timeout_s=3.0),
+                law=LawConfig(controller="stand-in"),
+                mission=MissionConfig(setpoint="rates", rate_hz=100.0, duration_s=duration_s,
+                                      takeoff_alt_m=1.0, hold_s=0.2),
+                steady_from_s=0.5, log=LogConfig(dir=tmp_path / "log"), controller_obj=ConstantController(),
                 handle_signals=False)
     base.update(kw)
     return FlyConfig(**base)

@@ -56,8 +56,7 @@ def test_nominal_helix_flies_alike_on_px4_and_ardupilot(tmp_path):
             assert srv.vehicle.ap.params.get("GUID_OPTIONS", 0.0) == 0.0
             t0 = time.perf_counter()
             res = fly(fly_config(port, tmp_path / autopilot, controller="absmc-ext", scenario="nominal",
-                                 setpoint="rates", rate_hz=100.0, duration_s=DURATION_S,
-                                 allow_param_write=True))
+                                 setpoint="rates", rate_hz=100.0, duration_s=DURATION_S, mission=dict(allow_param_write=True)))
             wall = time.perf_counter() - t0
             ap = srv.vehicle.ap
             assert res.outcome is Outcome.COMPLETED, (autopilot, res.reason, res.events[-8:])
@@ -110,8 +109,7 @@ def test_arming_refused_surfaces_the_autopilots_reason(autopilot, reason, tmp_pa
     config = sim_config_file(tmp_path, capacity_mah=0.1)  # emptied by 4 s of idle current
     srv, port = start_vehicle(autopilot, config, before_start=lambda s: s.vehicle.advance(4000))
     try:
-        res = fly(fly_config(port, tmp_path / "log", duration_s=2.0, allow_param_write=True,
-                             preflight_timeout_s=8.0))  # refused, asked again after 5 s, given up
+        res = fly(fly_config(port, tmp_path / "log", duration_s=2.0, mission=dict(allow_param_write=True, preflight_timeout_s=8.0)))  # refused, asked again after 5 s, given up
         assert res.outcome is Outcome.REFUSED and res.exit_code == 5, res.reason
         assert res.reason == f"arming refused: {reason}"
         assert not srv.vehicle.ap.armed and res.metrics is None
@@ -141,8 +139,8 @@ def test_loiter_mid_flight_rejects_rate_setpoints_with_a_reason_and_is_a_takeove
     gcs = threading.Thread(target=switch_to_loiter, daemon=True)
     gcs.start()
     try:
-        res = fly(fly_config(0, tmp_path / "log", url=f"tcp:127.0.0.1:{srv.ports['api']}",
-                             duration_s=15.0, allow_param_write=True))
+        res = fly(fly_config(0, tmp_path / "log",
+                             duration_s=15.0, link=dict(url=f"tcp:127.0.0.1:{srv.ports['api']}"), mission=dict(allow_param_write=True)))
         assert res.outcome is Outcome.TOOK_OVER and res.exit_code == 6, res.reason
         assert "(now LOITER)" in res.reason, res.reason
         assert "SET_ATTITUDE_TARGET ignored in LOITER: ArduCopter accepts it in GUIDED and " \

@@ -38,7 +38,7 @@ def test_the_learned_hover_thrust_stays_on_the_vehicles_truth(tmp_path, monkeypa
     plain = flight(tmp_path / "plain")
     monkeypatch.setattr(HoverLearner, "update", recording)
     learned = flight(tmp_path / "learned", hover_learn=HoverLearnConfig(enabled=True),
-                     velocity_from_position_s=1.0)
+                     compensation=dict(velocity_from_position_s=1.0))
     loop = learned["flight"]["loop"]
     assert loop["hover_thrust_autopilot"] == pytest.approx(plain["flight"]["loop"]["hover_thrust"])
     # measured 0.2496327 learned against 0.2496303 served (1e-5)
@@ -68,7 +68,7 @@ def test_the_integral_trim_removes_bscs_downwind_offset_and_scores_on_the_true_r
         assert res.outcome is Outcome.COMPLETED, (res.reason, res.events)
         return res.metrics, read_log(tmp_path / name)
     plain, plain_log = wind("plain")
-    trimmed, log = wind("trimmed", track_integral_per_s=0.5)
+    trimmed, log = wind("trimmed", compensation=dict(track_integral_per_s=0.5))
     assert trimmed["steady_rms_error_m"] <= 0.3 * plain["steady_rms_error_m"]  # 21.4 vs 124.5 mm
     assert (plain_log["trim_x"] == 0).all() and (plain_log["trim_y"] == 0).all()
     assert plain["flight"]["loop"]["track_integral_m"] is None

@@ -28,7 +28,7 @@ class _Mission:
         self.served = {**SERVED[profile.name], **(extra or {})}
         self.params = {k: SimpleNamespace(value=v, source="autopilot") for k, v in self.served.items()}
         self.vehicle = Target()
-        self.cfg = SimpleNamespace(hover_thrust=0.25)
+        self.cfg = SimpleNamespace(hover_thrust_fallback=0.25)
 
     def param(self, name):
         return self.served.get(name)

@@ -45,7 +45,7 @@ def test_arducopter_without_a_pilot_holds_in_guided_and_lands_softly(tmp_path):
     cfg = sim_config_file(tmp_path, rc_throttle=0.0, disarm_needs_land_complete="true")
     srv, port = start_vehicle("ardupilot", cfg)
     try:
-        res = fly(fly_config(port, tmp_path / "log", duration_s=6.0, hold_s=2.0, allow_param_write=True))
+        res = fly(fly_config(port, tmp_path / "log", duration_s=6.0, mission=dict(hold_s=2.0, allow_param_write=True)))
         tl = checked(res, srv, tmp_path / "log")
         assert srv.vehicle.ap.mode_name == "LAND"
         flight = res.metrics["flight"]
@@ -64,7 +64,7 @@ def test_a_cold_estimator_is_waited_for_from_boot(autopilot, tmp_path):
                           disarm_needs_land_complete="true")
     srv, port = start_vehicle(autopilot, cfg)  # the companion starts as the vehicle boots
     try:
-        res = fly(fly_config(port, tmp_path / "log", duration_s=4.0, hold_s=2.0, allow_param_write=True))
+        res = fly(fly_config(port, tmp_path / "log", duration_s=4.0, mission=dict(hold_s=2.0, allow_param_write=True)))
         checked(res, srv, tmp_path / "log")
         texts = [t for _, _, t in res.events]
         progress = [t for t in texts if t.startswith("preflight: waited")]
@@ -84,7 +84,7 @@ def test_a_local_origin_above_the_ground_changes_nothing(tmp_path):
         cfg = sim_config_file(tmp_path, origin_height_m=origin)
         srv, port = start_vehicle("px4", cfg)
         try:
-            res = fly(fly_config(port, tmp_path / f"log{origin}", duration_s=12.0, hold_s=2.0))
+            res = fly(fly_config(port, tmp_path / f"log{origin}", duration_s=12.0, mission=dict(hold_s=2.0)))
             checked(res, srv, tmp_path / f"log{origin}")
             # the trajectory began at the take-off altitude above the ground (NWU z from the
             # origin, which is `origin` above the ground)

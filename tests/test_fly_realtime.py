@@ -36,7 +36,7 @@ def report():
 def test_real_time_flight(rate_hz, tmp_path):
     with vehicle_process("disturbed_unknown_drag", lockstep=False) as (proc, port):
         cfg = fly_config(port, tmp_path, controller="absmc-ext", scenario="disturbed_unknown_drag",
-                         setpoint="rates", rate_hz=rate_hz, duration_s=DURATION_S, use_lockstep=True)
+                         setpoint="rates", rate_hz=rate_hz, duration_s=DURATION_S, mission=dict(want_lockstep=True))
         res = fly(cfg)
         assert proc.poll() is None, "the vehicle died"
     assert res.outcome is Outcome.COMPLETED, (res.reason, res.events[-5:])

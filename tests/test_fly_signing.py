@@ -24,8 +24,7 @@ def test_signed_flight_completes(tmp_path):
     key_file = tmp_path / "key.hex"
     key_file.write_text(os.urandom(32).hex() + "\n")
     with signing_vehicle(key_file) as server:
-        res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0,
-                             signing_key=load_key(key_file)))
+        res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0, link=dict(signing_key=load_key(key_file))))
         assert server.links["api"].stats.bad_signatures == 0
     assert res.outcome is Outcome.COMPLETED, res.reason
     # every frame we sent is signed (incompat flag), as the tlog shows
@@ -42,5 +41,5 @@ def test_unsigned_companion_is_told_why_nothing_answers(tmp_path):
     key_file.write_text(os.urandom(32).hex() + "\n")
     with signing_vehicle(key_file) as server:
         with pytest.raises(ConnectError, match="--signing-key"):
-            fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0, connect_timeout_s=1.0,
-                           mission_overrides={"command_attempts": 2}))
+            fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=3.0,
+                           mission=dict(command_attempts=2), link=dict(connect_timeout_s=1.0)))

@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 import controllers
+from quadlink.companion.flyconfig import SECTIONS, LawConfig, LinkConfig, LogConfig, overlay
+from quadlink.companion.missionconfig import MissionConfig
 from quadlink.companion.offboard import FlyConfig
 from quadlink.offline.scenarios import load_scenario
 
@@ -89,15 +91,20 @@ def vehicle_process(scenario: str | None = "nominal", *, lockstep: bool = True, 
 
 def fly_config(port: int, log_dir: Path, *, controller="absmc-ext", scenario="nominal",
                setpoint="rates", rate_hz=100.0, duration_s=20.0, **kw) -> FlyConfig:
+    """The tests' flight: `kw` sets FlyConfig's fields, a section given as a dict
+    (`mission=dict(hold_s=2.0)`) replaces only the values it names (flyconfig.overlay)."""
     scn = load_scenario(scenario)
-    base = dict(trajectory=scn.trajectory, trajectory_name=scn.name, model=scn.model,
-                scenario=scn, url=f"udpout:127.0.0.1:{port}", controller=controller,
-                setpoint=setpoint, rate_hz=rate_hz, duration_s=duration_s,
-                steady_from_s=min(scn.timing.steady_from_s, duration_s / 2), takeoff_alt_m=1.5,
-                hold_s=0.5, log_dir=log_dir, connect_timeout_s=5.0, handle_signals=False,
+    sections = {k: kw.pop(k) for k in list(kw) if k in SECTIONS and isinstance(kw[k], dict)}
+    base = dict(trajectory=scn.trajectory, trajectory_name=scn.name, model=scn.model, scenario=scn,
+                link=LinkConfig(url=f"udpout:127.0.0.1:{port}", connect_timeout_s=5.0),
+                law=LawConfig(controller=controller),
+                mission=MissionConfig(setpoint=setpoint, rate_hz=rate_hz, duration_s=duration_s,
+                                      takeoff_alt_m=1.5, hold_s=0.5),
+                steady_from_s=min(scn.timing.steady_from_s, duration_s / 2),
+                log=LogConfig(dir=log_dir), handle_signals=False,
                 controller_obj=controllers.make_controller(controller, scn.model))
     base.update(kw)
-    return FlyConfig(**base)
+    return overlay(FlyConfig(**base), sections)
 
 
 def offline_reference(controller: str, scenario: str, *, rate_hz: float, duration_s: float,

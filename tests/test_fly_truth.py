@@ -328,5 +328,5 @@ def test_who_is_asked_for_the_truth_and_off_means_off(tmp_path):
     assert link.sent == [] and off.accepted == 0 and math.isnan(csv[0][1]) and off.report()["source"] is None
     from test_real_autopilot_model import parse
     from quadlink.cli.fly import build_config
-    assert build_config(parse("--truth", "off", "--log", str(tmp_path / "l1"))).truth == "off"
-    assert build_config(parse("--log", str(tmp_path / "l2"))).truth == "auto"
+    assert build_config(parse("--truth", "off", "--log", str(tmp_path / "l1"))).log.truth == "off"
+    assert build_config(parse("--log", str(tmp_path / "l2"))).log.truth == "auto"

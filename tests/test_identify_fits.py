@@ -186,7 +186,8 @@ def test_a_profile_from_another_autopilot_stops_before_the_mission(tmp_path):
     from types import SimpleNamespace
     from pymavlink.dialects.v20 import common as mavlink2
     from quadlink.companion.connection import mission_for
-    cfg = SimpleNamespace(profile_autopilot="PX4", profile_path=str(tmp_path / "p.toml"), setpoint="rates")
+    cfg = SimpleNamespace(profile_autopilot="PX4", profile_path=str(tmp_path / "p.toml"),
+                          mission=SimpleNamespace(setpoint="rates"))
     ident = SimpleNamespace(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, vehicle_type=mavlink2.MAV_TYPE_QUADROTOR,
                             autopilot_name="ArduPilot", type_name="QUADROTOR", sysid=1, compid=1)
     with pytest.raises(ConfigError, match=r"p\.toml: key 'provenance\.autopilot': identified on PX4, .* ArduPilot"):
@@ -202,8 +203,8 @@ def test_fly_profile_flags_override_one_value(tmp_path):
     add_parser(sub)
     parser = sub.choices["fly"]
     cfg = build_config(parser.parse_args(["--profile", str(path), "--log", str(tmp_path / "l")]))
-    assert cfg.hover_thrust == 0.25 and cfg.predict.extra_s == 0.03 and cfg.predict.rate_tau_s == 0.04
-    assert cfg.profile_autopilot == "PX4" and cfg.rate_limit_rad_s == 3.8 and not cfg.model.rotor_limits
+    assert cfg.compensation.hover_thrust == 0.25 and cfg.predict.extra_s == 0.03 and cfg.predict.rate_tau_s == 0.04
+    assert cfg.profile_autopilot == "PX4" and cfg.compensation.rate_limit_rad_s == 3.8 and not cfg.model.rotor_limits
     assert math.isclose(cfg.model.kfx_n_s_m, 0.1 * cfg.model.mass_kg)
     cfg = build_config(parser.parse_args(["--profile", str(path), "--rate-loop-delay", "0.01", "--log", str(tmp_path / "l")]))
     assert cfg.predict.extra_s == 0.01 and cfg.predict.rate_tau_s == 0.04

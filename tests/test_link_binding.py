@@ -346,7 +346,7 @@ def test_fly_json_carries_the_link_counters_even_without_metrics():
     from quadlink.companion.outcome import Outcome
     link = {"dropped_source": 7, "dropped_signature": 1, "dropped_system": 0}
     res = FlightResult(Outcome.REFUSED, "refused", None, None, None, False, {"ticks": 0}, [], link)
-    cfg = argparse.Namespace(controller="absmc-ext", scenario=None, trajectory_name="helix", log_dir=None)
+    cfg = argparse.Namespace(law=argparse.Namespace(controller="absmc-ext"), scenario=None, trajectory_name="helix")
     out = io.StringIO()
     report(res, cfg, argparse.Namespace(json=True, plot=False), out=out)
     assert json.loads(out.getvalue())["flight"]["link"] == link

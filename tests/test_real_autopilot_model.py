@@ -113,9 +113,9 @@ def test_the_options_reach_the_flight_config(tmp_path):
                              "--velocity-from-position", "1", "--position-delay", "0.1",
                              "--track-integral", "0.5", "--log", str(tmp_path / "log")))
     assert cfg.predict.extra_s == 0.06 and cfg.predict.rate_tau_s == 0.05
-    assert cfg.predict.max_horizon_s == pytest.approx(0.16) and cfg.predict.position_extra_s == 0.1
-    assert cfg.hover_learn.enabled and cfg.velocity_from_position_s == 1.0
-    assert cfg.track_integral_per_s == 0.5 and cfg.model.rotor_limits
+    assert cfg.predict.max_horizon_s == 0.1 and cfg.predict.position_extra_s == 0.1  # capped at 0.1 + 0.06
+    assert cfg.hover_learn.enabled and cfg.compensation.velocity_from_position_s == 1.0
+    assert cfg.compensation.track_integral_per_s == 0.5 and cfg.model.rotor_limits
     free = build_config(parse("--no-rotor-limits", "--vehicle", "px4-sih", "--log", str(tmp_path / "log3")))
     assert not free.model.rotor_limits and free.model.kfx_n_s_m == 0.486
     from quadlink.base.config import ConfigError
@@ -123,7 +123,7 @@ def test_the_options_reach_the_flight_config(tmp_path):
         build_config(parse("--no-rotor-limits", "--setpoint", "torque", "--log", str(tmp_path / "log4")))
     plain = build_config(parse("--log", str(tmp_path / "log2")))
     assert plain.predict.extra_s == 0.0 and not plain.hover_learn.enabled
-    assert plain.velocity_from_position_s == 0.0 and plain.track_integral_per_s == 0.0
+    assert plain.compensation.velocity_from_position_s == 0.0 and plain.compensation.track_integral_per_s == 0.0
 
 
 @pytest.mark.parametrize("argv, names", [(("--rate-loop-delay", "2"), "--rate-loop-delay"),

@@ -41,13 +41,13 @@ LOSSY_LINK_ATTEMPTS = {"command_attempts": 10, "param_attempts": 8}
 def relayed_flight(tmp_path, name, faults: FaultSpec | None, *, duration_s=12.0, seed=5, config=None,
                    **fly_kw):
     if faults is not None and faults.loss > 0:
-        fly_kw.setdefault("mission_overrides", LOSSY_LINK_ATTEMPTS)
+        fly_kw["mission"] = {**LOSSY_LINK_ATTEMPTS, **fly_kw.get("mission", {})}
     with vehicle_process(SCENARIO, lockstep=False, config=config) as (proc, port):
         cfg_relay = RelayConfig.symmetric(("127.0.0.1", 0), ("127.0.0.1", port),
                                           faults or FaultSpec(), seed=seed)
         with Relay(cfg_relay) as relay:
             cfg = fly_config(relay.listen_address[1], tmp_path / name, scenario=SCENARIO,
-                             duration_s=duration_s, use_lockstep=False, **fly_kw)
+                             duration_s=duration_s, **{**fly_kw, "mission": dict(fly_kw.get("mission", {}), want_lockstep=False)})
             res = fly(cfg)
             stats = relay.stats()
     return res, cfg, stats
@@ -121,7 +121,7 @@ def test_a_short_lossy_delayed_flight_completes_with_latency_compensation(tmp_pa
     started at 2.42-2.46 m; this test flies seed 2."""
     conf = sim_config_file(tmp_path, land_speed_m_s=1.2)
     res, cfg, stats = relayed_flight(tmp_path, "short", FaultSpec(loss=0.2, delay_ms=20.0, jitter_ms=10.0),
-                                     duration_s=6.0, config=conf, takeoff_alt_m=0.5, seed=2)
+                                     duration_s=6.0, config=conf, mission=dict(takeoff_alt_m=0.5), seed=2)
     # (the last events say where a failure came from: one in about thirty runs has not landed
     # within 60 s, hovering at 1.1 m, cause not yet found)
     assert res.outcome is Outcome.COMPLETED, (res.reason, res.events[-25:])
@@ -169,8 +169,8 @@ def flight_with_outage(tmp_path, server, outage_s, **kw):
 
     relay.start()
     try:
-        cfg = fly_config(relay.listen_address[1], tmp_path, duration_s=kw.pop("duration_s", 4.0),
-                         use_lockstep=False, notice=notice, **kw)
+        cfg = fly_config(relay.listen_address[1], tmp_path, duration_s=kw.pop("duration_s", 4.0), notice=notice,
+                         mission=dict(want_lockstep=False), **kw)
         res = fly(cfg)
     finally:
         stats = relay.stop()
@@ -261,8 +261,7 @@ def test_diverging_flight_is_aborted_to_hold_and_land(tmp_path):
     from quadlink.offline.scenarios import load_scenario
     with vehicle_thread("nominal", lockstep=True) as server:
         ctrl = DriftingReference(load_scenario("nominal").model)
-        res = fly(fly_config(server.ports["api"], tmp_path, duration_s=20.0, controller_obj=ctrl,
-                             max_error_m=1.0))
+        res = fly(fly_config(server.ports["api"], tmp_path, duration_s=20.0, controller_obj=ctrl, mission=dict(max_error_m=1.0)))
         ap = server.vehicle.ap
         landed = server.vehicle.state.landed and not ap.armed
     assert res.outcome is Outcome.ABORTED and res.exit_code == 7, res.reason
@@ -274,10 +273,10 @@ def test_diverging_flight_is_aborted_to_hold_and_land(tmp_path):
 
 
 def test_max_error_must_be_positive():
-    with pytest.raises(ValueError, match="--max-error"):
-        fly_config(1, None, max_error_m=0.0)
-    with pytest.raises(ValueError, match="--max-error"):
-        fly_config(1, None, max_error_m=math.nan)
+    with pytest.raises(ValueError, match="max_error_m must be a positive"):
+        fly_config(1, None, mission=dict(max_error_m=0.0))
+    with pytest.raises(ValueError, match="max_error_m must be a positive"):
+        fly_config(1, None, mission=dict(max_error_m=math.nan))
 
 
 @pytest.mark.parametrize("scenario", ["nominal", "disturbed", "unknown_drag", "disturbed_unknown_drag", "sensor_noise"])

@@ -209,7 +209,7 @@ def flight(tmp_path, name, with_gcs: bool):
                     rss["vehicle"].append(rss_kb(proc.pid))
                     rss["companion"].append(rss_kb(os.getpid()))
             cfg = fly_config(port, tmp_path / name, scenario=SCENARIO, duration_s=LOAD_S,
-                             rate_hz=CONTROL_HZ, use_lockstep=False, status=status)
+                             rate_hz=CONTROL_HZ, status=status, mission=dict(want_lockstep=False))
             res = fly(cfg)
             gcs_out = gcs.stop() if gcs is not None else None
         finally:

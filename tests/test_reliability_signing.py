@@ -82,8 +82,7 @@ def test_unsigned_attacker_cannot_touch_a_signed_flight(tmp_path):
         t = threading.Thread(target=attack, daemon=True)
         t.start()
         try:
-            res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=6.0,
-                                 signing_key=load_key(kf)))
+            res = fly(fly_config(server.ports["api"], tmp_path / "log", duration_s=6.0, link=dict(signing_key=load_key(kf))))
         finally:
             stop.set()
             t.join(2)
@@ -205,7 +204,7 @@ def test_signing_key_is_wired_on_sim_fly_and_relay_command_lines(tmp_path):
     finally:
         server.close()
     fly_args = parser.parse_args(["fly", "--signing-key", str(kf), "--log", str(tmp_path / "log")])
-    assert fly_config_of(fly_args).signing_key == key
+    assert fly_config_of(fly_args).link.signing_key == key
     relay_args = parser.parse_args(["relay", "--listen", "127.0.0.1:0", "--to", "127.0.0.1:9",
                                     "--signing-key", str(kf)])
     rcfg = relay_config_of(relay_args)

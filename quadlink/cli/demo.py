@@ -53,6 +53,8 @@ def run(args) -> int:
     from quadlink.base.config import ConfigError, check_output_dir
     from quadlink.base.gains import load_gains
     from quadlink.base.timing import check_control_rate
+    from quadlink.companion.flyconfig import LawConfig, LinkConfig, LogConfig
+    from quadlink.companion.missionconfig import MissionConfig
     from quadlink.companion.offboard import FlyConfig, fly
     from quadlink.offline.report import table
     from quadlink.offline.scenarios import load_scenario
@@ -62,14 +64,15 @@ def run(args) -> int:
     out = check_output_dir(args.out, "--out")
     con = Console()
     try:  # every flight setting is checked before the vehicle binds a port
-        cfg = FlyConfig(trajectory=scn.trajectory, trajectory_name=f"the {scn.name} helix",
-                        model=scn.model, scenario=scn, url="udpout:127.0.0.1:0",
-                        controller=args.controller, setpoint=args.setpoint, rate_hz=args.rate,
-                        duration_s=scn.timing.duration_s, steady_from_s=scn.timing.steady_from_s,
-                        takeoff_alt_m=2.0, hold_s=1.0, log_dir=out, notice=con.notice,
-                        status=con.status)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
+        mission = MissionConfig(setpoint=args.setpoint, rate_hz=args.rate, duration_s=scn.timing.duration_s,
+                                hold_s=1.0)
+    except ValueError as e:  # the demo's one number of the mission's (--setpoint has choices)
+        raise ConfigError(f"--rate: {e}") from None
+    cfg = FlyConfig(trajectory=scn.trajectory, trajectory_name=f"the {scn.name} helix",
+                    model=scn.model, scenario=scn, link=LinkConfig(url="udpout:127.0.0.1:0"),
+                    law=LawConfig(controller=args.controller), mission=mission,
+                    steady_from_s=scn.timing.steady_from_s, log=LogConfig(dir=out),
+                    notice=con.notice, status=con.status)
     # the bundled vehicle advances its physics 1/rate per setpoint and the offline flight beside
     # it runs the controller every n-th physics step: a rate that does not divide it flies neither
     check_control_rate(args.rate, scn.timing.physics_rate_hz, where=lambda key: "--rate")
@@ -81,7 +84,7 @@ def run(args) -> int:
     con.notice(f"bundled vehicle running (lockstep, scenario {scn.name}) on 127.0.0.1:"
                f"{server.ports['api']} (API) and :{server.ports['gcs']} (GCS)")
     try:
-        cfg = dataclasses.replace(cfg, url=f"udpout:127.0.0.1:{server.ports['api']}")
+        cfg = dataclasses.replace(cfg, link=LinkConfig(url=f"udpout:127.0.0.1:{server.ports['api']}"))
         res = fly(cfg)
     finally:
         con.done()

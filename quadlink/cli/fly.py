@@ -15,13 +15,14 @@ from pathlib import Path
 
 from quadlink.base.gains import controller_names
 from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
-from quadlink.companion.missionconfig import TAKEOFF_ALT_M
 
 DEFAULT_STEADY_FROM_S = 10.0  # without a scenario: the paper's steady window, t >= 10 s
-# What only a profile sets (no flag of its own): the rest of its values are flags' defaults.
-PROFILE_ONLY = ("hover_thrust", "rate_limit_rad_s", "profile_autopilot", "profile_path")
 
 EPILOG = """\
+configuration (docs/companion.md): every value has one default, in the dataclasses of
+quadlink.companion.flyconfig; then, each replacing only what it names,
+  defaults (the scenario's duration) <- --profile FILE <- --config FILE <- the flags given.
+
 setpoint levels:
   rates     SET_ATTITUDE_TARGET body rates + normalized thrust (PX4, ArduPilot, bundled vehicle)
   attitude  SET_ATTITUDE_TARGET quaternion + normalized thrust
@@ -44,7 +45,20 @@ examples:
   quadlink fly --connect udpout:192.168.1.20:14580 --trajectory circle --duration 20
   quadlink sim --autopilot ardupilot &            # the bundled vehicle as ArduCopter (SITL ports)
   quadlink fly --connect tcp:127.0.0.1:5760 --allow-param-write
+  quadlink fly --connect tcp:127.0.0.1:5760 --allow-param-write --profile arducopter-sitl
 """
+
+
+def config_flag(p, flag, section, key, help, **kw):
+    """A flag that overrides the flight config's `section.key` (quadlink.companion.flyconfig).
+    Its default is None (not given: the merged config's value stands); "{default}" in its help
+    is the dataclass's default. The parser's `config_flags` lists them (flag_overlay)."""
+    kw.setdefault("default", None)
+    a = p.add_argument(flag, help=help, **kw)
+    a.config_target = (section, key)
+    p.set_defaults(config_flags={**(p.get_default("config_flags") or {}), a.dest: (flag, section, key)})
+    return a
+
 
 
 def add_parser(sub):
@@ -57,11 +71,11 @@ def add_parser(sub):
                     "Ctrl-C at any point hands the vehicle to hold and lands it (Ctrl-C again "
                     "leaves at once). Against a lockstep vehicle the flight runs in simulated time.",
         epilog=EPILOG, formatter_class=_Formatter)
-    p.add_argument("--connect", default="udpin:0.0.0.0:14540", metavar="URL",
-                   help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE,BAUD "
-                        "(default udpin:0.0.0.0:14540, where PX4 SITL and `quadlink sim` send; "
-                        "ArduPilot SITL: tcp:127.0.0.1:5760 or udpin:0.0.0.0:14550)")
-    p.add_argument("--controller", default="absmc-ext", help=f"{', '.join(controller_names())} (default absmc-ext)")
+    config_flag(p, "--connect", "link", "url", metavar="URL",
+         help="udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial DEVICE,BAUD "
+              "(default {default}, where PX4 SITL and `quadlink sim` send; "
+              "ArduPilot SITL: tcp:127.0.0.1:5760 or udpin:0.0.0.0:14550)")
+    config_flag(p, "--controller", "law", "controller", help=f"{', '.join(controller_names())} (default {{default}})")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--trajectory", default=None,
                      help="hover, step, circle, helix or figure8 (default helix), anchored where the "
@@ -69,203 +83,199 @@ def add_parser(sub):
     src.add_argument("--scenario", default=None,
                      help="a scenario of configs/scenarios (its trajectory, duration and steady window; "
                           "start the bundled vehicle with the same --scenario for its truth)")
-    p.add_argument("--setpoint", choices=("rates", "attitude", "torque", "position"), default="rates",
-                   help="setpoint level (default rates; torque: bundled vehicle only; position: the "
-                        "autopilot's own position controller flies the reference, the baseline)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
-                   help="setpoint rate, 10-500 Hz (default 100; lockstep needs 1000/N)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="seconds of trajectory in offboard (default: the scenario's, else 30)")
-    p.add_argument("--takeoff-alt", type=float, default=TAKEOFF_ALT_M, metavar="M",
-                   help=f"takeoff altitude above home (default {TAKEOFF_ALT_M:g} m)")
-    p.add_argument("--hold", type=float, default=2.0, metavar="S",
-                   help="seconds in hold after the trajectory, before landing (default 2)")
-    p.add_argument("--log", default=None, metavar="DIR",
-                   help="log directory: flight.csv, flight.tlog (all MAVLink traffic), metrics.json, "
-                        "events.log (default ./quadlink-logs/fly-<time>)")
+    config_flag(p, "--setpoint", "mission", "setpoint", choices=("rates", "attitude", "torque", "position"),
+         help="setpoint level (default {default}; torque: bundled vehicle only; position: the "
+              "autopilot's own position controller flies the reference, the baseline)")
+    config_flag(p, "--rate", "mission", "rate_hz", type=float, metavar="HZ",
+         help="setpoint rate, 10-500 Hz (default {default}; lockstep needs 1000/N)")
+    config_flag(p, "--duration", "mission", "duration_s", type=float, metavar="S",
+         help="seconds of trajectory in offboard (default: the scenario's, else {default})")
+    config_flag(p, "--takeoff-alt", "mission", "takeoff_alt_m", type=float, metavar="M",
+         help="takeoff altitude above home (default {default} m)")
+    config_flag(p, "--hold", "mission", "hold_s", type=float, metavar="S",
+         help="seconds in hold after the trajectory, before landing (default {default})")
+    config_flag(p, "--log", "log", "dir", metavar="DIR",
+         help="log directory: flight.csv, flight.tlog (all MAVLink traffic), metrics.json, "
+              "events.log (default {default}, strftime fields filled)")
     p.add_argument("--plot", action="store_true", help="write the figures of `compare` into LOG_DIR/figures")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object (as `simulate --json`)")
-    p.add_argument("--signing-key", default=None, metavar="FILE",
-                   help="sign outgoing MAVLink 2 frames with this key (see `quadlink keygen`) and "
-                        "accept only signed frames")
-    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S",
-                   help="seconds to wait for the autopilot's heartbeat (default 5)")
-    p.add_argument("--preflight-timeout", type=float, default=90.0, metavar="S",
-                   help="seconds to wait for the autopilot to be ready to arm: attitude and position "
-                        "estimates, its pre-arm checks, its version (default 90: a cold EKF takes "
-                        "30-40 s); progress every 5 s says what is still missing")
-    p.add_argument("--switch", choices=("tanh", "sign"), default=None, help="sliding-mode switch (absmc, absmc-ext)")
-    p.add_argument("--gains", default=None, metavar="NAME|FILE",
-                   help="controller gains: a TOML in the format of configs/controllers.toml (the keys it leaves "
-                        "out keep those defaults), or a name in configs/gains (autopilot: for a real "
-                        "autopilot's rate loop)")
+    config_flag(p, "--signing-key", "link", "signing_key", metavar="FILE",
+         help="sign outgoing MAVLink 2 frames with this key (see `quadlink keygen`) and "
+              "accept only signed frames")
+    config_flag(p, "--connect-timeout", "link", "connect_timeout_s", type=float, metavar="S",
+         help="seconds to wait for the autopilot's heartbeat (default {default})")
+    config_flag(p, "--preflight-timeout", "mission", "preflight_timeout_s", type=float, metavar="S",
+         help="seconds to wait for the autopilot to be ready to arm: attitude and position "
+              "estimates, its pre-arm checks, its version (default {default}: a cold EKF takes "
+              "30-40 s); progress every 5 s says what is still missing")
+    config_flag(p, "--switch", "law", "switch", choices=("tanh", "sign"), help="sliding-mode switch (absmc, absmc-ext)")
+    config_flag(p, "--gains", "law", "gains", metavar="NAME|FILE",
+         help="controller gains: a TOML in the format of configs/controllers.toml (the keys it leaves "
+              "out keep those defaults), or a name in configs/gains (autopilot: absmc-bias's bias "
+              "rate for a real autopilot's rate loop); default: a profile's, else configs/controllers.toml")
     p.add_argument("--vehicle", default=None, metavar="NAME|FILE",
-                   help="what the controllers are told about the vehicle, instead of the paper's: a "
-                        "name in configs/vehicles (arducopter-sitl, px4-sih) or a TOML in the format of "
-                        "configs/vehicle.toml whose [vehicle] keys replace those defaults (e.g. only "
-                        "the drag: kfx_n_s_m = rho * mass_kg from an absmc-ext flight's rho estimates; "
-                        "docs/autopilots.md)")
+                   help="what the controllers are told about the vehicle, instead of the paper's (or a "
+                        "profile's drag): a TOML in the format of configs/vehicle.toml whose [vehicle] "
+                        "keys replace those defaults (e.g. only the drag: kfx_n_s_m = rho * mass_kg "
+                        "from an absmc-ext flight's rho estimates; docs/autopilots.md), or NAME for "
+                        "configs/vehicles/NAME.toml; a vehicle `quadlink identify` flew is better told "
+                        "with --profile")
     p.add_argument("--profile", default=None, metavar="NAME|FILE",
                    help="fly with everything a vehicle profile from `quadlink identify` holds: the "
                         "hover thrust, the drag the laws are told, the rate loop's delay and lag for "
-                        "the latency compensation, the estimate's options and the rate limit; a flag "
-                        "given as well overrides its one value; NAME: configs/profiles/NAME.toml "
-                        "(docs/identify.md)")
-    p.add_argument("--no-lockstep", action="store_true",
-                   help="fly in real time even if the vehicle offers lockstep")
-    p.add_argument("--rate-loop-delay", type=float, default=None, metavar="S",
-                   help="the autopilot's rate loop as dead time [s] the latency compensation "
-                        "predicts over, besides the link's (default 0; measured: ArduCopter 4.7 "
-                        "SITL 0.03, PX4 1.15 SIH 0.06; docs/autopilots.md)")
-    p.add_argument("--rate-loop-tau", type=float, default=None, metavar="S",
-                   help="the autopilot's rate loop as a first-order lag [s] (default 0.02; "
-                        "measured: ArduCopter 4.7 SITL 0.015, PX4 1.15 SIH 0.05)")
-    p.add_argument("--position-delay", type=float, default=None, metavar="S",
-                   help="the autopilot's position estimate's own delay [s]: the position and "
-                        "velocity are predicted this much further (default 0)")
-    p.add_argument("--learn-hover", action="store_true",
-                   help="learn the hover thrust in flight from the climb the collective gives, "
-                        "instead of believing the autopilot's parameter (MPC_THR_HOVER, "
-                        "MOT_THST_HOVER) throughout")
-    p.add_argument("--velocity-from-position", type=float, default=None, metavar="TAU",
-                   help="take the velocity's slow part (time constant TAU s) from the autopilot's "
-                        "position estimate, where its velocity estimate disagrees with it (PX4 "
-                        "SIH: TAU 1; default 0: off; docs/autopilots.md)")
-    p.add_argument("--no-rotor-limits", action="store_true",
-                   help="the autopilot allocates (rate or attitude setpoints) and its rotors are not "
-                        "the model's: their range neither cuts the laws' yaw moment nor counts as "
-                        "saturation (which freezes the adaptation); thrust and tilt limits still do")
-    p.add_argument("--track-integral", type=float, default=None, metavar="KI",
-                   help="an integral loop around the law [1/s]: it is given the reference shifted "
-                        "until the vehicle sits on it, for a steady push it has no term for (wind; "
-                        "0.5 suits the bundled gains; default 0: off; docs/autopilots.md)")
-    p.add_argument("--max-error", type=float, default=5.0, metavar="M",
-                   help="abort to hold and land (exit 7) when the tracking error exceeds this "
-                        "(default 5 m, where a flight counts as diverged)")
-    p.add_argument("--allow-param-write", action="store_true",
-                   help="let the companion set the autopilot parameters the flight needs and read "
-                        "them back before arming (ArduPilot: GUID_OPTIONS bit 3, thrust as thrust), "
-                        "and put them back after the flight; without it the flight stops naming "
-                        "the parameter to set")
-    p.add_argument("--truth", choices=("auto", "off"), default="auto",
-                   help="the simulator's ground truth (HIL_STATE_QUATERNION: PX4 SIH, the bundled "
-                        "vehicle) beside the estimate in flight.csv and the metrics, never in the "
-                        "loop; auto (default): ask for it and use it if it comes; off: neither")
+                        "the latency compensation, the estimate's options, the rate limit and the "
+                        "laws' gains; a flag or --config overrides its one value; NAME: "
+                        "configs/profiles/NAME.toml (docs/identify.md)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="a fly config TOML: tables [link] [mission] [law] [compensation] [predict] "
+                        "[hover_learn] [log] naming only the values they replace (docs/companion.md)")
+    config_flag(p, "--no-lockstep", "mission", "want_lockstep", action="store_const", const=False,
+         help="fly in real time even if the vehicle offers lockstep")
+    config_flag(p, "--rate-loop-delay", "predict", "extra_s", type=float, metavar="S",
+         help="the autopilot's rate loop as dead time [s] the latency compensation "
+              "predicts over, besides the link's (default {default}; a profile's is measured)")
+    config_flag(p, "--rate-loop-tau", "predict", "rate_tau_s", type=float, metavar="S",
+         help="the autopilot's rate loop as a first-order lag [s] (default {default})")
+    config_flag(p, "--position-delay", "predict", "position_extra_s", type=float, metavar="S",
+         help="the autopilot's position estimate's own delay [s]: the position and "
+              "velocity are predicted this much further (default {default})")
+    config_flag(p, "--learn-hover", "hover_learn", "enabled", action="store_const", const=True,
+         help="learn the hover thrust in flight from the climb the collective gives, "
+              "instead of believing the autopilot's parameter (MPC_THR_HOVER, "
+              "MOT_THST_HOVER) throughout")
+    config_flag(p, "--velocity-from-position", "compensation", "velocity_from_position_s", type=float, metavar="TAU",
+         help="take the velocity's slow part (time constant TAU s) from the autopilot's "
+              "position estimate, where its velocity estimate disagrees with it (default "
+              "{default}: off; docs/autopilots.md)")
+    config_flag(p, "--no-rotor-limits", "compensation", "rotor_limits", action="store_const", const=False,
+         help="the autopilot allocates (rate or attitude setpoints) and its rotors are not "
+              "the model's: their range neither cuts the laws' yaw moment nor counts as "
+              "saturation (which freezes the adaptation); thrust and tilt limits still do")
+    config_flag(p, "--track-integral", "compensation", "track_integral_per_s", type=float, metavar="KI",
+         help="an integral loop around the law [1/s]: it is given the reference shifted "
+              "until the vehicle sits on it, for a steady push it has no term for (wind; "
+              "0.5 suits the bundled gains; default {default}: off; docs/autopilots.md)")
+    config_flag(p, "--max-error", "mission", "max_error_m", type=float, metavar="M",
+         help="abort to hold and land (exit 7) when the tracking error exceeds this "
+              "(default {default} m, where a flight counts as diverged)")
+    config_flag(p, "--allow-param-write", "mission", "allow_param_write", action="store_const", const=True,
+         help="let the companion set the autopilot parameters the flight needs and read "
+              "them back before arming (ArduPilot: GUID_OPTIONS bit 3, thrust as thrust), "
+              "and put them back after the flight; without it the flight stops naming "
+              "the parameter to set")
+    config_flag(p, "--truth", "log", "truth", choices=("auto", "off"),
+         help="the simulator's ground truth (HIL_STATE_QUATERNION: PX4 SIH, the bundled "
+              "vehicle) beside the estimate in flight.csv and the metrics, never in the "
+              "loop; auto (default): ask for it and use it if it comes; off: neither")
     p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
     p.set_defaults(func=run)
     return p
 
 
 class _Formatter(__import__("argparse").RawDescriptionHelpFormatter):
-    pass
+    def _expand_help(self, action):
+        text = super()._expand_help(action)
+        if "{default}" in text:  # read from the dataclass only when help is printed
+            from quadlink.companion.flyconfig import section_default
+            d = section_default(*action.config_target)
+            text = text.replace("{default}", f"{d:g}" if isinstance(d, float) else str(d))
+        return text
+
+
+def flag_overlay(args) -> list[tuple[str, str, str, object]]:
+    """The flags given, as (flag, section, key, value), in the order of the parser."""
+    out = []
+    for dest, (flag, section, key) in getattr(args, "config_flags", {}).items():
+        v = getattr(args, dest, None)
+        if v is None:
+            continue
+        if key == "signing_key":
+            from quadlink.mavlink.signing import load_key
+            v = load_key(v)
+        out.append((flag, section, key, v))
+    return out
 
 
 def build_config(args, *, notice=None, status=None):
-    """Arguments -> FlyConfig (raises ConfigError on bad input: exit status 2)."""
+    """Arguments -> FlyConfig: defaults <- profile <- --config file <- flags (raises ConfigError
+    on bad input, naming the flag or the file's key: exit status 2)."""
     from dataclasses import replace
     from quadlink.base.config import ConfigError, check_output_dir, suggest
-    from quadlink.companion.offboard import FlyConfig
+    from quadlink.companion import flyconfig as fc
     from quadlink.offline.scenarios import load_scenario, load_vehicle, model_from_vehicle, vehicle_file
     from quadlink.base.trajectories import TRAJECTORIES, make_trajectory
     from quadlink.base.gains import load_gains
-    from quadlink.mavlink.link import BadUrl, parse_url
-    try:
-        parse_url(args.connect)
-    except BadUrl as e:
-        raise ConfigError(str(e)) from None
-    load_gains(args.controller, args.gains, switch=args.switch)  # validate before connecting
+    flags = flag_overlay(args)
     scn = None
     if args.scenario:
         scn = load_scenario(args.scenario)
-        traj, traj_name = scn.trajectory, f"scenario {scn.name}"
-        model = scn.model
-        duration = scn.timing.duration_s
-        steady_from = scn.timing.steady_from_s
+        traj, traj_name, model = scn.trajectory, f"scenario {scn.name}", scn.model
+        duration, default_steady = scn.timing.duration_s, scn.timing.steady_from_s
     else:
         name = args.trajectory or "helix"
         if name not in TRAJECTORIES:
             raise ConfigError(f"--trajectory: unknown trajectory {name!r}{suggest(name, TRAJECTORIES)}")
         traj, traj_name = make_trajectory(name), name
         model = model_from_vehicle(load_vehicle())
-        duration, steady_from = 30.0, DEFAULT_STEADY_FROM_S
+        duration, default_steady = fc.MissionConfig().duration_s, DEFAULT_STEADY_FROM_S
+    cfg = fc.FlyConfig(trajectory=traj, trajectory_name=traj_name, model=model, scenario=scn,
+                       mission=fc.MissionConfig(duration_s=duration), notice=notice, status=status)
+    file_values = fc.load_overlay(args.config) if getattr(args, "config", None) else {}
     prof = None
     if getattr(args, "profile", None):
         from quadlink.ident.profile import load_profile
         prof = load_profile(args.profile)
-        from quadlink.companion.identify import profile_fly_options
-        popts = profile_fly_options(prof, model, args.setpoint, args.profile)
-        model = popts.pop("model")
-        if args.vehicle:  # an explicit --vehicle is what the laws are told, not the profile's drag
-            model = replace(model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle())),
-                            rotor_limits=model.rotor_limits)
-    elif args.vehicle:
+        setpoint = next((v for _, s, k, v in flags if k == "setpoint"),
+                        file_values.get("mission", {}).get("setpoint", cfg.mission.setpoint))
+        cfg = fc.overlay(cfg, fc.profile_overlay(prof, setpoint))
+        cfg = replace(cfg, profile_autopilot=prof.provenance.autopilot, profile_path=str(args.profile))
+        model = fc.profile_model(prof, model)
+    cfg = apply_overrides(cfg, file_values, args.config, flags)
+    if args.vehicle:  # an explicit --vehicle is what the laws are told, not the profile's drag
         model = model_from_vehicle(load_vehicle(vehicle_file(args.vehicle), base=load_vehicle()))
-    if args.no_rotor_limits:
-        if args.setpoint == "torque":
-            raise ConfigError("--no-rotor-limits: under --setpoint torque the companion's moments "
-                              "are the ones the rotors must give; drop --no-rotor-limits or send "
-                              "rates or attitude")
-        model = replace(model, rotor_limits=False)
-    default_steady = steady_from
-    if args.duration is not None:
-        duration = args.duration
-    steady_from = steady_window(duration, steady_from)
-    if steady_from != default_steady and notice is not None:
-        notice(f"steady window: t >= {steady_from:g} s of the {duration:g} s flown (the default, "
+    check_url(cfg.link.url)
+    law = cfg.law
+    load_gains(law.controller, law.gains or None, switch=law.switch or None)  # validate before connecting
+    steady = steady_window(cfg.mission.duration_s, default_steady)
+    if steady != default_steady and notice is not None:
+        notice(f"steady window: t >= {steady:g} s of the {cfg.mission.duration_s:g} s flown (the default, "
                f"t >= {default_steady:g} s, needs --duration {2 * default_steady:g} or more); the "
                f"steady figures are over it")
-    signing_key = None
-    if args.signing_key:
-        from quadlink.mavlink.signing import load_key
-        signing_key = load_key(args.signing_key)
-    log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("fly-%Y%m%d-%H%M%S")
-    check_output_dir(log_dir, "--log")  # a bad directory fails here (exit 2), not once connected
-    from quadlink.companion.hover import HoverLearnConfig
-    from quadlink.companion.predict import PredictConfig
-    pc = PredictConfig() if prof is None else popts.pop("predict")
-    for opt, val, field in (("--rate-loop-delay", args.rate_loop_delay, "extra_s"),
-                            ("--rate-loop-tau", args.rate_loop_tau, "rate_tau_s"),
-                            ("--position-delay", args.position_delay, "position_extra_s")):
-        if val is not None:
-            if not (math.isfinite(val) and 0.0 <= val <= 0.5):
-                raise ConfigError(f"{opt}: {val!r} is not a time in [0, 0.5] s: give the autopilot's "
-                                  f"measured {'time constant' if field == 'rate_tau_s' else 'delay'} "
-                                  f"in seconds (docs/autopilots.md)")
-            pc = replace(pc, **{field: val})
-    vfp = args.velocity_from_position
-    if vfp is None:
-        vfp = popts.pop("velocity_from_position_s") if prof is not None else 0.0
-    ki = args.track_integral
-    if ki is None:
-        ki = popts.pop("track_integral_per_s") if prof is not None else 0.0
-    if not (math.isfinite(vfp) and 0.0 <= vfp <= 60.0):
-        raise ConfigError(f"--velocity-from-position: {vfp!r} is not a time constant in [0, 60] s "
-                          f"(0 turns it off)")
-    law = None  # the profile's gains for the law, unless --gains names others
-    if prof is not None and not args.gains:
-        from quadlink.companion.identify import law_for
-        law = law_for(prof, args.controller, model, args.switch)
-    # never predict beyond the dead time told plus the link's own (at most the default again)
-    pc = replace(pc, max_horizon_s=pc.max_horizon_s + pc.extra_s)
+    if cfg.log.path is not None:
+        check_output_dir(cfg.log.path, "--log")  # a bad directory fails here (exit 2), not once connected
     try:
-        return FlyConfig(trajectory=traj, trajectory_name=traj_name, model=model, url=args.connect,
-                         controller=args.controller, scenario=scn, setpoint=args.setpoint,
-                         rate_hz=args.rate, duration_s=duration,
-                         steady_from_s=steady_from,
-                         takeoff_alt_m=args.takeoff_alt, hold_s=args.hold, log_dir=log_dir,
-                         connect_timeout_s=args.connect_timeout, preflight_timeout_s=args.preflight_timeout,
-                         signing_key=signing_key,
-                         switch=args.switch, gains_path=args.gains,
-                         use_lockstep=not args.no_lockstep, allow_param_write=args.allow_param_write,
-                         notice=notice, status=status,
-                         max_error_m=args.max_error, predict=pc,
-                         hover_learn=HoverLearnConfig(enabled=args.learn_hover),
-                         velocity_from_position_s=vfp, track_integral_per_s=ki,
-                         truth=args.truth, controller_obj=law,
-                         **({} if prof is None else
-                                                {k: v for k, v in popts.items() if k in PROFILE_ONLY}))
+        # the model last, so that the merged compensation.rotor_limits decides its rotor limits
+        cfg = replace(cfg, model=model, steady_from_s=steady)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    if prof is not None and not law.gains:  # the profile's gains for the law, unless others are named
+        from quadlink.companion.identify import law_for
+        cfg = replace(cfg, controller_obj=law_for(prof, law.controller, cfg.model, law.switch or None))
+    return cfg
+
+
+def apply_overrides(cfg, file_values: dict, path, flags: list):
+    """`cfg` <- a --config file's values <- the flags given (flag_overlay), each checked; a
+    ConfigError names the file's key and line, or the flag."""
+    from quadlink.base.config import ConfigError
+    from quadlink.companion.flyconfig import overlay
+    if file_values:
+        cfg = overlay(cfg, file_values, path=path)
+    for flag, section, key, value in flags:  # one at a time: an error names its flag
+        try:
+            cfg = overlay(cfg, {section: {key: value}})
+        except ValueError as e:
+            raise ConfigError(f"{flag}: {e}") from None
+    return cfg
+
+
+def check_url(url: str) -> None:
+    from quadlink.base.config import ConfigError
+    from quadlink.mavlink.link import BadUrl, parse_url
+    try:
+        parse_url(url)
+    except BadUrl as e:
+        raise ConfigError(f"--connect (link.url): {e}") from None
 
 
 def steady_window(duration_s: float, default_from_s: float) -> float:
@@ -366,7 +376,7 @@ def report(res, cfg, args, out=None) -> None:
         res.figures = figs
     if args.json:
         obj = res.metrics if res.metrics is not None else {
-            "controller": cfg.controller, "scenario": cfg.scenario.name if cfg.scenario else cfg.trajectory_name,
+            "controller": cfg.law.controller, "scenario": cfg.scenario.name if cfg.scenario else cfg.trajectory_name,
             "flight": {"outcome": res.outcome.name.lower(), "exit_code": res.exit_code, "reason": res.reason,
                        "autopilot": res.autopilot, "loop": res.loop, "link": res.link}}
         print(json.dumps(obj, default=_json_default), file=out)
@@ -380,7 +390,7 @@ def report(res, cfg, args, out=None) -> None:
         default = cfg.scenario.timing.steady_from_s if cfg.scenario is not None else DEFAULT_STEADY_FROM_S
         if cfg.steady_from_s != default:
             print(f"steady window: t >= {cfg.steady_from_s:g} s (default {default:g} s: --duration "
-                  f"{cfg.duration_s:g} is shorter than {2 * default:g})", file=out)
+                  f"{cfg.mission.duration_s:g} is shorter than {2 * default:g})", file=out)
     ap = res.autopilot
     if ap is not None:
         print(f"autopilot: {ap['profile']} {ap['version'] or '(version not reported)'}, system "

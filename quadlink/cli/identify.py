@@ -6,12 +6,15 @@ the flight's configuration and the result into lines, a profile file and an exit
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
+from quadlink.cli.fly import _Formatter, config_flag
 from quadlink.companion.mission import EXIT_CONNECT_FAILED
-from quadlink.companion.missionconfig import TAKEOFF_ALT_M
+
+# The identification flight's own values over fly's defaults (under --config and the flags):
+# a short hold before landing, and its logs apart from the flights'.
+IDENTIFY = {"mission": {"hold_s": 1.0}, "log": {"dir": "quadlink-logs/identify-%Y%m%d-%H%M%S"}}
 
 
 
@@ -25,9 +28,9 @@ def add_parser(sub):
                     "loop options that follow as a profile. A fit that is not trustworthy is refused "
                     "with its reason and nothing is written (exit 9). Ctrl-C hands the vehicle to hold "
                     "and lands it.",
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--connect", default="udpin:0.0.0.0:14540", metavar="URL",
-                   help="as `quadlink fly --connect` (default udpin:0.0.0.0:14540)")
+        formatter_class=_Formatter)
+    config_flag(p, "--connect", "link", "url", metavar="URL",
+                help="as `quadlink fly --connect` (default {default})")
     p.add_argument("--out", required=True, metavar="FILE.toml", help="the profile to write")
     p.add_argument("--controller", default="pid",
                    help="the law that holds the hover under the excitation (default pid: integral "
@@ -35,61 +38,58 @@ def add_parser(sub):
     p.add_argument("--gains", default="identify", metavar="NAME|FILE",
                    help="the hover law's gains (default identify: configs/gains/identify.toml, slow "
                         "enough for a rate loop of up to ~200 ms)")
-    p.add_argument("--rate", type=float, default=100.0, metavar="HZ", help="setpoint rate (default 100)")
-    p.add_argument("--takeoff-alt", type=float, default=TAKEOFF_ALT_M, metavar="M",
-                   help=f"take-off altitude above home (default {TAKEOFF_ALT_M:g} m)")
-    p.add_argument("--log", default=None, metavar="DIR", help="log directory (default ./quadlink-logs/identify-<time>)")
-    p.add_argument("--signing-key", default=None, metavar="FILE", help="as `quadlink fly --signing-key`")
-    p.add_argument("--connect-timeout", type=float, default=5.0, metavar="S")
-    p.add_argument("--preflight-timeout", type=float, default=90.0, metavar="S")
-    p.add_argument("--allow-param-write", action="store_true", help="as `quadlink fly --allow-param-write`")
-    p.add_argument("--no-lockstep", action="store_true", help="fly in real time even if the vehicle offers lockstep")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="a fly config TOML (as `quadlink fly --config`): its [link] [mission] [log] "
+                        "values, under the flags; the identification's own choices stand")
+    config_flag(p, "--rate", "mission", "rate_hz", type=float, metavar="HZ", help="setpoint rate (default {default})")
+    config_flag(p, "--takeoff-alt", "mission", "takeoff_alt_m", type=float, metavar="M",
+                help="take-off altitude above home (default {default} m)")
+    config_flag(p, "--log", "log", "dir", metavar="DIR",
+                help=f"log directory (default {IDENTIFY['log']['dir']}, strftime fields filled)")
+    config_flag(p, "--signing-key", "link", "signing_key", metavar="FILE", help="as `quadlink fly --signing-key`")
+    config_flag(p, "--connect-timeout", "link", "connect_timeout_s", type=float, metavar="S",
+                help="(default {default})")
+    config_flag(p, "--preflight-timeout", "mission", "preflight_timeout_s", type=float, metavar="S",
+                help="(default {default})")
+    config_flag(p, "--allow-param-write", "mission", "allow_param_write", action="store_const", const=True,
+                help="as `quadlink fly --allow-param-write`")
+    config_flag(p, "--no-lockstep", "mission", "want_lockstep", action="store_const", const=False,
+                help="fly in real time even if the vehicle offers lockstep")
     p.add_argument("--quiet", action="store_true", help="no progress notices on stderr")
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
-    import time
     from quadlink.base.config import ConfigError, check_output_dir
-    from quadlink.cli.fly import Console
+    from quadlink.cli.fly import Console, apply_overrides, check_url, flag_overlay
+    from quadlink.companion.flyconfig import LawConfig, load_overlay, overlay
     from quadlink.companion.identify import identify_config, run_identify
     from quadlink.companion.mission import UnsupportedAutopilot
     from quadlink.companion.offboard import FlyConfig
     from quadlink.base.gains import build_controller
     from quadlink.base.trajectories import Hover
     from quadlink.ident.profile import write_profile
-    from quadlink.mavlink.link import BadUrl, ConnectError, parse_url
+    from quadlink.mavlink.link import ConnectError
     from quadlink.offline.scenarios import load_vehicle, model_from_vehicle
     out = Path(args.out)
     if out.suffix != ".toml":
         raise ConfigError(f"--out {out}: a profile is a .toml file; give FILE.toml")
     check_output_dir(out.parent if str(out.parent) else Path("."), "--out")
-    try:
-        parse_url(args.connect)
-    except BadUrl as e:
-        raise ConfigError(str(e)) from None
-    log_dir = Path(args.log) if args.log else Path("quadlink-logs") / time.strftime("identify-%Y%m%d-%H%M%S")
-    check_output_dir(log_dir, "--log")
-    signing_key = None
-    if args.signing_key:
-        from quadlink.mavlink.signing import load_key
-        signing_key = load_key(args.signing_key)
     model = model_from_vehicle(load_vehicle())
+    con = Console(quiet=args.quiet)
+    base = overlay(FlyConfig(trajectory=Hover(), trajectory_name="identification", model=model,
+                             law=LawConfig(controller=args.controller, gains=args.gains),
+                             notice=con.notice, status=con.status), IDENTIFY)
+    file_values = load_overlay(args.config) if args.config else {}
+    base = apply_overrides(base, file_values, args.config, flag_overlay(args))
+    check_url(base.link.url)
+    if base.log.path is not None:
+        check_output_dir(base.log.path, "--log")
     try:
         law = build_controller(args.controller, model, path=args.gains)
     except ValueError as e:
         raise ConfigError(f"--controller: {e}") from None
-    con = Console(quiet=args.quiet)
-    try:
-        base = FlyConfig(trajectory=Hover(), trajectory_name="identification", model=model, url=args.connect,
-                         controller=args.controller, rate_hz=args.rate, takeoff_alt_m=args.takeoff_alt,
-                         hold_s=1.0, log_dir=log_dir, connect_timeout_s=args.connect_timeout,
-                         preflight_timeout_s=args.preflight_timeout, signing_key=signing_key,
-                         use_lockstep=not args.no_lockstep, allow_param_write=args.allow_param_write,
-                         notice=con.notice, status=con.status)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
     cfg, plan, guard = identify_config(base, law)
     con.notice(f"identification: {plan.duration_s:.0f} s in offboard, rate and thrust pulses then "
                f"legs of +-{plan.max_offset_m():g} m; geofence {guard.fence_m:g} m around the start")
@@ -107,9 +107,10 @@ def run(args) -> int:
             print(f"refused: {why}", file=sys.stderr)
         print(f"quadlink identify: no profile written ({out})", file=sys.stderr)
         return res.exit_code
-    write_profile(res.profile, out, header=(f"quadlink identify --connect {args.connect}: vehicle profile\n"
-                                            f"fly with it: quadlink fly --connect {args.connect} --profile {out}"))
-    print(f"profile: {out} (fly with it: quadlink fly --connect {args.connect} --profile {out})")
+    url = cfg.link.url
+    write_profile(res.profile, out, header=(f"quadlink identify --connect {url}: vehicle profile\n"
+                                            f"fly with it: quadlink fly --connect {url} --profile {out}"))
+    print(f"profile: {out} (fly with it: quadlink fly --connect {url} --profile {out})")
     return 0
 
 

@@ -2,21 +2,23 @@
 profile chosen from its heartbeat, and the Mission configured from the flight's settings."""
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 from quadlink.companion.messages import Target
 from quadlink.companion.mission import Mission
-from quadlink.companion.missionconfig import MissionConfig
 from quadlink.companion.profiles import profile_for
 from quadlink.mavlink.link import connect
 
 
 def connect_autopilot(cfg, tlog, say):
     """(link, identity, the messages heard while connecting); raises what `connect` raises."""
-    say(f"connecting to {cfg.url} (timeout {cfg.connect_timeout_s:g} s)")
-    link, ident, early = connect(cfg.url, timeout_s=cfg.connect_timeout_s, tlog=tlog,
-                                 signing_key=cfg.signing_key)
+    say(f"connecting to {cfg.link.url} (timeout {cfg.link.connect_timeout_s:g} s)")
+    link, ident, early = connect(cfg.link.url, timeout_s=cfg.link.connect_timeout_s, tlog=tlog,
+                                 signing_key=cfg.link.signing_key)
     for text, level in link.pop_notices():      # bound to whom; unsigned: not authenticated
         say(text, level)
-    if cfg.signing_key is not None:
+    if cfg.link.signing_key is not None:
         say("MAVLink 2 signing: outgoing frames signed, unsigned incoming frames ignored "
             "(HEARTBEAT and RADIO_STATUS excepted)")
     return link, ident, early
@@ -33,32 +35,25 @@ def mission_for(cfg, ident, endpoint: str, say) -> Mission:
         raise ConfigError(f"{cfg.profile_path or 'the profile'}: key 'provenance.autopilot': identified on "
                           f"{cfg.profile_autopilot}, but the autopilot connected is {profile.name}: "
                           f"run `quadlink identify` on this autopilot, or fly without --profile")
-    if cfg.setpoint == "torque" and not profile.torque_setpoints:
+    if cfg.mission.setpoint == "torque" and not profile.torque_setpoints:
         from quadlink.base.config import ConfigError
         raise ConfigError(f"--setpoint torque: {profile.name} has no SET_ACTUATOR_CONTROL_TARGET "
                           f"input; use --setpoint rates or attitude")
-    hover_fb = cfg.hover_thrust_fallback
-    if hover_fb is None:
+    mc = cfg.mission
+    hover_fb = mc.hover_thrust_fallback  # when the autopilot serves none (NaN: the model's)
+    if not math.isfinite(hover_fb):
         m = cfg.model
         hover_fb = m.mass_kg * m.g_m_s2 / m.thrust_max_n
-    overrides = dict(cfg.mission_overrides)
+    extra = mc.extra_params
     if cfg.read_rate_limits:
-        from quadlink.companion.missionconfig import OPTIONAL_PARAMS
-        extra = overrides.get("extra_params", OPTIONAL_PARAMS)
         shaping = (profile.rate_shaping_switch,) if profile.rate_shaping_switch else ()
-        overrides["extra_params"] = (*extra, "QL_SP_RATE_MAX", *profile.rate_limit_params,
-                                     *profile.rate_accel_params, *shaping)
-    mc = MissionConfig(takeoff_alt_m=cfg.takeoff_alt_m, duration_s=cfg.duration_s,
-                       hold_s=cfg.hold_s, rate_hz=cfg.rate_hz, want_lockstep=cfg.use_lockstep,
-                       wait_for_loop=True, allow_param_write=cfg.allow_param_write,
-                       hover_thrust=hover_fb, offboard_loss_s=cfg.offboard_loss_fallback_s,
-                       **{"setpoint": cfg.setpoint, "preflight_timeout_s": cfg.preflight_timeout_s,
-                          **overrides})
+        extra = (*extra, "QL_SP_RATE_MAX", *profile.rate_limit_params, *profile.rate_accel_params, *shaping)
+    mc = replace(mc, wait_for_loop=True, hover_thrust_fallback=hover_fb, extra_params=extra)
     return Mission(profile, mc, Target(ident.sysid, ident.compid))
 
 
 def warn_if_signed(cfg, early, say) -> None:
-    if cfg.signing_key is None and any(is_signed_frame(m) for m in early):
+    if cfg.link.signing_key is None and any(is_signed_frame(m) for m in early):
         say("the autopilot signs its messages (MAVLink 2 signing) and will probably ignore "
             "unsigned commands: give its key with --signing-key FILE", "warn")
 

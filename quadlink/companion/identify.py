@@ -18,7 +18,7 @@ import numpy as np
 
 from quadlink import __version__
 from quadlink.companion.excite import AXES, ExciteConfig, Exciter, Guard, IdentPlan
-from quadlink.companion.flyconfig import FlightResult, FlyConfig
+from quadlink.companion.flyconfig import FlightResult, FlyConfig, overlay
 from quadlink.companion.offboard import Flight
 from quadlink.companion.outcome import Outcome
 from quadlink.companion.setpoints import bundled_vehicle
@@ -67,11 +67,10 @@ def identify_config(base: FlyConfig, law, excite: ExciteConfig = ExciteConfig())
     plan = IdentPlan(excite)
     guard = Guard(FENCE_M)
     m = base.model
-    cfg = replace(base, trajectory=plan, trajectory_name="identification", setpoint="rates",
-                  duration_s=plan.duration_s, steady_from_s=0.5 * plan.duration_s,
-                  controller_obj=Exciter(law, plan, m.mass_kg * m.g_m_s2),
-                  max_error_m=TRACK_FENCE_M, guard=guard, read_rate_limits=True,
-                  velocity_from_position_s=IDENT_BLEND_S, track_integral_per_s=0.0)
+    cfg = overlay(base, {"mission": dict(setpoint="rates", duration_s=plan.duration_s, max_error_m=TRACK_FENCE_M),
+                         "compensation": dict(velocity_from_position_s=IDENT_BLEND_S, track_integral_per_s=0.0)})
+    cfg = replace(cfg, trajectory=plan, trajectory_name="identification", steady_from_s=0.5 * plan.duration_s,
+                  controller_obj=Exciter(law, plan, m.mass_kg * m.g_m_s2), guard=guard, read_rate_limits=True)
     return cfg, plan, guard
 
 
@@ -232,7 +231,7 @@ def make_profile(fits, limits, ms, res, cfg, plan, guard) -> P.Profile:
     return P.Profile(
         provenance=P.Provenance(autopilot=ms.profile.name, version=ap.get("version") or "", bundled=bundled,
                                 date=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), quadlink=__version__,
-                                controller=getattr(cfg, "controller", ""), offboard_s=round(plan.duration_s, 2),
+                                controller=cfg.law.controller, offboard_s=round(plan.duration_s, 2),
                                 max_distance_m=round(guard.max_distance_m, 3)),
         hover=P.Hover(th.hover_thrust, th.accel_gain_m_s2, th.lag.delay_s, th.lag.lag_s, th.lag.quality.r2,
                       th.lag.quality.nrmse, th.lag.quality.samples),
@@ -249,27 +248,6 @@ def make_profile(fits, limits, ms, res, cfg, plan, guard) -> P.Profile:
 def rate_mean_delay_s(fits: dict) -> float:
     """Roll and pitch's mean delay (dead time + lags): what the gains are scaled by."""
     return 0.5 * sum(fits[a].delay_s + fits[a].lag_s for a in ("roll", "pitch"))
-
-
-def profile_fly_options(prof: P.Profile, model, setpoint: str = "rates", path=None) -> dict:
-    """The FlyConfig fields a profile sets (`quadlink fly --profile` and the tests): the model
-    the laws are told (the drag as kf = (kf/m) x the model's mass; the rotors' limits off where
-    the autopilot allocates), the latency compensation, the estimate's options, the hover
-    thrust and the rate limit, and the autopilot it was identified on."""
-    from quadlink.companion.predict import PredictConfig
-    d, lp = prof.drag, prof.loop
-    m = replace(model, kfx_n_s_m=d.x_per_s * model.mass_kg, kfy_n_s_m=d.y_per_s * model.mass_kg,
-                kfz_n_s_m=d.z_per_s * model.mass_kg)
-    if not lp.rotor_limits and setpoint != "torque":
-        m = replace(m, rotor_limits=False)
-    pc = PredictConfig()
-    pc = replace(pc, extra_s=lp.rate_loop_delay_s, rate_tau_s=lp.rate_loop_tau_s,
-                 position_extra_s=lp.position_delay_s, max_horizon_s=pc.max_horizon_s)
-    return dict(model=m, predict=pc, velocity_from_position_s=lp.velocity_from_position_s,
-                track_integral_per_s=lp.track_integral_per_s, hover_thrust=lp.hover_thrust,
-                rate_limit_rad_s=lp.rate_limit_rad_s if lp.rate_limit_rad_s > 0 else None,
-                profile_autopilot=prof.provenance.autopilot,
-                profile_path=None if path is None else str(path))
 
 
 def law_for(prof: P.Profile, name: str, model, switch: str | None = None):

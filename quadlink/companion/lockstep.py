@@ -81,7 +81,7 @@ def probe_lockstep(flight, n: int = 6) -> bool:
     flight.say(f"lockstep probe: {n - 1} setpoints advanced the vehicle {1e3 * advance_s:.0f} ms "
                f"(steps {steps} ms) in {1e3 * wall:.1f} ms of wall time, then it "
                f"{'stayed silent' if silent else 'kept streaming'}: {'lockstep' if lockstep else 'real time'}")
-    if lockstep and abs(step - 1.0 / flight.cfg.rate_hz) > 1.5e-3:
+    if lockstep and abs(step - 1.0 / flight.cfg.mission.rate_hz) > 1.5e-3:
         flight.mission.lockstep_rate_ok = False
     return lockstep
 
@@ -137,5 +137,5 @@ def _drain_lockstep(flight) -> None:
     for m in flight.received():
         if m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED") and m.get_srcSystem() == flight.mission.vehicle.sysid:
             flight.telemetry_wall = time.monotonic()
-        flight.execute(flight.mission.handle(m, flight.now() + 1.0 / flight.cfg.rate_hz))
+        flight.execute(flight.mission.handle(m, flight.now() + 1.0 / flight.cfg.mission.rate_hz))
     flight.check_restart()

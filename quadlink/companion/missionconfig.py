@@ -5,6 +5,9 @@ import math
 from dataclasses import dataclass
 
 TELEMETRY_MAX_HZ = 250.0
+RATE_MIN_HZ, RATE_MAX_HZ = 10.0, 500.0
+# The setpoint levels (quadlink.companion.setpoints encodes each)
+SETPOINT_LEVELS = ("rates", "attitude", "torque", "position")
 # The one take-off altitude default (`fly`, `identify`, FlyConfig, MissionConfig) [m above home]:
 # 2 m, what `quadlink fly` has always climbed to, clear of the ground effect (about a rotor
 # diameter, a few decimetres) with room below a hover that swings by decimetres while it is
@@ -49,9 +52,14 @@ class MissionConfig:
     disarm_timeout_s: float = 20.0  # still armed this long after landing: give up
     telemetry_fresh_s: float = 0.5  # preflight: telemetry must be newer than this
     # Fallbacks when the autopilot does not serve the parameter (the loop says which was used).
-    hover_thrust: float = math.nan
+    hover_thrust_fallback: float = math.nan  # NaN: the model's m g / F_max
     offboard_loss_s: float = 1.0
     extra_params: tuple = OPTIONAL_PARAMS
+    # Divergence guard: a tracking error above this in offboard aborts to hold and land (exit 7).
+    # The default is metrics.DIVERGED_ERROR_M, where a flight counts as diverged; inf: off.
+    max_error_m: float = 5.0
+    # telemetry older than this many setpoint periods (>= 25 ms): the last safe setpoint repeated
+    stale_periods: float = 4.0
     # When True, preflight also waits for `Mission.loop_ready()`: the loop sets itself up
     # (thrust scale, lockstep probe) from the parameters before anything is armed.
     wait_for_loop: bool = False
@@ -60,10 +68,22 @@ class MissionConfig:
     allow_param_write: bool = False
 
     def __post_init__(self):
-        for name in ("takeoff_alt_m", "duration_s", "rate_hz"):
-            v = getattr(self, name)
-            if not (v > 0 and math.isfinite(v)):
-                raise ValueError(f"{name} must be a positive number, not {v!r}")
+        if self.setpoint not in SETPOINT_LEVELS:
+            raise ValueError(f"unknown setpoint level {self.setpoint!r}; valid: {', '.join(SETPOINT_LEVELS)}")
+        if not (RATE_MIN_HZ <= self.rate_hz <= RATE_MAX_HZ):
+            raise ValueError(f"rate_hz must be in [{RATE_MIN_HZ:g}, {RATE_MAX_HZ:g}] Hz, not {self.rate_hz!r}")
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ValueError(f"duration_s must be a positive number of seconds, not {self.duration_s!r}")
+        if not (0.3 <= self.takeoff_alt_m <= 50.0):
+            raise ValueError(f"takeoff_alt_m must be in [0.3, 50] m, not {self.takeoff_alt_m!r}")
+        for name in ("hold_s", "priming_s"):
+            if not (0.0 <= getattr(self, name) < math.inf):
+                raise ValueError(f"{name} must be a finite number of seconds >= 0, not {getattr(self, name)!r}")
+        if not (0.0 < self.preflight_timeout_s < math.inf):
+            raise ValueError(f"preflight_timeout_s must be a finite number of seconds > 0, "
+                             f"not {self.preflight_timeout_s!r}")
+        if not (self.max_error_m > 0):
+            raise ValueError(f"max_error_m must be a positive number of metres, not {self.max_error_m!r}")
 
 
 @dataclass

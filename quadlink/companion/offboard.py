@@ -35,7 +35,7 @@ from quadlink.companion import report
 from quadlink.companion.actions import Finished, Notice, Send, SetpointMode, StartTrajectory, StopTrajectory
 from quadlink.companion.connection import connect_autopilot, mission_for, warn_if_signed
 from quadlink.companion.flightlog import CSV_NAME, TLOG_NAME, FlightCsv, TlogWriter
-from quadlink.companion.flyconfig import RATE_MAX_HZ, RATE_MIN_HZ, FlightResult, FlyConfig
+from quadlink.companion.flyconfig import FlightResult, FlyConfig
 from quadlink.companion.hover import HoverLearner, learn_hover
 from quadlink.companion.interrupts import Interrupts
 from quadlink.companion.lockstep import probe_lockstep, run_lockstep, switch_off_unused_streams
@@ -55,7 +55,7 @@ from quadlink.mavlink.boot import BootWatch
 from quadlink.mavlink.link import Link, companion_heartbeat
 
 # Importers of quadlink.companion.offboard find the flight's parts here too.
-__all__ = ["RATE_MAX_HZ", "RATE_MIN_HZ", "SETPOINT_LEVELS", "Flight", "FlightResult", "FlyConfig", "LoopTiming",
+__all__ = ["SETPOINT_LEVELS", "Flight", "FlightResult", "FlyConfig", "LoopTiming",
            "NonFiniteSetpoint", "Outcome", "ReferenceClock", "Scheduler", "SetpointEncoder", "SpinTuner",
            "StateBuilder", "ThrustScale", "TorqueScale", "fine_timer_slack", "fly", "state_from_telemetry",
            "wait_until"]
@@ -88,10 +88,10 @@ class Flight:
         self.lockstep_resends = 0
         # The log directory appears once an autopilot has answered (`_connect`): a failed
         # connect leaves nothing behind.
-        self.csv = FlightCsv(cfg.log_dir / CSV_NAME if cfg.log_dir else None, deferred=True)
-        self.tlog = TlogWriter(cfg.log_dir / TLOG_NAME, deferred=True) if cfg.log_dir else None
+        self.csv = FlightCsv(cfg.log.path / CSV_NAME if cfg.log.path else None, deferred=True)
+        self.tlog = TlogWriter(cfg.log.path / TLOG_NAME, deferred=True) if cfg.log.path else None
         self.logs_open = False
-        self.truth = GroundTruth(cfg.truth, self.csv, self.say)  # the log's and metrics' only
+        self.truth = GroundTruth(cfg.log.truth, self.csv, self.say)  # the log's and metrics' only
         self.params_restored: list[dict] = []  # quadlink.companion.restore's report
         self.last_status_wall, self.last_status_bucket = 0.0, None
         self._next_hb = -math.inf
@@ -112,19 +112,19 @@ class Flight:
         self.last_err: float | None = None  # the newest tracking error [m]
         self.encoder: SetpointEncoder | None = None
         self.hover: HoverLearner | None = None  # the hover thrust learned in flight (--learn-hover)
-        vt = cfg.velocity_from_position_s  # velocity's slow part from the position (0: off)
+        vt = cfg.compensation.velocity_from_position_s  # velocity's slow part from the position (0: off)
         self.vblend = VelocityBlend(vt) if vt > 0 else None
         self._vel_est = (math.nan,) * 3
-        ki = cfg.track_integral_per_s  # an integral loop around the law (0: off; and with
+        ki = cfg.compensation.track_integral_per_s  # an integral loop around the law (0: off; and with
         # position setpoints, where the autopilot's own controller is given the reference itself)
-        self.trim = TrackIntegral(ki) if ki > 0 and cfg.setpoint != "position" else None
+        self.trim = TrackIntegral(ki) if ki > 0 and cfg.mission.setpoint != "position" else None
 
     # -------------------------------------------------------------- clocks
 
     def now(self) -> float:
         """The companion's clock: monotonic, or simulated time while in lockstep."""
         if self.lockstep:
-            return self.lock_base + self.lock_steps / self.cfg.rate_hz
+            return self.lock_base + self.lock_steps / self.cfg.mission.rate_hz
         return time.monotonic() - self.mono0
 
     def _ms(self) -> int:
@@ -143,8 +143,8 @@ class Flight:
         if self.cfg.controller_obj is not None:
             return self.cfg.controller_obj
         from quadlink.base.gains import build_controller
-        return build_controller(self.cfg.controller, self.cfg.model, switch=self.cfg.switch,
-                                path=self.cfg.gains_path)
+        law = self.cfg.law
+        return build_controller(law.controller, self.cfg.model, switch=law.switch or None, path=law.gains or None)
 
     def run(self) -> FlightResult:
         cfg = self.cfg
@@ -240,7 +240,7 @@ class Flight:
                 self.state_builder.reset()
                 self.last_update_t = None
                 o = a.origin_w_m
-                self.say(f"offboard: flying {self.cfg.trajectory_name} for {self.cfg.duration_s:g} s "
+                self.say(f"offboard: flying {self.cfg.trajectory_name} for {self.cfg.mission.duration_s:g} s "
                          f"from ({o[0]:.2f}, {o[1]:.2f}, {o[2]:.2f}) m NWU, heading "
                          f"{math.degrees(a.yaw0_rad):.0f} deg")
             elif isinstance(a, StopTrajectory):
@@ -286,7 +286,7 @@ class Flight:
     def _set_up_loop(self) -> None:
         ms = self.mission
         s = setup_loop(ms, self.cfg, self.say, self._ms)
-        self.truth.request(self.link, ms, self.cfg.rate_hz)
+        self.truth.request(self.link, ms, self.cfg.mission.rate_hz)
         self.encoder, self.thrust, self.loss_s = s.encoder, s.thrust, s.loss_s
         self._clock_msg, self.stale_s = s.clock_msg, s.stale_s
         if self.cfg.hover_learn.enabled:
@@ -295,14 +295,14 @@ class Flight:
             ms.lockstep = probe_lockstep(self)
         if ms.lockstep and not ms.lockstep_rate_ok:
             self.execute(ms.fault(self.now(), f"the vehicle runs lockstep but refused QL_LOCKSTEP_HZ="
-                                              f"{self.cfg.rate_hz:g} (it needs 1000/N Hz: 50, 100, 200, 250, 500)"))
+                                              f"{self.cfg.mission.rate_hz:g} (it needs 1000/N Hz: 50, 100, 200, 250, 500)"))
             return
         if ms.lockstep:
-            self.say(f"lockstep: each setpoint advances the vehicle by 1/{self.cfg.rate_hz:g} s; "
+            self.say(f"lockstep: each setpoint advances the vehicle by 1/{self.cfg.mission.rate_hz:g} s; "
                      f"the companion runs on simulated time")
             switch_off_unused_streams(self.link, ms.vehicle)
         else:
-            self.say(f"real time: setpoints at {self.cfg.rate_hz:g} Hz on absolute deadlines")
+            self.say(f"real time: setpoints at {self.cfg.mission.rate_hz:g} Hz on absolute deadlines")
 
     def check_interrupts(self) -> None:
         for name in self.intr.poll():
@@ -346,7 +346,7 @@ class Flight:
 
     def _run_realtime(self) -> None:
         ms, link = self.mission, self.link
-        period = 1.0 / self.cfg.rate_hz
+        period = 1.0 / self.cfg.mission.rate_hz
         sched = Scheduler(period, self.now() + period)
         self.sched = sched
         # The bundled vehicle gets neutral setpoints in every phase: if it runs lockstep after
@@ -425,7 +425,7 @@ class Flight:
                     self._diverged = True
                     self.execute(ms.fault(now, why))
             state_c = predicted_state(self, state, now)
-            dt = 1.0 / self.cfg.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
+            dt = 1.0 / self.cfg.mission.rate_hz if (self.lockstep or self.last_update_t is None) else now - self.last_update_t
             ref_law = ref if self.trim is None else self.trim.apply(ref)
             try:
                 cmd = self.ctrl.update(state_c, ref_law, dt)
@@ -459,15 +459,15 @@ class Flight:
         msg, values = sent if sent is not None else self.last_safe
         self.link.send(msg)
         ms.setpoint_sent(now)
-        if self.nonfinite_run > max(5, int(0.1 * self.cfg.rate_hz)):
+        if self.nonfinite_run > max(5, int(0.1 * self.cfg.mission.rate_hz)):
             self.nonfinite_run = 0
             self.execute(ms.fault(now, "the controller kept producing non-finite commands: aborting to hold and land"))
         if state is not None and cmd is not None and not self.ref.frozen:
             self._log(now, state, ref, cmd, values, age, late, stale, held)
-            if self.last_err > self.cfg.max_error_m and not self._diverged:
+            if self.last_err > self.cfg.mission.max_error_m and not self._diverged:
                 self._diverged = True
                 self.execute(ms.fault(now, f"diverging: tracking error {self.last_err:.2f} m exceeds "
-                                           f"--max-error {self.cfg.max_error_m:g} m: aborting to hold and land"))
+                                           f"--max-error {self.cfg.mission.max_error_m:g} m: aborting to hold and land"))
         self.last_state = state or self.last_state
         return msg
 

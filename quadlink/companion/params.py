@@ -187,7 +187,7 @@ class Parameters:
         """After all reads have finished: config fallbacks for what the autopilot lacks."""
         self.resolved = True
         cfg, pr = self.cfg, self.profile
-        for name, fallback in ((pr.hover_thrust_param, cfg.hover_thrust),
+        for name, fallback in ((pr.hover_thrust_param, cfg.hover_thrust_fallback),
                                (pr.offboard_loss_param, cfg.offboard_loss_s)):
             if name not in self.values:
                 self.values[name] = ParamValue(float(fallback), "config")

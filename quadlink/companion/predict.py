@@ -39,13 +39,20 @@ from quadlink.base.stats import SlidingMin
 class PredictConfig:
     enabled: bool = True
     window_s: float = 2.0          # clock-offset window [s]
-    max_horizon_s: float = 0.1     # never predict further than this [s]
+    max_horizon_s: float = 0.1     # never predict further than this beyond extra_s [s]
     rate_tau_s: float = 0.02       # the autopilot's rate loop as a first-order lag [s]
     step_s: float = 0.005          # largest integration step [s]
     extra_s: float = 0.0           # added to every horizon (a known fixed latency) [s]
     position_extra_s: float = 0.0  # added to the position's horizon only (its estimate's delay) [s]
     timesync_hz: float = 10.0      # TIMESYNC requests for the round trip (0: none) [Hz]
     rtt_window_s: float = 10.0     # fastest-round-trip window [s]
+
+    def __post_init__(self):
+        for name, what in (("extra_s", "delay"), ("rate_tau_s", "time constant"), ("position_extra_s", "delay")):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v <= 0.5):
+                raise ValueError(f"{name} = {v!r} is not a time in [0, 0.5] s: give the autopilot's "
+                                 f"measured {what} in seconds (docs/autopilots.md)")
 
 
 class RoundTrip:
@@ -168,14 +175,15 @@ def predicted_state(flight, state: State, now: float) -> State:
         return state
     tel, co = flight.mission.tel, flight.clock_offset
     trip = co.uplink_excess_s + flight.round_trip.fastest_s + pc.extra_s
-    h_att = min(co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip, pc.max_horizon_s)
-    h_pos = min(co.age(tel.position.time_boot_ms / 1000.0, now) + trip, pc.max_horizon_s) + pc.position_extra_s
+    cap = pc.max_horizon_s + pc.extra_s  # the dead time told, plus at most max_horizon_s of the link's
+    h_att = min(co.age(tel.attitude.time_boot_ms / 1000.0, now) + trip, cap)
+    h_pos = min(co.age(tel.position.time_boot_ms / 1000.0, now) + trip, cap) + pc.position_extra_s
     flight.horizons.add(h_att)
     a = tel.attitude
     rate = frames.frd_to_flu((a.rollspeed, a.pitchspeed, a.yawspeed))
     lim = flight.encoder.rate_limit_rad_s
     rate_c = tuple(max(-lim, min(lim, v)) for v in cmd.rate_d_b_rad_s)
-    if flight.cfg.setpoint != "rates":
+    if flight.cfg.mission.setpoint != "rates":
         rate_c = rate  # no commanded rate: hold the measured one
     m = flight.cfg.model
     att = predict_state(state, rate, rate_c, cmd.thrust_n, h_att, m, pc.rate_tau_s, pc.step_s)

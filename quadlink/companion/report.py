@@ -30,7 +30,7 @@ def status(flight, now: float) -> None:
     hb = ms.tel.heartbeat
     info = {"phase": ms.phase.value, "t_s": now,
             "tau_s": flight.ref.tau(now) if flight.ref is not None else None,
-            "duration_s": flight.cfg.duration_s,
+            "duration_s": flight.cfg.mission.duration_s,
             "err_m": flight.last_err,
             "alt_m": ms.tel.alt_m,
             "mode": ms.profile.mode_name(hb) if hb is not None else "?",
@@ -59,14 +59,14 @@ def flight_result(flight) -> FlightResult:
     loop = loop_stats(flight)
     metrics = flight_metrics(flight, log, outcome, reason, loop)
     if flight.logs_open:
-        d = flight.cfg.log_dir
+        d = flight.cfg.log.path
         d.mkdir(parents=True, exist_ok=True)
         if metrics is not None:
             write_json(d / METRICS_NAME, metrics)
         with (d / EVENTS_NAME).open("w") as f:
             for t, level, text in flight.events:
                 f.write(f"{t:10.3f} {level:<5} {text}\n")
-    return FlightResult(outcome, reason, metrics, log, flight.cfg.log_dir if flight.logs_open else None,
+    return FlightResult(outcome, reason, metrics, log, flight.cfg.log.path if flight.logs_open else None,
                         flight.lockstep, loop,
                         flight.events, flight.link.drops() if flight.link is not None else None,
                         autopilot_info(flight))
@@ -78,7 +78,7 @@ def loop_stats(flight) -> dict:
     elif flight.wall_ticks is not None and flight.wall_ticks.n:
         iv = flight.wall_ticks
         jitter = iv.jitter_s
-        st = {"ticks": iv.n, "period_ms": 1e3 / flight.cfg.rate_hz, "deadline_misses": 0,
+        st = {"ticks": iv.n, "period_ms": 1e3 / flight.cfg.mission.rate_hz, "deadline_misses": 0,
               "achieved_hz": None, "lateness_p50_ms": None, "lateness_p99_ms": None,
               "lateness_max_ms": None, "jitter_ms": None if jitter is None else 1e3 * jitter,
               "wall_steps_hz": iv.rate_hz}
@@ -93,14 +93,14 @@ def loop_stats(flight) -> dict:
                "predict_horizon_max_ms": 1e3 * flight.horizons.max if flight.horizons else None,
                "timesync_rtt_min_ms": (1e3 * flight.round_trip.fastest_s if flight.round_trip.count
                                        else None),
-               "rate_hz": flight.cfg.rate_hz,
+               "rate_hz": flight.cfg.mission.rate_hz,
                "hover_thrust": flight.encoder.thrust.hover_thrust if flight.encoder else None,
                "hover_thrust_autopilot": flight.hover.hover0 if flight.hover is not None else None,
                "track_integral_m": list(flight.trim.delta) if flight.trim is not None else None,
                "track_integral_held_ticks": flight.trim.held_ticks if flight.trim is not None else None})
     if flight.lockstep and flight.lock_base is not None:
         wall = time.monotonic() - flight.mono0 - flight.lock_base
-        st["sim_s"] = flight.lock_steps / flight.cfg.rate_hz
+        st["sim_s"] = flight.lock_steps / flight.cfg.mission.rate_hz
         st["realtime_factor"] = st["sim_s"] / wall if wall > 0 else None
     return st
 
@@ -115,22 +115,22 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
     met = compute_metrics(log["t"], log["err_m"], moments, log["thrust_n"],
                           steady_from_s=cfg.steady_from_s, crashed=False)
     sent = None
-    if cfg.setpoint != "torque":
+    if cfg.mission.setpoint != "torque":
         # Under rate or attitude setpoints the law's moments are its own numbers, never sent:
         # chattering and effort (of moments) are then null, and `sent` measures what was sent.
         met["law_chattering_nm_s"], met["law_effort_nm"] = met["chattering"], met["effort"]
         met["chattering"] = met["effort"] = None
-        sent = sent_metrics(cfg.setpoint, log, cfg.steady_from_s)
+        sent = sent_metrics(cfg.mission.setpoint, log, cfg.steady_from_s)
     d = flight.last_cmd.diag if flight.last_cmd is not None else None
     truth = {}  # unknown: a real vehicle's drag is what the estimates are for
     if cfg.scenario is not None:
         from quadlink.base.metrics import true_drag_targets
         truth = true_drag_targets(cfg.scenario)
-    dt = 1.0 / cfg.rate_hz
+    dt = 1.0 / cfg.mission.rate_hz
     from quadlink.companion.truth import truth_metrics
     truth_report = flight.truth.report()
     return {
-        "controller": cfg.controller,
+        "controller": cfg.law.controller,
         "scenario": cfg.scenario.name if cfg.scenario is not None else cfg.trajectory_name,
         "switch": getattr(getattr(flight.ctrl, "gains", None), "switch", None),
         "duration_s": float(log["t"][-1] + dt),
@@ -149,8 +149,8 @@ def flight_metrics(flight, log, outcome: Outcome, reason: str, loop: dict) -> di
         "truth": truth_report,
         "wall_s": time.perf_counter() - flight.wall0,
         "flight": {"outcome": outcome.name.lower(), "exit_code": outcome.exit_code,
-                   "reason": reason, "setpoint": cfg.setpoint, "rate_hz": cfg.rate_hz,
-                   "url": cfg.url, "autopilot": autopilot_info(flight), "loop": loop,
+                   "reason": reason, "setpoint": cfg.mission.setpoint, "rate_hz": cfg.mission.rate_hz,
+                   "url": cfg.link.url, "autopilot": autopilot_info(flight), "loop": loop,
                    "link": flight.link.drops() if flight.link is not None else None,
                    "params_restored": flight.params_restored,
                    **flight.monitor.report()},

@@ -45,8 +45,8 @@ from controllers.types import Command
 
 from quadlink.base import frames
 from quadlink.companion.messages import Target
+from quadlink.companion.missionconfig import SETPOINT_LEVELS
 
-SETPOINT_LEVELS = ("rates", "attitude", "torque", "position")
 # SET_POSITION_TARGET_LOCAL_NED: position, velocity, acceleration and yaw (yaw rate ignored)
 TYPEMASK_PVA_YAW = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 # ... velocity and yaw only: the neutral setpoint of the position level (hover where it is)
@@ -281,23 +281,24 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
     m = cfg.model
     if not (0.05 <= hover.value <= 0.95):
         say(f"{pr.hover_thrust_param} = {hover.value:g} is not a plausible hover thrust: "
-            f"using {ms.cfg.hover_thrust:.4f} from config", "warn")
-        hover = type(hover)(ms.cfg.hover_thrust, "config")
+            f"using {ms.cfg.hover_thrust_fallback:.4f} from config", "warn")
+        hover = type(hover)(ms.cfg.hover_thrust_fallback, "config")
     if cfg.profile_autopilot is None and not cfg.read_rate_limits and not bundled_vehicle(ms):
         told = ("the paper's vehicle model" if replace(m, rotor_limits=True) == ModelParams()
                 else "the vehicle model given")
         say(f"no vehicle profile: flying {told} ({m.mass_kg:g} kg, its drag, an ideal rate loop) "
             f"on this {pr.name}; `quadlink identify --connect URL --out FILE.toml` learns this "
             f"vehicle in one short flight, then `quadlink fly --profile FILE.toml`", "warn")
-    if cfg.hover_thrust is not None:  # identified (fly --profile): believed over the parameter
-        hover = type(hover)(cfg.hover_thrust, "profile")
+    comp = cfg.compensation
+    if comp.hover_thrust > 0:  # identified (fly --profile): believed over the parameter
+        hover = type(hover)(comp.hover_thrust, "profile")
     thrust = ThrustScale(m.mass_kg * m.g_m_s2 / hover.value, hover.value)
-    loss_s = loss.value if loss.value > 0 else cfg.offboard_loss_fallback_s
+    loss_s = loss.value if loss.value > 0 else cfg.mission.offboard_loss_s
     say(f"hover thrust {hover.value:.4f} ({pr.hover_thrust_param}, from {hover.source}) "
         f"-> F_max {thrust.thrust_max_n:.3f} N; offboard-loss timeout "
         f"{loss_s:g} s ({pr.offboard_loss_param}, from {loss.source})")
     torque = None
-    if cfg.setpoint == "torque":
+    if cfg.mission.setpoint == "torque":
         names = ("QL_KP", "QL_CD", "QL_ARM_M", "QL_ROT_MAX")
         vals = [ms.param(n) for n in names]
         if all(v is not None and v > 0 for v in vals):
@@ -311,35 +312,35 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"torque normalisation from {src}: ({torque.roll_nm:.4g}, {torque.pitch_nm:.4g}, "
             f"{torque.yaw_nm:.4g}) N m")
     params = {k: v.value for k, v in ms.params.items() if v.source == "autopilot"}
-    boost = cfg.setpoint != "torque" and pr.thrust_angle_boost(params)
+    boost = cfg.mission.setpoint != "torque" and pr.thrust_angle_boost(params)
     if boost:
         served = ms.param("ATC_ANGLE_BOOST") is not None
         say(f"ATC_ANGLE_BOOST = {'1' if served else 'not served (ArduCopter default 1)'}: "
             f"{pr.name} divides the thrust by cos(tilt); the companion multiplies it by "
             f"cos(tilt) so that the collective is the controller's")
-    body_rates = cfg.setpoint == "attitude" and pr.attitude_rates == "body"
-    lead = attitude_lead(ms, say) if cfg.setpoint == "attitude" and not body_rates else None
+    body_rates = cfg.mission.setpoint == "attitude" and pr.attitude_rates == "body"
+    lead = attitude_lead(ms, say) if cfg.mission.setpoint == "attitude" and not body_rates else None
     if body_rates:
         say(f"attitude setpoints carry the desired attitude's body rates (FRD, type_mask 0): {pr.name} "
             f"feeds them forward in its attitude loop")
-    encoder = SetpointEncoder(cfg.setpoint, ms.vehicle, thrust, torque, clock_ms=clock_ms,
+    encoder = SetpointEncoder(cfg.mission.setpoint, ms.vehicle, thrust, torque, clock_ms=clock_ms,
                               cancel_angle_boost=boost, attitude_lead_s=lead,
                               attitude_body_rates=body_rates)
     lim = ms.param("QL_SP_RATE_MAX")
     lim_src = "QL_SP_RATE_MAX"
-    if cfg.rate_limit_rad_s is not None:
-        lim, lim_src = cfg.rate_limit_rad_s, "the profile"
+    if comp.rate_limit_rad_s > 0:
+        lim, lim_src = comp.rate_limit_rad_s, "the profile"
     elif lim is None or not lim > 0:
-        lim = cfg.rate_limit_fallback_rad_s
+        lim = comp.rate_limit_fallback_rad_s
         lim_src = (f"config default {math.degrees(lim):.0f} deg/s; {pr.name}'s own "
                    f"{', '.join(pr.rate_limit_params)} not read")
     encoder.rate_limit_rad_s = lim
-    if cfg.setpoint == "rates" or body_rates:
+    if cfg.mission.setpoint == "rates" or body_rates:
         say(f"body-rate setpoints limited to +-{lim:g} rad/s ({lim_src})")
     # What keeps a lockstep vehicle's clock running while no setpoint may reach the
     # autopilot (ArduPilot: one would end GUIDED's takeoff); PX4: the neutral setpoint.
     clock_msg = pr.clock_setpoint(ms.vehicle)
-    stale_s = max(cfg.stale_periods / cfg.rate_hz, 0.025)
+    stale_s = max(cfg.mission.stale_periods / cfg.mission.rate_hz, 0.025)
     return LoopSetup(encoder, thrust, loss_s, clock_msg, stale_s)
 
 
