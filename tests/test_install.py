@@ -72,7 +72,7 @@ def test_the_wheel_carries_the_default_configs_and_no_benchmarks(wheel):
     names = zipfile.ZipFile(wheel).namelist()
     assert "quadlink/configs/vehicle.toml" in names
     assert "quadlink/configs/scenarios/nominal.toml" in names
-    for sub in ("scenarios", "sweeps", "vehicles", "gains", "profiles"):  # every bundled config file
+    for sub in ("scenarios", "sweeps", "gains", "profiles"):  # every bundled config file
         for f in (ROOT / "configs" / sub).glob("*.toml"):
             assert f"quadlink/configs/{sub}/{f.name}" in names, f"configs/{sub}/{f.name} is not in the wheel"
     assert not [n for n in names if n.startswith("benchmarks/")]

@@ -116,7 +116,9 @@ def test_the_options_reach_the_flight_config(tmp_path):
     assert cfg.predict.max_horizon_s == 0.1 and cfg.predict.position_extra_s == 0.1  # capped at 0.1 + 0.06
     assert cfg.hover_learn.enabled and cfg.compensation.velocity_from_position_s == 1.0
     assert cfg.compensation.track_integral_per_s == 0.5 and cfg.model.rotor_limits
-    free = build_config(parse("--no-rotor-limits", "--vehicle", "px4-sih", "--log", str(tmp_path / "log3")))
+    own = tmp_path / "draggy.toml"
+    own.write_text("[vehicle]\nkfx_n_s_m = 0.486\n")
+    free = build_config(parse("--no-rotor-limits", "--vehicle", str(own), "--log", str(tmp_path / "log3")))
     assert not free.model.rotor_limits and free.model.kfx_n_s_m == 0.486
     from quadlink.base.config import ConfigError
     with pytest.raises(ConfigError, match="--no-rotor-limits.*torque"):
@@ -141,27 +143,45 @@ def test_bad_loop_options_are_refused_naming_the_option(argv, names, tmp_path):
 
 
 def test_a_vehicle_description_replaces_only_the_keys_it_names(tmp_path):
-    """--vehicle NAME (configs/vehicles) or FILE: the model the laws are told; what it leaves
-    out stays the paper vehicle's."""
+    """--vehicle FILE: the model the laws are told; what it leaves out stays the paper
+    vehicle's, and it replaces a profile's drag."""
     import dataclasses
     from quadlink.cli.fly import build_config
     paper = build_config(parse("--scenario", "nominal", "--log", str(tmp_path / "a"))).model
-    sih = build_config(parse("--scenario", "nominal", "--vehicle", "px4-sih", "--log", str(tmp_path / "b"))).model
-    assert sih.kfx_n_s_m / sih.mass_kg == pytest.approx(1.0)  # SIH_KDV / SIH_MASS
-    assert sih.kfz_n_s_m / sih.mass_kg == pytest.approx(1.0)
-    changed = {f.name for f in dataclasses.fields(paper) if getattr(paper, f.name) != getattr(sih, f.name)}
-    assert changed == {"kfx_n_s_m", "kfy_n_s_m", "kfz_n_s_m"}
     own = tmp_path / "mine.toml"
     own.write_text("[vehicle]\nkfy_n_s_m = 0.2\n")
     m = build_config(parse("--vehicle", str(own), "--log", str(tmp_path / "c"))).model
     assert m.kfy_n_s_m == 0.2 and m.kfx_n_s_m == paper.kfx_n_s_m and m.mass_kg == paper.mass_kg
-    ac = build_config(parse("--vehicle", "arducopter-sitl", "--log", str(tmp_path / "d"))).model
-    assert ac.kfx_n_s_m / ac.mass_kg == pytest.approx(0.6) and ac.kfz_n_s_m == paper.kfz_n_s_m
+    changed = {f.name for f in dataclasses.fields(paper) if getattr(paper, f.name) != getattr(m, f.name)}
+    assert changed == {"kfy_n_s_m"}
+    over = build_config(parse("--profile", "px4-sih", "--vehicle", str(own), "--log", str(tmp_path / "d"))).model
+    assert over.kfy_n_s_m == 0.2 and over.kfx_n_s_m == paper.kfx_n_s_m and not over.rotor_limits
 
 
-@pytest.mark.parametrize("argv, match", [(("--vehicle", "px4-shi"), "unknown vehicle 'px4-shi'.*did you mean 'px4-sih'"),
+@pytest.mark.parametrize("name", ["px4-sih", "arducopter-sitl"])
+def test_a_profile_tells_the_laws_only_its_drag(name, tmp_path):
+    """`fly --profile NAME` (what the retired configs/vehicles/NAME.toml told by hand): the model
+    the laws are told is the paper vehicle's but for the drag, kf = the profile's kf/m x the
+    mass on every axis; the rotors' limits come off (the autopilot allocates) as it says."""
+    import dataclasses
+    from quadlink.cli.fly import build_config
+    from quadlink.ident.profile import load_profile
+    prof = load_profile(name)
+    paper = build_config(parse("--scenario", "nominal", "--log", str(tmp_path / "a"))).model
+    told = build_config(parse("--scenario", "nominal", "--profile", name, "--log", str(tmp_path / "b"))).model
+    for ax in "xyz":
+        assert getattr(told, f"kf{ax}_n_s_m") / told.mass_kg == pytest.approx(getattr(prof.drag, f"{ax}_per_s"))
+    changed = {f.name for f in dataclasses.fields(paper) if getattr(paper, f.name) != getattr(told, f.name)}
+    assert changed == {"kfx_n_s_m", "kfy_n_s_m", "kfz_n_s_m"} | ({"rotor_limits"} if not prof.loop.rotor_limits else set())
+    # the drags the hand-written files held (PX4 SIH's SIH_KDV / SIH_MASS = 1.0 1/s; ArduCopter's
+    # 0.25 from absmc-ext's rho, 0.6 for bsc's lag) are what identify measured, to within these
+    lo, hi = {"px4-sih": (0.5, 1.4), "arducopter-sitl": (0.2, 0.35)}[name]
+    assert all(lo <= getattr(prof.drag, f"{ax}_per_s") <= hi for ax in "xyz")
+
+
+@pytest.mark.parametrize("argv, match", [(("--vehicle", "px4-sih"), r"--vehicle 'px4-sih': not a file.*--profile.*px4-sih"),
                                          (("--gains", "autopilt"), "unknown gains file 'autopilt'.*did you mean 'autopilot'")])
-def test_an_unknown_vehicle_or_gains_name_is_refused_naming_the_valid_ones(argv, match, tmp_path):
+def test_an_unknown_vehicle_or_gains_name_is_refused_naming_the_fix(argv, match, tmp_path):
     from quadlink.base.config import ConfigError
     from quadlink.cli.fly import build_config
     with pytest.raises(ConfigError, match=match):
@@ -187,12 +207,23 @@ def test_the_autopilot_gains_slow_only_the_bias_of_absmc_bias():
     assert dataclasses.replace(a, gamma_b_pos_1_s2=d.gamma_b_pos_1_s2) == d
 
 
-def test_the_px4_sih_gains_change_only_absmc_exts_position_loop():
+@pytest.mark.parametrize("name", ["px4-sih", "arducopter-sitl"])
+def test_a_profiles_gains_change_only_what_it_names_and_fly_flies_them(name, tmp_path):
+    """A profile's [gains.LAW] (what the retired configs/gains/px4-sih.toml was by hand): each
+    law's gains are configs/controllers.toml's but for the keys the profile names; `fly
+    --profile` flies the law with them, and `--gains` names others instead."""
     import dataclasses
     from quadlink.base.gains import load_gains
-    for name in ("bsc", "absmc", "absmc-bias", "pid"):
-        assert load_gains(name, "px4-sih") == load_gains(name)
-    a, d = load_gains("absmc-ext", "px4-sih"), load_gains("absmc-ext")
-    assert a.c0_pos_1_s == (3.0, 3.0, 3.0) and d.c0_pos_1_s == (2.0, 2.0, 2.0)
-    assert a.c1_max_pos_m_s2 == (2.0, 2.0, 2.0) and d.c1_max_pos_m_s2 == (4.0, 4.0, 4.0)
-    assert dataclasses.replace(a, c0_pos_1_s=d.c0_pos_1_s, c1_max_pos_m_s2=d.c1_max_pos_m_s2) == d
+    from quadlink.cli.fly import build_config
+    from quadlink.ident.profile import load_profile
+    prof = load_profile(name)
+    for law in ("bsc", "absmc", "absmc-ext", "absmc-bias", "pid"):
+        a, d = prof.law_gains(law), load_gains(law)
+        named = set(prof.gains.get(law, {}))
+        assert {f.name for f in dataclasses.fields(d) if getattr(a, f.name) != getattr(d, f.name)} <= named
+        assert dataclasses.replace(d, **prof.gains.get(law, {})) == a
+    cfg = build_config(parse("--profile", name, "--controller", "pid", "--log", str(tmp_path / "a")))
+    assert cfg.controller_obj.gains == prof.law_gains("pid")
+    other = build_config(parse("--profile", name, "--controller", "pid", "--gains", "autopilot",
+                               "--log", str(tmp_path / "b")))
+    assert other.controller_obj is None and other.law.gains == "autopilot"

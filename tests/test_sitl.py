@@ -10,8 +10,8 @@ companion connects to:
 
 QUADLINK_SITL_CONTROLLERS (comma-separated, default absmc-ext) names the controllers flown,
 one whole mission each from a cold boot, with what the companion is told about each
-autopilot's loop (the options in SITLS: ArduCopter's identified profile; PX4's options as
-measured in docs/autopilots.md).
+autopilot's loop: its profile in configs/profiles, written by `quadlink identify` against that
+SITL (the hand-found options of docs/autopilots.md's rounds are retired).
 
 Without the variable the test is skipped and says so. What is asserted, from the autopilot's
 own telemetry: exit 0 (completed, the autopilot's own disarm), the hold within 0.3 m of
@@ -35,12 +35,10 @@ SITLS = {
     "arducopter": ("QUADLINK_ARDUCOPTER_SITL", "QUADLINK_ARDUCOPTER_URL", "tcp:127.0.0.1:5760",
                    ["--allow-param-write", "--profile", "arducopter-sitl"]),
     "px4": ("QUADLINK_PX4_SITL", "QUADLINK_PX4_URL", "udpin:127.0.0.1:14540",
-            ["--learn-hover", "--rate-loop-delay", "0.06", "--rate-loop-tau", "0.05",
-             "--velocity-from-position", "0.5", "--vehicle", "px4-sih", "--gains", "px4-sih",
-             "--no-rotor-limits", "--track-integral", "1"]),
+            ["--profile", "px4-sih"]),
 }
-# ArduCopter flies the profile `quadlink identify` wrote (configs/profiles/arducopter-sitl.toml:
-# the rate loop, hover thrust, drag and velocity blend), for every law alike
+# Each flies the profile `quadlink identify` wrote (configs/profiles/NAME.toml: the rate loop,
+# hover thrust, drag, the estimate's options and the laws' gains), for every law alike
 PER_CONTROLLER: dict = {}
 CONTROLLERS = [c.strip() for c in os.environ.get("QUADLINK_SITL_CONTROLLERS", "absmc-ext").split(",") if c.strip()]
 HOLD_ALT_M, HOLD_POS_M, TOUCHDOWN_M_S = 0.3, 0.5, 1.0
@@ -67,11 +65,39 @@ def stop_sitl(proc) -> None:
     proc.log.close()
 
 
+def fly_argv(name: str, controller: str, url: str, log_dir) -> list[str]:
+    """`quadlink fly`'s arguments for one whole mission against SITL `name`."""
+    extra = SITLS[name][3]
+    return ["fly", "--connect", url, "--trajectory", "helix", "--controller", controller,
+            "--duration", "20", "--takeoff-alt", "2.0", "--hold", "3", "--connect-timeout", "60",
+            "--preflight-timeout", "150", "--log", str(log_dir), "--json", *extra,
+            *PER_CONTROLLER.get((name, controller), [])]
+
+
+@pytest.mark.parametrize("name", sorted(SITLS))
+def test_the_sitl_missions_fly_their_profiles(name, tmp_path):
+    """Without a SITL: each mission's command line builds (no retired option in it) and flies
+    with everything its profile holds (the profile's loop values, its autopilot)."""
+    import argparse
+    from quadlink.cli import fly
+    from quadlink.ident.profile import load_profile
+    p = argparse.ArgumentParser()
+    fly.add_parser(p.add_subparsers())
+    cfg = fly.build_config(p.parse_args(fly_argv(name, "absmc-ext", SITLS[name][2], tmp_path / "log")))
+    extra = SITLS[name][3]
+    prof = load_profile(extra[extra.index("--profile") + 1])
+    assert cfg.profile_autopilot == prof.provenance.autopilot
+    assert cfg.predict.extra_s == prof.loop.rate_loop_delay_s and cfg.predict.rate_tau_s == prof.loop.rate_loop_tau_s
+    assert cfg.compensation.hover_thrust == prof.loop.hover_thrust
+    assert cfg.compensation.velocity_from_position_s == prof.loop.velocity_from_position_s
+    assert cfg.model.rotor_limits == prof.loop.rotor_limits
+
+
 @pytest.mark.sitl
 @pytest.mark.parametrize("controller", CONTROLLERS)
 @pytest.mark.parametrize("name", sorted(SITLS))
 def test_whole_mission_against_sitl(name, controller, tmp_path):
-    var, url_var, url_default, extra = SITLS[name]
+    var, url_var, url_default, _ = SITLS[name]
     command = os.environ.get(var)
     if not command:
         pytest.skip(f"no {name} SITL named: set {var} to a command that starts one "
@@ -80,11 +106,7 @@ def test_whole_mission_against_sitl(name, controller, tmp_path):
     sitl = start_sitl(command, tmp_path / "sitl.log")
     log_dir = tmp_path / "log"
     try:
-        cmd = [sys.executable, "-m", "quadlink", "fly", "--connect", url, "--trajectory", "helix",
-               "--controller", controller,
-               "--duration", "20", "--takeoff-alt", "2.0", "--hold", "3", "--connect-timeout", "60",
-               "--preflight-timeout", "150", "--log", str(log_dir), "--json", *extra,
-               *PER_CONTROLLER.get((name, controller), [])]
+        cmd = [sys.executable, "-m", "quadlink", *fly_argv(name, controller, url, log_dir)]
         run = subprocess.run(cmd, capture_output=True, text=True, env=ENV, cwd=REPO, timeout=FLIGHT_TIMEOUT_S)
     finally:
         stop_sitl(sitl)

@@ -75,12 +75,19 @@ def scenario_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-VEHICLES_DIR = CONFIG_DIR / "vehicles"
+def vehicle_file(path: str | Path) -> Path:
+    """A vehicle description: a TOML file in configs/vehicle.toml's format (`fly --vehicle`).
+    No vehicles ship by name: a vehicle `quadlink identify` flew is its profile's."""
+    p = Path(path)
+    if p.suffix != ".toml" and not p.exists():
+        raise ConfigError(f"--vehicle {str(path)!r}: not a file; give a TOML in the format of "
+                          f"configs/vehicle.toml, or fly a vehicle `quadlink identify` learnt with "
+                          f"--profile NAME|FILE (shipped: {', '.join(profile_names())})")
+    return p
 
 
-def vehicle_file(name_or_path: str | Path) -> Path:
-    """A vehicle description: a .toml path, or a name in configs/vehicles."""
-    return named_or_path(name_or_path, VEHICLES_DIR, "vehicle")
+def profile_names() -> list[str]:
+    return sorted(p.stem for p in (CONFIG_DIR / "profiles").glob("*.toml"))
 
 
 def load_vehicle(path: Path | str | None = None, *, base: VehicleParams | None = None) -> VehicleParams:
