@@ -174,7 +174,9 @@ def test_identify_reads_the_same_config(tmp_path, monkeypatch):
     f = tmp_path / "fly.toml"
     f.write_text("[mission]\ntakeoff_alt_m = 1.5\n[link]\nconnect_timeout_s = 7.0\n")
     p = argparse.ArgumentParser()
-    cli.add_parser(p.add_subparsers())
+    sub = p.add_subparsers()
+    cli.add_parser(sub)
+    assert "setpoint rate (default 100)" in sub.choices["identify"].format_help()
     args = p.parse_args(["identify", "--out", str(tmp_path / "p.toml"), "--config", str(f),
                          "--connect-timeout", "9", "--log", str(tmp_path / "l")])
     with pytest.raises(SystemExit):

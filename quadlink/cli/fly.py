@@ -113,13 +113,12 @@ def add_parser(sub):
          help="controller gains: a TOML in the format of configs/controllers.toml (the keys it leaves "
               "out keep those defaults), or a name in configs/gains (autopilot: absmc-bias's bias "
               "rate for a real autopilot's rate loop); default: a profile's, else configs/controllers.toml")
-    p.add_argument("--vehicle", default=None, metavar="NAME|FILE",
+    p.add_argument("--vehicle", default=None, metavar="FILE",
                    help="what the controllers are told about the vehicle, instead of the paper's (or a "
                         "profile's drag): a TOML in the format of configs/vehicle.toml whose [vehicle] "
                         "keys replace those defaults (e.g. only the drag: kfx_n_s_m = rho * mass_kg "
-                        "from an absmc-ext flight's rho estimates; docs/autopilots.md), or NAME for "
-                        "configs/vehicles/NAME.toml; a vehicle `quadlink identify` flew is better told "
-                        "with --profile")
+                        "from an absmc-ext flight's rho estimates; docs/autopilots.md); a vehicle "
+                        "`quadlink identify` flew is told with --profile")
     p.add_argument("--profile", default=None, metavar="NAME|FILE",
                    help="fly with everything a vehicle profile from `quadlink identify` holds: the "
                         "hover thrust, the drag the laws are told, the rate loop's delay and lag for "

@@ -27,7 +27,8 @@ def add_parser(sub):
                     "vehicle's hover thrust, rate loop, drag and estimate, and write them with the "
                     "loop options that follow as a profile. A fit that is not trustworthy is refused "
                     "with its reason and nothing is written (exit 9). Ctrl-C hands the vehicle to hold "
-                    "and lands it.",
+                    "and lands it. Its flight is configured as `quadlink fly`'s (docs/companion.md): "
+                    "defaults <- identify's own (a 1 s hold) <- --config FILE <- the flags given.",
         formatter_class=_Formatter)
     config_flag(p, "--connect", "link", "url", metavar="URL",
                 help="as `quadlink fly --connect` (default {default})")
@@ -45,7 +46,7 @@ def add_parser(sub):
     config_flag(p, "--takeoff-alt", "mission", "takeoff_alt_m", type=float, metavar="M",
                 help="take-off altitude above home (default {default} m)")
     config_flag(p, "--log", "log", "dir", metavar="DIR",
-                help=f"log directory (default {IDENTIFY['log']['dir']}, strftime fields filled)")
+                help="log directory (default quadlink-logs/identify-<time>)")
     config_flag(p, "--signing-key", "link", "signing_key", metavar="FILE", help="as `quadlink fly --signing-key`")
     config_flag(p, "--connect-timeout", "link", "connect_timeout_s", type=float, metavar="S",
                 help="(default {default})")
