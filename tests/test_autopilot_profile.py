@@ -44,7 +44,8 @@ def test_a_real_autopilot_without_a_profile_is_told_once_how_to_identify():
     real = {"MPC_THR_HOVER": 0.3, "COM_OF_LOSS_T": 1.0}
     hint = [t for t in _setup(real) if "quadlink identify" in t]
     assert len(hint) == 1 and "paper's vehicle model" in hint[0], hint
-    assert not [t for t in _setup(real, profile_autopilot="PX4", compensation=dict(hover_thrust=0.3)) if "quadlink identify" in t]
+    assert not [t for t in _setup(real, profile_autopilot="PX4", compensation=dict(hover_thrust=0.3))
+                if "quadlink identify" in t]
     assert not [t for t in _setup({**real, "QL_MASS_KG": 0.486}) if "quadlink identify" in t]
     # and the profile's hover thrust is the one believed
     assert any("hover thrust 0.2800 (MPC_THR_HOVER, from profile)" in t

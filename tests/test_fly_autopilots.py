@@ -109,7 +109,8 @@ def test_arming_refused_surfaces_the_autopilots_reason(autopilot, reason, tmp_pa
     config = sim_config_file(tmp_path, capacity_mah=0.1)  # emptied by 4 s of idle current
     srv, port = start_vehicle(autopilot, config, before_start=lambda s: s.vehicle.advance(4000))
     try:
-        res = fly(fly_config(port, tmp_path / "log", duration_s=2.0, mission=dict(allow_param_write=True, preflight_timeout_s=8.0)))  # refused, asked again after 5 s, given up
+        res = fly(fly_config(port, tmp_path / "log", duration_s=2.0,
+                             mission=dict(allow_param_write=True, preflight_timeout_s=8.0)))  # refused, asked again after 5 s, given up
         assert res.outcome is Outcome.REFUSED and res.exit_code == 5, res.reason
         assert res.reason == f"arming refused: {reason}"
         assert not srv.vehicle.ap.armed and res.metrics is None
@@ -140,7 +141,8 @@ def test_loiter_mid_flight_rejects_rate_setpoints_with_a_reason_and_is_a_takeove
     gcs.start()
     try:
         res = fly(fly_config(0, tmp_path / "log",
-                             duration_s=15.0, link=dict(url=f"tcp:127.0.0.1:{srv.ports['api']}"), mission=dict(allow_param_write=True)))
+                             duration_s=15.0, link=dict(url=f"tcp:127.0.0.1:{srv.ports['api']}"),
+                             mission=dict(allow_param_write=True)))
         assert res.outcome is Outcome.TOOK_OVER and res.exit_code == 6, res.reason
         assert "(now LOITER)" in res.reason, res.reason
         assert "SET_ATTITUDE_TARGET ignored in LOITER: ArduCopter accepts it in GUIDED and " \

@@ -39,7 +39,8 @@ def test_an_aborted_flight_restores_guid_options_after_landing(tmp_path):
     try:
         ap = srv.vehicle.ap
         ap.params["GUID_OPTIONS"] = 1.0  # other bits the pilot had set stay as they were
-        res = fly(fly_config(port, tmp_path, duration_s=20.0, mission=dict(allow_param_write=True, max_error_m=0.03)))  # the take-off's transient trips it
+        res = fly(fly_config(port, tmp_path, duration_s=20.0,
+                             mission=dict(allow_param_write=True, max_error_m=0.03)))  # the take-off's transient trips it
         assert res.outcome is Outcome.ABORTED and "diverging" in res.reason, res.reason
         assert not ap.armed
         assert ap.params["GUID_OPTIONS"] == 1.0, texts(res)

@@ -96,7 +96,8 @@ def flight(tmp_path, name, flood: bool):
             def sample(text, level):
                 if text.startswith("offboard: flying"):
                     rss.append(rss_kb(proc.pid))
-            cfg = fly_config(port, tmp_path / name, scenario=SCENARIO, duration_s=FLOOD_S, notice=sample, mission=dict(want_lockstep=False))
+            cfg = fly_config(port, tmp_path / name, scenario=SCENARIO, duration_s=FLOOD_S, notice=sample,
+                             mission=dict(want_lockstep=False))
             res = fly(cfg)
             assert_estimates_in_bounds(res, cfg.controller_obj)
             rss.append(rss_kb(proc.pid))

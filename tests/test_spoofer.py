@@ -122,7 +122,9 @@ def flight(tmp_path, name, *, key_file=None, spoof=None, lockstep=True, duration
                 or spoof == "connected" and text.startswith("autopilot: ")):
             spoofer.go()
 
-    cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=duration_s, notice=notice, link=dict(url=f"udpin:127.0.0.1:{port}", signing_key=load_key(key_file) if key_file else None), mission=dict(want_lockstep=lockstep))
+    cfg = fly_config(0, tmp_path / name, scenario=SCENARIO, duration_s=duration_s, notice=notice,
+                     link=dict(url=f"udpin:127.0.0.1:{port}", signing_key=load_key(key_file) if key_file else None),
+                     mission=dict(want_lockstep=lockstep))
     with vehicle(key_file, port, lockstep) as server:
         try:
             if spoofer is not None:
