@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 from quadlink.base.gains import controller_names
+from quadlink.cli.flyflags import Formatter as _Formatter
+from quadlink.cli.flyflags import apply_overrides, check_url, config_flag, flag_overlay
 from quadlink.companion.mission import EXIT_CODES, EXIT_CONNECT_FAILED
 
 DEFAULT_STEADY_FROM_S = 10.0  # without a scenario: the paper's steady window, t >= 10 s
@@ -47,18 +49,6 @@ examples:
   quadlink fly --connect tcp:127.0.0.1:5760 --allow-param-write
   quadlink fly --connect tcp:127.0.0.1:5760 --allow-param-write --profile arducopter-sitl
 """
-
-
-def config_flag(p, flag, section, key, help, **kw):
-    """A flag that overrides the flight config's `section.key` (quadlink.companion.flyconfig).
-    Its default is None (not given: the merged config's value stands); "{default}" in its help
-    is the dataclass's default. The parser's `config_flags` lists them (flag_overlay)."""
-    kw.setdefault("default", None)
-    a = p.add_argument(flag, help=help, **kw)
-    a.config_target = (section, key)
-    p.set_defaults(config_flags={**(p.get_default("config_flags") or {}), a.dest: (flag, section, key)})
-    return a
-
 
 
 def add_parser(sub):
@@ -171,30 +161,6 @@ def add_parser(sub):
     return p
 
 
-class _Formatter(__import__("argparse").RawDescriptionHelpFormatter):
-    def _expand_help(self, action):
-        text = super()._expand_help(action)
-        if "{default}" in text:  # read from the dataclass only when help is printed
-            from quadlink.companion.flyconfig import section_default
-            d = section_default(*action.config_target)
-            text = text.replace("{default}", f"{d:g}" if isinstance(d, float) else str(d))
-        return text
-
-
-def flag_overlay(args) -> list[tuple[str, str, str, object]]:
-    """The flags given, as (flag, section, key, value), in the order of the parser."""
-    out = []
-    for dest, (flag, section, key) in getattr(args, "config_flags", {}).items():
-        v = getattr(args, dest, None)
-        if v is None:
-            continue
-        if key == "signing_key":
-            from quadlink.mavlink.signing import load_key
-            v = load_key(v)
-        out.append((flag, section, key, v))
-    return out
-
-
 def build_config(args, *, notice=None, status=None):
     """Arguments -> FlyConfig: defaults <- profile <- --config file <- flags (raises ConfigError
     on bad input, naming the flag or the file's key: exit status 2)."""
@@ -251,30 +217,6 @@ def build_config(args, *, notice=None, status=None):
         from quadlink.companion.identify import law_for
         cfg = replace(cfg, controller_obj=law_for(prof, law.controller, cfg.model, law.switch or None))
     return cfg
-
-
-def apply_overrides(cfg, file_values: dict, path, flags: list):
-    """`cfg` <- a --config file's values <- the flags given (flag_overlay), each checked; a
-    ConfigError names the file's key and line, or the flag."""
-    from quadlink.base.config import ConfigError
-    from quadlink.companion.flyconfig import overlay
-    if file_values:
-        cfg = overlay(cfg, file_values, path=path)
-    for flag, section, key, value in flags:  # one at a time: an error names its flag
-        try:
-            cfg = overlay(cfg, {section: {key: value}})
-        except ValueError as e:
-            raise ConfigError(f"{flag}: {e}") from None
-    return cfg
-
-
-def check_url(url: str) -> None:
-    from quadlink.base.config import ConfigError
-    from quadlink.mavlink.link import BadUrl, parse_url
-    try:
-        parse_url(url)
-    except BadUrl as e:
-        raise ConfigError(f"--connect (link.url): {e}") from None
 
 
 def steady_window(duration_s: float, default_from_s: float) -> float:

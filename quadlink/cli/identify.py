@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from quadlink.cli.fly import _Formatter, config_flag
+from quadlink.cli.flyflags import Formatter, config_flag
 from quadlink.companion.mission import EXIT_CONNECT_FAILED
 
 # The identification flight's own values over fly's defaults (under --config and the flags):
@@ -29,7 +29,7 @@ def add_parser(sub):
                     "with its reason and nothing is written (exit 9). Ctrl-C hands the vehicle to hold "
                     "and lands it. Its flight is configured as `quadlink fly`'s (docs/companion.md): "
                     "defaults <- identify's own (a 1 s hold) <- --config FILE <- the flags given.",
-        formatter_class=_Formatter)
+        formatter_class=Formatter)
     config_flag(p, "--connect", "link", "url", metavar="URL",
                 help="as `quadlink fly --connect` (default {default})")
     p.add_argument("--out", required=True, metavar="FILE.toml", help="the profile to write")
@@ -63,7 +63,8 @@ def add_parser(sub):
 
 def run(args) -> int:
     from quadlink.base.config import ConfigError, check_output_dir
-    from quadlink.cli.fly import Console, apply_overrides, check_url, flag_overlay
+    from quadlink.cli.fly import Console
+    from quadlink.cli.flyflags import apply_overrides, check_url, flag_overlay
     from quadlink.companion.flyconfig import LawConfig, load_overlay, overlay
     from quadlink.companion.identify import identify_config, run_identify
     from quadlink.companion.mission import UnsupportedAutopilot
