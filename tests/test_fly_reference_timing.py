@@ -43,8 +43,7 @@ def test_reference_instants_leave_no_lag_along_the_helix(tmp_path):
     cfg_file = imperfect_config(tmp_path, rate_loop_delay_s=RATE_DELAY_S)
     with vehicle_process("nominal", lockstep=False, config=cfg_file) as (proc, port):
         cfg = fly_config(port, tmp_path / "log", controller="absmc-ext", duration_s=10.0,
-                         predict=replace(PredictConfig(), extra_s=RATE_DELAY_S,
-                                         max_horizon_s=PredictConfig().max_horizon_s + RATE_DELAY_S))
+                         predict=replace(PredictConfig(), extra_s=RATE_DELAY_S))  # capped at 0.1 s + it
         res = fly(cfg)
         assert proc.poll() is None, "the vehicle died"
     assert res.outcome is Outcome.COMPLETED, (res.reason, res.events[-5:])
