@@ -1,7 +1,8 @@
 """`quadlink fly` against a real autopilot with no vehicle profile says once, in one line, that
 it flies the paper's vehicle model and how to identify this one (issue 22); with a profile, on
 the bundled vehicle (it serves QL_* parameters: its model is the truth) and in identification
-itself (it reads the rate limits) it says nothing."""
+itself (it reads the rate limits) it says nothing, nor under position setpoints (the autopilot's
+own controller flies: no model is used)."""
 from __future__ import annotations
 
 import dataclasses
@@ -56,3 +57,10 @@ def test_no_hint_with_a_profile_on_the_bundled_vehicle_or_while_identifying(prof
     assert _hints(_Mission(profile), dataclasses.replace(cfg, profile_autopilot=profile.name)) == []
     assert _hints(_Mission(profile, {"QL_MASS_KG": 0.486}), cfg) == []
     assert _hints(_Mission(profile), dataclasses.replace(cfg, read_rate_limits=True)) == []
+
+
+@pytest.mark.parametrize("profile", [ARDUPILOT, PX4], ids=lambda p: p.name)
+def test_no_hint_under_position_setpoints_where_no_model_is_flown(profile, tmp_path):
+    cfg = fly_config(0, tmp_path)
+    pos = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, setpoint="position"))
+    assert _hints(_Mission(profile), pos) == []

@@ -283,7 +283,9 @@ def setup_loop(mission, cfg, say, clock_ms) -> LoopSetup:
         say(f"{pr.hover_thrust_param} = {hover.value:g} is not a plausible hover thrust: "
             f"using {ms.cfg.hover_thrust_fallback:.4f} from config", "warn")
         hover = type(hover)(ms.cfg.hover_thrust_fallback, "config")
-    if cfg.profile_autopilot is None and not cfg.read_rate_limits and not bundled_vehicle(ms):
+    # (position setpoints: the autopilot's own controller flies, no model or profile is used)
+    if (cfg.profile_autopilot is None and not cfg.read_rate_limits and cfg.mission.setpoint != "position"
+            and not bundled_vehicle(ms)):
         told = ("the paper's vehicle model" if replace(m, rotor_limits=True) == ModelParams()
                 else "the vehicle model given")
         say(f"no vehicle profile: flying {told} ({m.mass_kg:g} kg, its drag, an ideal rate loop) "
