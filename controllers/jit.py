@@ -16,6 +16,12 @@ controllers, stamp them the same way as every other process (no recompiling back
 calls it before its first decoration (a locator is chosen when a function is decorated):
 controllers/kernel.py for the laws, and quadlink's compiled modules themselves.
 Files outside the project keep numba's default locators.
+
+`install()` also loads the project's cached functions (the vehicle's too) without numba's registry refresh
+(`_lean_load_overload`): the refresh imports and registers numba's whole typing and lowering
+library (~40 modules, 0.15-0.2 s of every process's first flight here), which only compiling
+needs; machine code read from the cache needs the runtime (NRT) it links against and nothing
+else. A cache miss compiles as usual (numba's compiler refreshes first).
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ import sys
 from pathlib import Path
 
 from numba.core import caching
+from numba.core.runtime import nrt
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("controllers", "sim_bridge", "quadlink")  # whose compiled sources make the digest
@@ -56,6 +63,16 @@ def is_stamped_file(py_file: str) -> bool:
     return rel.parts[0] in STAMPED
 
 
+@functools.lru_cache(maxsize=None)
+def is_project_file(py_file: str) -> bool:
+    """Whether a compiled function's source is one of the project's (the vehicle's too)."""
+    try:
+        rel = Path(py_file).resolve().relative_to(ROOT)
+    except ValueError:
+        return False
+    return rel.parts[0] in PACKAGES
+
+
 class _ProjectStamp:
     def get_source_stamp(self):
         return compiled_sources_digest()
@@ -82,10 +99,50 @@ class ProjectUserWideLocator(_ProjectStamp, caching.UserWideCacheLocator):
 LOCATORS = (ProjectUserProvidedLocator, ProjectInTreeLocator, ProjectUserWideLocator)
 
 
+_numba_load_overload = caching.Cache.load_overload
+# LLVM symbols that only the refresh's imports define (numba.cpython.hashing adds its hash
+# secret at import): cached code that names one loads the numba way, or LLVM would abort the
+# process on an unresolved symbol
+_REFRESH_SYMBOLS = (b"_numba_hashsecret_",)
+LEAN_LOAD = True  # False: numba's own load (the benchmarks' baseline, benchmarks/startup.py)
+LEAN_LOADS: list[str] = []  # (the functions loaded without the refresh: tests read it)
+
+
+def links_without_refresh(data) -> bool:
+    """Whether cached data (numba's reduced CompileResult, its library as object code first)
+    names no symbol that only numba's registry refresh defines."""
+    try:
+        name, kind, (obj, _bitcode) = data[0]
+    except (TypeError, ValueError):
+        return False  # (another layout: an unknown numba)
+    return kind == "object" and not any(s in obj for s in _REFRESH_SYMBOLS)
+
+
+def _lean_load_overload(self, sig, target_context):
+    """numba's Cache.load_overload for the project's functions, without
+    `target_context.refresh()` before a cached function is rebuilt (see the module docstring);
+    anything else, and cached code that needs the refresh, loads the numba way."""
+    if not (LEAN_LOAD and is_project_file(getattr(self._impl.locator, "_py_file", ""))):
+        return _numba_load_overload(self, sig, target_context)
+    nrt.rtsys.initialize(target_context)  # the runtime the machine code links against
+    if not self._enabled:
+        return None
+    with self._guard_against_spurious_io_errors():  # (as numba's: Windows' sharing errors)
+        data = self._cache_file.load(self._index_key(sig, target_context.codegen()))
+        if data is None:
+            return None  # a miss: the dispatcher compiles (and numba's compiler refreshes)
+        if links_without_refresh(data):
+            LEAN_LOADS.append(self._name)
+        else:
+            target_context.refresh()
+        return self._impl.rebuild(target_context, data)
+
+
 def install() -> None:
     classes = caching.CacheImpl._locator_classes
     if classes[:len(LOCATORS)] != list(LOCATORS):
         classes[:0] = LOCATORS
+    caching.Cache.load_overload = _lean_load_overload
 
 
 @contextlib.contextmanager

@@ -93,3 +93,56 @@ def test_an_edit_to_the_shared_kernel_alone_recompiles_the_cached_law(tmp_path):
     kernel.write_text(text.replace(line, "        return 1.5 * m * sqrt(a2), phi_r, th_r, False\n"))
     after = thrust()  # bsc.py is untouched: numba alone would load its old machine code
     assert after == pytest.approx(1.5 * before, rel=1e-12), (before, after)
+
+
+LEAN_PROBE = """
+import json, sys
+from numba.core import base
+refreshes = []
+numba_refresh = base.BaseContext.refresh
+def counted(self):
+    refreshes.append(1)
+    return numba_refresh(self)
+base.BaseContext.refresh = counted
+from controllers import jit
+from quadlink.offline.scenarios import load_scenario
+from quadlink.offline.simulate import simulate
+res = simulate("absmc-ext", load_scenario("disturbed_unknown_drag"), duration_s=0.5)
+from quadlink.offline import engine
+out = {"lean": [n.split()[1] for n in jit.LEAN_LOADS], "refreshes": len(refreshes),
+       "compiled": sum(engine._fly.stats.cache_misses.values()), "rms": res.metrics["rms_error_m"]}
+# compiling after a lean load: numba's compiler refreshes (its typing and lowering need it)
+from numba import njit
+out["compiles_after"] = njit(lambda x: 2.0 * x + 1.0)(20.5) == 42.0
+out["refreshes_after_compile"] = len(refreshes)
+print(json.dumps(out))
+"""
+
+
+def test_a_fresh_process_loads_the_cached_flight_without_numbas_refresh_and_still_compiles():
+    """The first flight of a process loads the cached flight loop without numba's registry
+    refresh (controllers/jit.py), flies it, and a compilation afterwards still works (numba's
+    compiler refreshes then). Without the NRT initialised the load would abort the process."""
+    import json
+
+    def probe() -> dict:
+        r = subprocess.run([sys.executable, "-c", LEAN_PROBE], cwd=ROOT, capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    out = probe()
+    if out["compiled"]:  # (nothing was cached yet: it compiled, and cached, this time)
+        out = probe()
+    assert "_fly" in out["lean"] and out["refreshes"] == 0, out
+    assert out["rms"] > 0.0
+    assert out["compiles_after"] is True and out["refreshes_after_compile"] >= 1, out
+
+
+def test_cached_code_naming_a_symbol_only_the_refresh_defines_loads_the_numba_way():
+    def data(obj: bytes, kind: str = "object"):
+        return ((("lib", kind, (obj, b"bitcode")),) + (None,) * 8)
+    assert jit.links_without_refresh(data(b"\x7fELF...NRT_incref...sin..."))
+    assert not jit.links_without_refresh(data(b"\x7fELF..._numba_hashsecret_siphash_k0..."))
+    assert not jit.links_without_refresh(data(b"BC", kind="bitcode"))
+    assert not jit.links_without_refresh(((None,),))  # a layout this numba does not write
