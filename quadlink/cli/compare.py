@@ -67,8 +67,10 @@ def run(args) -> int:
     for k, (scn, c), r in zip(range(total), pairs, _fly_all(fly, pairs)):
         print(f"[{k + 1}/{total}] {c} on {scn.name}", file=sys.stderr, flush=True)
         results.append(r.metrics)
+        if not args.plot_dir:
+            continue  # (a flight's log is 11 MB: 56 of them kept cost a second of page faults)
         logs.setdefault(scn.name, {})[c] = r.log
-        if args.plot_dir and c == ctrls[-1]:
+        if c == ctrls[-1]:
             paths = figure_set(logs.pop(scn.name), Path(args.plot_dir) / scn.name, title=scn.name,
                                targets=plot_targets(*results[-len(ctrls):]))
             print(f"figures for {scn.name}: {paths[0].parent}/", file=sys.stderr)
