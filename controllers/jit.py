@@ -21,18 +21,24 @@ Files outside the project keep numba's default locators.
 (`_lean_load_overload`): the refresh imports and registers numba's whole typing and lowering
 library (~40 modules, 0.15-0.2 s of every process's first flight here), which only compiling
 needs; machine code read from the cache needs the runtime (NRT) it links against and nothing
-else. A cache miss compiles as usual (numba's compiler refreshes first).
+else. A cache miss compiles as usual (numba's compiler refreshes first). And the runtime's own
+few functions (numba compiles them with LLVM in every process, ~20 ms here) are cached too
+(`cached_nrt_functions`), keyed by their IR, numba, llvmlite and the CPU.
 """
 from __future__ import annotations
 
 import contextlib
 import functools
 import hashlib
+import os
+import pickle
 import sys
 from pathlib import Path
 
+import llvmlite
+import numba
 from numba.core import caching
-from numba.core.runtime import nrt
+from numba.core.runtime import nrt, nrtdynmod
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("controllers", "sim_bridge", "quadlink")  # whose compiled sources make the digest
@@ -138,11 +144,54 @@ def _lean_load_overload(self, sig, target_context):
         return self._impl.rebuild(target_context, data)
 
 
+NRT_LOADS: list[str] = []  # (the runtime's cached object code read: tests read it)
+
+
+def _nrt_cache_file(ir_text: str, codegen) -> Path | None:
+    """Where the runtime's machine code for this IR, numba, llvmlite and CPU is cached: the
+    project's cache directory (that of this file's functions), or None if none is writable."""
+    key = hashlib.sha256("\0".join((numba.__version__, llvmlite.__version__, repr(codegen.magic_tuple()),
+                                    ir_text)).encode()).hexdigest()[:20]
+    for cls in LOCATORS:
+        locator = cls.from_function(cached_nrt_functions, __file__)
+        if locator is not None:
+            return Path(locator.get_cache_path()) / f"nrt-{key}.nbo"
+    return None
+
+
+def cached_nrt_functions(ctx):
+    """numba's nrtdynmod.compile_nrt_functions (the runtime's atomic reference counting, as an
+    LLVM library), its object code read from the project's cache when it is there (written
+    there the first time). Called under numba's compiler lock (by nrt.rtsys.initialize)."""
+    ir_mod, library = nrtdynmod.create_nrt_module(ctx)
+    path = _nrt_cache_file(str(ir_mod), ctx.codegen())
+    if path is not None and path.exists():
+        try:
+            cached = ctx.codegen().unserialize_library(pickle.loads(path.read_bytes()))
+        except Exception:  # noqa: BLE001 (unreadable: compiled below, and rewritten)
+            pass
+        else:
+            NRT_LOADS.append(str(path))
+            return cached
+    library.enable_object_caching()
+    library.add_ir_module(ir_mod)
+    library.finalize()
+    if path is not None:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}")
+        try:
+            tmp.write_bytes(pickle.dumps(library.serialize_using_object_code()))
+            os.replace(tmp, path)  # (whole or not at all: other processes may read it now)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    return library
+
+
 def install() -> None:
     classes = caching.CacheImpl._locator_classes
     if classes[:len(LOCATORS)] != list(LOCATORS):
         classes[:0] = LOCATORS
     caching.Cache.load_overload = _lean_load_overload
+    nrtdynmod.compile_nrt_functions = cached_nrt_functions
 
 
 @contextlib.contextmanager

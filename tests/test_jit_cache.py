@@ -97,6 +97,7 @@ def test_an_edit_to_the_shared_kernel_alone_recompiles_the_cached_law(tmp_path):
 
 LEAN_PROBE = """
 import json, sys
+import numpy as np
 from numba.core import base
 refreshes = []
 numba_refresh = base.BaseContext.refresh
@@ -113,7 +114,8 @@ out = {"lean": [n.split()[1] for n in jit.LEAN_LOADS], "refreshes": len(refreshe
        "compiled": sum(engine._fly.stats.cache_misses.values()), "rms": res.metrics["rms_error_m"]}
 # compiling after a lean load: numba's compiler refreshes (its typing and lowering need it)
 from numba import njit
-out["compiles_after"] = njit(lambda x: 2.0 * x + 1.0)(20.5) == 42.0
+out["compiles_after"] = njit(lambda n: np.arange(n).sum())(4) == 6  # (links the runtime in)
+out["nrt_cached"] = len(jit.NRT_LOADS)
 out["refreshes_after_compile"] = len(refreshes)
 print(json.dumps(out))
 """
@@ -121,8 +123,9 @@ print(json.dumps(out))
 
 def test_a_fresh_process_loads_the_cached_flight_without_numbas_refresh_and_still_compiles():
     """The first flight of a process loads the cached flight loop without numba's registry
-    refresh (controllers/jit.py), flies it, and a compilation afterwards still works (numba's
-    compiler refreshes then). Without the NRT initialised the load would abort the process."""
+    refresh (controllers/jit.py) and the runtime's functions from their cache, flies it, and a
+    compilation afterwards still works and links that runtime in (numba's compiler refreshes
+    then). Without the NRT initialised the load would abort the process."""
     import json
 
     def probe() -> dict:
@@ -132,11 +135,12 @@ def test_a_fresh_process_loads_the_cached_flight_without_numbas_refresh_and_stil
         return json.loads(r.stdout.strip().splitlines()[-1])
 
     out = probe()
-    if out["compiled"]:  # (nothing was cached yet: it compiled, and cached, this time)
+    if out["compiled"] or not out["nrt_cached"]:  # (nothing was cached yet: cached now)
         out = probe()
     assert "_fly" in out["lean"] and out["refreshes"] == 0, out
     assert out["rms"] > 0.0
     assert out["compiles_after"] is True and out["refreshes_after_compile"] >= 1, out
+    assert out["nrt_cached"] == 1, out  # the runtime's functions read, not compiled again
 
 
 def test_cached_code_naming_a_symbol_only_the_refresh_defines_loads_the_numba_way():
