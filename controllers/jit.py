@@ -110,7 +110,7 @@ _numba_load_overload = caching.Cache.load_overload
 # secret at import): cached code that names one loads the numba way, or LLVM would abort the
 # process on an unresolved symbol
 _REFRESH_SYMBOLS = (b"_numba_hashsecret_",)
-LEAN_LOAD = True  # False: numba's own load (the benchmarks' baseline, benchmarks/startup.py)
+LEAN_LOAD = True  # False: numba's own loading, NRT compiled (the benchmarks' baseline)
 LEAN_LOADS: list[str] = []  # (the functions loaded without the refresh: tests read it)
 
 
@@ -164,7 +164,7 @@ def cached_nrt_functions(ctx):
     LLVM library), its object code read from the project's cache when it is there (written
     there the first time). Called under numba's compiler lock (by nrt.rtsys.initialize)."""
     ir_mod, library = nrtdynmod.create_nrt_module(ctx)
-    path = _nrt_cache_file(str(ir_mod), ctx.codegen())
+    path = _nrt_cache_file(str(ir_mod), ctx.codegen()) if LEAN_LOAD else None
     if path is not None and path.exists():
         try:
             cached = ctx.codegen().unserialize_library(pickle.loads(path.read_bytes()))
