@@ -9,6 +9,8 @@ Sections, each runnable alone (`python -m benchmarks --only SECTION`):
                        8 laws) and a tenth of that on the local pool, the tenth on one worker
     sweep_dask_rows    200 vehicles on a real 2-worker Dask LocalCluster against the local pool
     sweep_memory_rows  peak RSS of every process of a 100 000-flight sweep (1 s flights)
+    sweep_pool_rows    small sweeps with the local pool's workers forked from its fork server
+                       (as the sweep does) against forked from the driver (as it did before)
 A flight is one law on one sampled vehicle: `--flights N` flies N vehicles x the spec's laws.
 Wall times on a shared machine are inflated by other work; the CPU rows are what to compare,
 and every row records the load average.
@@ -232,4 +234,78 @@ def sweep_memory_rows(quick: bool) -> list[Row]:
                 {"peak_rss_mb_per_process": peaks, "wall_s": r["wall_s"], "load_avg_1min": _load()})]
 
 
-SECTIONS = (sweep_share_rows, sweep_rows, sweep_dask_rows, sweep_memory_rows)
+# A sweep with the local pool's workers forked from the driver (argv[1] "fork": the pool as it
+# was before the fork server, the engine warmed in the driver first) or as the sweep does now
+# ("forkserver"); the rest is quadlink's argv.
+_POOL_CLI = r"""
+import multiprocessing, os, sys
+from concurrent.futures import ProcessPoolExecutor
+from quadlink.sweep import runner
+if sys.argv.pop(1) == "fork":
+    def _new_pool(self):
+        from quadlink.sweep import flights
+        flights.warm()
+        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=runner._worker_init, initargs=(os.getpid(),))
+    runner.LocalBackend._new_pool = _new_pool
+from quadlink.cli.main import main
+sys.exit(main())
+"""
+
+# Runs argv as a child and waits for every process under it (a child subreaper: the fork
+# server and its workers outlive the driver by a moment), then prints the exit status, the
+# driver's wall seconds and the CPU seconds of the whole tree.
+_TREE = r"""
+import ctypes, os, resource, subprocess, sys, time
+ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+t0 = time.perf_counter()
+rc = subprocess.call(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+wall = time.perf_counter() - t0
+while True:
+    try:
+        os.wait()
+    except ChildProcessError:
+        break
+ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+print(rc, wall, ru.ru_utime + ru.ru_stime)
+"""
+
+
+def tree_cost(cmd: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of a command and every process it starts."""
+    out = subprocess.run([sys.executable, "-c", _TREE, *cmd], capture_output=True, text=True, timeout=3600,
+                         env=dict(os.environ, MAVLINK20="1"), check=True)
+    rc, wall, cpu = out.stdout.split()
+    if rc != "0":
+        raise RuntimeError(f"{' '.join(cmd)} exited with {rc}")
+    return float(wall), float(cpu)
+
+
+def sweep_pool_rows(quick: bool) -> list[Row]:
+    """The pool's start method, what it costs: the same small sweeps through the CLI with the
+    workers forked from the fork server (now) and from the driver (before), interleaved, on
+    every usable core; wall per flight and CPU per flight of the whole process tree."""
+    import statistics
+    from quadlink.sweep.spec import load_spec
+    reps = 1 if quick else 3
+    cases = (("quick", 4 if quick else 20), ("robustness", 2 if quick else 50))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for spec, n in cases:
+            flown = n * len(load_spec(spec).controllers)
+            got = {"forkserver": [], "fork": []}
+            for k in range(reps):
+                for mode in got:
+                    out = Path(tmp) / f"{spec}-{mode}-{k}"
+                    got[mode].append(tree_cost([sys.executable, "-c", _POOL_CLI, mode, "sweep", spec, "--flights",
+                                                str(n), "--out", str(out), "--no-plots", "--json"]))
+            for i, what in ((0, "wall"), (1, "CPU of every process")):
+                now = statistics.median(r[i] for r in got["forkserver"]) / flown
+                before = statistics.median(r[i] for r in got["fork"]) / flown
+                rows.append(Row(f"sweep {spec} --flights {n} ({flown} flights), {what} a flight, fork server",
+                                "s/flight", now, 0.0, "workers forked from the driver", before, "", None,
+                                {"load_avg_1min": _load(), "workers": _cores()}))
+    return rows
+
+
+SECTIONS = (sweep_share_rows, sweep_rows, sweep_dask_rows, sweep_memory_rows, sweep_pool_rows)
