@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -18,7 +20,7 @@ from quadlink.sweep.runner import run_sweep
 from quadlink.sweep.spec import load_spec
 from quadlink.sweep.summary import summarize, text
 
-from test_sweep_support import quadlink, quadlink_here, rows, same_rows, write_spec
+from test_sweep_support import ENV, REPO, quadlink, quadlink_here, rows, same_rows, write_spec
 
 
 @pytest.fixture(scope="module")
@@ -255,3 +257,25 @@ def test_the_summarys_rank_correlation_is_scipys_to_the_bit():
             want = spearmanr(x, np.where(np.isfinite(y), y, 1e300)).statistic
             assert _spearman(x, y) == want, (n, rep)
     assert _spearman(np.ones(8), rng.standard_normal(8)) is None
+
+
+def test_the_local_pool_forks_its_workers_from_a_fork_server_that_preloads_no_pyarrow():
+    """The driver runs pyarrow's threads: a worker forked from it could inherit a lock held by
+    one of them and deadlock (Python 3.12 warns). The pool's workers come from a fork server
+    instead, which loads only quadlink.sweep.preload (test_sweep_interrupt.py checks, on a real
+    sweep, that the fork server runs one thread and never maps libarrow)."""
+    import multiprocessing.forkserver
+    pool = runner.LocalBackend(2)._new_pool()
+    try:
+        assert pool._mp_context.get_start_method() == "forkserver"
+        assert multiprocessing.forkserver._forkserver._preload_modules == ["quadlink.sweep.preload"]
+    finally:
+        pool.shutdown()
+    # what the fork server holds when it forks: the flying path loaded, one thread, no pyarrow
+    probe = ("import sys, threading, quadlink.sweep.preload\n"
+             "print('pyarrow' in sys.modules, threading.active_count(),"
+             " open('/proc/self/status').read().split('Threads:')[1].split()[0])")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300,
+                       env=ENV, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["False", "1", "1"], r.stdout
