@@ -136,6 +136,7 @@ def startup_rows(quick: bool) -> list[Row]:
             runs[mode].append(json.loads(out.stdout.strip().splitlines()[-1]))
     lean, base = runs["lean"], runs["numba"]
     warm, warm_sp = _median(lean, ("warm", 0))
+    warm_cpu, _ = _median(lean, ("warm", 1))
     first, first_sp = _median(lean, ("first", 0))
     first_cpu, _ = _median(lean, ("first", 1))
     base_first, base_sp = _median(base, ("first", 0))
@@ -155,8 +156,9 @@ def startup_rows(quick: bool) -> list[Row]:
             None, {"cpu_s": imp_cpu}),
         Row("fresh process: first flight after imports", "s", first, first_sp, "warm flight", warm, "<= 0.1 s",
             first <= 0.1, {"cpu_s": first_cpu}),
+        Row("warm flight, CPU", "s", warm_cpu, 0.0, "", None, ""),
         Row("fresh process: first flight, CPU", "s", first_cpu, 0.0, "the same, numba's own cache load",
-            base_first_cpu, "<= 0.1 s", first_cpu <= 0.1),
+            base_first_cpu, "<= 0.1 s", first_cpu <= 0.1, {"over_warm_cpu": first_cpu / warm_cpu}),
         Row("fresh process: first flight, numba's own cache load", "s", base_first, base_sp, "warm flight",
             warm, "", None, {"cpu_s": base_first_cpu}),
         Row("first flight: cached units loaded", "units", float(len(units)), 0.0, "", None, "",

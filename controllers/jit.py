@@ -33,6 +33,7 @@ import hashlib
 import os
 import pickle
 import sys
+import tempfile
 from pathlib import Path
 
 import llvmlite
@@ -79,9 +80,21 @@ def is_project_file(py_file: str) -> bool:
     return rel.parts[0] in PACKAGES
 
 
+@functools.lru_cache(maxsize=None)
+def _probe_writable(path: str) -> None:
+    """numba's writability probe of a cache directory (a temporary file), once a process per
+    directory instead of once per decorated function (~70 of them at every import)."""
+    tempfile.TemporaryFile(dir=path).close()
+
+
 class _ProjectStamp:
     def get_source_stamp(self):
         return compiled_sources_digest()
+
+    def ensure_cache_path(self):
+        path = self.get_cache_path()
+        os.makedirs(path, exist_ok=True)
+        _probe_writable(path)
 
     @classmethod
     def from_function(cls, py_func, py_file):
