@@ -16,16 +16,30 @@ controllers, stamp them the same way as every other process (no recompiling back
 calls it before its first decoration (a locator is chosen when a function is decorated):
 controllers/kernel.py for the laws, and quadlink's compiled modules themselves.
 Files outside the project keep numba's default locators.
+
+`install()` also loads the project's cached functions (the vehicle's too) without numba's registry refresh
+(`_lean_load_overload`): the refresh imports and registers numba's whole typing and lowering
+library (~40 modules, 0.15-0.2 s of every process's first flight here), which only compiling
+needs; machine code read from the cache needs the runtime (NRT) it links against and nothing
+else. A cache miss compiles as usual (numba's compiler refreshes first). And the runtime's own
+few functions (numba compiles them with LLVM in every process, ~20 ms here) are cached too
+(`cached_nrt_functions`), keyed by their IR, numba, llvmlite and the CPU.
 """
 from __future__ import annotations
 
 import contextlib
 import functools
 import hashlib
+import os
+import pickle
 import sys
+import tempfile
 from pathlib import Path
 
+import llvmlite
+import numba
 from numba.core import caching
+from numba.core.runtime import nrt, nrtdynmod
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("controllers", "sim_bridge", "quadlink")  # whose compiled sources make the digest
@@ -56,9 +70,31 @@ def is_stamped_file(py_file: str) -> bool:
     return rel.parts[0] in STAMPED
 
 
+@functools.lru_cache(maxsize=None)
+def is_project_file(py_file: str) -> bool:
+    """Whether a compiled function's source is one of the project's (the vehicle's too)."""
+    try:
+        rel = Path(py_file).resolve().relative_to(ROOT)
+    except ValueError:
+        return False
+    return rel.parts[0] in PACKAGES
+
+
+@functools.lru_cache(maxsize=None)
+def _probe_writable(path: str) -> None:
+    """numba's writability probe of a cache directory (a temporary file), once a process per
+    directory instead of once per decorated function (~70 of them at every import)."""
+    tempfile.TemporaryFile(dir=path).close()
+
+
 class _ProjectStamp:
     def get_source_stamp(self):
         return compiled_sources_digest()
+
+    def ensure_cache_path(self):
+        path = self.get_cache_path()
+        os.makedirs(path, exist_ok=True)
+        _probe_writable(path)
 
     @classmethod
     def from_function(cls, py_func, py_file):
@@ -82,10 +118,93 @@ class ProjectUserWideLocator(_ProjectStamp, caching.UserWideCacheLocator):
 LOCATORS = (ProjectUserProvidedLocator, ProjectInTreeLocator, ProjectUserWideLocator)
 
 
+_numba_load_overload = caching.Cache.load_overload
+# LLVM symbols that only the refresh's imports define (numba.cpython.hashing adds its hash
+# secret at import): cached code that names one loads the numba way, or LLVM would abort the
+# process on an unresolved symbol
+_REFRESH_SYMBOLS = (b"_numba_hashsecret_",)
+LEAN_LOAD = True  # False: numba's own loading, NRT compiled (the benchmarks' baseline)
+LEAN_LOADS: list[str] = []  # (the functions loaded without the refresh: tests read it)
+
+
+def links_without_refresh(data) -> bool:
+    """Whether cached data (numba's reduced CompileResult, its library as object code first)
+    names no symbol that only numba's registry refresh defines."""
+    try:
+        name, kind, (obj, _bitcode) = data[0]
+    except (TypeError, ValueError):
+        return False  # (another layout: an unknown numba)
+    return kind == "object" and not any(s in obj for s in _REFRESH_SYMBOLS)
+
+
+def _lean_load_overload(self, sig, target_context):
+    """numba's Cache.load_overload for the project's functions, without
+    `target_context.refresh()` before a cached function is rebuilt (see the module docstring);
+    anything else, and cached code that needs the refresh, loads the numba way."""
+    if not (LEAN_LOAD and is_project_file(getattr(self._impl.locator, "_py_file", ""))):
+        return _numba_load_overload(self, sig, target_context)
+    nrt.rtsys.initialize(target_context)  # the runtime the machine code links against
+    if not self._enabled:
+        return None
+    with self._guard_against_spurious_io_errors():  # (as numba's: Windows' sharing errors)
+        data = self._cache_file.load(self._index_key(sig, target_context.codegen()))
+        if data is None:
+            return None  # a miss: the dispatcher compiles (and numba's compiler refreshes)
+        if links_without_refresh(data):
+            LEAN_LOADS.append(self._name)
+        else:
+            target_context.refresh()
+        return self._impl.rebuild(target_context, data)
+
+
+NRT_LOADS: list[str] = []  # (the runtime's cached object code read: tests read it)
+
+
+def _nrt_cache_file(ir_text: str, codegen) -> Path | None:
+    """Where the runtime's machine code for this IR, numba, llvmlite and CPU is cached: the
+    project's cache directory (that of this file's functions), or None if none is writable."""
+    key = hashlib.sha256("\0".join((numba.__version__, llvmlite.__version__, repr(codegen.magic_tuple()),
+                                    ir_text)).encode()).hexdigest()[:20]
+    for cls in LOCATORS:
+        locator = cls.from_function(cached_nrt_functions, __file__)
+        if locator is not None:
+            return Path(locator.get_cache_path()) / f"nrt-{key}.nbo"
+    return None
+
+
+def cached_nrt_functions(ctx):
+    """numba's nrtdynmod.compile_nrt_functions (the runtime's atomic reference counting, as an
+    LLVM library), its object code read from the project's cache when it is there (written
+    there the first time). Called under numba's compiler lock (by nrt.rtsys.initialize)."""
+    ir_mod, library = nrtdynmod.create_nrt_module(ctx)
+    path = _nrt_cache_file(str(ir_mod), ctx.codegen()) if LEAN_LOAD else None
+    if path is not None and path.exists():
+        try:
+            cached = ctx.codegen().unserialize_library(pickle.loads(path.read_bytes()))
+        except Exception:  # noqa: BLE001 (unreadable: compiled below, and rewritten)
+            pass
+        else:
+            NRT_LOADS.append(str(path))
+            return cached
+    library.enable_object_caching()
+    library.add_ir_module(ir_mod)
+    library.finalize()
+    if path is not None:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}")
+        try:
+            tmp.write_bytes(pickle.dumps(library.serialize_using_object_code()))
+            os.replace(tmp, path)  # (whole or not at all: other processes may read it now)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+    return library
+
+
 def install() -> None:
     classes = caching.CacheImpl._locator_classes
     if classes[:len(LOCATORS)] != list(LOCATORS):
         classes[:0] = LOCATORS
+    caching.Cache.load_overload = _lean_load_overload
+    nrtdynmod.compile_nrt_functions = cached_nrt_functions
 
 
 @contextlib.contextmanager
