@@ -13,6 +13,8 @@ def add_parser(sub):
                                    "all), print a table and optionally write figures.")
     p.add_argument("--scenario", default="all", help="a scenario name, or 'all' (default)")
     p.add_argument("--controllers", default=None, help="comma-separated subset (default: all)")
+    from quadlink.cli.simulate import add_setpoint_args
+    add_setpoint_args(p)
     p.add_argument("--json", action="store_true", help='print {"results": [...]}')
     p.add_argument("--plot-dir", default=None, metavar="DIR", help="write figures per scenario under DIR")
     p.set_defaults(func=run)
@@ -41,6 +43,8 @@ def run(args) -> int:
     from quadlink.offline.scenarios import load_scenario, scenario_names
     from quadlink.offline.simulate import simulate
     from quadlink.offline.plots import figure_set, plot_targets
+    from quadlink.cli.simulate import setpoint_vehicle
+    setpoint, vehicle = setpoint_vehicle(args)
     names = scenario_names() if args.scenario == "all" else [args.scenario]
     ctrls = list(controller_names())
     if args.controllers:
@@ -62,6 +66,8 @@ def run(args) -> int:
     shared = {scn.name: SharedClock() for scn in scns}  # a scenario's clock-only inputs, once
 
     def fly(c, scn):
+        if setpoint != "torque":  # (the twin computes its clock inputs as it goes)
+            return simulate(c, scn, setpoint=setpoint, vehicle=vehicle)
         return simulate(c, scn, shared=shared[scn.name])
 
     for k, (scn, c), r in zip(range(total), pairs, _fly_all(fly, pairs)):

@@ -21,10 +21,36 @@ def add_parser(sub):
                    help="controller gains: a TOML in the format of configs/controllers.toml (the keys it leaves "
                         "out keep those defaults), or a name in configs/gains (autopilot: for a real "
                         "autopilot's rate loop)")
+    add_setpoint_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="write the figures (FILE.png is the 3-D path; the others beside it)")
     p.add_argument("--log", default=None, metavar="FILE.csv", help="write the time series as CSV")
     p.set_defaults(func=run)
+
+
+def add_setpoint_args(p) -> None:
+    """--setpoint and --sim-config (simulate and compare; docs/twin.md)."""
+    p.add_argument("--setpoint", default="torque", metavar="torque|rates|attitude",
+                   help="what the law's command flies as: torque (default: its moments straight to the "
+                        "mixer, the paper's setting), rates or attitude (as the companion sends it, "
+                        "through the bundled vehicle's inner loops: docs/twin.md)")
+    p.add_argument("--sim-config", default=None, metavar="FILE",
+                   help="with --setpoint rates|attitude: the bundled vehicle's sim.toml whose inner-loop "
+                        "gains, [imperfections] (rate-loop delay, motor lag, hover parameter error) and "
+                        "rate limit are flown (default configs/sim.toml)")
+
+
+def setpoint_vehicle(args):
+    """The checked --setpoint and the twin's vehicle (None for torque)."""
+    from quadlink.base.config import ConfigError
+    from quadlink.offline.twin import check_setpoint, load_twin_vehicle
+    sp = check_setpoint(args.setpoint)
+    if sp == "torque":
+        if args.sim_config:
+            raise ConfigError("--sim-config is the bundled vehicle the law's setpoints fly through: "
+                              "it needs --setpoint rates or attitude (torque goes straight to the mixer)")
+        return sp, None
+    return sp, load_twin_vehicle(args.sim_config)
 
 
 def run(args) -> int:
@@ -36,6 +62,7 @@ def run(args) -> int:
     from quadlink.base.gains import load_gains
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError(f"--duration must be a positive finite number of seconds, not {args.duration}")
+    setpoint, vehicle = setpoint_vehicle(args)
     scn = load_scenario(args.scenario)
     load_gains(args.controller, args.gains, switch=args.switch)  # before any simulated step
     for flag, out in (("--log", args.log), ("--plot", args.plot)):
@@ -48,7 +75,7 @@ def run(args) -> int:
             print(f"\r  simulating {args.controller} on {scn.name}: t = {t:5.1f} s", end="", file=sys.stderr)
 
     res = simulate(args.controller, scn, duration_s=args.duration, switch=args.switch,
-                   gains_path=args.gains, progress=progress)
+                   gains_path=args.gains, progress=progress, setpoint=setpoint, vehicle=vehicle)
     if not quiet and sys.stderr.isatty():
         print("\r" + " " * 60 + "\r", end="", file=sys.stderr)
     if args.log:

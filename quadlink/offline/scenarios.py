@@ -123,6 +123,11 @@ def load_scenario(name_or_path: str | Path, vehicle_path: Path | str | None = No
                  timing.physics_rate_hz, where=lambda key: where(path, f"timing.{key}"))
     if timing.control_delay_s < 0:
         raise ConfigError(f"{where(path, 'timing.control_delay_s')}: must be >= 0")
+    dt = 1.0 / timing.physics_rate_hz
+    if 0.0 < timing.control_delay_s < dt:  # (the engines count delays in whole physics steps)
+        raise ConfigError(f"{where(path, 'timing.control_delay_s')}: {timing.control_delay_s:g} s is "
+                          f"shorter than the physics step ({dt:g} s) and would be flown as "
+                          f"{round(timing.control_delay_s / dt) * dt:g} s; set 0 (none) or at least {dt:g} s")
     truth = build_dataclass(VehicleParams, data.get("true_vehicle", {}), path, "true_vehicle",
                             base=nominal)
     traj = make_trajectory(data.get("trajectory", {"kind": "helix"}), path)

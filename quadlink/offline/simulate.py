@@ -73,7 +73,8 @@ def build_log(ts, xs, refs, cmds) -> dict:
 def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = None,
              switch: str | None = None, gains_path=None, progress=None, controller=None,
              control_rate_hz: float | None = None, x0=None, trajectory=None,
-             disturbance_t0_s: float = 0.0, engine: str = "compiled", shared=None) -> SimResult:
+             disturbance_t0_s: float = 0.0, engine: str = "compiled", shared=None,
+             setpoint: str = "torque", vehicle=None) -> SimResult:
     """Run one flight. `progress(t_s)` is called about once per simulated second.
 
     The keyword overrides replay a MAVLink flight offline, like for like: `x0` the vehicle's
@@ -82,12 +83,22 @@ def simulate(controller_name: str, scn: Scenario, *, duration_s: float | None = 
     stood then, `control_rate_hz` the flight's setpoint rate. `engine`: "compiled" (a
     controller, trajectory or disturbance it does not know falls back to "python") or
     "python". `shared`: an engine.SharedClock for flights of one scenario (compiled engine
-    only; the same results, the clock-only inputs computed once)."""
+    only; the same results, the clock-only inputs computed once). `setpoint`: "torque" (the
+    law's moments to the mixer, the paper's setting) or "rates" / "attitude": the law's
+    command as the companion sends it, through the bundled vehicle's inner loops
+    (quadlink.offline.twin; `vehicle` a twin.TwinVehicle, default configs/sim.toml's)."""
     if engine not in ENGINES:
         raise ValueError(f"unknown engine {engine!r}; valid: {', '.join(ENGINES)}")
     kw = dict(duration_s=duration_s, switch=switch, gains_path=gains_path, progress=progress,
               controller=controller, control_rate_hz=control_rate_hz, x0=x0,
               trajectory=trajectory, disturbance_t0_s=disturbance_t0_s)
+    if setpoint != "torque":
+        from quadlink.offline import twin
+        twin.check_setpoint(setpoint, "setpoint")
+        if engine != "compiled" or not _compiled_can_fly(controller_name, controller, scn):
+            raise ValueError(f"setpoint {setpoint!r} flies in the compiled engine only (a registered "
+                             f"law, a sim_bridge.disturbances disturbance and wind); use setpoint='torque'")
+        return twin.fly(controller_name, scn, setpoint=setpoint, vehicle=vehicle, **kw)
     if engine == "compiled" and _compiled_can_fly(controller_name, controller, scn):
         from quadlink.offline.engine import fly
         return fly(controller_name, scn, shared=shared, **kw)
