@@ -18,13 +18,14 @@ os.environ.setdefault("MAVLINK20", "1")
 from . import engine_parts  # noqa: E402
 from . import offline  # noqa: E402
 from . import sweep  # noqa: E402
+from . import twin  # noqa: E402
 from . import vehicle  # noqa: E402
 from .core import table  # noqa: E402
 
 
 def sections():
     out = (list(offline.SECTIONS) + list(engine_parts.SECTIONS) + list(vehicle.SECTIONS)
-           + list(sweep.SECTIONS))
+           + list(sweep.SECTIONS) + list(twin.SECTIONS))
     import importlib.util
     if importlib.util.find_spec("benchmarks.network") is not None:
         from . import network

@@ -168,3 +168,75 @@ def test_torque_stays_the_default_and_the_engines_result():
     assert r["setpoint"] == "rates" and r["steady_rms_error_m"] != a["steady_rms_error_m"]
     with pytest.raises(ValueError, match="compiled engine only"):
         simulate("pid", scn, setpoint="rates", engine="python")
+
+
+def _vehicle_loop(controller, scn, setpoint, cfg, x0, duration_s, rate_hz, phase):
+    """The twin's flight stepped in Python from the real parts: the controller's update(), the
+    companion's SetpointEncoder, the vehicle's SET_ATTITUDE_TARGET parsing and its delay queue
+    (sim_bridge.autopilot.setpoints), InnerLoops, Physics or LaggedPhysics; the states at the
+    control ticks. A start in the air begins with the rotors' lag at the first command (the
+    twin's convention: the vehicle's rotors had been there)."""
+    from collections import deque
+    from controllers.common import new_state
+    from sim_bridge.imperfections import LaggedPhysics
+    from sim_bridge.physics import Physics
+    ap = Autopilot(cfg)
+    v, imp = scn.true_vehicle, cfg.imperfections
+    hover = twin.served_hover(scn, imp)
+    loops = inner.InnerLoops(v.mass_kg * (1.0 + imp.hover_param_error), v.g_m_s2, v.kp_n_s2, v.cd_nm_s2,
+                             v.arm_m, v.rotor_speed_max_rad_s, cfg.gains)
+    kw = dict(disturbance=scn.disturbance(), dt_s=1e-3, x0=x0, wind=scn.wind())
+    phys = LaggedPhysics(v, imp.motor_tau_s, **kw) if imp.motor_tau_s > 0 else Physics(v, **kw)
+    m = scn.model
+    lead = (1.0 / cfg.gains.mc_roll_p, 1.0 / cfg.gains.mc_pitch_p) if setpoint == "attitude" else None
+    enc = SetpointEncoder(setpoint, Target(), ThrustScale(m.mass_kg * m.g_m_s2 / hover, hover), attitude_lead_s=lead)
+    enc.rate_limit_rad_s = cfg.limits.rate_max_rad_s
+    ctrl = controllers.make_controller(controller, m)
+    delay = round(round(imp.rate_loop_delay_s * 1000.0) / 1000.0 / 1e-3)
+    every = round(1000.0 / rate_hz)
+    pending = deque()
+    demand = _vehicle_parse(ap, enc.neutral(phys.x[8]))
+    xs, first = [], x0 is not None and imp.motor_tau_s > 0
+    for k in range(round(duration_s * 1000.0)):
+        if k % every == 0:
+            x = phys.x
+            ref = scn.trajectory.sample(phys.t_s)
+            cmd = ctrl.update(new_state(x[0:3], x[3:6], x[6:9], x[9:12]), ref, every * 1e-3)
+            rate_d = desired_euler_rates(ctrl, ref) if enc.wants_attitude_rate else None
+            d = _vehicle_parse(ap, enc.encode(cmd, x[6:9], rate_d, ref)[0])
+            if d is not None:
+                pending.append((k + delay, d))
+            xs.append(x)
+        if (k + phase) % 4 == 0:
+            while pending and pending[0][0] <= k:
+                demand = pending.popleft()[1]
+            thrust, mm = loops.update(phys.x, demand, 0.004, phys.landed, phys.saturated)
+            phys.set_command(thrust, *mm)
+            if first:
+                phys._lagged[:] = phys._target
+                first = False
+        phys.step()
+    return np.array(xs)
+
+
+@pytest.mark.parametrize("setpoint", ["rates", "attitude"])
+@pytest.mark.parametrize("start", ["ground, ideal vehicle", "hover, imperfect vehicle"])
+def test_the_twin_is_the_vehicles_loops_step_by_step(tmp_path, setpoint, start):
+    """The compiled twin against _vehicle_loop's real parts over 3 s, every state at every
+    control tick to 1e-9: the encoding, the rate-loop delay, the motor lag, the hover
+    parameter, the 250 Hz ticks at their phase, the rate PID and the attitude P, ground contact."""
+    imperfect = start.startswith("hover")
+    path = sim_config_file(tmp_path, rate_loop_delay_s="0.01", motor_tau_s="0.015",
+                           hover_param_error="0.05") if imperfect else None
+    cfg = load_sim_config(path)
+    scn = load_scenario("disturbed_unknown_drag")
+    x0 = (1.0, 0.0, 1.0) + (0.0,) * 9 if imperfect else None
+    phase = 3 if imperfect else 0
+    want = _vehicle_loop("absmc-ext", scn, setpoint, cfg, x0, 3.0, 100.0, phase)
+    got = twin.fly("absmc-ext", scn, setpoint=setpoint, vehicle=twin.load_twin_vehicle(path), duration_s=3.0,
+                   control_rate_hz=100.0, x0=x0, inner_phase=phase).log
+    cols = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "phi_dot", "theta_dot", "psi_dot")
+    g = np.column_stack([got[c] for c in cols])
+    assert g.shape == want.shape == (300, 12)
+    assert np.max(np.abs(g[:, 2])) > 0.5  # (it flew)
+    assert np.max(np.abs(g - want)) <= 1e-9, np.max(np.abs(g - want), axis=0)
