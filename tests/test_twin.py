@@ -240,3 +240,31 @@ def test_the_twin_is_the_vehicles_loops_step_by_step(tmp_path, setpoint, start):
     assert g.shape == want.shape == (300, 12)
     assert np.max(np.abs(g[:, 2])) > 0.5  # (it flew)
     assert np.max(np.abs(g - want)) <= 1e-9, np.max(np.abs(g - want), axis=0)
+
+
+def test_a_sweep_flies_its_setpoint_and_a_torque_sweep_keeps_its_hash(tmp_path):
+    """[sweep] setpoint = "rates": every row is the twin's flight of that flight (fly_one, not
+    the torque batch), the spec's hash covers it, and a spec without the key hashes as before."""
+    from quadlink.sweep import flights
+    from quadlink.sweep.runner import run_sweep
+    from quadlink.sweep.spec import load_spec
+    from test_sweep_support import SMALL, rows, write_spec
+    text = SMALL.format(flights=2, extra="")
+    torque = load_spec(write_spec(tmp_path / "t", text=text))
+    spec = load_spec(write_spec(tmp_path / "r", text=text.replace("seed = 7\n", 'seed = 7\nsetpoint = "rates"\n')))
+    assert torque.setpoint == "torque" and spec.setpoint == "rates"
+    assert "setpoint" not in torque.definition() and "setpoint" not in torque.to_json()
+    assert spec.digest() != torque.digest()
+    assert run_sweep(spec, tmp_path / "out", workers=1).flown == 2
+    got = rows(tmp_path / "out")
+    assert len(got) == 4
+    for r in got:
+        _, res = flights.fly(spec, r["flight_id"], r["controller"])
+        assert res.metrics["setpoint"] == "rates"
+        assert r["steady_rms_error_m"] == pytest.approx(res.metrics["steady_rms_error_m"], rel=1e-12)
+        _, tq = flights.fly(torque, r["flight_id"], r["controller"])
+        assert r["steady_rms_error_m"] != tq.metrics["steady_rms_error_m"]
+    bad = write_spec(tmp_path / "b", text=text.replace("seed = 7\n", 'seed = 7\nsetpoint = "rate"\n'))
+    with pytest.raises(ConfigError, match=r"small.toml:\d+: key 'sweep.setpoint' 'rate': unknown setpoint "
+                                          r"level \(did you mean 'rates'\?\)"):
+        load_spec(bad)

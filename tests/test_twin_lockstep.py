@@ -39,7 +39,7 @@ DURATION_S = 20.0  # steady window 10-20 s
 RATE_HZ = 100.0
 TOLERANCE = 0.05
 RESULTS: list[dict] = []
-# the vehicle's [imperfections] for the imperfect flights: within what every law flies stably
+# the vehicle's [imperfections] for the imperfect flights
 IMPERFECT = dict(rate_loop_delay_s="0.01", motor_tau_s="0.015", hover_param_error="0.05")
 # ... and one whose rate-loop delay moves pid's steady RMS at attitude setpoints by 11 % (a twin
 # without it fails; the lag's effect on steady RMS stays < 0.1 % until a law nearly flips, so
@@ -51,9 +51,14 @@ DEFAULT = (("disturbed_unknown_drag", "ideal", "absmc-ext", "rates"),
            ("nominal", "ideal", "pid", "attitude"),
            ("disturbed_unknown_drag", "imperfect", "absmc-ext", "rates"),
            ("nominal", "laggy", "pid", "attitude"))
-SOAK = tuple((s, v, c, sp) for s in ("nominal", "disturbed_unknown_drag") for v in ("ideal", "imperfect")
-             for c in controllers.NAMES for sp in ("rates", "attitude")
-             if (s, v, c, sp) not in DEFAULT)  # (laggy: too slow for some laws; pid flies it above)
+# A 10 ms rate-loop delay flips or shakes absmc-bias and absmc-robust at rate setpoints (in
+# the twin and over MAVLink alike: an unstable flight has no steady RMS to compare), so those
+# two fly the imperfect vehicle without it
+DELAY_INTOLERANT = ("absmc-bias", "absmc-robust")
+LAG_HOVER = dict(motor_tau_s="0.015", hover_param_error="0.05")
+SOAK = tuple((s, v, c, sp) for s in ("nominal", "disturbed_unknown_drag") for c in controllers.NAMES
+             for v in ("ideal", "lag_hover" if c in DELAY_INTOLERANT else "imperfect")
+             for sp in ("rates", "attitude") if (s, v, c, sp) not in DEFAULT)
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +69,8 @@ def vehicles(tmp_path_factory):
     stack = contextlib.ExitStack()
     made: dict = {}
     paths = {"ideal": None, "imperfect": sim_config_file(tmp_path_factory.mktemp("imperfect"), **IMPERFECT),
-             "laggy": sim_config_file(tmp_path_factory.mktemp("laggy"), **LAGGY)}
+             "laggy": sim_config_file(tmp_path_factory.mktemp("laggy"), **LAGGY),
+             "lag_hover": sim_config_file(tmp_path_factory.mktemp("lag_hover"), **LAG_HOVER)}
 
     def get(scenario: str, which: str):
         key = (scenario, which)
@@ -112,6 +118,8 @@ def _like_for_like(vehicles, scenario, which, controller, setpoint, tmp_path):
     mav = res.metrics["steady_rms_error_m"]
     log = read_csv(tmp_path / CSV_NAME)
     got = twin_replay(controller, scenario, log, setpoint, vehicle).metrics
+    assert got.get("crash") is None and got["setpoint"] == setpoint
+    tw = got["steady_rms_error_m"]
     RESULTS.append(dict(controller=controller, scenario=scenario, vehicle=which, setpoint=setpoint,
                         mavlink=mav, twin=tw))
     assert abs(tw - mav) <= TOLERANCE * mav, (controller, scenario, which, setpoint, mav, tw)

@@ -46,6 +46,8 @@ def fly(spec: SweepSpec, flight_id: int, controller: str):
     ctrl = controller_for(flight, controller, entry=False)  # the engine flies its arrays
     if ctrl is not None:
         kw["controller"] = ctrl
+    if spec.setpoint != "torque":  # (through the bundled vehicle's loops: quadlink.offline.twin)
+        kw["setpoint"] = spec.setpoint
     return flight, _simulate(controller, flight.scenario, **kw)
 
 
@@ -113,6 +115,8 @@ def fly_task(spec: SweepSpec, flight_ids) -> list[dict]:
     from quadlink.offline import batch
     base = _base(spec)
     batched, vehicles, ctrls = {}, [], []
+    if spec.setpoint != "torque":  # the batch flies torque only: each twin flight alone
+        return [fly_one(spec, i, c) for i in flight_ids for c in spec.controllers]
     for i in flight_ids:
         try:
             flight = make_flight(spec, base, i)

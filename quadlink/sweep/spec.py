@@ -69,7 +69,7 @@ DISTRIBUTIONS = {
 }
 
 SWEEP_KEYS = {"name", "description", "base_scenario", "controllers", "flights", "seed",
-              "duration_s", "steady_from_s", "success_steady_rms_m"}
+              "duration_s", "steady_from_s", "success_steady_rms_m", "setpoint"}
 TOP_KEYS = {"sweep", "vary"}
 MAX_FLIGHTS = 10_000_000
 
@@ -103,6 +103,9 @@ class SweepSpec:
     steady_from_s: float | None = None
     success_steady_rms_m: float = 0.05
     path: Path | None = None
+    # what the laws' commands fly as (quadlink.offline.twin): torque (the paper's setting),
+    # rates or attitude (through the bundled vehicle's inner loops, configs/sim.toml's)
+    setpoint: str = "torque"
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -126,7 +129,15 @@ class SweepSpec:
                 "steady_from_s": self.steady_from_s,
                 "vary": [[c, d.to_json()] for c, d in self.vary],
                 "scenario_toml": scn_path.read_text(), "vehicle_toml": VEHICLE_FILE.read_text(),
-                "gains_toml": GAINS_FILE.read_text()}
+                "gains_toml": GAINS_FILE.read_text(), **self._setpoint_definition()}
+
+    def _setpoint_definition(self) -> dict:
+        """A twin sweep's setpoint and the bundled vehicle it flies through (nothing for torque:
+        the hashes of the sweeps made before the setpoint existed stay what they were)."""
+        if self.setpoint == "torque":
+            return {}
+        from sim_bridge.vehicle_config import SIM_FILE
+        return {"setpoint": self.setpoint, "sim_toml": SIM_FILE.read_text()}
 
     def to_json(self) -> dict:
         return {"name": self.name, "description": self.description,
@@ -134,7 +145,8 @@ class SweepSpec:
                 "flights": self.flights, "seed": self.seed,
                 "vary": [[c, dataclasses.asdict(d)] for c, d in self.vary],
                 "duration_s": self.duration_s, "steady_from_s": self.steady_from_s,
-                "success_steady_rms_m": self.success_steady_rms_m}
+                "success_steady_rms_m": self.success_steady_rms_m,
+                **({"setpoint": self.setpoint} if self.setpoint != "torque" else {})}
 
     @classmethod
     def from_json(cls, d: dict) -> "SweepSpec":
@@ -294,6 +306,9 @@ def load_spec(name_or_path: str | Path, *, flights: int | None = None) -> SweepS
     success = _number(meta.get("success_steady_rms_m", 0.05), path, "sweep.success_steady_rms_m")
     if not success > 0:
         raise ConfigError(f"{where(path, 'sweep.success_steady_rms_m')}: must be > 0, got {success:g}")
+    setpoint = meta.get("setpoint", "torque")
+    from quadlink.offline.twin import check_setpoint
+    check_setpoint(setpoint if isinstance(setpoint, str) else repr(setpoint), where(path, "sweep.setpoint"))
     vary: list = []
     table = data.get("vary", {})
     if not isinstance(table, dict):
@@ -314,4 +329,4 @@ def load_spec(name_or_path: str | Path, *, flights: int | None = None) -> SweepS
     return SweepSpec(name=meta.get("name", path.stem), description=meta.get("description", ""),
                      base_scenario=base, controllers=tuple(ctrls), flights=n, seed=seed,
                      vary=tuple(vary), duration_s=duration, steady_from_s=steady,
-                     success_steady_rms_m=success, path=path)
+                     success_steady_rms_m=success, path=path, setpoint=setpoint)
