@@ -14,8 +14,8 @@ What the replay takes from the flight's log, and why (each one measured, docs/tw
   1 + hover_param_error), the rate limit, the attitude lead, the rate-loop delay and the
   motor lag are the vehicle's config, as the companion and the vehicle have them.
 
-Measured within 0.2 % on every law (docs/twin.md has the table). The default run flies five
-(about 15 s of the suite's CPU); every law at both setpoint levels on both scenarios is
+Measured within 2.1 % on every law (docs/twin.md has the table). The default run flies four
+(about 14 s of the suite's CPU); every law at both setpoint levels on both scenarios is
 behind the `soak` marker: QUADLINK_SOAK=1 python -m pytest -q -n 0 -m soak tests/test_twin_lockstep.py
 Run with -s to see the table.
 """
@@ -48,7 +48,6 @@ LAGGY = dict(rate_loop_delay_s="0.03", motor_tau_s="0.04", hover_param_error="-0
 # the default run: (scenario, vehicle, controller, setpoint)
 DEFAULT = (("disturbed_unknown_drag", "ideal", "absmc-ext", "rates"),
            ("disturbed_unknown_drag", "ideal", "absmc-ext", "attitude"),
-           ("nominal", "ideal", "pid", "attitude"),
            ("disturbed_unknown_drag", "imperfect", "absmc-ext", "rates"),
            ("nominal", "laggy", "pid", "attitude"))
 # A 10 ms rate-loop delay flips or shakes absmc-bias and absmc-robust at rate setpoints (in
