@@ -74,12 +74,13 @@ def simulate_rows(quick: bool) -> list[Row]:
 def compare_rows(quick: bool) -> list[Row]:
     """`quadlink compare --scenario all`: 20 flights (4 controllers x 5 scenarios, 30 s each)
     through the command's own function, warm; the Python engine's time beside it (full run)."""
-    import argparse
     import contextlib
     import io
     from quadlink.cli.compare import run
+    from quadlink.cli.main import build_parser
     from quadlink.offline import simulate as sim_mod
-    args = argparse.Namespace(scenario="all", controllers=None, json=True, plot_dir=None)
+    # the command's own parser, so that every option it has gets its default
+    args = build_parser(("compare",)).parse_args(["compare", "--scenario", "all", "--json"])
 
     def compare():
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
